@@ -1,0 +1,389 @@
+"""The formation environment: a PettingZoo ``ParallelEnv``."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import numpy as np
+from pettingzoo import ParallelEnv
+
+from .control import RHLFGains
+from .reference import ReferenceTable
+from .scenarios import Scenario, get_scenario
+from .simulator import LEADER_MODES, FormationSimulator
+from .tracking import CostWeights
+from .unicycle import FloatArray, InputLimits
+
+ENV_OPTIONS = (
+    "leader",
+    "normalize_actions",
+    "max_cycles",
+    "dt",
+    "weights",
+    "leader_gains",
+)
+
+
+class FormationEnv(ParallelEnv):
+    """Leader-follower formation tracking of unicycle robots (Chen, Sun, Yang, 2008).
+
+    ## Description
+
+    ``n`` unicycle robots drive in formation. The group leader ``R_1`` tracks a
+    reference path; every follower keeps its separation, bearing and
+    orientation deviation to one leader (SBOC) or two separations and an
+    orientation deviation to two leaders (SSOC), while the formation switches
+    shape over time. The desired pose of a follower comes from its leaders'
+    *actual* poses, eq. (4); each follower sees its Kanayama tracking error
+    (5) and commands its velocities.
+
+    ## Agents
+
+    ``robot_2 .. robot_n`` (the followers); also ``robot_1`` when
+    ``leader="agent"``.
+
+    ## Action space
+
+    ``Box(low=[-0.5, -0.5], high=[0.6, 0.5], dtype=float32)``, per agent:
+
+    | index | action | unit | limits (22) |
+    |-------|--------|------|-------------|
+    | 0 | linear velocity ``v`` | m/s | [-0.5, 0.6] |
+    | 1 | angular velocity ``omega`` | rad/s | [-0.5, 0.5] |
+
+    Out-of-range values are clipped (``infos[agent]["clipped"]``). With
+    ``normalize_actions=True`` the space is ``Box(-1, 1)``, mapped affinely
+    onto the limits. NaN, inf or a wrong shape raise ``ValueError``.
+
+    ## Observation space
+
+    ``Box(shape=(5,), dtype=float32)``, per agent:
+
+    | index | observation | unit |
+    |-------|-------------|------|
+    | 0 | ``x_e``: desired position ahead of the robot | m |
+    | 1 | ``y_e``: desired position to the robot's left | m |
+    | 2 | ``theta_e = wrap(theta_d - theta)`` in [-pi, pi) | rad |
+    | 3 | ``v_r``: reference linear velocity | m/s |
+    | 4 | ``omega_r``: reference angular velocity | rad/s |
+
+    ## Rewards
+
+    ``-L(e) dt`` with ``L = q1 x_e^2 + q2 y_e^2 + q3 theta_e^2`` (13) on the
+    error after the step, ``q = (0.1, 0.1, 0.05)``: an episode's return is
+    ``-J``, the paper's cost (9) with ``R = 0``.
+
+    ## Episode end
+
+    Truncation at the scenario's end (``ceil(duration / dt)`` steps) or at
+    ``max_cycles``, whichever comes first. There is no termination.
+
+    ## Arguments
+
+    ```python
+    >>> import formation_env
+    >>> env = formation_env.parallel_env(scenario="paper")
+    >>> observations, infos = env.reset(seed=0)
+    >>> env.agents
+    ['robot_2', 'robot_3']
+
+    ```
+
+    * ``scenario``: a name from ``formation_env.SCENARIOS`` (default ``"paper"``).
+    * ``render_mode``: ``None``, ``"rgb_array"`` or ``"human"``.
+    * ``leader``: ``"rhlf"`` (default), ``"ideal"`` or ``"agent"``.
+    * ``normalize_actions``: actions in ``Box(-1, 1)`` (default False).
+    * ``max_cycles``: an upper bound on the episode's steps (default None).
+    * ``dt``: the control period in s (default 0.1).
+    * ``weights``: ``(q1, q2, q3)`` of the stage cost (default the paper's).
+    * ``leader_gains``: ``RHLFGains`` of the leader's RH-LF law.
+    * any other keyword: an option of the scenario
+      (``formation_env.scenario_options(name)``).
+
+    ## Version history
+
+    * v0: initial version.
+    """
+
+    metadata: dict[str, Any] = {
+        "name": "formation_v0",
+        "render_modes": ["human", "rgb_array"],
+        "render_fps": 10,
+        "is_parallelizable": True,
+    }
+
+    def __init__(
+        self,
+        scenario: str = "paper",
+        render_mode: str | None = None,
+        *,
+        leader: str = "rhlf",
+        normalize_actions: bool = False,
+        max_cycles: int | None = None,
+        dt: float = 0.1,
+        weights: tuple[float, float, float] | CostWeights = (0.1, 0.1, 0.05),
+        leader_gains: RHLFGains | None = None,
+        **scenario_options: Any,
+    ) -> None:
+        self._spec = get_scenario(scenario)
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(
+                f"render_mode must be None or one of {self.metadata['render_modes']}, "
+                f"got {render_mode!r}"
+            )
+        if leader not in LEADER_MODES:
+            raise ValueError(f"leader must be one of {LEADER_MODES}, got {leader!r}")
+        if not (isinstance(dt, (int, float)) and np.isfinite(dt) and 0 < dt <= 1.0):
+            raise ValueError(f"dt must be a number of seconds in (0, 1], got {dt!r}")
+        if max_cycles is not None and not (
+            isinstance(max_cycles, (int, np.integer)) and max_cycles > 0
+        ):
+            raise ValueError(
+                f"max_cycles must be a positive integer or None, got {max_cycles!r}"
+            )
+        unknown = sorted(set(scenario_options) - set(self._spec.options))
+        if unknown:
+            raise ValueError(
+                f"unknown option(s) {unknown} for scenario {scenario!r}; the env's "
+                f"options are {list(ENV_OPTIONS)} and the scenario's are "
+                f"{sorted(self._spec.options)}"
+            )
+        self.scenario_name = scenario
+        self.render_mode = render_mode
+        self.leader = leader
+        self.normalize_actions = bool(normalize_actions)
+        self.max_cycles = max_cycles
+        self.dt = float(dt)
+        self.weights = (
+            weights if isinstance(weights, CostWeights) else CostWeights(*weights)
+        )
+        self.leader_gains = leader_gains or RHLFGains(weights=self.weights)
+        self.limits: InputLimits = self.leader_gains.limits
+        self._scenario_options = dict(scenario_options)
+
+        # Build once: checks the options and, for fixed scenarios, the limits (22).
+        self._rng = np.random.default_rng()
+        first = self._spec.build(np.random.default_rng(0), self._scenario_options)
+        self._fixed: tuple[Scenario, ReferenceTable] | None = None
+        if not self._spec.randomized:
+            self._fixed = (first, first.reference(self.dt, self.limits))
+        n = first.n_robots
+        self.n_robots = n
+        self.possible_agents = [
+            f"robot_{j}" for j in range(1 if leader == "agent" else 2, n + 1)
+        ]
+        self.agents: list[str] = []
+        self._robot_of = {a: int(a.split("_")[1]) - 1 for a in self.possible_agents}
+        self._rows = np.array([self._robot_of[a] for a in self.possible_agents])
+
+        low, high = (
+            self.limits.low.astype(np.float32),
+            self.limits.high.astype(np.float32),
+        )
+        if self.normalize_actions:
+            action_space = gymnasium.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        else:
+            action_space = gymnasium.spaces.Box(low, high, dtype=np.float32)
+        obs_low = np.array([-np.inf, -np.inf, -np.pi, 0.0, low[1]], dtype=np.float32)
+        obs_high = np.array([np.inf, np.inf, np.pi, high[0], high[1]], dtype=np.float32)
+        self.action_spaces = {a: action_space for a in self.possible_agents}
+        self.observation_spaces = {
+            a: gymnasium.spaces.Box(obs_low, obs_high, dtype=np.float32)
+            for a in self.possible_agents
+        }
+        self.state_space = gymnasium.spaces.Box(
+            -np.inf, np.inf, shape=(8 * n,), dtype=np.float32
+        )
+        self._scale = 0.5 * (self.limits.high - self.limits.low)
+        self._centre = 0.5 * (self.limits.high + self.limits.low)
+        self.scenario: Scenario = first
+        self.sim: FormationSimulator | None = None
+        self._applied = np.zeros((1, n, 2))
+        self._clipped = np.zeros((1, n), dtype=bool)
+        self._normalized_clipped = np.zeros((1, n), dtype=bool)
+        self._history: list[FloatArray] = []
+        self._renderer: Any = None
+
+    # ------------------------------------------------------------------ API
+
+    def observation_space(self, agent: str) -> gymnasium.spaces.Space:
+        """The observation space of ``agent`` (the same object every call)."""
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent: str) -> gymnasium.spaces.Space:
+        """The action space of ``agent`` (the same object every call)."""
+        return self.action_spaces[agent]
+
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
+        """Start an episode; ``seed`` makes it reproducible bit for bit."""
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        if self._fixed is not None:
+            scenario, table = self._fixed
+        else:
+            scenario = self._spec.build(self._rng, self._scenario_options)
+            table = scenario.reference(self.dt, self.limits)
+        self.scenario = scenario
+        if self.sim is None or self._fixed is None:
+            self.sim = FormationSimulator(
+                [table],
+                [scenario.graph],
+                dt=self.dt,
+                limits=self.limits,
+                weights=self.weights,
+                leader=self.leader,
+                leader_gains=self.leader_gains,
+            )
+        self.sim.reset(scenario.start_poses(table, self._rng)[None])
+        steps = int(self.sim.num_steps[0])
+        self._episode_steps = (
+            steps if self.max_cycles is None else min(steps, int(self.max_cycles))
+        )
+        self._step_count = 0
+        self.agents = list(self.possible_agents)
+        self._applied = np.zeros((1, self.n_robots, 2))
+        self._clipped = np.zeros((1, self.n_robots), dtype=bool)
+        self._history = [self.sim.poses[0].copy()] if self.render_mode else []
+        return self._observations(), self._infos()
+
+    def step(
+        self, actions: dict[str, Any]
+    ) -> tuple[
+        dict[str, np.ndarray],
+        dict[str, float],
+        dict[str, bool],
+        dict[str, bool],
+        dict[str, dict[str, Any]],
+    ]:
+        """Apply every live agent's action for one control period ``dt``."""
+        if not self.agents or self.sim is None:
+            raise RuntimeError("the episode is over (or not started): call reset()")
+        command = self._command(actions)
+        tracking, applied, clipped = self.sim.step(command)
+        if self.normalize_actions:
+            clipped = clipped | self._normalized_clipped
+        self._applied, self._clipped = applied, clipped
+        self._step_count += 1
+        if self.render_mode:
+            self._history.append(self.sim.poses[0].copy())
+        cost = tracking.cost[0]
+        rewards = {a: float(-cost[self._robot_of[a]] * self.dt) for a in self.agents}
+        done = self._step_count >= self._episode_steps
+        observations, infos = self._observations(), self._infos()
+        terminations = dict.fromkeys(self.agents, False)
+        truncations = dict.fromkeys(self.agents, done)
+        if done:
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return observations, rewards, terminations, truncations, infos
+
+    def state(self) -> np.ndarray:
+        """Global state for centralized critics: ``(8 n,)`` float32.
+
+        Poses ``(n, 3)``, Kanayama errors ``(n, 3)``, ``v_r (n)``, ``omega_r (n)``.
+        """
+        sim = self._require_sim()
+        obs = sim.tracking.observation[0]
+        return np.concatenate(
+            (sim.poses[0].ravel(), obs[:, :3].ravel(), obs[:, 3], obs[:, 4])
+        ).astype(np.float32)
+
+    def render(self) -> np.ndarray | None:
+        """Draw the formation: an ``HxWx3`` uint8 frame, or a window for ``"human"``."""
+        if self.render_mode is None:
+            gymnasium.logger.warn(
+                "render() called without a render_mode; returning None"
+            )
+            return None
+        from .render import FormationRenderer
+
+        sim = self._require_sim()
+        if self._renderer is None:
+            fps = int(self.metadata["render_fps"])
+            self._renderer = FormationRenderer(self.render_mode, fps)
+        return self._renderer.draw(
+            np.asarray(self._history),
+            sim.tracking.desired[0],
+            sim.row("pose")[0],
+            float(sim.time[0]),
+            self.scenario.name,
+        )
+
+    def close(self) -> None:
+        """Close the render window, if any."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # ------------------------------------------------------------- helpers
+
+    def _require_sim(self) -> FormationSimulator:
+        if self.sim is None:
+            raise RuntimeError("call reset() first")
+        return self.sim
+
+    def _command(self, actions: dict[str, Any]) -> FloatArray:
+        """Validate every action, then build the ``(1, n, 2)`` physical command."""
+        if not isinstance(actions, dict):
+            raise ValueError(
+                "actions must be a dict {agent: action}, got "
+                f"{type(actions).__name__}"
+            )
+        unknown = sorted(set(actions) - set(self.agents))
+        if unknown:
+            raise ValueError(
+                f"actions for unknown or finished agent(s) {unknown}; "
+                f"live agents: {self.agents}"
+            )
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(f"no action for live agent(s) {missing}")
+        command = np.zeros((1, self.n_robots, 2))
+        for agent in self.agents:
+            raw = actions[agent]
+            try:
+                value = np.asarray(raw, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(f"action of {agent} is not numeric: {raw!r}") from None
+            if value.shape != (2,):
+                raise ValueError(
+                    f"action of {agent} must have shape (2,) = (v, omega), got "
+                    f"shape {value.shape}: {raw!r}"
+                )
+            if not np.all(np.isfinite(value)):
+                raise ValueError(f"action of {agent} must be finite, got {value}")
+            command[0, self._robot_of[agent]] = value
+        if self.normalize_actions:
+            bounded = np.clip(command, -1.0, 1.0)
+            self._normalized_clipped = np.any(bounded != command, axis=-1)
+            command = self._centre + self._scale * bounded
+        return command
+
+    def _observations(self) -> dict[str, np.ndarray]:
+        obs = self._require_sim().tracking.observation[0].astype(np.float32)
+        return {a: obs[self._robot_of[a]] for a in self.agents}
+
+    def _infos(self) -> dict[str, dict[str, Any]]:
+        sim = self._require_sim()
+        tracking = sim.tracking
+        actual, desired = sim.formation()
+        ref_pose = sim.row("pose")[0]
+        infos = {}
+        for agent in self.agents:
+            j = self._robot_of[agent]
+            infos[agent] = {
+                "desired_pose": tracking.desired[0, j],
+                "reference_pose": ref_pose[j],
+                "v_r": float(tracking.observation[0, j, 3]),
+                "omega_r": float(tracking.observation[0, j, 4]),
+                "formation": actual[0, j],
+                "formation_desired": desired[0, j],
+                "cost": float(tracking.cost[0, j]),
+                "action_applied": self._applied[0, j],
+                "clipped": bool(self._clipped[0, j]),
+            }
+        return infos

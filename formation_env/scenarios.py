@@ -1,0 +1,482 @@
+"""Scenarios: a leader path, a formation schedule, an interaction graph, a start.
+
+Every scenario is a named builder with keyword options; ``SCENARIOS`` lists
+them and ``scenario_options(name)`` their options and defaults. A scenario is
+checked when its reference is built: every robot's reference must respect the
+input limits (22), or it is refused with the robot, the time and the excess.
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .path import LeaderPath, PiecewiseLinear, ramped_turn_rate
+from .reference import (
+    InteractionGraph,
+    ReferenceTable,
+    check_reference_limits,
+    reference_table,
+)
+from .shapes import SHAPES, FormationSchedule, ShapeSwitch, make_shape
+from .unicycle import PAPER_LIMITS, FloatArray, InputLimits, wrap_angle
+
+GraphSpec = Sequence[Sequence[int]] | None
+"""Leaders of ``R_2 .. R_n``, numbered from 1 as in the paper: ``[[1], [1, 2]]``."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A formation task (the paper's ``FT(t)`` and ``F(t)``).
+
+    Attributes:
+        name: Scenario name.
+        path: The group leader's reference path.
+        schedule: Formation shapes over time.
+        graph: The interaction graph ``G_LF``.
+        duration: Episode length in seconds.
+        initial_poses: ``(n, 3)`` start poses, or None for the references at 0.
+        initial_noise: Standard deviations (m, rad) of Gaussian noise added to
+            the start poses at every reset, drawn from the env's generator.
+    """
+
+    name: str
+    path: LeaderPath
+    schedule: FormationSchedule
+    graph: InteractionGraph
+    duration: float
+    initial_poses: FloatArray | None = None
+    initial_noise: tuple[float, float] = (0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        n = self.graph.n_robots
+        if self.schedule.n_robots != n:
+            raise ValueError(
+                f"{self.name}: the shapes have {self.schedule.n_robots} robots, "
+                f"the graph {n}"
+            )
+        if not (np.isfinite(self.duration) and self.duration > 0):
+            raise ValueError(
+                f"{self.name}: duration must be > 0 s, got {self.duration}"
+            )
+        if self.initial_poses is not None:
+            poses = np.asarray(self.initial_poses, dtype=np.float64)
+            if poses.shape != (n, 3) or not np.all(np.isfinite(poses)):
+                raise ValueError(
+                    f"{self.name}: initial_poses must be finite, of shape ({n}, 3), "
+                    f"got shape {poses.shape}"
+                )
+        if min(self.initial_noise) < 0 or not np.all(np.isfinite(self.initial_noise)):
+            raise ValueError(
+                f"{self.name}: initial_noise must be two finite stds >= 0 (m, rad), "
+                f"got {self.initial_noise}"
+            )
+
+    @property
+    def n_robots(self) -> int:
+        """Number of robots."""
+        return self.graph.n_robots
+
+    def num_steps(self, dt: float) -> int:
+        """Control steps in an episode: ``ceil(duration / dt)``."""
+        return int(np.ceil(self.duration / dt - 1e-9))
+
+    def reference(
+        self, dt: float, limits: InputLimits = PAPER_LIMITS, check: bool = True
+    ) -> ReferenceTable:
+        """The reference table on the grid ``t_k = k dt``, checked against (22)."""
+        time = np.arange(self.num_steps(dt) + 1, dtype=np.float64) * dt
+        table = reference_table(
+            self.path.evaluate(time), self.schedule.offsets(time), self.graph, time
+        )
+        if check:
+            check_reference_limits(table, limits, self.name)
+        return table
+
+    def start_poses(
+        self, table: ReferenceTable, rng: np.random.Generator
+    ) -> FloatArray:
+        """Start poses: the given or reference ones, plus noise from ``rng``."""
+        base = table.pose[0] if self.initial_poses is None else self.initial_poses
+        poses = np.array(base, dtype=np.float64)
+        pos_std, heading_std = self.initial_noise
+        if pos_std > 0 or heading_std > 0:
+            noise = rng.standard_normal(poses.shape) * (pos_std, pos_std, heading_std)
+            poses = poses + noise
+        poses[:, 2] = wrap_angle(poses[:, 2])
+        return poses
+
+
+def _graph(graph: GraphSpec, n: int) -> InteractionGraph:
+    if graph is None:
+        return InteractionGraph.chain(n)
+    leaders = [tuple(int(i) - 1 for i in lead) for lead in graph]
+    if len(leaders) != n - 1:
+        raise ValueError(
+            f"graph must list the leaders of R2..R{n} ({n - 1} entries), got "
+            f"{len(leaders)}"
+        )
+    return InteractionGraph(((),) + tuple(leaders))
+
+
+def _check_n(n_robots: int) -> int:
+    if not isinstance(n_robots, (int, np.integer)) or not 2 <= n_robots <= 12:
+        raise ValueError(f"n_robots must be an integer from 2 to 12, got {n_robots!r}")
+    return int(n_robots)
+
+
+def _poses(initial_poses: Any) -> FloatArray | None:
+    return (
+        None if initial_poses is None else np.asarray(initial_poses, dtype=np.float64)
+    )
+
+
+# --------------------------------------------------------------------- builders
+
+
+def paper(initial_poses: Any = None) -> Scenario:
+    """The paper's task (section 4, Fig. 5): collateral, sequential, collateral.
+
+    Three robots start at ``(1, 1, 0)``, ``(0, 3, 1.5 pi)``, ``(1, 0, 0.5 pi)``.
+    The leader's reference runs at 0.3 m/s: 9 m straight, a 90-degree left
+    turn of radius 2 m, 9 m straight (about 70.5 s), its turn rate ramped
+    linearly over 3 s centred on each end of the arc. R2 follows R1 by SBOC,
+    R3 follows R1 and R2 by SSOC. Collateral (R2 ``(0, 1)``, R3 ``(0, -1)``),
+    blended to sequential (R2 ``(-1, 0)``, R3 ``(-2, 0)``) over 10-24 s, and
+    back to collateral over 44-60 s. The geometry of Fig. 5 is not in the
+    paper's text: these numbers are our reconstruction.
+
+    Args:
+        initial_poses: ``(3, 3)`` start poses instead of the paper's.
+    """
+    speed, radius, straight, ramp = 0.3, 2.0, 9.0, 3.0
+    omega = speed / radius
+    turn_start = straight / speed
+    turn_end = turn_start + 0.5 * np.pi / omega
+    path = LeaderPath(
+        start=(1.0, 1.0, 0.0),
+        speed=PiecewiseLinear.constant(speed),
+        turn_rate=ramped_turn_rate(
+            [(0.0, 0.0), (turn_start, omega), (turn_end, 0.0)], ramp
+        ),
+    )
+    shapes = {
+        "collateral": collateral_shape(3),
+        "sequential": make_shape("sequential", 3),
+    }
+    schedule = FormationSchedule(
+        shapes,
+        "collateral",
+        (ShapeSwitch(10.0, 24.0, "sequential"), ShapeSwitch(44.0, 60.0, "collateral")),
+    )
+    default = np.array(
+        [[1.0, 1.0, 0.0], [0.0, 3.0, 1.5 * np.pi], [1.0, 0.0, 0.5 * np.pi]]
+    )
+    default[:, 2] = wrap_angle(default[:, 2])
+    poses = default if initial_poses is None else _poses(initial_poses)
+    return Scenario(
+        name="paper",
+        path=path,
+        schedule=schedule,
+        graph=InteractionGraph.chain(3),
+        duration=turn_end + straight / speed,
+        initial_poses=poses,
+    )
+
+
+def collateral_shape(n: int) -> FloatArray:
+    """The paper's collateral shape for ``n`` robots (``R_2`` left, ``R_3`` right)."""
+    return make_shape("collateral", n)
+
+
+def straight(
+    n_robots: int = 3,
+    shape: str = "wedge",
+    spacing: float = 1.0,
+    speed: float = 0.3,
+    duration: float = 60.0,
+    graph: GraphSpec = None,
+    initial_poses: Any = None,
+    initial_noise: tuple[float, float] = (0.3, 0.3),
+) -> Scenario:
+    """One formation driving a straight line along +x from the origin.
+
+    Args:
+        n_robots: Robots in the formation, 2 to 12.
+        shape: A shape family from ``formation_env.shapes.SHAPES``.
+        spacing: The shape's spacing in m.
+        speed: Leader reference speed in m/s.
+        duration: Episode length in s.
+        graph: Leaders of R2..Rn, 1-based (default: the paper's chain).
+        initial_poses: ``(n, 3)`` start poses (default: the references).
+        initial_noise: Start-pose noise stds (m, rad) drawn at each reset.
+    """
+    n = _check_n(n_robots)
+    return Scenario(
+        name="straight",
+        path=LeaderPath(
+            (0.0, 0.0, 0.0),
+            PiecewiseLinear.constant(speed),
+            PiecewiseLinear.constant(0.0),
+        ),
+        schedule=FormationSchedule({shape: make_shape(shape, n, spacing)}, shape),
+        graph=_graph(graph, n),
+        duration=duration,
+        initial_poses=_poses(initial_poses),
+        initial_noise=tuple(initial_noise),  # type: ignore[arg-type]
+    )
+
+
+def circle(
+    n_robots: int = 3,
+    shape: str = "collateral",
+    spacing: float = 1.0,
+    radius: float = 3.0,
+    speed: float = 0.3,
+    laps: float = 1.0,
+    graph: GraphSpec = None,
+    initial_poses: Any = None,
+    initial_noise: tuple[float, float] = (0.3, 0.3),
+) -> Scenario:
+    """A 5 s straight lead-in, then ``laps`` turns of a left circle.
+
+    Args:
+        n_robots: Robots in the formation, 2 to 12.
+        shape: A shape family from ``formation_env.shapes.SHAPES``.
+        spacing: The shape's spacing in m.
+        radius: Radius of the leader's circle in m.
+        speed: Leader reference speed in m/s.
+        laps: Number of turns round the circle.
+        graph: Leaders of R2..Rn, 1-based (default: the paper's chain).
+        initial_poses: ``(n, 3)`` start poses (default: the references).
+        initial_noise: Start-pose noise stds (m, rad) drawn at each reset.
+    """
+    n = _check_n(n_robots)
+    omega = speed / radius
+    lead_in = 5.0
+    return Scenario(
+        name="circle",
+        path=LeaderPath(
+            (0.0, 0.0, 0.0),
+            PiecewiseLinear.constant(speed),
+            ramped_turn_rate([(0.0, 0.0), (lead_in, omega)], 3.0),
+        ),
+        schedule=FormationSchedule({shape: make_shape(shape, n, spacing)}, shape),
+        graph=_graph(graph, n),
+        duration=lead_in + laps * 2.0 * np.pi / omega,
+        initial_poses=_poses(initial_poses),
+        initial_noise=tuple(initial_noise),  # type: ignore[arg-type]
+    )
+
+
+def s_curve(
+    n_robots: int = 3,
+    shape: str = "wedge",
+    spacing: float = 1.0,
+    radius: float = 4.0,
+    speed: float = 0.3,
+    graph: GraphSpec = None,
+    initial_poses: Any = None,
+    initial_noise: tuple[float, float] = (0.3, 0.3),
+) -> Scenario:
+    """An S: 5 s straight, a 90-degree left arc, a 90-degree right arc, 5 s straight.
+
+    Args:
+        n_robots: Robots in the formation, 2 to 12.
+        shape: A shape family from ``formation_env.shapes.SHAPES``.
+        spacing: The shape's spacing in m.
+        radius: Radius of both arcs in m.
+        speed: Leader reference speed in m/s.
+        graph: Leaders of R2..Rn, 1-based (default: the paper's chain).
+        initial_poses: ``(n, 3)`` start poses (default: the references).
+        initial_noise: Start-pose noise stds (m, rad) drawn at each reset.
+    """
+    n = _check_n(n_robots)
+    omega = speed / radius
+    arc = 0.5 * np.pi / omega
+    t1, t2, t3 = 5.0, 5.0 + arc, 5.0 + 2 * arc
+    return Scenario(
+        name="s_curve",
+        path=LeaderPath(
+            (0.0, 0.0, 0.0),
+            PiecewiseLinear.constant(speed),
+            ramped_turn_rate([(0.0, 0.0), (t1, omega), (t2, -omega), (t3, 0.0)], 3.0),
+        ),
+        schedule=FormationSchedule({shape: make_shape(shape, n, spacing)}, shape),
+        graph=_graph(graph, n),
+        duration=t3 + 5.0,
+        initial_poses=_poses(initial_poses),
+        initial_noise=tuple(initial_noise),  # type: ignore[arg-type]
+    )
+
+
+def random(
+    rng: np.random.Generator,
+    n_robots: int = 3,
+    duration: float = 40.0,
+    speed_range: tuple[float, float] = (0.2, 0.35),
+    max_curvature: float = 0.15,
+    segment_range: tuple[float, float] = (6.0, 14.0),
+    max_switches: int = 2,
+    spacing_range: tuple[float, float] = (0.8, 1.4),
+    graph: GraphSpec = None,
+    initial_noise: tuple[float, float] = (0.5, 0.5),
+    max_tries: int = 100,
+) -> Scenario:
+    """The training distribution: a random smooth path, shapes, switches, graph, start.
+
+    The leader drives at a constant random speed through segments of random
+    length and curvature (a third of them straight), joined by 3 s ramps.
+    The formation starts in a random shape with a random spacing and
+    switches up to ``max_switches`` times, each blended over 8-14 s. Unless
+    ``graph`` is given, R2 uses SBOC on R1 and every later robot, at random,
+    SBOC on one earlier robot or SSOC on two. Start poses are the references
+    plus Gaussian noise. Draws come from ``rng`` only; a draw whose
+    references break (22) is drawn again, up to ``max_tries`` times.
+
+    Args:
+        rng: The env's generator.
+        n_robots: Robots in the formation, 2 to 12.
+        duration: Episode length in s.
+        speed_range: Leader speed range in m/s.
+        max_curvature: Largest ``|curvature|`` of the leader's path in 1/m.
+        segment_range: Range of segment durations in s.
+        max_switches: Most shape switches in an episode.
+        spacing_range: Range of the shapes' spacing in m.
+        graph: Fixed leaders of R2..Rn, 1-based, instead of random ones.
+        initial_noise: Start-pose noise stds (m, rad).
+        max_tries: Draws before giving up.
+    """
+    n = _check_n(n_robots)
+    names = sorted(SHAPES)
+    last_error: Exception | None = None
+    for _ in range(max_tries):
+        speed = float(rng.uniform(*speed_range))
+        segments: list[tuple[float, float]] = [(0.0, 0.0)]
+        t = float(rng.uniform(*segment_range)) * 0.5
+        while t < duration:
+            kappa = (
+                0.0
+                if rng.random() < 1 / 3
+                else float(rng.uniform(-1, 1)) * max_curvature
+            )
+            segments.append((t, speed * kappa))
+            t += float(rng.uniform(*segment_range))
+        path = LeaderPath(
+            (0.0, 0.0, float(rng.uniform(-np.pi, np.pi))),
+            PiecewiseLinear.constant(speed),
+            ramped_turn_rate(segments, 3.0),
+        )
+        spacing = float(rng.uniform(*spacing_range))
+        order = [names[i] for i in rng.permutation(len(names))]
+        n_switch = int(rng.integers(0, max_switches + 1))
+        switches = []
+        start = float(rng.uniform(2.0, 8.0))
+        for m in range(n_switch):
+            width = float(rng.uniform(8.0, 14.0))
+            if start + width > duration:
+                break
+            switches.append(ShapeSwitch(start, start + width, order[m + 1]))
+            start += width + float(rng.uniform(2.0, 10.0))
+        schedule = FormationSchedule(
+            {name: make_shape(name, n, spacing) for name in order[: len(switches) + 1]},
+            order[0],
+            tuple(switches),
+        )
+        if graph is None:
+            leaders: list[tuple[int, ...]] = [(), (0,)]
+            for j in range(2, n):
+                if rng.random() < 0.5:
+                    leaders.append((int(rng.integers(0, j)),))
+                else:
+                    pair = rng.choice(j, size=2, replace=False)
+                    leaders.append((int(pair[0]), int(pair[1])))
+            interaction = InteractionGraph(tuple(leaders))
+        else:
+            interaction = _graph(graph, n)
+        scenario = Scenario(
+            name="random",
+            path=path,
+            schedule=schedule,
+            graph=interaction,
+            duration=duration,
+            initial_noise=tuple(initial_noise),  # type: ignore[arg-type]
+        )
+        try:
+            scenario.reference(0.1)
+        except ValueError as error:
+            last_error = error
+            continue
+        return scenario
+    raise ValueError(
+        f"random: no draw in {max_tries} tries respected the limits (22); "
+        f"lower max_curvature or speed_range. Last: {last_error}"
+    )
+
+
+@dataclass(frozen=True)
+class ScenarioSpec:
+    """A registered scenario: its builder and whether it draws from the env's RNG."""
+
+    name: str
+    builder: Callable[..., Scenario]
+    randomized: bool = False
+
+    @property
+    def options(self) -> dict[str, Any]:
+        """Option names and defaults."""
+        params = inspect.signature(self.builder).parameters
+        return {k: p.default for k, p in params.items() if k != "rng"}
+
+    @property
+    def description(self) -> str:
+        """First line of the builder's docstring."""
+        return (inspect.getdoc(self.builder) or "").splitlines()[0]
+
+    def build(self, rng: np.random.Generator, options: Mapping[str, Any]) -> Scenario:
+        """Build the scenario; unknown options are refused with the valid ones."""
+        unknown = sorted(set(options) - set(self.options))
+        if unknown:
+            raise ValueError(
+                f"scenario {self.name!r} has no option(s) {unknown}; its options are "
+                f"{sorted(self.options)}"
+            )
+        if self.randomized:
+            return self.builder(rng, **options)
+        return self.builder(**options)
+
+
+SCENARIOS: Mapping[str, ScenarioSpec] = {
+    spec.name: spec
+    for spec in (
+        ScenarioSpec("paper", paper),
+        ScenarioSpec("straight", straight),
+        ScenarioSpec("circle", circle),
+        ScenarioSpec("s_curve", s_curve),
+        ScenarioSpec("random", random, randomized=True),
+    )
+}
+"""The registered scenarios by name."""
+
+
+def list_scenarios() -> list[str]:
+    """Names of the registered scenarios."""
+    return list(SCENARIOS)
+
+
+def scenario_options(name: str) -> dict[str, Any]:
+    """The options of scenario ``name`` with their defaults."""
+    return dict(get_scenario(name).options)
+
+
+def get_scenario(name: str) -> ScenarioSpec:
+    """The spec of scenario ``name``, or an error listing the valid names."""
+    if name not in SCENARIOS:
+        raise ValueError(
+            f"unknown scenario {name!r}; the scenarios are {list(SCENARIOS)}"
+        )
+    return SCENARIOS[name]

@@ -1,0 +1,109 @@
+"""Kanayama tracking error, its dynamics and the paper's costs.
+
+Errors have shape ``(..., 3)`` as ``(x_e, y_e, theta_e)``: the desired pose
+seen from the robot's body frame, eq. (5).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .unicycle import FloatArray, wrap_angle
+
+
+def kanayama_error(pose: ArrayLike, desired: ArrayLike) -> FloatArray:
+    """Tracking error of eq. (5): ``e = R(theta)^T (p_d - p)``, heading wrapped.
+
+    Args:
+        pose: ``(..., 3)`` actual poses ``(x, y, theta)``.
+        desired: ``(..., 3)`` desired poses ``(x_d, y_d, theta_d)``.
+
+    Returns:
+        ``(..., 3)`` errors ``(x_e, y_e, theta_e)`` with
+        ``x_e = cos(th) dx + sin(th) dy``, ``y_e = -sin(th) dx + cos(th) dy``,
+        ``theta_e = wrap(theta_d - theta)``.
+    """
+    pose = np.asarray(pose, dtype=np.float64)
+    desired = np.asarray(desired, dtype=np.float64)
+    diff = desired - pose
+    cos_t, sin_t = np.cos(pose[..., 2]), np.sin(pose[..., 2])
+    return np.stack(
+        (
+            cos_t * diff[..., 0] + sin_t * diff[..., 1],
+            -sin_t * diff[..., 0] + cos_t * diff[..., 1],
+            wrap_angle(diff[..., 2]),
+        ),
+        axis=-1,
+    )
+
+
+def error_dynamics(
+    error: ArrayLike, v_r: ArrayLike, omega_r: ArrayLike, action: ArrayLike
+) -> FloatArray:
+    """Time derivative of the tracking error, eq. (6).
+
+    ``x_e' = v_r cos(theta_e) - v + y_e omega``,
+    ``y_e' = v_r sin(theta_e) - x_e omega``, ``theta_e' = omega_r - omega``.
+
+    Args:
+        error: ``(..., 3)`` errors ``(x_e, y_e, theta_e)``.
+        v_r: ``(...)`` reference linear velocities.
+        omega_r: ``(...)`` reference angular velocities.
+        action: ``(..., 2)`` applied inputs ``(v, omega)``.
+
+    Returns:
+        ``(..., 3)`` error derivatives.
+    """
+    error = np.asarray(error, dtype=np.float64)
+    action = np.asarray(action, dtype=np.float64)
+    x_e, y_e, theta_e = error[..., 0], error[..., 1], error[..., 2]
+    v, omega = action[..., 0], action[..., 1]
+    return np.stack(
+        np.broadcast_arrays(
+            v_r * np.cos(theta_e) - v + y_e * omega,
+            v_r * np.sin(theta_e) - x_e * omega,
+            omega_r - omega,
+        ),
+        axis=-1,
+    )
+
+
+@dataclass(frozen=True)
+class CostWeights:
+    """Diagonal of the state weight Q of the stage cost, eq. (13).
+
+    The defaults are the paper's (section 4): ``q1 = q2 = 0.1``, ``q3 = 0.05``.
+    """
+
+    q1: float = 0.1
+    q2: float = 0.1
+    q3: float = 0.05
+
+    def __post_init__(self) -> None:
+        values = (self.q1, self.q2, self.q3)
+        if not all(np.isfinite(values)) or min(values) <= 0:
+            raise ValueError(
+                f"cost weights q1, q2, q3 must be finite and > 0 (eq. 13), got {values}"
+            )
+
+    def as_array(self) -> FloatArray:
+        """The weights as an array ``[q1, q2, q3]``."""
+        return np.array([self.q1, self.q2, self.q3])
+
+
+PAPER_WEIGHTS = CostWeights()
+
+
+def stage_cost(error: ArrayLike, weights: CostWeights = PAPER_WEIGHTS) -> FloatArray:
+    """Stage cost of eq. (13): ``L = q1 x_e^2 + q2 y_e^2 + q3 theta_e^2``."""
+    error = np.asarray(error, dtype=np.float64)
+    return np.asarray(np.square(error) @ weights.as_array())
+
+
+def terminal_cost(error: ArrayLike) -> FloatArray:
+    """Terminal penalty of eq. (12): ``g = (x_e^2 + y_e^2 + theta_e^2) / 2``."""
+    error = np.asarray(error, dtype=np.float64)
+    return np.asarray(0.5 * np.sum(np.square(error), axis=-1))
