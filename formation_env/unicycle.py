@@ -16,7 +16,9 @@ FloatArray = NDArray[np.float64]
 
 def wrap_angle(angle: ArrayLike) -> FloatArray:
     """Wrap angles to ``[-pi, pi)``."""
-    return np.mod(np.asarray(angle, dtype=np.float64) + np.pi, 2.0 * np.pi) - np.pi
+    wrapped = np.mod(np.asarray(angle, dtype=np.float64) + np.pi, 2.0 * np.pi) - np.pi
+    # Just below -pi, the sum rounds so that mod returns 2 pi: map pi to -pi.
+    return np.where(wrapped >= np.pi, -np.pi, wrapped)[()]
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,276 @@
+"""The exact zero-order-hold unicycle step (eq. 1) and the input limits (22)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from formation_env import (
+    PAPER_LIMITS,
+    InputLimits,
+    clip_action,
+    unicycle_step,
+    wrap_angle,
+)
+
+
+def rk4_unicycle(
+    pose: tuple[float, float, float], v: float, omega: float, dt: float, n: int = 2000
+) -> tuple[float, float, float]:
+    """Integrate eq. (1) with classic RK4 (pure Python, independent of the code)."""
+    x, y, th = pose
+    h = dt / n
+    for _ in range(n):
+        # x' = v cos th, y' = v sin th, th' = omega: th is linear in time, so the
+        # stages only need th at t, t + h/2, t + h.
+        c1, s1 = math.cos(th), math.sin(th)
+        c2, s2 = math.cos(th + 0.5 * h * omega), math.sin(th + 0.5 * h * omega)
+        c4, s4 = math.cos(th + h * omega), math.sin(th + h * omega)
+        x += h / 6.0 * v * (c1 + 4.0 * c2 + c4)
+        y += h / 6.0 * v * (s1 + 4.0 * s2 + s4)
+        th += h * omega
+    return x, y, th
+
+
+def angle_diff(a: float, b: float) -> float:
+    """Smallest signed difference of two angles."""
+    return math.remainder(a - b, 2.0 * math.pi)
+
+
+coords = st.floats(-100.0, 100.0)
+headings = st.floats(-20.0, 20.0)
+speeds = st.floats(-2.0, 2.0)
+periods = st.floats(1e-6, 2.0)
+turn_rates = st.one_of(
+    st.floats(-3.0, 3.0),
+    st.just(0.0),
+    st.just(-0.0),
+    # |omega dt| -> 0: the straight-line limit must be smooth, with no 0/0.
+    st.floats(1e-300, 1e-6).flatmap(lambda w: st.sampled_from([w, -w])),
+)
+
+
+@given(coords, coords, headings, speeds, turn_rates, periods)
+def test_step_matches_rk4(x, y, th, v, omega, dt):
+    got = unicycle_step(np.array([x, y, th]), np.array([v, omega]), dt)
+    ex, ey, eth = rk4_unicycle((x, y, th), v, omega, dt)
+    assert np.all(np.isfinite(got))
+    scale = 1e-9 * (1.0 + abs(x) + abs(y))
+    assert got[0] == pytest.approx(ex, abs=scale)
+    assert got[1] == pytest.approx(ey, abs=scale)
+    assert abs(angle_diff(got[2], eth)) < 1e-9
+    assert -math.pi <= got[2] < math.pi
+
+
+@given(coords, coords, headings, speeds, periods)
+def test_zero_turn_rate_is_a_straight_line(x, y, th, v, dt):
+    got = unicycle_step([x, y, th], [v, 0.0], dt)
+    assert got[0] == pytest.approx(x + v * dt * math.cos(th), abs=1e-12)
+    assert got[1] == pytest.approx(y + v * dt * math.sin(th), abs=1e-12)
+    assert abs(angle_diff(got[2], th)) < 1e-12
+
+
+@given(headings, speeds, st.floats(1e-12, 1e-5), periods)
+def test_straight_line_limit_is_continuous(th, v, omega, dt):
+    """Tiny turn rates approach the straight line smoothly (no cancellation)."""
+    turning = unicycle_step([0.0, 0.0, th], [v, omega], dt)
+    straight = unicycle_step([0.0, 0.0, th], [v, 0.0], dt)
+    # The arc leaves the line by about v dt^2 omega / 2.
+    bound = abs(v) * dt * dt * omega + 1e-15
+    assert np.hypot(*(turning[:2] - straight[:2])) <= bound
+
+
+@given(headings)
+def test_heading_is_wrapped(th):
+    got = unicycle_step([0.0, 0.0, th], [0.0, 0.0], 0.1)
+    assert -math.pi <= got[2] < math.pi
+    assert abs(angle_diff(got[2], th)) < 1e-12
+
+
+@pytest.mark.parametrize(
+    "angle",
+    [
+        math.pi,
+        -math.pi,
+        np.nextafter(-math.pi, -4.0),
+        np.nextafter(math.pi, 4.0),
+        np.nextafter(math.pi, 0.0),
+        3.0 * math.pi,
+        -3.0 * math.pi,
+        -1e-300,
+        1e-300,
+        0.0,
+        -0.0,
+        2.0 * math.pi,
+        -2.0 * math.pi,
+        1e6,
+    ],
+)
+def test_wrap_angle_range(angle):
+    got = float(wrap_angle(angle))
+    assert -math.pi <= got < math.pi
+    assert abs(angle_diff(got, angle)) < 1e-9
+
+
+def test_wrap_angle_values():
+    assert float(wrap_angle(math.pi)) == -math.pi
+    assert float(wrap_angle(0.5 * math.pi)) == pytest.approx(0.5 * math.pi)
+    assert float(wrap_angle(1.5 * math.pi)) == pytest.approx(-0.5 * math.pi)
+    assert float(wrap_angle(-1.5 * math.pi)) == pytest.approx(0.5 * math.pi)
+    assert wrap_angle(np.zeros((2, 3))).shape == (2, 3)
+
+
+def test_quarter_circle():
+    # v = 1, omega = pi/2 for 1 s: a quarter of the circle of radius 2/pi
+    # centred at (0, 2/pi), ending at (2/pi, 2/pi) heading +y.
+    r = 2.0 / math.pi
+    got = unicycle_step([0.0, 0.0, 0.0], [1.0, 0.5 * math.pi], 1.0)
+    np.testing.assert_allclose(got, [r, r, 0.5 * math.pi], atol=1e-15)
+
+
+def test_quarter_circle_right_turn_from_rotated_start():
+    # Heading +y, turning right (omega < 0): centre at (1 + r, 2), ends at
+    # (1 + r, 2 + r) heading +x.
+    r = 0.5
+    omega = -1.0
+    dt = 0.5 * math.pi  # a quarter turn at |omega| = 1
+    got = unicycle_step([1.0, 2.0, 0.5 * math.pi], [r * abs(omega), omega], dt)
+    np.testing.assert_allclose(got, [1.0 + r, 2.0 + r, 0.0], atol=1e-15)
+
+
+def test_half_and_full_circle():
+    r = 1.0 / math.pi
+    half = unicycle_step([0.0, 0.0, 0.0], [1.0, math.pi], 1.0)
+    np.testing.assert_allclose(half[:2], [0.0, 2.0 * r], atol=1e-15)
+    assert half[2] == pytest.approx(-math.pi)  # pi wraps to -pi
+    full = unicycle_step([3.0, -1.0, 0.3], [1.0, 2.0 * math.pi], 1.0)
+    np.testing.assert_allclose(full, [3.0, -1.0, 0.3], atol=1e-14)
+
+
+def test_straight_and_reverse():
+    got = unicycle_step([1.0, 2.0, 0.25 * math.pi], [2.0, 0.0], 0.5)
+    s = math.sqrt(0.5)
+    np.testing.assert_allclose(got, [1.0 + s, 2.0 + s, 0.25 * math.pi], atol=1e-15)
+    back = unicycle_step([1.0, 2.0, 0.0], [-0.5, 0.0], 2.0)
+    np.testing.assert_allclose(back, [0.0, 2.0, 0.0], atol=1e-15)
+    spin = unicycle_step([1.0, 2.0, 0.0], [0.0, 0.5], 2.0)
+    np.testing.assert_allclose(spin, [1.0, 2.0, 1.0], atol=1e-15)
+
+
+def test_zero_period_is_identity():
+    pose = np.array([0.3, -0.7, 1.1])
+    np.testing.assert_allclose(unicycle_step(pose, [0.4, 0.2], 0.0), pose, atol=1e-15)
+
+
+def test_steps_compose():
+    """Two half steps under constant inputs equal one full step (exactness)."""
+    pose = np.array([0.5, -1.0, 2.5])
+    action = np.array([0.45, -0.37])
+    one = unicycle_step(pose, action, 0.8)
+    two = unicycle_step(unicycle_step(pose, action, 0.4), action, 0.4)
+    np.testing.assert_allclose(one[:2], two[:2], atol=1e-14)
+    assert abs(angle_diff(one[2], two[2])) < 1e-14
+
+
+def test_broadcasting_over_leading_dims():
+    rng = np.random.default_rng(7)
+    poses = rng.uniform(-3, 3, size=(4, 1, 3))
+    actions = rng.uniform(-1, 1, size=(5, 2))
+    got = unicycle_step(poses, actions, 0.3)
+    assert got.shape == (4, 5, 3)
+    for i in range(4):
+        for k in range(5):
+            expected = rk4_unicycle(tuple(poses[i, 0]), *actions[k], 0.3, n=200)
+            np.testing.assert_allclose(got[i, k, :2], expected[:2], atol=1e-10)
+            assert abs(angle_diff(got[i, k, 2], expected[2])) < 1e-10
+    # One pose, many actions; many poses, one action; batched (B, n, .) arrays.
+    assert unicycle_step(poses[0, 0], actions, 0.1).shape == (5, 3)
+    assert unicycle_step(poses[:, 0], actions[0], 0.1).shape == (4, 3)
+    batch = rng.uniform(-1, 1, size=(2, 3, 3))
+    acts = rng.uniform(-1, 1, size=(2, 3, 2))
+    out = unicycle_step(batch, acts, 0.1)
+    assert out.shape == (2, 3, 3)
+    np.testing.assert_array_equal(
+        out[1, 2], unicycle_step(batch[1, 2], acts[1, 2], 0.1)
+    )
+
+
+def test_inputs_are_not_modified():
+    pose = np.array([1.0, 2.0, 3.0])
+    action = np.array([0.3, 0.2])
+    unicycle_step(pose, action, 0.1)
+    np.testing.assert_array_equal(pose, [1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(action, [0.3, 0.2])
+
+
+# ------------------------------------------------------------- limits (22)
+
+
+def test_paper_limits():
+    lim = PAPER_LIMITS
+    assert (lim.v_min, lim.v_max, lim.omega_min, lim.omega_max) == (
+        -0.5,
+        0.6,
+        -0.5,
+        0.5,
+    )
+    np.testing.assert_array_equal(lim.low, [-0.5, -0.5])
+    np.testing.assert_array_equal(lim.high, [0.6, 0.5])
+
+
+@pytest.mark.parametrize(
+    ("action", "expected"),
+    [
+        ([0.3, 0.1], [0.3, 0.1]),
+        ([1.0, -1.0], [0.6, -0.5]),
+        ([-1.0, 1.0], [-0.5, 0.5]),
+        ([0.6, -0.5], [0.6, -0.5]),
+        ([-0.7, 0.2], [-0.5, 0.2]),
+        ([0.2, 7.0], [0.2, 0.5]),
+    ],
+)
+def test_clip_action_cases(action, expected):
+    np.testing.assert_array_equal(clip_action(action), expected)
+
+
+@given(st.floats(-1e6, 1e6), st.floats(-1e6, 1e6))
+def test_clip_action_property(v, omega):
+    got = clip_action([v, omega])
+    assert -0.5 <= got[0] <= 0.6
+    assert -0.5 <= got[1] <= 0.5
+    if -0.5 <= v <= 0.6:
+        assert got[0] == v
+    if -0.5 <= omega <= 0.5:
+        assert got[1] == omega
+    # The clipped action is the nearest admissible one.
+    assert got[0] == min(max(v, -0.5), 0.6)
+    assert got[1] == min(max(omega, -0.5), 0.5)
+
+
+def test_clip_action_broadcasts_and_custom_limits():
+    actions = np.array([[[1.0, 1.0], [-1.0, -1.0]]] * 3)
+    got = clip_action(actions)
+    assert got.shape == (3, 2, 2)
+    np.testing.assert_array_equal(got[0], [[0.6, 0.5], [-0.5, -0.5]])
+    lim = InputLimits(v_min=0.0, v_max=1.0, omega_min=-2.0, omega_max=1.0)
+    np.testing.assert_array_equal(clip_action([-1.0, -3.0], lim), [0.0, -2.0])
+    np.testing.assert_array_equal(clip_action([2.0, 3.0], lim), [1.0, 1.0])
+
+
+@pytest.mark.parametrize(
+    "values",
+    [
+        (0.6, 0.6, -0.5, 0.5),
+        (0.7, 0.6, -0.5, 0.5),
+        (-0.5, 0.6, 0.5, -0.5),
+        (-0.5, float("nan"), -0.5, 0.5),
+        (-0.5, 0.6, -float("inf"), 0.5),
+    ],
+)
+def test_invalid_limits_are_refused(values):
+    with pytest.raises(ValueError, match="limits"):
+        InputLimits(*values)
