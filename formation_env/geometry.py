@@ -111,8 +111,9 @@ def ssoc_desired_position(
     ``prediction`` is taken. Where the circles do not meet, the point of the
     circle about ``R_i`` nearest to the circle about ``R_k``. Where the leaders
     coincide, the point of the circle about ``R_i`` towards ``prediction``.
-    The result is finite and within ``l_ij`` of ``R_i`` for all finite input,
-    tangent and disjoint circles included.
+    The result is finite and within ``l_ij`` of ``R_i`` for all finite input
+    of magnitude below about 1e150 (beyond, the squares overflow), tangent and
+    disjoint circles included.
 
     Args:
         leader_i: ``(..., 2+)`` positions of ``R_i`` (extra columns ignored).
