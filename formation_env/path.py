@@ -20,6 +20,9 @@ from numpy.typing import ArrayLike
 from .unicycle import FloatArray
 
 _GAUSS_NODES, _GAUSS_WEIGHTS = np.polynomial.legendre.leggauss(8)
+MAX_PIECE = 1.0
+"""Longest quadrature piece (s): 8-point Gauss-Legendre is exact to round-off
+on it for turn rates up to a few rad/s (the limits (22) allow 0.5)."""
 
 
 @dataclass(frozen=True)
@@ -132,8 +135,9 @@ class LeaderPath:
         """The reference pose and its derivatives at ``times >= 0``.
 
         The position is ``p(0) + int_0^t v (cos theta, sin theta) ds``, with the
-        integral split at every knot of either profile and at every requested
-        time, and each piece done by 8-point Gauss-Legendre quadrature.
+        integral split at every knot of either profile, at every requested
+        time and every ``MAX_PIECE`` seconds, and each piece done by 8-point
+        Gauss-Legendre quadrature.
         """
         times = np.asarray(times, dtype=np.float64)
         if times.ndim != 1 or np.any(times < 0) or not np.all(np.isfinite(times)):
@@ -141,8 +145,11 @@ class LeaderPath:
         order = np.argsort(times, kind="stable")
         knots = np.concatenate((self.speed.knot_times, self.turn_rate.knot_times))
         top = times.max(initial=0.0)
+        # Pieces of at most MAX_PIECE seconds keep the quadrature exact to
+        # round-off however sparse the requested times are.
+        grid = np.arange(0.0, top, MAX_PIECE)
         breaks = np.unique(
-            np.concatenate(([0.0], times, knots[(knots > 0) & (knots < top)]))
+            np.concatenate(([0.0], times, knots[(knots > 0) & (knots < top)], grid))
         )
         lo, hi = breaks[:-1], breaks[1:]
         half = 0.5 * (hi - lo)
