@@ -9,9 +9,8 @@ import numpy as np
 from pettingzoo import ParallelEnv
 
 from .control import RHLFGains
-from .reference import ReferenceTable
 from .scenarios import Scenario, get_scenario
-from .simulator import LEADER_MODES, FormationSimulator
+from .simulator import LEADER_MODES, EpisodeSource, FormationSimulator
 from .tracking import CostWeights
 from .unicycle import FloatArray, InputLimits
 
@@ -162,12 +161,10 @@ class FormationEnv(ParallelEnv):
         self.limits: InputLimits = self.leader_gains.limits
         self._scenario_options = dict(scenario_options)
 
-        # Build once: checks the options and, for fixed scenarios, the limits (22).
+        # Builds once: checks the options and, for fixed scenarios, the limits (22).
         self._rng = np.random.default_rng()
-        first = self._spec.build(np.random.default_rng(0), self._scenario_options)
-        self._fixed: tuple[Scenario, ReferenceTable] | None = None
-        if not self._spec.randomized:
-            self._fixed = (first, first.reference(self.dt, self.limits))
+        self._source = EpisodeSource(scenario, self._scenario_options, dt, self.limits)
+        first = self._source.first
         n = first.n_robots
         self.n_robots = n
         self.possible_agents = [
@@ -221,13 +218,9 @@ class FormationEnv(ParallelEnv):
         """Start an episode; ``seed`` makes it reproducible bit for bit."""
         if seed is not None:
             self._rng = np.random.default_rng(seed)
-        if self._fixed is not None:
-            scenario, table = self._fixed
-        else:
-            scenario = self._spec.build(self._rng, self._scenario_options)
-            table = scenario.reference(self.dt, self.limits)
+        scenario, table, poses = self._source.draw(self._rng)
         self.scenario = scenario
-        if self.sim is None or self._fixed is None:
+        if self.sim is None:
             self.sim = FormationSimulator(
                 [table],
                 [scenario.graph],
@@ -237,7 +230,9 @@ class FormationEnv(ParallelEnv):
                 leader=self.leader,
                 leader_gains=self.leader_gains,
             )
-        self.sim.reset(scenario.start_poses(table, self._rng)[None])
+        elif self._source.randomized:
+            self.sim.set_table(0, table, scenario.graph)
+        self.sim.reset(poses[None])
         steps = int(self.sim.num_steps[0])
         self._episode_steps = (
             steps if self.max_cycles is None else min(steps, int(self.max_cycles))

@@ -1,0 +1,337 @@
+"""``B`` formation episodes stepped at once, with per-formation seeds and auto-reset.
+
+``BatchedFormationEnv`` is the array form of ``FormationEnv``: actions
+``(B, m, 2)`` for the ``m`` agents of each of ``B`` formations in, and
+observations ``(B, m, 5)``, rewards ``(B, m)`` and end flags ``(B,)`` out,
+all from one ``FormationSimulator``. Every formation has its own scenario
+(one name for all, or one per formation), its own ``np.random.Generator``
+and its own episode clock; a formation whose episode ends starts the next
+one at once (auto-reset), drawing it from its own generator exactly as
+``FormationEnv.reset()`` would. So formation ``b`` seeded with ``s`` runs the
+same episodes as a ``FormationEnv`` reset with ``seed=s``, bit for bit.
+
+numpy only; ``agents.vec_env`` puts a stable-baselines3 ``VecEnv`` over it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any, NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .control import RHLFGains
+from .reference import ReferenceTable
+from .scenarios import Scenario
+from .simulator import LEADER_MODES, EpisodeSource, FormationSimulator
+from .tracking import CostWeights
+from .unicycle import FloatArray, InputLimits
+
+SeedLike = int | Sequence[int | None] | None
+"""A base seed (formation ``b`` gets ``seed + b``), one seed per formation, or None."""
+
+
+class BatchStep(NamedTuple):
+    """What ``BatchedFormationEnv.step`` returns (``m`` agents per formation).
+
+    ``final_observation`` is the observation at the end of the step, before
+    any auto-reset: for the formations whose episode just ended it is their
+    last observation, and ``observation`` is already the first one of their
+    next episode. Where no episode ended it is ``observation`` itself.
+    """
+
+    observation: NDArray[np.float32]  # (B, m, 5)
+    reward: FloatArray  # (B, m) -L dt
+    terminated: NDArray[np.bool_]  # (B,) always False: the task has no termination
+    truncated: NDArray[np.bool_]  # (B,) the episode reached its time limit
+    final_observation: NDArray[np.float32]  # (B, m, 5) before auto-reset
+    clipped: NDArray[np.bool_]  # (B, m) the agent's action was clipped
+
+
+class BatchedFormationEnv:
+    """``B`` formations of the formation task, on arrays, with auto-reset.
+
+    Agents, observations, actions and rewards are those of ``FormationEnv``
+    (one row per agent ``robot_2 .. robot_n``, or ``robot_1 ..`` with
+    ``leader="agent"``), in float32 for observations and float64 for rewards.
+
+    Args:
+        num_formations: ``B``.
+        scenario: A scenario name for every formation, or one per formation
+            (all with the same number of robots).
+        scenario_options: The scenario's options, or one mapping per formation.
+        leader: ``"rhlf"`` (default), ``"ideal"`` or ``"agent"``.
+        normalize_actions: Actions in ``[-1, 1]``, mapped affinely onto (22).
+        max_cycles: An upper bound on the episode's steps (default None).
+        dt: The control period in s.
+        weights: ``(q1, q2, q3)`` of the stage cost (13).
+        leader_gains: ``RHLFGains`` of the leader's RH-LF law.
+        auto_reset: Start a formation's next episode as soon as one ends.
+    """
+
+    def __init__(
+        self,
+        num_formations: int,
+        scenario: str | Sequence[str] = "paper",
+        scenario_options: Mapping[str, Any] | Sequence[Mapping[str, Any]] | None = None,
+        *,
+        leader: str = "rhlf",
+        normalize_actions: bool = False,
+        max_cycles: int | None = None,
+        dt: float = 0.1,
+        weights: tuple[float, float, float] | CostWeights = (0.1, 0.1, 0.05),
+        leader_gains: RHLFGains | None = None,
+        auto_reset: bool = True,
+    ) -> None:
+        if not (isinstance(num_formations, (int, np.integer)) and num_formations > 0):
+            raise ValueError(
+                f"num_formations must be a positive integer, got {num_formations!r}"
+            )
+        batch = int(num_formations)
+        names = [scenario] * batch if isinstance(scenario, str) else list(scenario)
+        if len(names) != batch:
+            raise ValueError(f"need {batch} scenario names, got {len(names)}")
+        if scenario_options is None or isinstance(scenario_options, Mapping):
+            options = [dict(scenario_options or {})] * batch
+        else:
+            options = [dict(o) for o in scenario_options]
+        if len(options) != batch:
+            raise ValueError(
+                f"need {batch} scenario option mappings, got {len(options)}"
+            )
+        if leader not in LEADER_MODES:
+            raise ValueError(f"leader must be one of {LEADER_MODES}, got {leader!r}")
+        if not (isinstance(dt, (int, float)) and np.isfinite(dt) and 0 < dt <= 1.0):
+            raise ValueError(f"dt must be a number of seconds in (0, 1], got {dt!r}")
+        if max_cycles is not None and not (
+            isinstance(max_cycles, (int, np.integer)) and max_cycles > 0
+        ):
+            raise ValueError(
+                f"max_cycles must be a positive integer or None, got {max_cycles!r}"
+            )
+        self.num_formations = batch
+        self.leader = leader
+        self.normalize_actions = bool(normalize_actions)
+        self.max_cycles = max_cycles
+        self.dt = float(dt)
+        self.weights = (
+            weights if isinstance(weights, CostWeights) else CostWeights(*weights)
+        )
+        self.leader_gains = leader_gains or RHLFGains(weights=self.weights)
+        self.limits: InputLimits = self.leader_gains.limits
+        self.auto_reset = bool(auto_reset)
+
+        # One source per distinct (scenario, options); formations share them.
+        sources: dict[str, EpisodeSource] = {}
+        self._sources: list[EpisodeSource] = []
+        for name, opts in zip(names, options, strict=True):
+            key = f"{name}|{sorted(opts.items())!r}"
+            if key not in sources:
+                sources[key] = EpisodeSource(name, opts, self.dt, self.limits)
+            self._sources.append(sources[key])
+        counts = {s.n_robots for s in self._sources}
+        if len(counts) != 1:
+            raise ValueError(
+                f"every formation needs the same number of robots, got {sorted(counts)}"
+            )
+        n = counts.pop()
+        self.n_robots = n
+        self.agent_rows = np.arange(0 if leader == "agent" else 1, n, dtype=np.intp)
+        self.possible_agents = [f"robot_{j + 1}" for j in self.agent_rows]
+        self.n_agents = len(self.possible_agents)
+
+        # Fixed scenarios share one table each; a randomized one has a table
+        # per formation, replaced at every reset.
+        shared = list(dict.fromkeys(s for s in self._sources if not s.randomized))
+        tables: list[ReferenceTable] = []
+        graphs = []
+        for source in shared:
+            assert source.fixed is not None
+            scen, table = source.fixed
+            tables.append(table)
+            graphs.append(scen.graph)
+        first_table = {id(s): i for i, s in enumerate(shared)}
+        self._table_of = np.empty(batch, dtype=np.intp)
+        for b, source in enumerate(self._sources):
+            if source.randomized:
+                self._table_of[b] = len(tables)
+                scen = source.first
+                tables.append(scen.reference(self.dt, self.limits))
+                graphs.append(scen.graph)
+            else:
+                self._table_of[b] = first_table[id(source)]
+        self.sim = FormationSimulator(
+            tables,
+            graphs,
+            dt=self.dt,
+            limits=self.limits,
+            weights=self.weights,
+            leader=leader,
+            leader_gains=self.leader_gains,
+        )
+        self.scenarios: list[Scenario] = [s.first for s in self._sources]
+        self._rngs = [np.random.default_rng() for _ in range(batch)]
+        self._scale = 0.5 * (self.limits.high - self.limits.low)
+        self._centre = 0.5 * (self.limits.high + self.limits.low)
+        self.episode_steps = np.zeros(batch, dtype=np.intp)
+        self.step_count = np.zeros(batch, dtype=np.intp)
+        self.episode_count = np.zeros(batch, dtype=np.intp)
+        self._needs_reset = np.ones(batch, dtype=bool)
+        self._command = np.zeros((batch, n, 2))
+
+    # ------------------------------------------------------------------ API
+
+    def seed(self, seed: SeedLike = None) -> list[int | None]:
+        """Make new generators now: formation ``b`` from ``seed + b`` (or ``seed[b]``).
+
+        Returns:
+            The seed of each formation.
+        """
+        seeds = self._seeds(seed)
+        self._rngs = [np.random.default_rng(s) for s in seeds]
+        return seeds
+
+    def reset(
+        self, seed: SeedLike = None, slots: ArrayLike | None = None
+    ) -> NDArray[np.float32]:
+        """Start new episodes in every formation (or in ``slots``).
+
+        Args:
+            seed: None keeps each formation's generator (as
+                ``FormationEnv.reset()``); an int gives formation ``b`` the
+                generator ``default_rng(seed + b)``; a sequence gives one seed
+                per formation (None entries keep theirs).
+            slots: Formations to reset (default all).
+
+        Returns:
+            ``(B, m, 5)`` float32 observations.
+        """
+        if seed is not None:
+            seeds = self._seeds(seed)
+            for b, s in enumerate(seeds):
+                if s is not None:
+                    self._rngs[b] = np.random.default_rng(s)
+        if slots is None:
+            poses = self._start(np.arange(self.num_formations))
+            self.sim.reset(poses, self._table_of)
+        else:
+            index = np.unique(np.asarray(slots, dtype=np.intp))
+            self._restart(index)
+        return self.observation()
+
+    def step(self, actions: ArrayLike) -> BatchStep:
+        """Apply ``(B, m, 2)`` actions for one ``dt`` in every formation.
+
+        Raises:
+            ValueError: for a wrong shape or a non-finite action (naming the
+                formation and agent); the state is then unchanged.
+            RuntimeError: when a formation's episode has ended and
+                ``auto_reset`` is off (call ``reset``).
+        """
+        if self._needs_reset.any():
+            raise RuntimeError(
+                "formations "
+                f"{np.flatnonzero(self._needs_reset).tolist()} need reset() first"
+            )
+        command = self._validate(actions)
+        tracking, _, clipped = self.sim.step(command)
+        self.step_count += 1
+        done = self.step_count >= self.episode_steps
+        rows = self.agent_rows
+        obs = tracking.observation[:, rows].astype(np.float32)
+        reward = tracking.cost[:, rows] * -self.dt
+        agent_clipped = clipped[:, rows] | self._normalized_clipped
+        final = obs
+        if done.any():
+            ended = np.flatnonzero(done)
+            if self.auto_reset:
+                final = obs.copy()
+                self._restart(ended)
+                obs[ended] = self.sim.tracking.observation[ended][:, rows]
+            else:
+                self._needs_reset[ended] = True
+        return BatchStep(
+            observation=obs,
+            reward=reward,
+            terminated=np.zeros(self.num_formations, dtype=bool),
+            truncated=done,
+            final_observation=final,
+            clipped=agent_clipped,
+        )
+
+    def observation(self) -> NDArray[np.float32]:
+        """``(B, m, 5)`` float32 observations of the current step."""
+        if self.sim.batch_size == 0:
+            raise RuntimeError("call reset() first")
+        return self.sim.tracking.observation[:, self.agent_rows].astype(np.float32)
+
+    @property
+    def poses(self) -> FloatArray:
+        """``(B, n, 3)`` actual poses of every robot."""
+        return self.sim.poses
+
+    # ------------------------------------------------------------- helpers
+
+    def _seeds(self, seed: SeedLike) -> list[int | None]:
+        if seed is None:
+            return [None] * self.num_formations
+        if isinstance(seed, (int, np.integer)):
+            return [int(seed) + b for b in range(self.num_formations)]
+        seeds = [None if s is None else int(s) for s in seed]
+        if len(seeds) != self.num_formations:
+            raise ValueError(
+                f"need {self.num_formations} seeds (one per formation), got "
+                f"{len(seeds)}"
+            )
+        return seeds
+
+    def _start(self, slots: NDArray[np.intp]) -> FloatArray:
+        """Draw the next episode of ``slots``; returns their ``(k, n, 3)`` poses."""
+        poses = np.empty((slots.size, self.n_robots, 3))
+        for i, b in enumerate(slots.tolist()):
+            source = self._sources[b]
+            scenario, table, poses[i] = source.draw(self._rngs[b])
+            if source.randomized:
+                self.sim.set_table(int(self._table_of[b]), table, scenario.graph)
+            self.scenarios[b] = scenario
+            steps = table.time.shape[0] - 1
+            if self.max_cycles is not None:
+                steps = min(steps, int(self.max_cycles))
+            self.episode_steps[b] = steps
+        self.step_count[slots] = 0
+        self.episode_count[slots] += 1
+        self._needs_reset[slots] = False
+        return poses
+
+    def _restart(self, slots: NDArray[np.intp]) -> None:
+        poses = self._start(slots)
+        self.sim.reset_slots(slots, poses, self._table_of[slots])
+
+    def _validate(self, actions: ArrayLike) -> FloatArray:
+        """Check ``(B, m, 2)`` actions and build the ``(B, n, 2)`` physical command."""
+        shape = (self.num_formations, self.n_agents, 2)
+        try:
+            value = np.asarray(actions, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"actions are not numeric: {actions!r}") from None
+        if value.shape != shape:
+            raise ValueError(
+                f"actions must have shape (B, m, 2) = {shape}, got {value.shape}"
+            )
+        bad = ~np.isfinite(value)
+        if bad.any():
+            b, j, _ = np.argwhere(bad)[0]
+            raise ValueError(
+                f"action of formation {b}, agent {self.possible_agents[j]} must be "
+                f"finite, got {value[b, j]}"
+            )
+        if self.normalize_actions:
+            bounded = np.clip(value, -1.0, 1.0)
+            self._normalized_clipped = np.any(bounded != value, axis=-1)
+            value = self._centre + self._scale * bounded
+        else:
+            self._normalized_clipped = np.zeros(shape[:2], dtype=bool)
+        command = self._command
+        command[:, self.agent_rows] = value
+        return command

@@ -1,0 +1,218 @@
+"""BatchedFormationEnv: B formations stepped together, seeds, auto-reset."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import formation_env
+from formation_env.batch import BatchedFormationEnv
+
+CASES = [
+    pytest.param("paper", {}, {}, id="paper"),
+    pytest.param("random", {}, {"max_cycles": 60}, id="random"),
+    pytest.param("random", {"n_robots": 5}, {"max_cycles": 45}, id="random-n5"),
+    pytest.param("straight", {"n_robots": 4}, {"max_cycles": 50}, id="straight-n4"),
+    pytest.param("circle", {}, {"leader": "ideal", "max_cycles": 40}, id="ideal"),
+    pytest.param(
+        "s_curve",
+        {},
+        {"leader": "agent", "normalize_actions": True, "max_cycles": 35},
+        id="agent-normalized",
+    ),
+]
+
+
+def random_actions(rng, shape, normalized):
+    """Actions partly outside their box, to exercise the clipping."""
+    if normalized:
+        return rng.uniform(-1.3, 1.3, shape)
+    return rng.uniform(-0.8, 0.8, shape)
+
+
+@pytest.mark.parametrize(("scenario", "scenario_options", "env_options"), CASES)
+def test_batch_matches_separate_envs(scenario, scenario_options, env_options):
+    """B formations stepped together = B FormationEnvs with the same seeds."""
+    seeds = [11, 12, 13]
+    batch = BatchedFormationEnv(len(seeds), scenario, scenario_options, **env_options)
+    envs = [
+        formation_env.parallel_env(scenario, **scenario_options, **env_options)
+        for _ in seeds
+    ]
+    obs = batch.reset(seed=seeds)
+    singles = [env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)]
+    agents = envs[0].possible_agents
+    assert batch.possible_agents == agents
+    for b, single in enumerate(singles):
+        np.testing.assert_array_equal(obs[b], np.stack([single[a] for a in agents]))
+    rng = np.random.default_rng(0)
+    normalized = env_options.get("normalize_actions", False)
+    ends = 0
+    for _ in range(130):
+        actions = random_actions(rng, (len(seeds), len(agents), 2), normalized)
+        out = batch.step(actions)
+        for b, env in enumerate(envs):
+            o, r, term, trunc, infos = env.step(
+                {a: actions[b, j] for j, a in enumerate(agents)}
+            )
+            np.testing.assert_allclose(
+                out.reward[b], [r[a] for a in agents], rtol=0, atol=1e-12
+            )
+            np.testing.assert_allclose(
+                out.final_observation[b],
+                np.stack([o[a] for a in agents]),
+                rtol=0,
+                atol=1e-6,
+            )
+            assert out.truncated[b] == trunc[agents[0]]
+            assert not out.terminated[b]
+            np.testing.assert_array_equal(
+                out.clipped[b], [infos[a]["clipped"] for a in agents]
+            )
+            assert env.sim is not None
+            if not env.agents:
+                ends += 1
+                o, _ = env.reset()
+            np.testing.assert_allclose(
+                out.observation[b], np.stack([o[a] for a in agents]), atol=1e-6
+            )
+            np.testing.assert_allclose(
+                batch.poses[b], env.sim.poses[0], rtol=0, atol=1e-12
+            )
+    if env_options.get("max_cycles"):
+        assert ends >= len(seeds)
+
+
+def test_per_formation_scenarios():
+    names = ["paper", "random", "straight", "circle"]
+    batch = BatchedFormationEnv(4, names)
+    batch.reset(seed=5)
+    for b, name in enumerate(names):
+        env = formation_env.parallel_env(name)
+        env.reset(seed=5 + b)
+        assert env.sim is not None
+        np.testing.assert_array_equal(batch.poses[b], env.sim.poses[0])
+        assert batch.scenarios[b].name == name
+    out = batch.step(np.zeros((4, 2, 2)))
+    assert out.observation.shape == (4, 2, 5)
+    assert out.observation.dtype == np.float32
+
+
+def test_mixed_robot_counts_are_refused():
+    with pytest.raises(ValueError, match="same number of robots"):
+        BatchedFormationEnv(2, "straight", [{"n_robots": 3}, {"n_robots": 4}])
+
+
+def test_every_formation_draws_its_own_episodes():
+    batch = BatchedFormationEnv(6, "random")
+    obs = batch.reset(seed=0)
+    starts = batch.poses.copy()
+    assert len({starts[b].tobytes() for b in range(6)}) == 6
+    assert len({obs[b].tobytes() for b in range(6)}) == 6
+    speeds = {float(batch.sim.table.v_r[int(t), 0, 0]) for t in batch.sim.table_index}
+    assert len(speeds) == 6
+
+
+def test_reset_seed_is_reproducible():
+    def run(seed):
+        batch = BatchedFormationEnv(3, "random", max_cycles=20)
+        rng = np.random.default_rng(1)
+        rows = [batch.reset(seed=seed)]
+        for _ in range(50):
+            rows.append(batch.step(rng.uniform(-0.5, 0.5, (3, 2, 2))).observation)
+        return np.stack(rows)
+
+    np.testing.assert_array_equal(run(7), run(7))
+    assert not np.array_equal(run(7), run(8))
+
+
+def test_seed_method_and_int_seed_agree():
+    a = BatchedFormationEnv(3, "random")
+    b = BatchedFormationEnv(3, "random")
+    assert a.seed(4) == [4, 5, 6]
+    np.testing.assert_array_equal(a.reset(), b.reset(seed=4))
+
+
+def test_auto_reset_final_observation():
+    batch = BatchedFormationEnv(2, "paper", max_cycles=3)
+    first = batch.reset(seed=0)
+    outs = [batch.step(np.zeros((2, 2, 2))) for _ in range(3)]
+    assert not outs[1].truncated.any()
+    out = outs[2]
+    assert out.truncated.all()
+    assert not np.array_equal(out.final_observation, out.observation)
+    np.testing.assert_array_equal(out.observation, first)  # the paper is fixed
+    np.testing.assert_array_equal(batch.step_count, [0, 0])
+    np.testing.assert_array_equal(batch.episode_count, [2, 2])
+
+
+def test_without_auto_reset_ended_formations_wait():
+    batch = BatchedFormationEnv(2, "paper", max_cycles=2, auto_reset=False)
+    batch.reset(seed=0)
+    batch.step(np.zeros((2, 2, 2)))
+    out = batch.step(np.zeros((2, 2, 2)))
+    assert out.truncated.all()
+    assert out.final_observation is out.observation
+    with pytest.raises(RuntimeError, match="reset"):
+        batch.step(np.zeros((2, 2, 2)))
+    batch.reset(slots=[0, 1])
+    batch.step(np.zeros((2, 2, 2)))
+
+
+def test_partial_reset_keeps_other_formations():
+    batch = BatchedFormationEnv(3, "straight")
+    batch.reset(seed=0)
+    for _ in range(5):
+        batch.step(np.full((3, 2, 2), 0.2))
+    before = batch.poses.copy()
+    batch.reset(slots=[1])
+    np.testing.assert_array_equal(batch.poses[[0, 2]], before[[0, 2]])
+    np.testing.assert_array_equal(batch.step_count, [5, 0, 5])
+
+
+@pytest.mark.parametrize(
+    ("bad", "match"),
+    [
+        (np.full((2, 2, 2), np.nan), "formation 0, agent robot_2 must be finite"),
+        (np.zeros((2, 2, 3)), "shape"),
+        (np.zeros((2, 2)), "shape"),
+        ([["a", "b"]], "not numeric"),
+    ],
+)
+def test_bad_actions_raise_and_leave_state(bad, match):
+    batch = BatchedFormationEnv(2, "paper")
+    batch.reset(seed=0)
+    batch.step(np.zeros((2, 2, 2)))
+    poses, steps = batch.poses.copy(), batch.step_count.copy()
+    obs = batch.observation()
+    with pytest.raises(ValueError, match=match):
+        batch.step(bad)
+    np.testing.assert_array_equal(batch.poses, poses)
+    np.testing.assert_array_equal(batch.step_count, steps)
+    np.testing.assert_array_equal(batch.observation(), obs)
+
+
+def test_inf_names_the_formation_and_agent():
+    batch = BatchedFormationEnv(3, "paper")
+    batch.reset(seed=0)
+    actions = np.zeros((3, 2, 2))
+    actions[2, 1, 0] = np.inf
+    with pytest.raises(ValueError, match="formation 2, agent robot_3"):
+        batch.step(actions)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"num_formations": 0},
+        {"num_formations": 2, "leader": "boss"},
+        {"num_formations": 2, "dt": 0.0},
+        {"num_formations": 2, "max_cycles": -1},
+        {"num_formations": 2, "scenario": ["paper"]},
+        {"num_formations": 2, "scenario": "nowhere"},
+        {"num_formations": 2, "scenario_options": {"laps": 2}},
+    ],
+)
+def test_bad_arguments_are_refused(kwargs):
+    with pytest.raises(ValueError):
+        BatchedFormationEnv(**kwargs)
