@@ -28,6 +28,9 @@ from .scenarios import Scenario, get_scenario
 from .tracking import PAPER_WEIGHTS, CostWeights, kanayama_error, stage_cost
 from .unicycle import PAPER_LIMITS, FloatArray, InputLimits, unicycle_step
 
+CLIP_TOLERANCE = 1e-6
+"""Actions beyond the limits (22) by at most this much are not flagged as clipped."""
+
 LEADER_MODES = ("rhlf", "ideal", "agent")
 """How ``R_1`` moves: the RH-LF law on its reference, exactly on it, or by an agent."""
 
@@ -304,7 +307,9 @@ class FormationSimulator:
             ``(B, n)`` flags of the actions that were clipped.
         """
         applied = np.clip(actions, self._low, self._high)
-        clipped = np.any(applied != actions, axis=-1)
+        # Round-off is not clipping: float32(0.6) of the action Box, or the
+        # normalized +1 mapped to 0.6 + 1 ulp, are on the limit.
+        clipped = np.any(np.abs(applied - actions) > CLIP_TOLERANCE, axis=-1)
         if self.leader == "rhlf":
             applied[:, 0] = self.leader_action()
             clipped[:, 0] = False
