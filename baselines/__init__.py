@@ -1,0 +1,24 @@
+"""Baseline policies: the paper's RH-LF controller and Kanayama's tracking law.
+
+Both have the policy interface of DESIGN.md section 7
+(``formation_env.policy``): ``policy(observations)`` on PettingZoo dicts and
+``policy.act(obs)`` on arrays ``(..., 5) -> (..., 2)`` in physical units.
+"""
+
+from __future__ import annotations
+
+from .kanayama import KanayamaGains, KanayamaPolicy, kanayama_law
+from .receding_horizon import RecedingHorizonConfig, plan
+from .rhlf import BRANCH_NAMES, RHLFPolicy, RHLFStep, in_terminal_region
+
+__all__ = [
+    "BRANCH_NAMES",
+    "KanayamaGains",
+    "KanayamaPolicy",
+    "RHLFPolicy",
+    "RHLFStep",
+    "RecedingHorizonConfig",
+    "in_terminal_region",
+    "kanayama_law",
+    "plan",
+]

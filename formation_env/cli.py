@@ -1,0 +1,356 @@
+"""The ``formation`` command: run a policy with its figures, or evaluate policies.
+
+``formation run`` runs one episode of a policy on a scenario and writes its
+log, metrics, the paper's Figs. 6-8 and an animation, and compares it with
+the baselines; ``formation evaluate`` scores policies over scenarios and
+seeds and prints a table. See ``formation --help``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import json
+import shutil
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from .evaluation import (
+    DEFAULT_SETTLE_TIME,
+    DEFAULT_TOLERANCE,
+    EpisodeLog,
+    episode_metrics,
+    evaluate,
+    format_table,
+    run_episode,
+    save_log,
+    summarize,
+    write_rows,
+)
+from .policy import BUILTIN_POLICIES, POLICY_SPEC_HELP, resolve_policy
+from .scenarios import SCENARIOS, list_scenarios
+
+COMPARED = ("rhlf", "rhlf-rh", "kanayama")
+"""The policies ``formation run`` compares by default."""
+
+RUN_COLUMNS = (
+    "robot",
+    "J",
+    "rms_position_error",
+    "max_position_error",
+    "rms_heading_error",
+    "settling_time",
+    "effort",
+    "saturated_fraction",
+    "min_distance",
+)
+
+SUMMARY_COLUMNS = (
+    "policy",
+    "scenario",
+    "robot",
+    "episodes",
+    "J",
+    "rms_position_error",
+    "max_position_error",
+    "settling_time",
+    "settled",
+    "saturated_fraction",
+    "min_distance",
+)
+
+
+def _env_option(text: str) -> tuple[str, Any]:
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    try:
+        return key, ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+        return key, value
+
+
+def _common(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--option",
+        dest="options",
+        metavar="KEY=VALUE",
+        type=_env_option,
+        action="append",
+        default=[],
+        help="an env or scenario option for every episode, e.g. n_robots=5 or "
+        "leader=ideal; VALUE is a Python literal (repeatable)",
+    )
+    parser.add_argument(
+        "--settle-time",
+        type=float,
+        default=DEFAULT_SETTLE_TIME,
+        metavar="S",
+        help="RMS and max errors are scored from this time on, in s "
+        f"(default {DEFAULT_SETTLE_TIME:g})",
+    )
+    parser.add_argument(
+        "--tolerance",
+        type=float,
+        default=DEFAULT_TOLERANCE,
+        metavar="M",
+        help="position error in m under which a follower counts as settled "
+        f"(default {DEFAULT_TOLERANCE:g})",
+    )
+    parser.add_argument(
+        "--no-progress",
+        dest="progress",
+        action="store_false",
+        help="do not show progress bars (they need tqdm, the plots extra)",
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``formation``."""
+    scenarios = ", ".join(f"{n} ({s.description})" for n, s in SCENARIOS.items())
+    policies = "; ".join(f"{n}: {d}" for n, d in BUILTIN_POLICIES.items())
+    parser = argparse.ArgumentParser(
+        prog="formation",
+        description="Leader-follower formation control (Chen, Sun, Yang, IFAC "
+        "2008): run the RH-LF controller and other policies, draw the paper's "
+        "figures, and evaluate policies on scenarios and seeds.",
+        epilog=f"Policies -- {policies}. Scenarios -- {scenarios}.",
+    )
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    run = commands.add_parser(
+        "run",
+        help="one episode: log, metrics, Figs. 6-8, animation, comparison",
+        description="Run one episode of a policy on a scenario. Writes to --out: "
+        "log.csv/json (every step), metrics.csv/json (per follower and total), "
+        "fig6_paths.png, fig7_formation.png, fig8_formation_errors.png, an "
+        "animation, comparison.csv/json (J of the compared policies) and "
+        "timing.json; prints the metrics and the comparison.",
+    )
+    run.add_argument(
+        "--policy",
+        default="rhlf",
+        metavar="P",
+        help=f"{POLICY_SPEC_HELP} (default rhlf)",
+    )
+    run.add_argument(
+        "--scenario",
+        default="paper",
+        choices=list_scenarios(),
+        help="the scenario (default paper)",
+    )
+    run.add_argument("--seed", type=int, default=0, help="the env seed (default 0)")
+    run.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="output directory (default runs/<scenario>)",
+    )
+    run.add_argument(
+        "--compare",
+        nargs="+",
+        default=list(COMPARED),
+        metavar="P",
+        help="policies to compare on the same scenario and seed, J per follower "
+        f"and total (default: {' '.join(COMPARED)})",
+    )
+    run.add_argument(
+        "--no-compare",
+        dest="compare",
+        action="store_const",
+        const=[],
+        help="skip the comparison",
+    )
+    run.add_argument(
+        "--figures-dir",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="also copy the three figures here (e.g. docs/figures)",
+    )
+    run.add_argument(
+        "--animation",
+        choices=("gif", "mp4", "none"),
+        default="gif",
+        help="animation format: gif (pillow), mp4 (needs imageio-ffmpeg), or none "
+        "(default gif)",
+    )
+    _common(run)
+
+    ev = commands.add_parser(
+        "evaluate",
+        help="score policies over scenarios and seeds, print a table",
+        description="Run every policy on every scenario and seed. Writes to --out: "
+        "metrics.csv/json (every episode, per follower and total), "
+        "summary.csv/json (means over seeds) and timing.json (ms per control "
+        "step); with --save-logs, every episode's log under logs/. The same "
+        "seeds give the same numbers.",
+    )
+    ev.add_argument(
+        "--policy",
+        dest="policies",
+        nargs="+",
+        required=True,
+        metavar="P",
+        help=f"one or more policies: {POLICY_SPEC_HELP}",
+    )
+    ev.add_argument(
+        "--scenarios",
+        nargs="+",
+        default=["paper"],
+        choices=list_scenarios(),
+        metavar="S",
+        help=f"scenarios, from {', '.join(list_scenarios())} (default paper)",
+    )
+    ev.add_argument(
+        "--seeds",
+        type=int,
+        default=1,
+        metavar="N",
+        help="number of seeds per scenario (default 1)",
+    )
+    ev.add_argument(
+        "--seed-start",
+        type=int,
+        default=0,
+        metavar="K",
+        help="the first seed: seeds K .. K+N-1 (default 0)",
+    )
+    ev.add_argument(
+        "--out",
+        type=Path,
+        default=Path("runs/evaluate"),
+        metavar="DIR",
+        help="output directory (default runs/evaluate)",
+    )
+    ev.add_argument(
+        "--save-logs", action="store_true", help="also write every episode's log"
+    )
+    _common(ev)
+    return parser
+
+
+def _resolve(parser: argparse.ArgumentParser, spec: str) -> Any:
+    try:
+        return resolve_policy(spec)
+    except ValueError as error:
+        parser.error(str(error))
+
+
+def _print_files(paths: Sequence[Path]) -> None:
+    print("wrote:", ", ".join(str(p) for p in paths))
+
+
+def run_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    """``formation run``."""
+    out: Path = args.out or Path("runs") / args.scenario
+    options = dict(args.options)
+    policy = _resolve(parser, args.policy)
+    specs = [args.policy] + [p for p in args.compare if p != args.policy]
+    compared = {spec: _resolve(parser, spec) for spec in specs[1:]}
+    logs: dict[str, EpisodeLog] = {}
+    for spec in specs:
+        logs[spec] = run_episode(
+            policy if spec == args.policy else compared[spec],
+            args.scenario,
+            args.seed,
+            options,
+            name=spec,
+            progress=args.progress,
+        )
+    log = logs[args.policy]
+    rows = episode_metrics(log, args.settle_time, args.tolerance)
+    written = [*save_log(log, out / "log"), *write_rows(rows, out / "metrics")]
+    print(
+        f"{args.policy} on {args.scenario} (seed {args.seed}): "
+        f"{log.action.shape[0]} steps of {log.dt:g} s, "
+        f"{1e3 * log.step_seconds:.3f} ms per control step"
+    )
+    print(format_table(rows, RUN_COLUMNS))
+
+    from .plotting import animate, save_figures
+
+    figures = save_figures(log, out)
+    written.extend(figures.values())
+    if args.figures_dir is not None:
+        args.figures_dir.mkdir(parents=True, exist_ok=True)
+        for path in figures.values():
+            written.append(Path(shutil.copyfile(path, args.figures_dir / path.name)))
+    if args.animation != "none":
+        written.append(animate(log, out / f"animation.{args.animation}"))
+
+    timing = {spec: 1e3 * lg.step_seconds for spec, lg in logs.items()}
+    if args.compare:
+        table = []
+        for spec in args.compare:
+            lg = logs[spec]
+            metrics = episode_metrics(lg, args.settle_time, args.tolerance)
+            entry: dict[str, Any] = {"policy": spec}
+            entry.update({f"J {m['robot']}": m["J"] for m in metrics})
+            entry["ms/step"] = timing[spec]
+            table.append(entry)
+        written.extend(write_rows(table, out / "comparison"))
+        print(f"\ncomparison on {args.scenario} (J per follower and total):")
+        print(format_table(table, list(table[0])))
+    timing_path = out / "timing.json"
+    timing_path.write_text(json.dumps({"ms_per_control_step": timing}, indent=1))
+    written.append(timing_path)
+    _print_files(written)
+    return 0
+
+
+def evaluate_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    """``formation evaluate``."""
+    if args.seeds < 1:
+        parser.error(f"--seeds must be >= 1, got {args.seeds}")
+    policies = {spec: _resolve(parser, spec) for spec in dict.fromkeys(args.policies)}
+    seeds = range(args.seed_start, args.seed_start + args.seeds)
+    result = evaluate(
+        policies,
+        args.scenarios,
+        seeds,
+        dict(args.options),
+        settle_time=args.settle_time,
+        tolerance=args.tolerance,
+        keep_logs=args.save_logs,
+        progress=args.progress,
+    )
+    summary = summarize(result.rows)
+    for row in summary:
+        row["ms/step"] = result.step_ms[row["policy"]]
+    written = [
+        *write_rows(result.rows, args.out / "metrics"),
+        *write_rows(summary, args.out / "summary"),
+    ]
+    timing_path = args.out / "timing.json"
+    timing_path.write_text(
+        json.dumps({"ms_per_control_step": result.step_ms}, indent=1)
+    )
+    written.append(timing_path)
+    for log in result.logs:
+        written.extend(
+            save_log(log, args.out / "logs" / f"{log.policy}_{log.scenario}_{log.seed}")
+        )
+    print(
+        f"{len(policies)} policies x {len(args.scenarios)} scenarios x "
+        f"{args.seeds} seeds; means over seeds (settling time over the settled ones):"
+    )
+    print(format_table(summary, [*SUMMARY_COLUMNS, "ms/step"]))
+    _print_files(written if len(written) <= 8 else written[:5] + [args.out / "logs"])
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``formation`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command == "run":
+        return run_command(args, parser)
+    return evaluate_command(args, parser)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,320 @@
+"""The policy interface shared by the baselines, trained agents and user policies.
+
+Every policy maps observations to actions in physical units (DESIGN.md
+section 7), two ways:
+
+* ``policy.act(obs)``: an array ``(..., 5)`` of observations ``(x_e, y_e,
+  theta_e, v_r, omega_r)`` to an array ``(..., 2)`` of actions ``(v, omega)``;
+* ``policy(observations)``: a PettingZoo dict ``{agent: obs}`` to
+  ``{agent: action}``.
+
+A policy may have a ``reset()`` hook, called at the start of every episode;
+it must still act on the observation alone. ``ArrayPolicy`` derives the dict
+form from ``act``; ``as_policy`` wraps any object or function that has one of
+the two forms; ``resolve_policy`` turns a command-line spec (``rhlf``,
+``rhlf-rh``, ``kanayama``, the path of a trained agent, or
+``module:attribute``) into a policy.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import inspect
+import os
+import sys
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .unicycle import FloatArray, wrap_angle
+
+Observations = Mapping[str, Any]
+"""A PettingZoo observation dict ``{agent: obs (5,)}``."""
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """Observations to actions, as arrays and as PettingZoo dicts."""
+
+    def act(self, obs: ArrayLike) -> FloatArray:
+        """Actions ``(..., 2)`` for observations ``(..., 5)``, physical units."""
+        ...
+
+    def __call__(self, observations: Observations) -> dict[str, np.ndarray]:
+        """``{agent: action}`` for ``{agent: obs}``."""
+        ...
+
+
+OBSERVATION_BOUND = 1e6
+"""``check_observation`` clips the entries to ``+-OBSERVATION_BOUND``."""
+
+
+def check_observation(obs: ArrayLike) -> FloatArray:
+    """Observations ``(..., 5)`` as float64, ready for a control law.
+
+    ``theta_e`` is wrapped to ``[-pi, pi)`` as in (5) (the env already does
+    this), and the other entries are clipped to ``+-OBSERVATION_BOUND``
+    (1000 km, 1000 km/s): far outside any scenario, it keeps the laws'
+    products finite for every finite input.
+
+    Raises:
+        ValueError: for a wrong shape or a NaN or infinite entry.
+    """
+    array = np.array(obs, dtype=np.float64)
+    if array.shape[-1:] != (5,):
+        raise ValueError(
+            "observations must have shape (..., 5) = (x_e, y_e, theta_e, v_r, "
+            f"omega_r), got shape {array.shape}"
+        )
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"observations must be finite, got {array}")
+    np.clip(array, -OBSERVATION_BOUND, OBSERVATION_BOUND, out=array)
+    array[..., 2] = wrap_angle(array[..., 2])
+    return array
+
+
+class ArrayPolicy:
+    """Base class: implement ``act`` and get the dict form and ``reset``.
+
+    The dict form stacks the observations in the dict's order, calls ``act``
+    once for all agents, and returns ``float32`` actions (the env's action
+    dtype).
+    """
+
+    name: str = "policy"
+
+    def act(self, obs: ArrayLike) -> FloatArray:
+        """Actions ``(..., 2)`` for observations ``(..., 5)``."""
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        """Start of an episode (no state to clear here)."""
+
+    def __call__(self, observations: Observations) -> dict[str, np.ndarray]:
+        """``{agent: action}`` for ``{agent: obs}``: one ``act`` over all agents."""
+        agents = list(observations)
+        if not agents:
+            return {}
+        actions = np.asarray(
+            self.act(np.stack([np.asarray(observations[a]) for a in agents])),
+            dtype=np.float32,
+        )
+        return {a: actions[i] for i, a in enumerate(agents)}
+
+
+class ActPolicy(ArrayPolicy):
+    """A policy from an object (or function) with the array form ``act`` only."""
+
+    def __init__(self, act: Callable[[Any], Any], name: str = "policy") -> None:
+        self._act = act
+        self.name = name
+
+    def act(self, obs: ArrayLike) -> FloatArray:
+        """Actions of the wrapped ``act``."""
+        return np.asarray(self._act(np.asarray(obs, dtype=np.float64)), dtype=float)
+
+
+class DictPolicy(ArrayPolicy):
+    """A policy from a function of PettingZoo dicts only (``{agent: obs}``).
+
+    ``act`` feeds the rows of ``(..., 5)`` to it as agents ``robot_1, ...``.
+    """
+
+    def __init__(
+        self, function: Callable[[Observations], Mapping[str, Any]], name: str
+    ) -> None:
+        self._function = function
+        self.name = name
+
+    def __call__(self, observations: Observations) -> dict[str, np.ndarray]:
+        """The wrapped function's actions."""
+        return {
+            a: np.asarray(u, dtype=np.float32)
+            for a, u in self._function(observations).items()
+        }
+
+    def act(self, obs: ArrayLike) -> FloatArray:
+        """Actions of the wrapped function, row by row."""
+        array = np.asarray(obs, dtype=np.float64)
+        flat = array.reshape(-1, array.shape[-1])
+        agents = [f"robot_{i + 1}" for i in range(flat.shape[0])]
+        out = self._function({a: flat[i] for i, a in enumerate(agents)})
+        actions = np.stack([np.asarray(out[a], dtype=np.float64) for a in agents])
+        return actions.reshape(array.shape[:-1] + (2,))
+
+
+def as_policy(obj: Any, name: str | None = None) -> ArrayPolicy | Any:
+    """Give ``obj`` the full policy interface.
+
+    An object with both ``act`` and ``__call__`` is returned as it is. An
+    object with ``act`` only is wrapped (its ``reset`` kept). A plain function
+    of one argument is taken as the dict form ``{agent: obs} -> {agent:
+    action}``.
+
+    Raises:
+        TypeError: if ``obj`` has neither form.
+    """
+    label = name or getattr(obj, "name", None) or type(obj).__name__
+    has_act = callable(getattr(obj, "act", None))
+    if has_act and callable(obj) and not inspect.isclass(obj):
+        return obj
+    wrapped: ArrayPolicy
+    if has_act and not inspect.isclass(obj):
+        wrapped = ActPolicy(obj.act, label)
+    elif callable(obj) and not inspect.isclass(obj):
+        wrapped = DictPolicy(obj, label)
+    else:
+        raise TypeError(
+            f"{label!r} is not a policy: it needs act(obs (..., 5)) -> (..., 2) "
+            "or __call__({agent: obs}) -> {agent: action}"
+        )
+    reset = getattr(obj, "reset", None)
+    if callable(reset):
+        wrapped.reset = reset  # type: ignore[method-assign]
+    return wrapped
+
+
+# ------------------------------------------------------------------ resolver
+
+BUILTIN_POLICIES: dict[str, str] = {
+    "rhlf": "the paper's RH-LF feedback law (14)/(23) (baselines.RHLFPolicy)",
+    "rhlf-rh": "RH-LF in receding-horizon mode, the paper's Fig. 4 procedure",
+    "kanayama": "Kanayama et al. (1990) tracking law (baselines.KanayamaPolicy)",
+}
+"""The policies ``resolve_policy`` knows by name."""
+
+POLICY_SPEC_HELP = (
+    "one of "
+    + ", ".join(BUILTIN_POLICIES)
+    + "; the path of a trained agent (a directory, loaded by agents.load_policy); "
+    "or module:attribute (also path/to/file.py:attribute) naming a policy "
+    "object with act/__call__, or a factory returning one"
+)
+
+
+def builtin_policy(name: str) -> ArrayPolicy:
+    """A fresh baseline policy by name (see ``BUILTIN_POLICIES``)."""
+    import baselines
+
+    if name == "rhlf":
+        return baselines.RHLFPolicy()
+    if name == "rhlf-rh":
+        return baselines.RHLFPolicy(mode="receding-horizon")
+    if name == "kanayama":
+        return baselines.KanayamaPolicy()
+    raise ValueError(f"unknown policy {name!r}; allowed: {POLICY_SPEC_HELP}")
+
+
+def load_trained_policy(path: str | os.PathLike[str]) -> Any:
+    """A trained agent from ``path``, by ``agents.load_policy``."""
+    try:
+        agents = importlib.import_module("agents")
+    except ImportError as error:
+        raise ValueError(
+            f"policy {str(path)!r} is a path, i.e. a trained agent, but the agents "
+            f"package does not import ({error}); install the rl extra: "
+            "pip install 'formation-env[rl]'"
+        ) from error
+    load = getattr(agents, "load_policy", None)
+    if not callable(load):
+        raise ValueError(
+            f"policy {str(path)!r} is a path, i.e. a trained agent, but this install's "
+            "agents package has no load_policy(path) yet; use one of "
+            f"{list(BUILTIN_POLICIES)} or module:attribute"
+        )
+    return as_policy(load(path), name=Path(path).name)
+
+
+def _import_target(module_part: str) -> Any:
+    if module_part.endswith(".py"):
+        file = Path(module_part)
+        if not file.is_file():
+            raise ValueError(f"policy file {module_part!r} does not exist")
+        module_name = f"_formation_user_policy_{file.stem}"
+        spec = importlib.util.spec_from_file_location(module_name, file)
+        if spec is None or spec.loader is None:
+            raise ValueError(f"cannot import {module_part!r} as a Python file")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[module_name] = module
+        spec.loader.exec_module(module)
+        return module
+    cwd = os.getcwd()
+    if cwd not in sys.path:  # console scripts do not put the cwd on sys.path
+        sys.path.insert(0, cwd)
+    try:
+        return importlib.import_module(module_part)
+    except ImportError as error:
+        raise ValueError(
+            f"cannot import module {module_part!r} of the policy spec: {error}"
+        ) from error
+
+
+def _takes_no_arguments(obj: Callable[..., Any]) -> bool:
+    try:
+        signature = inspect.signature(obj)
+    except (TypeError, ValueError):
+        return False
+    return all(
+        p.default is not inspect.Parameter.empty
+        or p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD)
+        for p in signature.parameters.values()
+    )
+
+
+def load_attribute_policy(spec: str) -> Any:
+    """The policy named by ``module:attribute`` (or ``file.py:attribute``).
+
+    The attribute is a policy object (``act`` and/or ``__call__``); a class
+    or a function that takes no arguments is a factory and is called first.
+    A function of one argument is the dict form ``{agent: obs} -> {agent:
+    action}``. Attributes may be dotted (``module:obj.attr``).
+    """
+    module_part, _, attribute = spec.rpartition(":")
+    if not module_part or not attribute:
+        raise ValueError(f"policy spec {spec!r} is not module:attribute")
+    target: Any = _import_target(module_part)
+    for part in attribute.split("."):
+        try:
+            target = getattr(target, part)
+        except AttributeError:
+            raise ValueError(
+                f"module {module_part!r} has no attribute {attribute!r} "
+                f"(policy spec {spec!r})"
+            ) from None
+    if inspect.isclass(target) or (
+        callable(target)
+        and not callable(getattr(target, "act", None))
+        and _takes_no_arguments(target)
+    ):
+        target = target()
+    try:
+        return as_policy(target, name=attribute)
+    except TypeError as error:
+        raise ValueError(f"policy spec {spec!r}: {error}") from None
+
+
+def resolve_policy(spec: str) -> Any:
+    """Turn a ``--policy`` value into a policy.
+
+    Args:
+        spec: A built-in name (``rhlf``, ``rhlf-rh``, ``kanayama``), the path
+            of a trained agent (loaded by ``agents.load_policy``), or
+            ``module:attribute``.
+
+    Raises:
+        ValueError: for anything else, listing what is allowed.
+    """
+    if spec in BUILTIN_POLICIES:
+        return builtin_policy(spec)
+    if os.path.exists(spec):
+        return load_trained_policy(spec)
+    if ":" in spec:
+        return load_attribute_policy(spec)
+    raise ValueError(
+        f"unknown policy {spec!r} (not a built-in name, an existing path or "
+        f"module:attribute); --policy takes {POLICY_SPEC_HELP}"
+    )
