@@ -13,7 +13,15 @@ settings.register_profile(
     max_examples=60,
     deadline=None,
     derandomize=True,
+    database=None,
     print_blob=True,
     suppress_health_check=[HealthCheck.too_slow],
 )
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+def pytest_configure(config):
+    # Raised while pettingzoo.test is imported, at collection.
+    config.addinivalue_line(
+        "filterwarnings", "ignore:The old environment creation API:DeprecationWarning"
+    )

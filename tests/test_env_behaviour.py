@@ -242,7 +242,7 @@ def test_infos_keep_their_keys_shapes_and_types():
         ("random", {"n_robots": 6}),
         ("paper", {"leader": "agent"}),
     ):
-        env = formation_env.parallel_env(scenario, **options)
+        env = formation_env.parallel_env(scenario, max_cycles=60, **options)
         rng = np.random.default_rng(1)
         _, infos = env.reset(seed=1)
         assert set(infos) == set(env.agents) == set(env.possible_agents)
@@ -250,7 +250,7 @@ def test_infos_keep_their_keys_shapes_and_types():
         kinds = {k: type(v) for k, v in infos[env.agents[0]].items()}
         assert {"desired_pose", "v_r", "omega_r", "formation", "clipped"} <= set(layout)
         assert kinds["clipped"] is bool
-        for _ in range(60):
+        for k in range(60):  # to the end of the episode, the last step included
             obs, rewards, terms, truncs, infos = env.step(random_actions(env, rng))
             assert set(infos) == set(obs) == set(rewards) == set(env.possible_agents)
             for a, info in infos.items():
@@ -259,7 +259,8 @@ def test_infos_keep_their_keys_shapes_and_types():
                 for v in info.values():
                     assert np.ndim(v) <= 1 and np.size(v) <= 8  # flat
                 assert type(rewards[a]) is float
-                assert terms[a] is False and truncs[a] is False
+                assert terms[a] is False and truncs[a] is (k == 59)
+        assert env.agents == []
 
 
 def test_episode_ends_by_truncation_at_the_scenario_end():
