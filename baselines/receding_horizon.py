@@ -141,8 +141,8 @@ def feedback_law(
     """
     x_e, y_e, theta_e = error
     q, lim = gains.weights, gains.limits
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(x_e != 0.0, y_e * y_e / (x_e * x_e), np.inf)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        ratio = np.where(x_e != 0.0, (y_e / x_e) ** 2, np.inf)
     k1 = np.minimum(margins[..., 0] + q.q1 + q.q2 * ratio, gains.k1_max)
     k2 = margins[..., 1] + v_r * np.sinc(theta_e / np.pi)
     k3 = margins[..., 2] + q.q3

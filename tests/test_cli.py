@@ -1,0 +1,238 @@
+"""The ``formation`` command and the ``--policy`` resolver."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from baselines import KanayamaPolicy, RHLFPolicy
+from formation_env.cli import main
+from formation_env.policy import as_policy, resolve_policy
+
+ROOT = Path(__file__).resolve().parent.parent
+SHORT = ["--option", "max_cycles=40"]
+
+
+@pytest.fixture
+def in_repo(monkeypatch):
+    """Run from the repository root, as a user would (``tests.example_policy``)."""
+    monkeypatch.chdir(ROOT)
+    monkeypatch.setattr(sys, "path", list(sys.path))
+
+
+# ---------------------------------------------------------------- resolver
+
+
+def test_builtin_policies():
+    assert isinstance(resolve_policy("rhlf"), RHLFPolicy)
+    assert resolve_policy("rhlf").mode == "feedback"
+    assert resolve_policy("rhlf-rh").mode == "receding-horizon"
+    assert isinstance(resolve_policy("kanayama"), KanayamaPolicy)
+
+
+@pytest.mark.parametrize(
+    "spec",
+    [
+        "tests.example_policy:policy",
+        "tests.example_policy:CautiousPolicy",
+        "tests.example_policy:make_policy",
+        "tests/example_policy.py:policy",
+    ],
+)
+def test_module_attribute_objects_and_factories(in_repo, spec):
+    policy = resolve_policy(spec)
+    obs = np.array([[0.1, 0.05, 0.1, 0.2, 0.0], [0.0, 0.0, 0.0, 0.3, 0.1]])
+    actions = policy.act(obs)
+    assert actions.shape == (2, 2)
+    np.testing.assert_allclose(actions[1], [0.3, 0.1])  # zero error: the reference
+    as_dict = policy({"robot_2": obs[0], "robot_3": obs[1]})
+    np.testing.assert_allclose(as_dict["robot_3"], [0.3, 0.1], rtol=1e-6)
+
+
+def test_module_attribute_dict_function(in_repo):
+    policy = resolve_policy("tests.example_policy:dict_policy")
+    obs = np.array([[1.0, 2.0, 0.5, 0.25, -0.125]])
+    np.testing.assert_allclose(policy.act(obs), [[0.25, -0.125]])
+
+
+def test_as_policy_wraps_an_act_only_object():
+    class ActOnly:
+        def __init__(self):
+            self.resets = 0
+
+        def act(self, obs):
+            return np.asarray(obs)[..., 3:5]
+
+        def reset(self):
+            self.resets += 1
+
+    inner = ActOnly()
+    policy = as_policy(inner)
+    out = policy({"robot_2": np.array([0, 0, 0, 0.3, 0.1])})
+    np.testing.assert_allclose(out["robot_2"], [0.3, 0.1], rtol=1e-6)
+    policy.reset()
+    assert inner.resets == 1
+
+
+@pytest.mark.parametrize(
+    ("spec", "message"),
+    [
+        ("ppo", "rhlf, rhlf-rh, kanayama"),
+        ("tests.example_policy:not_a_policy", "not a policy"),
+        ("tests.example_policy:missing", "no attribute"),
+        ("no_such_module_xyz:policy", "cannot import"),
+        ("missing.py:policy", "does not exist"),
+    ],
+)
+def test_bad_policies_list_what_is_allowed(in_repo, spec, message):
+    with pytest.raises(ValueError, match=message):
+        resolve_policy(spec)
+
+
+def test_a_path_is_a_trained_agent(tmp_path, monkeypatch):
+    fake = types.ModuleType("agents")
+    monkeypatch.setitem(sys.modules, "agents", fake)
+    with pytest.raises(ValueError, match="no load_policy"):
+        resolve_policy(str(tmp_path))
+    loaded = []
+
+    def load_policy(path):
+        loaded.append(path)
+        return KanayamaPolicy()
+
+    fake.load_policy = load_policy  # type: ignore[attr-defined]
+    policy = resolve_policy(str(tmp_path))
+    assert loaded == [str(tmp_path)]
+    np.testing.assert_allclose(policy.act(np.array([0, 0, 0, 0.3, 0.1])), [0.3, 0.1])
+
+
+# --------------------------------------------------------------------- CLI
+
+
+def test_run_writes_figures_metrics_and_comparison(tmp_path, capsys):
+    out, figures = tmp_path / "run", tmp_path / "figures"
+    code = main(
+        ["run", "--scenario", "paper", "--out", str(out), "--figures-dir", str(figures)]
+        + SHORT
+    )
+    assert code == 0
+    for name in (
+        "log.csv",
+        "log.json",
+        "metrics.csv",
+        "metrics.json",
+        "comparison.csv",
+        "comparison.json",
+        "timing.json",
+        "animation.gif",
+        "fig6_paths.png",
+        "fig7_formation.png",
+        "fig8_formation_errors.png",
+    ):
+        assert (out / name).stat().st_size > 0, name
+    assert sorted(p.name for p in figures.iterdir()) == [
+        "fig6_paths.png",
+        "fig7_formation.png",
+        "fig8_formation_errors.png",
+    ]
+    comparison = json.loads((out / "comparison.json").read_text())
+    assert [row["policy"] for row in comparison] == ["rhlf", "rhlf-rh", "kanayama"]
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert comparison[0]["J total"] == metrics[-1]["J"]
+    printed = capsys.readouterr().out
+    assert "comparison on paper" in printed and "robot_3" in printed
+
+
+def test_run_with_a_user_policy(in_repo, tmp_path, capsys):
+    out = tmp_path / "user"
+    code = main(
+        [
+            "run",
+            "--policy",
+            "tests.example_policy:make_policy",
+            "--scenario",
+            "straight",
+            "--out",
+            str(out),
+            "--no-compare",
+            "--animation",
+            "none",
+        ]
+        + SHORT
+    )
+    assert code == 0
+    assert not (out / "animation.gif").exists()
+    assert not (out / "comparison.csv").exists()
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics[0]["policy"] == "tests.example_policy:make_policy"
+    assert "tests.example_policy:make_policy on straight" in capsys.readouterr().out
+
+
+def test_evaluate_prints_a_table_and_writes_files(in_repo, tmp_path, capsys):
+    out = tmp_path / "eval"
+    argv = [
+        "evaluate",
+        "--policy",
+        "rhlf",
+        "kanayama",
+        "tests.example_policy:policy",
+        "--scenarios",
+        "random",
+        "straight",
+        "--seeds",
+        "2",
+        "--out",
+        str(out),
+        "--save-logs",
+    ] + SHORT
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "ms/step" in printed and "tests.example_policy:policy" in printed
+    rows = json.loads((out / "metrics.json").read_text())
+    assert len(rows) == 3 * 2 * 2 * 3  # policies x scenarios x seeds x (2 + total)
+    summary = json.loads((out / "summary.json").read_text())
+    assert {r["episodes"] for r in summary} == {2}
+    assert (out / "logs" / "kanayama_random_1.csv").exists()
+    # the same seeds give the same numbers
+    assert main(argv) == 0
+    assert json.loads((out / "metrics.json").read_text()) == rows
+
+
+def test_bad_policy_is_a_usage_error(capsys):
+    with pytest.raises(SystemExit) as error:
+        main(["evaluate", "--policy", "bogus", "--seeds", "1"])
+    assert error.value.code == 2
+    assert "rhlf, rhlf-rh, kanayama" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("argv", "words"),
+    [
+        ([], ["run", "evaluate", "rhlf-rh", "paper"]),
+        (["run"], ["--policy", "--scenario", "--out", "--compare", "--figures-dir"]),
+        (["evaluate"], ["--policy", "--scenarios", "--seeds", "--save-logs"]),
+    ],
+)
+def test_help_explains_every_option(argv, words, capsys):
+    with pytest.raises(SystemExit) as error:
+        main([*argv, "--help"])
+    assert error.value.code == 0
+    text = capsys.readouterr().out
+    for word in words:
+        assert word in text
+
+
+def test_console_script_is_installed():
+    script = Path(sys.executable).with_name("formation")
+    if not script.exists():
+        pytest.skip("the formation console script is not installed in this venv")
+    result = subprocess.run(
+        [str(script), "--help"], capture_output=True, text=True, check=True
+    )
+    assert "evaluate" in result.stdout
