@@ -1,0 +1,181 @@
+"""Trained agents behind the common policy interface (DESIGN.md section 7).
+
+A trained agent is a directory with ``model.zip`` (a stable-baselines3 PPO
+model), ``policy.json`` (what the network's output means and the observation
+normalization statistics) and, from training, ``train.json`` (the command,
+seed and budget that made it). ``load_policy(path)`` returns a policy with
+``act(obs (..., 5)) -> (..., 2)`` and ``policy({agent: obs}) -> {agent: action}``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from formation_env.control import PAPER_GAINS, RHLFGains, rhlf_feedback
+from formation_env.unicycle import PAPER_LIMITS, FloatArray, InputLimits
+
+MODELS_DIR = Path(__file__).resolve().parent / "models"
+"""Where the shipped models live (``agents/models/NAME``)."""
+
+POLICY_FILE = "policy.json"
+MODEL_FILE = "model.zip"
+
+
+@dataclass(frozen=True)
+class PolicyHead:
+    """How a network output in ``[-1, 1]^2`` becomes a physical action.
+
+    Attributes:
+        kind: ``"ppo"`` (the output, mapped affinely onto the limits (22), is
+            the action) or ``"ppo-residual"`` (the RH-LF law's action plus
+            ``residual_scale`` times the output in physical half-ranges).
+        residual_scale: Size of the residual, as a fraction of the half-range.
+        obs_mean: Observation normalization mean ``(5,)``.
+        obs_var: Observation normalization variance ``(5,)``.
+        clip_obs: Normalized observations are clipped to ``+-clip_obs``.
+        epsilon: Added to the variance before the square root.
+    """
+
+    kind: str = "ppo"
+    residual_scale: float = 0.3
+    obs_mean: tuple[float, ...] = (0.0,) * 5
+    obs_var: tuple[float, ...] = (1.0,) * 5
+    clip_obs: float = 10.0
+    epsilon: float = 1e-8
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("ppo", "ppo-residual"):
+            raise ValueError(
+                f"policy kind must be 'ppo' or 'ppo-residual', got {self.kind!r}"
+            )
+        if len(self.obs_mean) != 5 or len(self.obs_var) != 5:
+            raise ValueError("obs_mean and obs_var must have 5 entries")
+
+    def normalize(self, obs: FloatArray) -> FloatArray:
+        """Normalize observations as VecNormalize did in training."""
+        mean, var = np.asarray(self.obs_mean), np.asarray(self.obs_var)
+        scaled = (obs - mean) / np.sqrt(var + self.epsilon)
+        return np.clip(scaled, -self.clip_obs, self.clip_obs)
+
+    def to_action(
+        self,
+        output: FloatArray,
+        obs: FloatArray,
+        limits: InputLimits = PAPER_LIMITS,
+        gains: RHLFGains = PAPER_GAINS,
+    ) -> FloatArray:
+        """Map network outputs ``(..., 2)`` to physical actions clipped to (22)."""
+        output = np.clip(output, -1.0, 1.0)
+        half = 0.5 * (limits.high - limits.low)
+        if self.kind == "ppo":
+            action = 0.5 * (limits.high + limits.low) + half * output
+        else:
+            base = rhlf_feedback(obs, gains).action
+            action = base + self.residual_scale * half * output
+        return np.clip(action, limits.low, limits.high)
+
+
+class TrainedPolicy:
+    """A trained SB3 actor with the section 7 policy interface.
+
+    Args:
+        model: A stable-baselines3 model (its ``policy`` is used, deterministic).
+        head: How its output becomes an action.
+        path: Where it was loaded from, for messages.
+    """
+
+    def __init__(self, model: Any, head: PolicyHead, path: str = "") -> None:
+        self.model = model
+        self.head = head
+        self.path = path
+
+    def act(self, obs: Any) -> FloatArray:
+        """Actions ``(..., 2)`` for observations ``(..., 5)``."""
+        obs = np.asarray(obs, dtype=np.float64)
+        if obs.shape[-1:] != (5,):
+            raise ValueError(f"observations must have shape (..., 5), got {obs.shape}")
+        flat = obs.reshape(-1, 5)
+        output, _ = self.model.policy.predict(
+            self.head.normalize(flat).astype(np.float32), deterministic=True
+        )
+        action = self.head.to_action(np.asarray(output, dtype=np.float64), flat)
+        return action.reshape(obs.shape[:-1] + (2,))
+
+    def __call__(self, observations: dict[str, Any]) -> dict[str, FloatArray]:
+        """Actions for a PettingZoo dict of observations."""
+        agents = list(observations)
+        if not agents:
+            return {}
+        actions = self.act(np.stack([observations[a] for a in agents]))
+        return dict(zip(agents, actions, strict=True))
+
+    def reset(self) -> None:
+        """No per-episode state."""
+
+    def __repr__(self) -> str:
+        return f"TrainedPolicy({self.head.kind}, {self.path!r})"
+
+
+def save_head(directory: Path, head: PolicyHead) -> None:
+    """Write ``policy.json`` (atomically: a temporary file, then a rename)."""
+    target = Path(directory) / POLICY_FILE
+    tmp = target.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(asdict(head), indent=2))
+    tmp.replace(target)
+
+
+def resolve_model_dir(path: str | Path) -> Path:
+    """A model directory: a path, or the name of a shipped model (``"ppo"``)."""
+    candidate = Path(path)
+    if candidate.is_dir():
+        return candidate
+    shipped = MODELS_DIR / str(path)
+    if shipped.is_dir():
+        return shipped
+    names = (
+        sorted(p.name for p in MODELS_DIR.iterdir() if p.is_dir())
+        if MODELS_DIR.is_dir()
+        else []
+    )
+    raise FileNotFoundError(
+        f"no trained agent at {str(path)!r}: give a directory with {MODEL_FILE} and "
+        f"{POLICY_FILE} (from `formation train`) or a shipped model name {names}"
+    )
+
+
+def load_policy(path: str | Path) -> TrainedPolicy:
+    """Load a trained agent (a directory from ``formation train``, or ``"ppo"``).
+
+    Raises:
+        FileNotFoundError: the directory or one of its files is missing.
+        ValueError: a file is there but not a valid agent.
+    """
+    directory = resolve_model_dir(path)
+    head_file, model_file = directory / POLICY_FILE, directory / MODEL_FILE
+    for needed in (head_file, model_file):
+        if not needed.is_file():
+            raise FileNotFoundError(
+                f"{directory} is not a trained agent: no {needed.name}"
+            )
+    try:
+        raw: dict[str, Any] = json.loads(head_file.read_text())
+        fields: dict[str, Any] = {
+            k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()
+        }
+        head = PolicyHead(**fields)
+    except (json.JSONDecodeError, TypeError, ValueError) as error:
+        raise ValueError(f"{head_file} is not a valid policy file: {error}") from error
+    from stable_baselines3 import PPO
+
+    try:
+        model = PPO.load(model_file, device="cpu")
+    except Exception as error:  # SB3 raises many kinds on a corrupt zip
+        raise ValueError(
+            f"{model_file} is not a loadable PPO model: {error}"
+        ) from error
+    return TrainedPolicy(model, head, str(directory))

@@ -1,0 +1,144 @@
+"""PPO training: config files, checkpoints, resume, loading (tiny budgets)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+import formation_env  # noqa: E402
+from agents.policy import PolicyHead, load_policy  # noqa: E402
+from agents.training import TrainConfig, latest_checkpoint, train  # noqa: E402
+
+TINY = {"num_formations": 4, "n_steps": 32, "batch_size": 64, "n_epochs": 1}
+
+
+def tiny_config(tmp_path, **extra):
+    path = tmp_path / "tiny.yaml"
+    lines = [f"{k}: {v}" for k, v in {**TINY, **extra}.items()]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_config_refuses_unknown_keys(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("n_steps: 16\nlearning_rat: 0.1\n")
+    with pytest.raises(ValueError, match="learning_rat"):
+        TrainConfig.from_yaml(path)
+
+
+def test_config_refuses_bad_values(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("n_steps: -3\n")
+    with pytest.raises(ValueError, match="n_steps"):
+        TrainConfig.from_yaml(path)
+
+
+def test_train_save_load_act(tmp_path):
+    out = tmp_path / "run"
+    cfg = tiny_config(tmp_path, checkpoint_every=256)
+    result = train("random", 1024, out, seed=3, config=cfg, progress=False)
+    assert result.timesteps >= 1024
+    policy = load_policy(out)
+    obs = np.array([[0.1, -0.2, 0.3, 0.3, 0.0], [5.0, 5.0, -3.0, 0.5, 0.4]])
+    action = policy.act(obs)
+    assert action.shape == (2, 2)
+    limits = formation_env.PAPER_LIMITS
+    assert np.all(action >= limits.low) and np.all(action <= limits.high)
+    record = json.loads((out / "train.json").read_text())
+    assert record["seed"] == 3 and record["timesteps"] == result.timesteps
+    # the dict interface gives the same as act
+    actions = policy({"robot_2": obs[0], "robot_3": obs[1]})
+    np.testing.assert_array_equal(actions["robot_3"], action[1])
+
+
+def test_refuses_to_overwrite_a_trained_agent(tmp_path):
+    out = tmp_path / "run"
+    cfg = tiny_config(tmp_path)
+    train("random", 256, out, seed=0, config=cfg, progress=False)
+    before = (out / "model.zip").read_bytes()
+    with pytest.raises(FileExistsError):
+        train("random", 256, out, seed=0, config=cfg, progress=False)
+    assert (out / "model.zip").read_bytes() == before
+
+
+def test_resume_reaches_the_same_total(tmp_path):
+    cfg = tiny_config(tmp_path, checkpoint_every=128)
+    steps_per_rollout = TINY["num_formations"] * 2 * TINY["n_steps"]  # 256
+    out = tmp_path / "killed"
+    # a run "killed" after 3 rollouts: train 768 steps, then delete the final model
+    train("random", 3 * steps_per_rollout, out, seed=1, config=cfg, progress=False)
+    (out / "model.zip").unlink()
+    found = latest_checkpoint(out / "checkpoints")
+    assert found is not None and found[0] == 3 * steps_per_rollout
+    resumed = train(
+        "random",
+        6 * steps_per_rollout,
+        out,
+        seed=1,
+        config=cfg,
+        resume=True,
+        progress=False,
+    )
+    assert resumed.timesteps == 6 * steps_per_rollout
+    straight = train(
+        "random",
+        6 * steps_per_rollout,
+        tmp_path / "whole",
+        seed=1,
+        config=cfg,
+        progress=False,
+    )
+    assert straight.timesteps == resumed.timesteps
+
+
+def test_resume_restores_normalization_and_optimizer(tmp_path):
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    cfg = tiny_config(tmp_path, checkpoint_every=128)
+    out = tmp_path / "run"
+    train("random", 512, out, seed=2, config=cfg, progress=False)
+    _, stem = latest_checkpoint(out / "checkpoints")
+    model = PPO.load(str(stem) + ".zip", device="cpu")
+    state = model.policy.optimizer.state_dict()["state"]
+    assert state, "the optimizer's moment estimates are saved"
+    stats = VecNormalize.load(str(stem) + ".pkl", venv=_dummy_venv())
+    assert stats.obs_rms.count > 100
+
+
+def _dummy_venv():
+    from agents.vec_env import FormationVecEnv
+
+    return FormationVecEnv(1, "random")
+
+
+def test_resume_without_checkpoint_is_refused(tmp_path):
+    with pytest.raises(FileNotFoundError, match="checkpoint"):
+        train(
+            "random",
+            256,
+            tmp_path / "none",
+            config=tiny_config(tmp_path),
+            resume=True,
+            progress=False,
+        )
+
+
+def test_residual_head_is_rhlf_at_zero_output():
+    head = PolicyHead(kind="ppo-residual", residual_scale=0.3)
+    obs = np.array([[0.2, 0.1, -0.1, 0.3, 0.05]])
+    action = head.to_action(np.zeros((1, 2)), obs)
+    np.testing.assert_allclose(action, formation_env.rhlf_feedback(obs).action)
+
+
+def test_load_policy_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no trained agent"):
+        load_policy(tmp_path / "missing")
+    (tmp_path / "policy.json").write_text("{not json")
+    (tmp_path / "model.zip").write_bytes(b"junk")
+    with pytest.raises(ValueError, match="not a valid policy file"):
+        load_policy(tmp_path)
