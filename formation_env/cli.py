@@ -27,6 +27,7 @@ from .evaluation import (
     run_episode,
     save_log,
     summarize,
+    time_per_step,
     write_rows,
 )
 from .policy import BUILTIN_POLICIES, POLICY_SPEC_HELP, resolve_policy
@@ -154,8 +155,8 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="+",
         default=list(COMPARED),
         metavar="P",
-        help="policies to compare on the same scenario and seed, J per follower "
-        f"and total (default: {' '.join(COMPARED)})",
+        help="policies to compare with --policy on the same scenario and seed, J "
+        f"per follower and total (default: {' '.join(COMPARED)})",
     )
     run.add_argument(
         "--no-compare",
@@ -229,6 +230,12 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument(
         "--save-logs", action="store_true", help="also write every episode's log"
     )
+    ev.add_argument(
+        "--benchmark",
+        action="store_true",
+        help="also time one control step of each policy for a 3-robot formation "
+        "(3 observations at once, 300 steps) and print it",
+    )
     _common(ev)
     return parser
 
@@ -285,7 +292,7 @@ def run_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
     timing = {spec: 1e3 * lg.step_seconds for spec, lg in logs.items()}
     if args.compare:
         table = []
-        for spec in args.compare:
+        for spec in specs:
             lg = logs[spec]
             metrics = episode_metrics(lg, args.settle_time, args.tolerance)
             entry: dict[str, Any] = {"policy": spec}
@@ -339,6 +346,10 @@ def evaluate_command(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         f"{args.seeds} seeds; means over seeds (settling time over the settled ones):"
     )
     print(format_table(summary, [*SUMMARY_COLUMNS, "ms/step"]))
+    if args.benchmark:
+        print("\ntime per control step, 3 robots at once (benchmark):")
+        for spec, policy in policies.items():
+            print(f"  {spec}: {time_per_step(policy, n_agents=3):.3f} ms")
     _print_files(written if len(written) <= 8 else written[:5] + [args.out / "logs"])
     return 0
 

@@ -226,7 +226,13 @@ def load_trained_policy(path: str | os.PathLike[str]) -> Any:
             "agents package has no load_policy(path) yet; use one of "
             f"{list(BUILTIN_POLICIES)} or module:attribute"
         )
-    return as_policy(load(path), name=Path(path).name)
+    try:
+        loaded = load(path)
+    except (OSError, ValueError) as error:
+        raise ValueError(
+            f"cannot load the trained agent {str(path)!r}: {error}"
+        ) from error
+    return as_policy(loaded, name=Path(path).name)
 
 
 def _import_target(module_part: str) -> Any:

@@ -83,7 +83,7 @@ def test_as_policy_wraps_an_act_only_object():
 @pytest.mark.parametrize(
     ("spec", "message"),
     [
-        ("ppo", "rhlf, rhlf-rh, kanayama"),
+        ("bogus-policy", "rhlf, rhlf-rh, kanayama"),
         ("tests.example_policy:not_a_policy", "not a policy"),
         ("tests.example_policy:missing", "no attribute"),
         ("no_such_module_xyz:policy", "cannot import"),
@@ -110,6 +110,13 @@ def test_a_path_is_a_trained_agent(tmp_path, monkeypatch):
     policy = resolve_policy(str(tmp_path))
     assert loaded == [str(tmp_path)]
     np.testing.assert_allclose(policy.act(np.array([0, 0, 0, 0.3, 0.1])), [0.3, 0.1])
+
+    def broken(path):
+        raise FileNotFoundError(f"{path} is not a trained agent: no policy.json")
+
+    fake.load_policy = broken  # type: ignore[attr-defined]
+    with pytest.raises(ValueError, match="cannot load the trained agent"):
+        resolve_policy(str(tmp_path))
 
 
 # --------------------------------------------------------------------- CLI
@@ -163,12 +170,18 @@ def test_run_with_a_user_policy(in_repo, tmp_path, capsys):
             "--no-compare",
             "--animation",
             "none",
+            "--compare",
+            "kanayama",
         ]
         + SHORT
     )
     assert code == 0
     assert not (out / "animation.gif").exists()
-    assert not (out / "comparison.csv").exists()
+    comparison = json.loads((out / "comparison.json").read_text())
+    assert [row["policy"] for row in comparison] == [
+        "tests.example_policy:make_policy",
+        "kanayama",
+    ]
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics[0]["policy"] == "tests.example_policy:make_policy"
     assert "tests.example_policy:make_policy on straight" in capsys.readouterr().out
@@ -191,9 +204,10 @@ def test_evaluate_prints_a_table_and_writes_files(in_repo, tmp_path, capsys):
         str(out),
         "--save-logs",
     ] + SHORT
-    assert main(argv) == 0
+    assert main([*argv, "--benchmark"]) == 0
     printed = capsys.readouterr().out
     assert "ms/step" in printed and "tests.example_policy:policy" in printed
+    assert "time per control step, 3 robots" in printed
     rows = json.loads((out / "metrics.json").read_text())
     assert len(rows) == 3 * 2 * 2 * 3  # policies x scenarios x seeds x (2 + total)
     summary = json.loads((out / "summary.json").read_text())
@@ -202,6 +216,14 @@ def test_evaluate_prints_a_table_and_writes_files(in_repo, tmp_path, capsys):
     # the same seeds give the same numbers
     assert main(argv) == 0
     assert json.loads((out / "metrics.json").read_text()) == rows
+
+
+def test_run_without_comparison(tmp_path):
+    out = tmp_path / "alone"
+    argv = ["run", "--policy", "kanayama", "--out", str(out), "--no-compare"]
+    assert main([*argv, "--animation", "none", *SHORT]) == 0
+    assert not (out / "comparison.csv").exists()
+    assert (out / "fig7_formation.png").exists()
 
 
 def test_bad_policy_is_a_usage_error(capsys):
