@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .tracking import PAPER_WEIGHTS, CostWeights
-from .unicycle import PAPER_LIMITS, FloatArray, InputLimits
+from .unicycle import PAPER_LIMITS, FloatArray, InputLimits, sin_ratio
 
 BRANCH_RHLF = 0
 """The law (14) with the gains (23)."""
@@ -75,14 +75,73 @@ def rhlf_gains(observation: ArrayLike, gains: RHLFGains = PAPER_GAINS) -> FloatA
     (11) holds. ``k1`` is capped at ``k1_max`` (and is ``k1_max`` at ``x_e = 0``).
     """
     obs = np.asarray(observation, dtype=np.float64)
-    x_e, y_e, theta_e, v_r = obs[..., 0], obs[..., 1], obs[..., 2], obs[..., 3]
+    k1, k2, k3 = _gains(obs, gains)
+    k = np.empty(obs.shape[:-1] + (3,))
+    k[..., 0], k[..., 1], k[..., 2] = k1, k2, k3
+    return k
+
+
+def _gains(obs: FloatArray, gains: RHLFGains) -> tuple[FloatArray, FloatArray, float]:
+    """``k1, k2`` of (23) as arrays and the constant ``k3``."""
     q = gains.weights
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(x_e != 0.0, y_e**2 / x_e**2, np.inf)
-    k1 = np.minimum(gains.margin + q.q1 + q.q2 * ratio, gains.k1_max)
-    k2 = gains.margin + v_r * np.sinc(theta_e / np.pi)
-    k3 = np.full_like(k1, gains.margin + q.q3)
-    return np.stack((k1, k2, k3), axis=-1)
+    # k1 -> k1_max as x_e -> 0: the ratio y_e^2 / x_e^2 is inf where x_e^2 = 0.
+    x_sq = np.square(obs[..., 0])
+    ratio = np.divide(
+        np.square(obs[..., 1]),
+        x_sq,
+        out=np.full(np.shape(x_sq), np.inf),
+        where=x_sq != 0.0,
+    )
+    k1 = np.minimum(ratio * q.q2 + (gains.margin + q.q1), gains.k1_max)
+    k2 = obs[..., 3] * sin_ratio(obs[..., 2])
+    k2 += gains.margin
+    return k1, k2, gains.margin + q.q3
+
+
+def _law(
+    obs: FloatArray, gains: RHLFGains, out: FloatArray | None
+) -> tuple[
+    FloatArray, FloatArray, FloatArray, NDArray[np.bool_], FloatArray, FloatArray, float
+]:
+    """Eq. (14) with the switch: ``(action, v_raw, omega_raw, switch, k1, k2, k3)``."""
+    x_e, y_e, theta_e = obs[..., 0], obs[..., 1], obs[..., 2]
+    k1, k2, k3 = _gains(obs, gains)
+    lim = gains.limits
+    if out is None:
+        out = np.empty(obs.shape[:-1] + (2,))
+    omega_raw = k2 * y_e
+    omega_raw += obs[..., 4]
+    omega_raw += k3 * theta_e
+    omega = out[..., 1]
+    np.minimum(omega_raw, lim.omega_max, out=omega)
+    np.maximum(omega, lim.omega_min, out=omega)
+    magnitude = np.abs(obs[..., :2])
+    switch = magnitude[..., 0] <= gains.x_eps
+    switch &= magnitude[..., 1] >= gains.y_eps
+    v_raw = np.where(switch, y_e * omega, k1 * x_e)
+    v_raw += obs[..., 3] * np.cos(theta_e)
+    v = out[..., 0]
+    np.minimum(v_raw, lim.v_max, out=v)
+    np.maximum(v, lim.v_min, out=v)
+    return out, v_raw, omega_raw, switch, k1, k2, k3
+
+
+def rhlf_action(
+    observation: ArrayLike,
+    gains: RHLFGains = PAPER_GAINS,
+    out: FloatArray | None = None,
+) -> FloatArray:
+    """The action of the RH-LF law, eq. (14), alone (see ``rhlf_feedback``).
+
+    Args:
+        observation: ``(..., 5)`` ``(x_e, y_e, theta_e, v_r, omega_r)``.
+        gains: The law's parameters.
+        out: Optional float64 array ``(..., 2)`` for the action.
+
+    Returns:
+        ``(..., 2)`` actions ``(v, omega)`` inside the limits (22).
+    """
+    return _law(np.asarray(observation, dtype=np.float64), gains, out)[0]
 
 
 def rhlf_feedback(observation: ArrayLike, gains: RHLFGains = PAPER_GAINS) -> RHLFOutput:
@@ -104,20 +163,14 @@ def rhlf_feedback(observation: ArrayLike, gains: RHLFGains = PAPER_GAINS) -> RHL
         output saturated, and the gains.
     """
     obs = np.asarray(observation, dtype=np.float64)
-    x_e, y_e, theta_e = obs[..., 0], obs[..., 1], obs[..., 2]
-    v_r, omega_r = obs[..., 3], obs[..., 4]
-    k = rhlf_gains(obs, gains)
-    lim = gains.limits
-    omega_raw = omega_r + k[..., 1] * y_e + k[..., 2] * theta_e
-    omega = np.clip(omega_raw, lim.omega_min, lim.omega_max)
-    switch = (np.abs(x_e) <= gains.x_eps) & (np.abs(y_e) >= gains.y_eps)
-    v_raw = v_r * np.cos(theta_e) + np.where(switch, y_e * omega, k[..., 0] * x_e)
-    v = np.clip(v_raw, lim.v_min, lim.v_max)
-    guard = ~switch & (k[..., 0] >= gains.k1_max)
+    action, v_raw, omega_raw, switch, k1, k2, k3 = _law(obs, gains, None)
+    guard = ~switch & (k1 >= gains.k1_max)
     branch = np.where(switch, BRANCH_SWITCH, np.where(guard, BRANCH_GUARD, BRANCH_RHLF))
-    saturated = (v != v_raw) | (omega != omega_raw)
+    saturated = (action[..., 0] != v_raw) | (action[..., 1] != omega_raw)
+    k = np.empty(obs.shape[:-1] + (3,))
+    k[..., 0], k[..., 1], k[..., 2] = k1, k2, k3
     return RHLFOutput(
-        action=np.stack((v, omega), axis=-1),
+        action=action,
         branch=branch.astype(np.int8),
         saturated=saturated,
         gains=k,

@@ -173,6 +173,9 @@ class FormationEnv(ParallelEnv):
         self.agents: list[str] = []
         self._robot_of = {a: int(a.split("_")[1]) - 1 for a in self.possible_agents}
         self._rows = np.array([self._robot_of[a] for a in self.possible_agents])
+        # Rows of the agents in the (n, ...) arrays: a slice (they are contiguous).
+        self._sel = slice(int(self._rows[0]), int(self._rows[-1]) + 1)
+        self._command_buffer = np.zeros((1, n, 2))
 
         low, high = (
             self.limits.low.astype(np.float32),
@@ -241,6 +244,7 @@ class FormationEnv(ParallelEnv):
         self.agents = list(self.possible_agents)
         self._applied = np.zeros((1, self.n_robots, 2))
         self._clipped = np.zeros((1, self.n_robots), dtype=bool)
+        self._normalized_clipped = np.zeros((1, self.n_robots), dtype=bool)
         self._history = [self.sim.poses[0].copy()] if self.render_mode else []
         return self._observations(), self._infos()
 
@@ -259,17 +263,18 @@ class FormationEnv(ParallelEnv):
         command = self._command(actions)
         tracking, applied, clipped = self.sim.step(command)
         if self.normalize_actions:
-            clipped = clipped | self._normalized_clipped
+            clipped |= self._normalized_clipped
         self._applied, self._clipped = applied, clipped
         self._step_count += 1
         if self.render_mode:
             self._history.append(self.sim.poses[0].copy())
-        cost = tracking.cost[0]
-        rewards = {a: float(-cost[self._robot_of[a]] * self.dt) for a in self.agents}
+        agents = self.agents
+        reward = tracking.cost[0, self._sel] * -self.dt
+        rewards = dict(zip(agents, reward.tolist(), strict=True))
         done = self._step_count >= self._episode_steps
         observations, infos = self._observations(), self._infos()
-        terminations = dict.fromkeys(self.agents, False)
-        truncations = dict.fromkeys(self.agents, done)
+        terminations = dict.fromkeys(agents, False)
+        truncations = dict.fromkeys(agents, done)
         if done:
             self.agents = []
         if self.render_mode == "human":
@@ -323,6 +328,35 @@ class FormationEnv(ParallelEnv):
 
     def _command(self, actions: dict[str, Any]) -> FloatArray:
         """Validate every action, then build the ``(1, n, 2)`` physical command."""
+        agents = self.agents
+        value = None
+        if type(actions) is dict and len(actions) == len(agents):
+            # The common case in few numpy calls; anything odd takes the
+            # checked path below, which names the agent and the value.
+            try:
+                value = np.array([actions[a] for a in agents], dtype=np.float64)
+            except (KeyError, TypeError, ValueError):
+                value = None
+            if value is not None and not (
+                value.shape == (len(agents), 2) and np.isfinite(value).all()
+            ):
+                value = None
+        if value is None:
+            value = self._checked_actions(actions)
+        if self.normalize_actions:
+            bounded = np.minimum(value, 1.0)
+            np.maximum(bounded, -1.0, out=bounded)
+            differs = bounded != value
+            self._normalized_clipped[0, self._sel] = differs[:, 0] | differs[:, 1]
+            value = bounded
+            value *= self._scale
+            value += self._centre
+        command = self._command_buffer
+        command[0, self._sel] = value
+        return command
+
+    def _checked_actions(self, actions: Any) -> FloatArray:
+        """``(m, 2)`` actions of the live agents, or a ``ValueError`` naming one."""
         if not isinstance(actions, dict):
             raise ValueError(
                 "actions must be a dict {agent: action}, got "
@@ -337,8 +371,8 @@ class FormationEnv(ParallelEnv):
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"no action for live agent(s) {missing}")
-        command = np.zeros((1, self.n_robots, 2))
-        for agent in self.agents:
+        command = np.zeros((len(self.agents), 2))
+        for i, agent in enumerate(self.agents):
             raw = actions[agent]
             try:
                 value = np.asarray(raw, dtype=np.float64)
@@ -351,34 +385,45 @@ class FormationEnv(ParallelEnv):
                 )
             if not np.all(np.isfinite(value)):
                 raise ValueError(f"action of {agent} must be finite, got {value}")
-            command[0, self._robot_of[agent]] = value
-        if self.normalize_actions:
-            bounded = np.clip(command, -1.0, 1.0)
-            self._normalized_clipped = np.any(bounded != command, axis=-1)
-            command = self._centre + self._scale * bounded
+            command[i] = value
         return command
 
     def _observations(self) -> dict[str, np.ndarray]:
-        obs = self._require_sim().tracking.observation[0].astype(np.float32)
-        return {a: obs[self._robot_of[a]] for a in self.agents}
+        obs = self._require_sim().tracking.observation[0, self._sel]
+        return dict(zip(self.agents, obs.astype(np.float32), strict=True))
 
     def _infos(self) -> dict[str, dict[str, Any]]:
         sim = self._require_sim()
         tracking = sim.tracking
         actual, desired = sim.formation()
-        ref_pose = sim.row("pose")[0]
-        infos = {}
-        for agent in self.agents:
-            j = self._robot_of[agent]
-            infos[agent] = {
-                "desired_pose": tracking.desired[0, j],
-                "reference_pose": ref_pose[j],
-                "v_r": float(tracking.observation[0, j, 3]),
-                "omega_r": float(tracking.observation[0, j, 4]),
-                "formation": actual[0, j],
-                "formation_desired": desired[0, j],
-                "cost": float(tracking.cost[0, j]),
-                "action_applied": self._applied[0, j],
-                "clipped": bool(self._clipped[0, j]),
+        sel = self._sel
+        # One fresh block per step: the info arrays are views of it.
+        block = np.concatenate(
+            (
+                tracking.desired[0],
+                sim.current_rows[0, :, :3],
+                actual[0],
+                desired[0],
+                self._applied[0],
+            ),
+            axis=1,
+        )[sel]
+        velocities = tracking.observation[0, sel, 3:].tolist()
+        costs = tracking.cost[0, sel].tolist()
+        clipped = self._clipped[0, sel].tolist()
+        return {
+            agent: {
+                "desired_pose": row[0:3],
+                "reference_pose": row[3:6],
+                "v_r": v_r,
+                "omega_r": omega_r,
+                "formation": row[6:10],
+                "formation_desired": row[10:14],
+                "cost": cost,
+                "action_applied": row[14:16],
+                "clipped": flag,
             }
-        return infos
+            for agent, row, (v_r, omega_r), cost, flag in zip(
+                self.agents, block, velocities, costs, clipped, strict=True
+            )
+        }

@@ -20,7 +20,11 @@ COLLINEAR_TOLERANCE = 1e-6
 
 
 def formation_parameters(
-    leader: ArrayLike, follower: ArrayLike
+    leader: ArrayLike,
+    follower: ArrayLike,
+    *,
+    leader_rotation: tuple[ArrayLike, ArrayLike] | None = None,
+    out: FloatArray | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Separation, bearing and orientation deviation of a leader-follower pair.
 
@@ -31,26 +35,41 @@ def formation_parameters(
     Args:
         leader: ``(..., 3)`` poses of ``R_i``.
         follower: ``(..., 3)`` poses of ``R_j``.
+        leader_rotation: Optional ``(cos(theta_i), sin(theta_i))``, when the
+            caller has them already.
+        out: Optional float64 array ``(..., 3)`` to hold ``l, psi, beta``.
 
     Returns:
-        ``(l, psi, beta)``, each of shape ``(...)``.
+        ``(l, psi, beta)``, each of shape ``(...)`` (views of ``out`` if given).
     """
     leader = np.asarray(leader, dtype=np.float64)
-    follower = np.asarray(follower, dtype=np.float64)
-    dx = follower[..., 0] - leader[..., 0]
-    dy = follower[..., 1] - leader[..., 1]
-    cos_t, sin_t = np.cos(leader[..., 2]), np.sin(leader[..., 2])
-    fwd = cos_t * dx + sin_t * dy
-    left = -sin_t * dx + cos_t * dy
-    return (
-        np.hypot(fwd, left),
-        np.arctan2(left, fwd),
-        wrap_angle(leader[..., 2] - follower[..., 2]),
-    )
+    diff = np.subtract(follower, leader, dtype=np.float64)
+    if leader_rotation is None:
+        cos_t, sin_t = np.cos(leader[..., 2]), np.sin(leader[..., 2])
+    else:
+        cos_t, sin_t = leader_rotation
+    if out is None:
+        out = np.empty(diff.shape)
+    dx, dy = diff[..., 0], diff[..., 1]
+    fwd = np.multiply(cos_t, dx)
+    fwd += np.multiply(sin_t, dy)
+    left = np.multiply(cos_t, dy)
+    left -= np.multiply(sin_t, dx)
+    separation, bearing, deviation = out[..., 0], out[..., 1], out[..., 2]
+    np.hypot(fwd, left, out=separation)
+    np.arctan2(left, fwd, out=bearing)
+    np.negative(diff[..., 2], out=deviation)
+    wrap_angle(deviation, out=deviation)
+    return separation, bearing, deviation
 
 
 def sboc_desired_pose(
-    leader: ArrayLike, separation: ArrayLike, bearing: ArrayLike, deviation: ArrayLike
+    leader: ArrayLike,
+    separation: ArrayLike,
+    bearing: ArrayLike,
+    deviation: ArrayLike,
+    *,
+    out: FloatArray | None = None,
 ) -> FloatArray:
     """Desired pose of an SBOC follower, eq. (4).
 
@@ -63,20 +82,21 @@ def sboc_desired_pose(
         separation: ``(...)`` desired separations ``l_ij``.
         bearing: ``(...)`` desired bearings ``psi_ij`` (leader body frame).
         deviation: ``(...)`` desired orientation deviations ``beta_ij``.
+        out: Optional float64 array of the broadcast shape ``(..., 3)``.
 
     Returns:
         ``(..., 3)`` desired poses of ``R_j``.
     """
     leader = np.asarray(leader, dtype=np.float64)
     direction = leader[..., 2] + bearing
-    return np.stack(
-        np.broadcast_arrays(
-            leader[..., 0] + separation * np.cos(direction),
-            leader[..., 1] + separation * np.sin(direction),
-            wrap_angle(leader[..., 2] - deviation),
-        ),
-        axis=-1,
-    )
+    if out is None:
+        out = np.empty(np.broadcast(direction, separation, deviation).shape + (3,))
+    np.add(leader[..., 0], np.multiply(separation, np.cos(direction)), out=out[..., 0])
+    np.add(leader[..., 1], np.multiply(separation, np.sin(direction)), out=out[..., 1])
+    heading = out[..., 2]
+    np.subtract(leader[..., 2], deviation, out=heading)
+    wrap_angle(heading, out=heading)
+    return out
 
 
 def reference_side(
@@ -135,22 +155,33 @@ def ssoc_desired_position(
     side = np.asarray(side, dtype=np.float64)
 
     axis = ck - ci
-    dist = np.linalg.norm(axis, axis=-1)
+    dist = np.hypot(axis[..., 0], axis[..., 1])
     coincident = dist < COINCIDENT_TOLERANCE
     safe = np.where(coincident, 1.0, dist)
     unit = axis / safe[..., None]
-    normal = np.stack((-unit[..., 1], unit[..., 0]), axis=-1)
+    normal = unit[..., ::-1] * _LEFT_TURN  # (-u_y, u_x)
 
-    along = np.clip((safe**2 + r_i**2 - r_k**2) / (2.0 * safe), -r_i, r_i)
-    across = np.sqrt(np.maximum(r_i**2 - along**2, 0.0))
-    base = ci + along[..., None] * unit
-    rel_guess = guess - base
-    nearer = np.where(np.sum(rel_guess * normal, axis=-1) >= 0.0, 1.0, -1.0)
-    sign = np.where(side == 0.0, nearer, side)
-    point = base + (sign * across)[..., None] * normal
-
+    # Distance of the chord's foot from R_i along the axis,
+    # (d^2 + l_ij^2 - l_kj^2) / (2 d), kept on the circle about R_i.
+    along = np.subtract(r_i, r_k)
+    along *= r_i + r_k
+    along /= safe
+    along += safe
+    along *= 0.5
+    along = np.maximum(np.minimum(along, r_i), -r_i)
+    across = np.sqrt(np.maximum(np.square(r_i) - np.square(along), 0.0))
+    # The guess's side of the axis: (guess - R_i) . normal (the foot is on the axis).
     towards = guess - ci
-    towards_norm = np.linalg.norm(towards, axis=-1)
+    offside = np.matmul(towards[..., None, :], normal[..., :, None])[..., 0, 0]
+    sign = np.where(side == 0.0, np.where(offside >= 0.0, 1.0, -1.0), side)
+    across *= sign
+    point = unit * along[..., None]
+    point += ci
+    point += normal * across[..., None]
+    if not np.any(coincident):
+        return point
+
+    towards_norm = np.hypot(towards[..., 0], towards[..., 1])
     fallback_dir = np.where(
         (towards_norm > COINCIDENT_TOLERANCE)[..., None],
         towards / np.where(towards_norm > 0, towards_norm, 1.0)[..., None],
@@ -158,3 +189,7 @@ def ssoc_desired_position(
     )
     fallback = ci + r_i[..., None] * fallback_dir
     return np.where(coincident[..., None], fallback, point)
+
+
+_LEFT_TURN = np.array([-1.0, 1.0])
+"""Turns ``(u_y, u_x)`` into the left normal ``(-u_y, u_x)``."""

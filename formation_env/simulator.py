@@ -21,7 +21,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .control import PAPER_GAINS, RHLFGains, rhlf_feedback
+from .control import PAPER_GAINS, RHLFGains, rhlf_action
 from .geometry import formation_parameters, sboc_desired_pose, ssoc_desired_position
 from .reference import InteractionGraph, ReferenceTable
 from .scenarios import Scenario, get_scenario
@@ -244,7 +244,7 @@ class FormationSimulator:
 
     def row(self, name: str) -> FloatArray:
         """Field ``name`` of the reference table at each formation's step."""
-        rows = self._packed[self.table_index, self.step_index]
+        rows = self.current_rows
         if name == "pose":
             return rows[..., _POSE]
         if name == "time":
@@ -289,11 +289,12 @@ class FormationSimulator:
         sub = self._track(slots)
         for full, part in zip(self.tracking, sub, strict=True):
             full[slots] = part
+        self.current_rows = self._rows()
         return self.tracking
 
     def leader_action(self) -> FloatArray:
         """``(B, 2)`` the RH-LF law's action for ``R_1`` on its own observation."""
-        return rhlf_feedback(self.tracking.observation[:, 0], self.leader_gains).action
+        return rhlf_action(self.tracking.observation[:, 0], self.leader_gains)
 
     def step(
         self, actions: FloatArray
@@ -306,18 +307,25 @@ class FormationSimulator:
             The new tracking state, the applied actions ``(B, n, 2)`` and
             ``(B, n)`` flags of the actions that were clipped.
         """
-        applied = np.clip(actions, self._low, self._high)
+        applied = np.minimum(actions, self._high)
+        np.maximum(applied, self._low, out=applied)
         # Round-off is not clipping: float32(0.6) of the action Box, or the
         # normalized +1 mapped to 0.6 + 1 ulp, are on the limit.
-        clipped = np.any(np.abs(applied - actions) > CLIP_TOLERANCE, axis=-1)
+        excess = np.abs(np.subtract(applied, actions))
+        clipped = np.logical_or(
+            excess[..., 0] > CLIP_TOLERANCE, excess[..., 1] > CLIP_TOLERANCE
+        )
         if self.leader == "rhlf":
-            applied[:, 0] = self.leader_action()
+            rhlf_action(
+                self.tracking.observation[:, 0], self.leader_gains, out=applied[:, 0]
+            )
             clipped[:, 0] = False
         elif self.leader == "ideal":
-            applied[:, 0] = self._rows()[:, 0, _VEL]
+            applied[:, 0] = self.current_rows[:, 0, _VEL]
             clipped[:, 0] = False
-        self.poses = unicycle_step(self.poses, applied, self.dt)
-        np.minimum(self.step_index + 1, self.num_steps, out=self.step_index)
+        unicycle_step(self.poses, applied, self.dt, out=self.poses)
+        self.step_index += 1
+        np.minimum(self.step_index, self._slot_steps, out=self.step_index)
         if self.leader == "ideal":
             self.poses[:, 0] = self._rows()[:, 0, _POSE]
         self.tracking = self._track_all()
@@ -330,14 +338,14 @@ class FormationSimulator:
 
     def formation(self) -> tuple[FloatArray, FloatArray]:
         """Actual and desired ``(B, n, 4)`` ``(l_ij, psi_ij, beta_ij, l_kj)``."""
-        lead_i, lead_k = self.leaders()
-        actual = np.stack(
-            formation_parameters(lead_i, self.poses)
-            + (formation_parameters(lead_k, self.poses)[0],),
-            -1,
-        )
-        desired = self._rows()[..., _SEP:_SIDE]
-        return actual, desired
+        poses = self.poses
+        lead = poses.reshape(-1, 3)[self._lead_flat]  # (2, B, n, 3)
+        params = np.empty(lead.shape)
+        formation_parameters(lead, poses, out=params)
+        actual = np.empty(poses.shape[:-1] + (4,))
+        actual[..., :3] = params[0]
+        actual[..., 3] = params[1, ..., 0]
+        return actual, self.current_rows[..., _SEP:_SIDE]
 
     # ------------------------------------------------------------ helpers
 
@@ -371,12 +379,15 @@ class FormationSimulator:
                 self.second[self.table_index] + base,
             )
         )
-        self._ssoc = self.is_ssoc[self.table_index]
+        self._ssoc = self.is_ssoc[self.table_index][..., None]  # (B, n, 1)
+        self._any_ssoc = bool(self._ssoc.any())
+        self._slot_steps = self.table_steps[self.table_index]
 
     def _rows(self) -> FloatArray:
         return self._packed[self.table_index, self.step_index]
 
     def _track_all(self) -> Tracking:
+        self.current_rows = self._rows()
         if self.poses.shape[0] == 0:
             n = self.n_robots
             return Tracking(
@@ -390,7 +401,7 @@ class FormationSimulator:
     def _track(self, slots: NDArray[np.intp] | None) -> Tracking:
         """The tracking state of all formations, or of ``slots`` only."""
         if slots is None:
-            poses, rows = self.poses, self._rows()
+            poses, rows = self.poses, self.current_rows
             lead_flat, ssoc = self._lead_flat, self._ssoc
         else:
             poses = self.poses[slots]
@@ -398,19 +409,25 @@ class FormationSimulator:
             local = (np.arange(slots.size, dtype=np.intp) - slots) * self.n_robots
             lead_flat = self._lead_flat[:, slots] + local[:, None]
             ssoc = self._ssoc[slots]
-        lead = poses.reshape(-1, 3)[lead_flat]
-        lead_i, lead_k = lead[0], lead[1]
+        lead = poses.reshape(-1, 3)[lead_flat]  # (2, B, n, 3) first, second leader
         separation = rows[..., _SEP]
         desired = sboc_desired_pose(
-            lead_i, separation, rows[..., _BEAR], rows[..., _DEV]
+            lead[0], separation, rows[..., _BEAR], rows[..., _DEV]
         )
-        ssoc_xy = ssoc_desired_position(
-            lead_i, lead_k, separation, rows[..., _SEP2], rows[..., _SIDE], desired
-        )
-        desired[..., :2] = np.where(ssoc[..., None], ssoc_xy, desired[..., :2])
+        if self._any_ssoc:
+            ssoc_xy = ssoc_desired_position(
+                lead[0],
+                lead[1],
+                separation,
+                rows[..., _SEP2],
+                rows[..., _SIDE],
+                desired,
+            )
+            np.copyto(desired[..., :2], ssoc_xy, where=ssoc)
         desired[:, 0] = rows[:, 0, _POSE]
-        error = kanayama_error(poses, desired)
-        observation = np.concatenate((error, rows[..., _VEL]), axis=-1)
+        observation = np.empty(poses.shape[:-1] + (5,))
+        error = kanayama_error(poses, desired, out=observation[..., :3])
+        observation[..., 3:] = rows[..., _VEL]
         return Tracking(desired, error, observation, stage_cost(error, self.weights))
 
 

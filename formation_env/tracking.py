@@ -14,12 +14,21 @@ from numpy.typing import ArrayLike
 from .unicycle import FloatArray, wrap_angle
 
 
-def kanayama_error(pose: ArrayLike, desired: ArrayLike) -> FloatArray:
+def kanayama_error(
+    pose: ArrayLike,
+    desired: ArrayLike,
+    *,
+    rotation: tuple[ArrayLike, ArrayLike] | None = None,
+    out: FloatArray | None = None,
+) -> FloatArray:
     """Tracking error of eq. (5): ``e = R(theta)^T (p_d - p)``, heading wrapped.
 
     Args:
         pose: ``(..., 3)`` actual poses ``(x, y, theta)``.
         desired: ``(..., 3)`` desired poses ``(x_d, y_d, theta_d)``.
+        rotation: Optional ``(cos(theta), sin(theta))`` of ``pose``, when the
+            caller has them already.
+        out: Optional float64 array of the broadcast shape ``(..., 3)``.
 
     Returns:
         ``(..., 3)`` errors ``(x_e, y_e, theta_e)`` with
@@ -27,17 +36,21 @@ def kanayama_error(pose: ArrayLike, desired: ArrayLike) -> FloatArray:
         ``theta_e = wrap(theta_d - theta)``.
     """
     pose = np.asarray(pose, dtype=np.float64)
-    desired = np.asarray(desired, dtype=np.float64)
-    diff = desired - pose
-    cos_t, sin_t = np.cos(pose[..., 2]), np.sin(pose[..., 2])
-    return np.stack(
-        (
-            cos_t * diff[..., 0] + sin_t * diff[..., 1],
-            -sin_t * diff[..., 0] + cos_t * diff[..., 1],
-            wrap_angle(diff[..., 2]),
-        ),
-        axis=-1,
-    )
+    diff = np.subtract(desired, pose, dtype=np.float64)
+    if rotation is None:
+        cos_t, sin_t = np.cos(pose[..., 2]), np.sin(pose[..., 2])
+    else:
+        cos_t, sin_t = rotation
+    if out is None:
+        out = np.empty(diff.shape)
+    dx, dy = diff[..., 0], diff[..., 1]
+    x_e, y_e = out[..., 0], out[..., 1]
+    np.multiply(cos_t, dx, out=x_e)
+    x_e += np.multiply(sin_t, dy)
+    np.multiply(cos_t, dy, out=y_e)
+    y_e -= np.multiply(sin_t, dx)
+    wrap_angle(diff[..., 2], out=out[..., 2])
+    return out
 
 
 def error_dynamics(
@@ -97,10 +110,21 @@ class CostWeights:
 PAPER_WEIGHTS = CostWeights()
 
 
-def stage_cost(error: ArrayLike, weights: CostWeights = PAPER_WEIGHTS) -> FloatArray:
+def stage_cost(
+    error: ArrayLike,
+    weights: CostWeights = PAPER_WEIGHTS,
+    out: FloatArray | None = None,
+) -> FloatArray:
     """Stage cost of eq. (13): ``L = q1 x_e^2 + q2 y_e^2 + q3 theta_e^2``."""
     error = np.asarray(error, dtype=np.float64)
-    return np.asarray(np.square(error) @ weights.as_array())
+    q = _WEIGHT_ARRAYS.get(weights)
+    if q is None:
+        q = _WEIGHT_ARRAYS.setdefault(weights, weights.as_array())
+    return np.asarray(np.matmul(np.square(error), q, out=out))
+
+
+_WEIGHT_ARRAYS: dict[CostWeights, FloatArray] = {}
+"""``weights.as_array()`` per (frozen, hashable) ``CostWeights``, made once."""
 
 
 def terminal_cost(error: ArrayLike) -> FloatArray:

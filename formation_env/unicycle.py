@@ -14,11 +14,31 @@ from numpy.typing import ArrayLike, NDArray
 FloatArray = NDArray[np.float64]
 
 
-def wrap_angle(angle: ArrayLike) -> FloatArray:
-    """Wrap angles to ``[-pi, pi)``."""
-    wrapped = np.mod(np.asarray(angle, dtype=np.float64) + np.pi, 2.0 * np.pi) - np.pi
-    # Just below -pi, the sum rounds so that mod returns 2 pi: map pi to -pi.
-    return np.where(wrapped >= np.pi, -np.pi, wrapped)[()]
+TWO_PI = 2.0 * np.pi
+
+
+BELOW_PI = float(np.nextafter(np.pi, 0.0))
+"""The largest float below pi: the top of the wrapped range ``[-pi, pi)``."""
+
+
+def wrap_angle(angle: ArrayLike, out: FloatArray | None = None) -> FloatArray:
+    """Wrap angles to ``[-pi, pi)``.
+
+    Just below ``-pi`` the sum ``angle + pi`` rounds so that the remainder is
+    ``2 pi``: such angles come out as the float just below ``pi`` (which is
+    what they are, to round-off).
+
+    Args:
+        angle: Angles in rad, any shape.
+        out: Optional float64 array to write the result to (may be ``angle``).
+    """
+    if out is None:
+        wrapped = np.mod(np.asarray(angle, dtype=np.float64) + np.pi, TWO_PI) - np.pi
+        return np.minimum(wrapped, BELOW_PI)
+    np.add(angle, np.pi, out=out)
+    np.mod(out, TWO_PI, out=out)
+    np.subtract(out, np.pi, out=out)
+    return np.minimum(out, BELOW_PI, out=out)
 
 
 @dataclass(frozen=True)
@@ -87,32 +107,52 @@ def unicycle_derivative(pose: ArrayLike, action: ArrayLike) -> FloatArray:
     )
 
 
-def unicycle_step(pose: ArrayLike, action: ArrayLike, dt: float) -> FloatArray:
+def sin_ratio(angle: FloatArray) -> FloatArray:
+    """``sin(a) / a``, 1 at ``a = 0``: ``np.sinc(a / pi)`` in fewer numpy calls."""
+    # sin(a) / a is even: take |a|, and 1e-20 for |a| < 1e-20 (where it is 1).
+    safe = np.maximum(np.abs(angle), 1e-20)
+    ratio = np.sin(safe)
+    ratio /= safe
+    return ratio
+
+
+def unicycle_step(
+    pose: ArrayLike, action: ArrayLike, dt: float, out: FloatArray | None = None
+) -> FloatArray:
     """Advance unicycles by ``dt`` under constant inputs: exact solution of eq. (1).
 
     With ``h = omega dt / 2`` the robot moves along a circular arc whose chord
     has length ``v dt sin(h) / h`` and direction ``theta + h``; ``sin(h) / h``
-    is evaluated with ``np.sinc``, so the straight-line limit ``omega -> 0`` is
-    exact and smooth, with no branch.
+    is evaluated as ``sin(|h|) / |h|`` with ``|h|`` at least 1e-20 (where it
+    is 1 to the last bit), so the straight-line limit ``omega -> 0`` is exact
+    and smooth, with no branch.
 
     Args:
         pose: ``(..., 3)`` poses ``(x, y, theta)``.
         action: ``(..., 2)`` inputs ``(v, omega)``, held for ``dt``.
         dt: The control period (the paper's delta) in seconds.
+        out: Optional float64 array of the broadcast shape ``(..., 3)`` to
+            write the result to; it may be ``pose`` itself.
 
     Returns:
         ``(..., 3)`` poses after ``dt``, heading wrapped to ``[-pi, pi)``.
     """
     pose = np.asarray(pose, dtype=np.float64)
     action = np.asarray(action, dtype=np.float64)
-    half_turn = 0.5 * dt * action[..., 1]
-    chord = dt * action[..., 0] * np.sinc(half_turn / np.pi)
+    if out is None:
+        out = np.empty(np.broadcast(pose[..., 0], action[..., 0]).shape + (3,))
+    half_turn = action[..., 1] * (0.5 * dt)
+    chord = sin_ratio(half_turn)
+    chord *= action[..., 0]
+    chord *= dt
     mid_heading = pose[..., 2] + half_turn
-    return np.stack(
-        np.broadcast_arrays(
-            pose[..., 0] + chord * np.cos(mid_heading),
-            pose[..., 1] + chord * np.sin(mid_heading),
-            wrap_angle(mid_heading + half_turn),
-        ),
-        axis=-1,
-    )
+    step = np.cos(mid_heading)
+    step *= chord
+    np.add(pose[..., 0], step, out=out[..., 0])
+    step = np.sin(mid_heading)
+    step *= chord
+    np.add(pose[..., 1], step, out=out[..., 1])
+    heading = out[..., 2]
+    np.add(mid_heading, half_turn, out=heading)
+    wrap_angle(heading, out=heading)
+    return out
