@@ -143,43 +143,59 @@ def feedback_law(
     q, lim = gains.weights, gains.limits
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         ratio = np.where(x_e != 0.0, (y_e / x_e) ** 2, np.inf)
+        sin_ratio = np.where(theta_e == 0.0, 1.0, np.sin(theta_e) / theta_e)
     k1 = np.minimum(margins[..., 0] + q.q1 + q.q2 * ratio, gains.k1_max)
-    k2 = margins[..., 1] + v_r * np.sinc(theta_e / np.pi)
+    k2 = margins[..., 1] + v_r * sin_ratio
     k3 = margins[..., 2] + q.q3
     omega_raw = omega_r + k2 * y_e + k3 * theta_e
-    omega = np.clip(omega_raw, lim.omega_min, lim.omega_max)
+    omega = np.minimum(np.maximum(omega_raw, lim.omega_min), lim.omega_max)
     switch = (np.abs(x_e) <= gains.x_eps) & (np.abs(y_e) >= gains.y_eps)
     v_raw = v_r * np.cos(theta_e) + np.where(switch, y_e * omega, k1 * x_e)
-    v = np.clip(v_raw, lim.v_min, lim.v_max)
+    v = np.minimum(np.maximum(v_raw, lim.v_min), lim.v_max)
     saturated = (v != v_raw) | (omega != omega_raw)
     return LawOutput(v, omega, saturated, (k1, k2, k3), switch)
 
 
+def arc(v: ArrayLike, omega: ArrayLike, dt: float) -> tuple[FloatArray, FloatArray]:
+    """The arc of a unicycle (1) under constant inputs for ``dt``.
+
+    Returns:
+        The chord ``c = v dt sin(h) / h`` and the half turn ``h = omega dt / 2``:
+        the unicycle moves by ``c`` along its heading plus ``h`` and turns by
+        ``2 h``.
+    """
+    half = 0.5 * dt * np.asarray(omega, dtype=np.float64)
+    return dt * np.asarray(v, dtype=np.float64) * np.sinc(half / np.pi), half
+
+
 def error_step(
     error: tuple[FloatArray, FloatArray, FloatArray],
-    action: tuple[FloatArray, FloatArray],
-    v_r: FloatArray,
-    omega_r: FloatArray,
+    robot: tuple[FloatArray, FloatArray],
+    reference: tuple[FloatArray, FloatArray],
     dt: float,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """The error (6) after ``dt`` under constant inputs: the exact ZOH solution.
 
-    In the robot's body frame the robot moves along an arc to
-    ``c (cos h, sin h)`` with ``h = omega dt / 2``, ``c = v dt sin(h) / h``,
-    and its desired pose from ``(x_e, y_e, theta_e)`` along an arc with
-    ``v_r, omega_r``; the new error is the difference seen from the robot's
-    new heading ``omega dt``, and ``theta_e`` gains ``(omega_r - omega) dt``.
+    In the robot's body frame the robot moves along its ``arc`` to
+    ``c (cos h, sin h)`` and turns by ``2 h``; its desired pose moves from
+    ``(x_e, y_e, theta_e)`` along the arc of ``v_r, omega_r``. The new error
+    is the difference seen from the robot's new heading, and ``theta_e``
+    gains ``(omega_r - omega) dt``.
+
+    Args:
+        error: ``(x_e, y_e, theta_e)``, broadcastable arrays.
+        robot: ``arc(v, omega, dt)`` of the robot's inputs.
+        reference: ``arc(v_r, omega_r, dt)`` of the reference velocities.
+        dt: The step in s.
     """
     x_e, y_e, theta_e = error
-    v, omega = action
-    half = 0.5 * dt * omega
-    chord = dt * v * np.sinc(half / np.pi)
-    half_r = 0.5 * dt * omega_r
-    chord_r = dt * v_r * np.sinc(half_r / np.pi)
+    chord, half = robot
+    chord_r, half_r = reference
     dx = x_e + chord_r * np.cos(theta_e + half_r) - chord * np.cos(half)
     dy = y_e + chord_r * np.sin(theta_e + half_r) - chord * np.sin(half)
-    cos_t, sin_t = np.cos(2.0 * half), np.sin(2.0 * half)
-    theta = theta_e + dt * (omega_r - omega)
+    turn = 2.0 * half
+    cos_t, sin_t = np.cos(turn), np.sin(turn)
+    theta = theta_e + 2.0 * (half_r - half)
     return (
         cos_t * dx + sin_t * dy,
         -sin_t * dx + cos_t * dy,
@@ -209,15 +225,17 @@ def plan(
     v_r, omega_r = obs[:, 3], obs[:, 4]  # (N,)
     q = gains.weights
     dt = config.dt
+    reference = arc(v_r, omega_r, dt)  # the desired pose's motion, held over T
     now = (obs[:, 0], obs[:, 1], obs[:, 2])
     error = now
     cost = np.zeros((margins.shape[0], obs.shape[0]))  # (C, N)
     for _ in range(config.steps):
         law = feedback_law(error, v_r, omega_r, margins, gains)
-        error = error_step(error, (law.v, law.omega), v_r, omega_r, dt)
+        error = error_step(error, arc(law.v, law.omega, dt), reference, dt)
+        # stage cost (13), summed on the error after each step
         cost += dt * (q.q1 * error[0] ** 2 + q.q2 * error[1] ** 2)
-        cost += dt * q.q3 * error[2] ** 2
-    cost += 0.5 * (error[0] ** 2 + error[1] ** 2 + error[2] ** 2)
+        cost += (dt * q.q3) * error[2] ** 2
+    cost += 0.5 * (error[0] ** 2 + error[1] ** 2 + error[2] ** 2)  # terminal (12)
     best = np.argmin(cost, axis=0)  # (N,); ties go to row 0, the gains (23)
     robots = np.arange(obs.shape[0])
     chosen = margins[best, 0]  # (N, 3)

@@ -26,7 +26,6 @@ from .evaluation import (
     format_table,
     run_episode,
     save_log,
-    summarize,
     time_per_step,
     write_rows,
 )
@@ -325,7 +324,7 @@ def evaluate_command(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         keep_logs=args.save_logs,
         progress=args.progress,
     )
-    summary = summarize(result.rows)
+    summary = result.summary()
     for row in summary:
         row["ms/step"] = result.step_ms[row["policy"]]
     written = [

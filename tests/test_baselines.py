@@ -22,7 +22,7 @@ from baselines import (
     in_terminal_region,
     plan,
 )
-from baselines.receding_horizon import error_step
+from baselines.receding_horizon import arc, error_step
 from formation_env.control import PAPER_GAINS
 
 V_LOW, V_HIGH, W_LOW, W_HIGH = -0.5, 0.6, -0.5, 0.5
@@ -207,9 +207,8 @@ def test_error_step_is_the_exact_motion_of_both_poses(error, action, reference):
     )
     got = error_step(
         tuple(np.array(e) for e in error),  # type: ignore[arg-type]
-        (np.array(action[0]), np.array(action[1])),
-        np.array(reference[0]),
-        np.array(reference[1]),
+        arc(*action, dt),
+        arc(*reference, dt),
         dt,
     )
     np.testing.assert_allclose(got[:2], expected[:2], atol=1e-12)

@@ -13,7 +13,7 @@ import pytest
 
 from baselines import KanayamaPolicy, RHLFPolicy
 from formation_env.cli import main
-from formation_env.policy import as_policy, resolve_policy
+from formation_env.policy import Policy, as_policy, resolve_policy
 
 ROOT = Path(__file__).resolve().parent.parent
 SHORT = ["--option", "max_cycles=40"]
@@ -30,6 +30,8 @@ def in_repo(monkeypatch):
 
 
 def test_builtin_policies():
+    for name in ("rhlf", "rhlf-rh", "kanayama"):
+        assert isinstance(resolve_policy(name), Policy)
     assert isinstance(resolve_policy("rhlf"), RHLFPolicy)
     assert resolve_policy("rhlf").mode == "feedback"
     assert resolve_policy("rhlf-rh").mode == "receding-horizon"
