@@ -109,7 +109,10 @@ def _common(parser: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``formation``."""
-    scenarios = ", ".join(f"{n} ({s.description})" for n, s in SCENARIOS.items())
+    scenarios = ", ".join(
+        f"{n} ({s.description.rstrip('.').replace('``', '')})"
+        for n, s in SCENARIOS.items()
+    )
     policies = "; ".join(f"{n}: {d}" for n, d in BUILTIN_POLICIES.items())
     parser = argparse.ArgumentParser(
         prog="formation",
