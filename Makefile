@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 paper: $(STAMP)
-	$(VENV)/bin/formation run --policy rhlf --scenario paper --out runs/paper
+	$(VENV)/bin/formation run --policy rhlf --scenario paper --out runs/paper --figures-dir docs/figures
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check formation_env baselines agents tests scripts

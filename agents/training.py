@@ -24,6 +24,9 @@ import yaml
 
 from .policy import MODEL_FILE, PolicyHead, save_head
 
+KEEP_CHECKPOINTS = 3
+"""How many of the newest checkpoints a run keeps."""
+
 CONFIG_DIR = Path(__file__).resolve().parent / "config"
 """Hyperparameter files, one per scenario family (``config/NAME.yaml``)."""
 
@@ -123,6 +126,9 @@ def _save_checkpoint(model: Any, venv: Any, directory: Path) -> Path:
     _atomic_write_text(
         directory / "latest.json", json.dumps({"steps": steps, "stem": stem.name})
     )
+    for old in sorted(directory.glob("step_*.zip"))[:-KEEP_CHECKPOINTS]:
+        old.unlink()
+        old.with_suffix(".pkl").unlink(missing_ok=True)
     return stem
 
 

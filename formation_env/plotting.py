@@ -309,3 +309,31 @@ def _write_mp4(images: list[np.ndarray], path: Path, fps: int) -> None:
     with writer:
         for image in images:
             writer.append_data(image)
+
+
+def plot_j_distribution(
+    costs: dict[str, list[float]], path: str | Path, dpi: int = 110
+) -> Path:
+    """Box plot of the total ``J`` per episode of every policy (log scale).
+
+    Args:
+        costs: Policy name to the total ``J`` of each held-out episode.
+        path: The PNG to write.
+        dpi: Resolution.
+    """
+    figure = _figure(1.4 + 1.1 * len(costs), 4.0)
+    ax = figure.add_subplot(1, 1, 1)
+    names = list(costs)
+    data = [np.asarray(costs[n], dtype=np.float64) for n in names]
+    ax.boxplot(data, tick_labels=names, showmeans=True)
+    for k, values in enumerate(data, start=1):
+        jitter = np.linspace(-0.15, 0.15, values.size) if values.size > 1 else [0.0]
+        ax.plot(k + np.asarray(jitter), values, ".", color="0.5", ms=3, alpha=0.6)
+    ax.set_yscale("log")
+    ax.set_ylabel("J per episode (total over followers)")
+    ax.set_title(f"J over {data[0].size if data else 0} held-out random episodes")
+    ax.grid(True, axis="y", alpha=0.3)
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(out, dpi=dpi, metadata={"Software": None})
+    return out

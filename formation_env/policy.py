@@ -187,9 +187,18 @@ BUILTIN_POLICIES: dict[str, str] = {
 }
 """The policies ``resolve_policy`` knows by name."""
 
+SHIPPED_AGENTS: dict[str, str] = {
+    "ppo": "the shipped PPO follower (agents/models/ppo)",
+    "ppo-residual": "the shipped residual PPO: RH-LF plus a learned correction "
+    "(agents/models/ppo-residual)",
+}
+"""Trained agents that ship with the package, loaded by ``agents.load_policy``."""
+
 POLICY_SPEC_HELP = (
     "one of "
     + ", ".join(BUILTIN_POLICIES)
+    + "; a shipped agent: "
+    + ", ".join(SHIPPED_AGENTS)
     + "; the path of a trained agent (a directory, loaded by agents.load_policy); "
     "or module:attribute (also path/to/file.py:attribute) naming a policy "
     "object with act/__call__, or a factory returning one"
@@ -316,7 +325,7 @@ def resolve_policy(spec: str) -> Any:
     """
     if spec in BUILTIN_POLICIES:
         return builtin_policy(spec)
-    if os.path.exists(spec):
+    if spec in SHIPPED_AGENTS or os.path.exists(spec):
         return load_trained_policy(spec)
     if ":" in spec:
         return load_attribute_policy(spec)

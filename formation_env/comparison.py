@@ -1,0 +1,187 @@
+"""Policies compared on the paper's scenario and on held-out random seeds.
+
+``compare`` runs every policy on ``paper`` and on ``n_seeds`` held-out
+``random`` episodes, and writes a markdown table (per follower and in total:
+``J``, RMS and max position error, control effort, saturation), the Fig. 6-8
+set of every policy on ``paper``, and the distribution of ``J`` over the
+held-out seeds. The metric is always the paper's cost ``J`` (9) with ``R = 0``.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .evaluation import evaluate, summarize, write_rows
+
+HELD_OUT_SEED_START = 1_000_000_000
+"""The held-out random seeds are ``HELD_OUT_SEED_START + k``. Training seeds its
+formations with ``seed + b`` (``b`` < the number of formations, plus the step
+count on resume), far below this."""
+
+DEFAULT_POLICIES = ("rhlf", "rhlf-rh", "kanayama", "ppo", "ppo-residual")
+"""What ``formation compare`` runs by default (``ppo*`` are the shipped agents)."""
+
+README_START = "<!-- comparison:start -->"
+README_END = "<!-- comparison:end -->"
+
+TABLE_METRICS = (
+    ("J", "J"),
+    ("rms_position_error", "RMS pos (m)"),
+    ("max_position_error", "max pos (m)"),
+    ("effort", "effort"),
+    ("saturated_fraction", "saturated"),
+)
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """What ``compare`` measured and wrote."""
+
+    markdown: str
+    paper_rows: list[dict[str, Any]]
+    random_rows: list[dict[str, Any]]
+    median_ratio: dict[str, float]  # policy -> median over seeds of J / J_rhlf
+    files: list[Path]
+
+
+def _cell(value: float) -> str:
+    if not np.isfinite(value):
+        return "-"
+    return f"{value:.3f}" if abs(value) < 100 else f"{value:.0f}"
+
+
+def _table(summary: Sequence[Mapping[str, Any]], policies: Sequence[str]) -> list[str]:
+    robots = list(dict.fromkeys(r["robot"] for r in summary))
+    head = ["policy", "robot"] + [label for _, label in TABLE_METRICS]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    by_key = {(r["policy"], r["robot"]): r for r in summary}
+    for policy in policies:
+        for robot in robots:
+            row = by_key.get((policy, robot))
+            if row is None:
+                continue
+            cells = [_cell(float(row[m])) for m, _ in TABLE_METRICS]
+            name = f"**{policy}**" if robot == "total" else policy
+            lines.append("| " + " | ".join([name, str(robot), *cells]) + " |")
+    return lines
+
+
+def total_j(rows: Sequence[Mapping[str, Any]], policy: str) -> dict[int, float]:
+    """Seed -> total ``J`` of ``policy``."""
+    return {
+        int(r["seed"]): float(r["J"])
+        for r in rows
+        if r["policy"] == policy and r["robot"] == "total"
+    }
+
+
+def median_ratios(
+    rows: Sequence[Mapping[str, Any]], policies: Sequence[str], reference: str
+) -> dict[str, float]:
+    """Median over seeds of ``J(policy) / J(reference)``, per policy."""
+    base = total_j(rows, reference)
+    out = {}
+    for policy in policies:
+        mine = total_j(rows, policy)
+        ratios = [mine[s] / base[s] for s in base if s in mine and base[s] > 0]
+        out[policy] = float(np.median(ratios)) if ratios else float("nan")
+    return out
+
+
+def compare(
+    policies: Mapping[str, Any],
+    out: str | Path,
+    *,
+    n_seeds: int = 100,
+    seed_start: int = HELD_OUT_SEED_START,
+    reference: str = "rhlf",
+    progress: bool = False,
+) -> Comparison:
+    """Run the comparison and write ``out/comparison.md`` with its plots.
+
+    Args:
+        policies: Names to policies; ``reference`` must be among them.
+        out: Output directory.
+        n_seeds: Held-out ``random`` seeds.
+        seed_start: The first held-out seed.
+        reference: The policy the ``J`` ratios are taken against.
+        progress: Show progress bars.
+    """
+    if reference not in policies:
+        raise ValueError(f"the reference policy {reference!r} must be compared too")
+    if n_seeds < 1:
+        raise ValueError(f"n_seeds must be >= 1, got {n_seeds}")
+    out = Path(out)
+    names = list(policies)
+    paper = evaluate(policies, ["paper"], [0], keep_logs=True, progress=progress)
+    seeds = range(seed_start, seed_start + n_seeds)
+    held_out = evaluate(policies, ["random"], seeds, progress=progress)
+    ratios = median_ratios(held_out.rows, names, reference)
+    paper_j = {p: total_j(paper.rows, p)[0] for p in names}
+
+    from .plotting import plot_j_distribution, save_figures
+
+    files: list[Path] = []
+    for log in paper.logs:
+        files.extend(save_figures(log, out / "paper" / log.policy).values())
+    files.append(
+        plot_j_distribution(
+            {p: list(total_j(held_out.rows, p).values()) for p in names},
+            out / "j_distribution.png",
+        )
+    )
+    files.extend(write_rows(paper.rows, out / "paper_metrics"))
+    files.extend(write_rows(held_out.rows, out / "random_metrics"))
+
+    lines = [
+        "### On `paper` (seed 0)",
+        "",
+        *_table(summarize(paper.rows), names),
+        "",
+        f"### On {n_seeds} held-out `random` seeds ({seed_start} ..."
+        f" {seed_start + n_seeds - 1}), means over seeds",
+        "",
+        *_table(summarize(held_out.rows), names),
+        "",
+        f"### Total J against `{reference}`",
+        "",
+        f"| policy | J on paper | J on paper / {reference} | median J / {reference} "
+        "over held-out seeds | ms per control step |",
+        "|---|---|---|---|---|",
+    ]
+    for p in names:
+        lines.append(
+            f"| {p} | {_cell(paper_j[p])} | {_cell(paper_j[p] / paper_j[reference])} "
+            f"| {_cell(ratios[p])} | {held_out.step_ms[p]:.3f} |"
+        )
+    markdown = "\n".join(lines) + "\n"
+    path = out / "comparison.md"
+    _atomic_write(path, markdown)
+    files.append(path)
+    return Comparison(markdown, paper.rows, held_out.rows, ratios, files)
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def update_readme(readme: str | Path, markdown: str, note: str = "") -> None:
+    """Replace the text between the comparison markers of ``readme``."""
+    path = Path(readme)
+    text = path.read_text()
+    start, end = text.find(README_START), text.find(README_END)
+    if start < 0 or end < start:
+        raise ValueError(
+            f"{path} has no '{README_START}' ... '{README_END}' block to replace"
+        )
+    block = f"{README_START}\n{note}{markdown}{README_END}"
+    _atomic_write(path, text[:start] + block + text[end + len(README_END) :])
