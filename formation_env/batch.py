@@ -178,7 +178,7 @@ class BatchedFormationEnv:
         self.step_count = np.zeros(batch, dtype=np.intp)
         self.episode_count = np.zeros(batch, dtype=np.intp)
         self._needs_reset = np.ones(batch, dtype=bool)
-        self._command = np.zeros((batch, n, 2))
+        self._command = np.zeros((2, batch, n))  # (v, omega) components
 
     # ------------------------------------------------------------------ API
 
@@ -332,6 +332,5 @@ class BatchedFormationEnv:
             value = self._centre + self._scale * bounded
         else:
             self._normalized_clipped = np.zeros(shape[:2], dtype=bool)
-        command = self._command
-        command[:, self.agent_rows] = value
-        return command
+        self._command[:, :, self.agent_rows] = value.transpose(2, 0, 1)
+        return self._command.transpose(1, 2, 0)

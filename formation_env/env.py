@@ -175,7 +175,7 @@ class FormationEnv(ParallelEnv):
         self._rows = np.array([self._robot_of[a] for a in self.possible_agents])
         # Rows of the agents in the (n, ...) arrays: a slice (they are contiguous).
         self._sel = slice(int(self._rows[0]), int(self._rows[-1]) + 1)
-        self._command_buffer = np.zeros((1, n, 2))
+        self._command_buffer = np.zeros((2, 1, n))  # (v, omega) components
 
         low, high = (
             self.limits.low.astype(np.float32),
@@ -352,8 +352,8 @@ class FormationEnv(ParallelEnv):
             value *= self._scale
             value += self._centre
         command = self._command_buffer
-        command[0, self._sel] = value
-        return command
+        command[:, 0, self._sel] = value.T
+        return command.transpose(1, 2, 0)
 
     def _checked_actions(self, actions: Any) -> FloatArray:
         """``(m, 2)`` actions of the live agents, or a ``ValueError`` naming one."""

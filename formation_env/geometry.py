@@ -147,49 +147,56 @@ def ssoc_desired_position(
     Returns:
         ``(..., 2)`` desired positions.
     """
-    ci = np.asarray(leader_i, dtype=np.float64)[..., :2]
-    ck = np.asarray(leader_k, dtype=np.float64)[..., :2]
-    guess = np.asarray(prediction, dtype=np.float64)[..., :2]
+    ci = np.asarray(leader_i, dtype=np.float64)
+    ck = np.asarray(leader_k, dtype=np.float64)
+    guess = np.asarray(prediction, dtype=np.float64)
     r_i = np.asarray(separation_ij, dtype=np.float64)
     r_k = np.asarray(separation_kj, dtype=np.float64)
     side = np.asarray(side, dtype=np.float64)
+    cix, ciy = ci[..., 0], ci[..., 1]
 
-    axis = ck - ci
-    dist = np.hypot(axis[..., 0], axis[..., 1])
+    # The axis R_i -> R_k, its length d and unit vector u (x, y components).
+    ux = ck[..., 0] - cix
+    uy = ck[..., 1] - ciy
+    dist = np.hypot(ux, uy)
     coincident = dist < COINCIDENT_TOLERANCE
-    safe = np.where(coincident, 1.0, dist)
-    unit = axis / safe[..., None]
-    normal = unit[..., ::-1] * _LEFT_TURN  # (-u_y, u_x)
-
-    # Distance of the chord's foot from R_i along the axis,
-    # (d^2 + l_ij^2 - l_kj^2) / (2 d), kept on the circle about R_i.
-    along = np.subtract(r_i, r_k)
+    safe = np.where(coincident, 1.0, dist)  # d, or 1 where the leaders coincide
+    ux /= safe
+    uy /= safe
+    # The chord's foot: (d^2 + l_ij^2 - l_kj^2) / (2 d) from R_i along u, kept
+    # on the circle about R_i; and the half chord across it.
+    along = r_i - r_k
     along *= r_i + r_k
     along /= safe
     along += safe
     along *= 0.5
     along = np.maximum(np.minimum(along, r_i), -r_i)
-    across = np.sqrt(np.maximum(np.square(r_i) - np.square(along), 0.0))
-    # The guess's side of the axis: (guess - R_i) . normal (the foot is on the axis).
-    towards = guess - ci
-    offside = np.matmul(towards[..., None, :], normal[..., :, None])[..., 0, 0]
-    sign = np.where(side == 0.0, np.where(offside >= 0.0, 1.0, -1.0), side)
-    across *= sign
-    point = unit * along[..., None]
-    point += ci
-    point += normal * across[..., None]
-    if not np.any(coincident):
+    across = np.square(along)
+    across = np.subtract(np.square(r_i), across)
+    across = np.sqrt(np.maximum(across, 0.0))
+    # On the reference's side of the axis, or where the reference is
+    # collinear (side 0) on the guess's: the sign of (guess - R_i) x u (the
+    # foot is on the axis).
+    offside = ux * (guess[..., 1] - ciy)
+    offside -= uy * (guess[..., 0] - cix)
+    across = across * np.where(side == 0.0, np.copysign(1.0, offside), side)
+    point = np.empty(across.shape + (2,))
+    px, py = point[..., 0], point[..., 1]
+    np.multiply(along, ux, out=px)
+    px -= across * uy
+    px += cix
+    np.multiply(along, uy, out=py)
+    py += across * ux
+    py += ciy
+    if not coincident.any():
         return point
 
+    towards = guess[..., :2] - ci[..., :2]
     towards_norm = np.hypot(towards[..., 0], towards[..., 1])
     fallback_dir = np.where(
         (towards_norm > COINCIDENT_TOLERANCE)[..., None],
         towards / np.where(towards_norm > 0, towards_norm, 1.0)[..., None],
         np.array([1.0, 0.0]),
     )
-    fallback = ci + r_i[..., None] * fallback_dir
+    fallback = ci[..., :2] + r_i[..., None] * fallback_dir
     return np.where(coincident[..., None], fallback, point)
-
-
-_LEFT_TURN = np.array([-1.0, 1.0])
-"""Turns ``(u_y, u_x)`` into the left normal ``(-u_y, u_x)``."""

@@ -116,8 +116,17 @@ def stack_tables(
 class FormationSimulator:
     """``B`` formations of ``n`` robots, stepped together.
 
-    The arrays of the current state (``poses``, ``tracking``) are replaced or
-    overwritten by the next ``step``: copy them to keep them.
+    Arrays are stored component-first (``(3, B, n)`` for poses, ``(F, S, T,
+    n)`` for the tables), so that every numpy call works on contiguous
+    ``(B, n)`` blocks; ``poses``, ``tracking`` and ``current_rows`` are
+    ``(B, n, ...)`` views of them. A step makes new arrays: the previous
+    step's stay valid.
+
+    With ``leader="rhlf"`` the group leader does not depend on the
+    followers, so its actions are a per-episode constant of its table and
+    start pose: the first episode from a (table, start) records them, later
+    ones from the same (table, start) replay them instead of evaluating the
+    RH-LF law again (bit for bit the same actions).
 
     Args:
         tables: ``S`` reference tables (all with the same ``n``).
@@ -149,39 +158,55 @@ class FormationSimulator:
         self.weights = weights
         self.leader = leader
         self.leader_gains = leader_gains
-        self.poses = np.zeros((0, graphs[0].n_robots, 3))
+        n = self.n_robots = int(graphs[0].n_robots)
+        self._pose_soa = np.zeros((3, 0, n))
         self.step_index = np.zeros(0, dtype=np.intp)
         self.table_index = np.zeros(0, dtype=np.intp)
-        self._low, self._high = limits.low, limits.high
-        self.n_robots = int(graphs[0].n_robots)
+        self._low = limits.low[:, None, None]
+        self._high = limits.high[:, None, None]
         length = max(t.time.shape[0] for t in tables)
-        self._packed = np.empty((0, length, self.n_robots, len(TABLE_FIELDS)))
+        self._store = np.zeros((len(TABLE_FIELDS), 0, length, n))
         self._time = np.zeros((0, length))
         self.table_steps = np.zeros(0, dtype=np.intp)
-        self.first = np.zeros((0, self.n_robots), dtype=np.intp)
-        self.second = np.zeros((0, self.n_robots), dtype=np.intp)
-        self.is_ssoc = np.zeros((0, self.n_robots), dtype=bool)
+        self.first = np.zeros((0, n), dtype=np.intp)
+        self.second = np.zeros((0, n), dtype=np.intp)
+        self.is_ssoc = np.zeros((0, n), dtype=bool)
+        # The leader's recorded actions per table (leader="rhlf").
+        self._memo_actions = np.zeros((2, 0, length))
+        self._memo_start = np.zeros((0, 3))
+        self._memo_len = np.zeros(0, dtype=np.intp)
+        self._recorder = np.zeros(0, dtype=np.intp)
+        self._replay = np.zeros(0, dtype=bool)
+        self._replay_steps = 0
         for table, graph in zip(tables, graphs, strict=True):
             self.add_table(table, graph)
         self._set_slots()
-        self.tracking = self._track_all()
+        self._track_all()
 
     # ------------------------------------------------------------- tables
 
     @property
     def n_tables(self) -> int:
         """Number of reference tables ``S``."""
-        return int(self._packed.shape[0])
+        return int(self._store.shape[1])
 
     def add_table(self, table: ReferenceTable, graph: InteractionGraph) -> int:
         """Append a reference table; returns its index."""
         index = self.n_tables
         n = self.n_robots
-        self._packed = np.concatenate(
-            (self._packed, np.zeros((1,) + self._packed.shape[1:]))
-        )
-        self._time = np.concatenate((self._time, np.zeros((1, self._time.shape[1]))))
-        self.table_steps = np.append(self.table_steps, 0)
+
+        def grow(a: NDArray[Any], axis: int) -> NDArray[Any]:
+            shape = list(a.shape)
+            shape[axis] = 1
+            return np.concatenate((a, np.zeros(shape, dtype=a.dtype)), axis=axis)
+
+        self._store = grow(self._store, 1)
+        self._time = grow(self._time, 0)
+        self._memo_actions = grow(self._memo_actions, 1)
+        self._memo_start = grow(self._memo_start, 0)
+        self._memo_len = grow(self._memo_len, 0)
+        self._recorder = grow(self._recorder, 0)
+        self.table_steps = grow(self.table_steps, 0)
         self.first = np.concatenate((self.first, np.zeros((1, n), dtype=np.intp)))
         self.second = np.concatenate((self.second, np.zeros((1, n), dtype=np.intp)))
         self.is_ssoc = np.concatenate((self.is_ssoc, np.zeros((1, n), dtype=bool)))
@@ -197,40 +222,54 @@ class FormationSimulator:
                 f"every table needs {self.n_robots} robots, got {graph.n_robots}"
             )
         rows = table.time.shape[0]
-        length = self._packed.shape[1]
+        length = self._store.shape[2]
         if rows > length:  # grow the store: pad every table with its last row
-            extra = np.repeat(self._packed[:, -1:], rows - length, axis=1)
-            self._packed = np.concatenate((self._packed, extra), axis=1)
-            times = np.repeat(self._time[:, -1:], rows - length, axis=1)
-            self._time = np.concatenate((self._time, times), axis=1)
-        packed = pack_table(table)
-        self._packed[index, :rows] = packed
-        self._packed[index, rows:] = packed[-1]
+            extra = rows - length
+            self._store = np.concatenate(
+                (self._store, np.repeat(self._store[:, :, -1:], extra, axis=2)), axis=2
+            )
+            self._time = np.concatenate(
+                (self._time, np.repeat(self._time[:, -1:], extra, axis=1)), axis=1
+            )
+            self._memo_actions = np.concatenate(
+                (self._memo_actions, np.zeros((2, self.n_tables, extra))), axis=2
+            )
+        packed = pack_table(table).transpose(2, 0, 1)  # (F, T, n)
+        self._store[:, index, :rows] = packed
+        self._store[:, index, rows:] = packed[:, -1:]
         self._time[index, :rows] = table.time
         self._time[index, rows:] = table.time[-1]
         self.table_steps[index] = rows - 1
         self.first[index] = graph.first
         self.second[index] = graph.second
         self.is_ssoc[index] = graph.is_ssoc
-        if self.poses.shape[0]:
+        self._memo_len[index] = 0
+        self._memo_start[index] = np.nan
+        self._recorder[index] = -1
+        if self.batch_size:
             self._set_slots()
 
     @property
     def table(self) -> ReferenceTable:
         """The stacked tables ``(S, T_max, ...)`` (views of the packed store)."""
-        p = self._packed
+        p = self._store
         return ReferenceTable(
             self._time,
-            p[..., _POSE],
-            *(p[..., k] for k in range(3, len(TABLE_FIELDS))),
+            p[_POSE].transpose(1, 2, 3, 0),
+            *(p[k] for k in range(3, len(TABLE_FIELDS))),
         )
 
     # -------------------------------------------------------------- state
 
     @property
+    def poses(self) -> FloatArray:
+        """``(B, n, 3)`` actual poses (a view; a step makes a new array)."""
+        return self._pose_soa.transpose(1, 2, 0)
+
+    @property
     def batch_size(self) -> int:
         """Number of formations ``B``."""
-        return int(self.poses.shape[0])
+        return int(self._pose_soa.shape[1])
 
     @property
     def time(self) -> FloatArray:
@@ -242,27 +281,31 @@ class FormationSimulator:
         """``(B,)`` episode length of each formation in steps."""
         return self.table_steps[self.table_index]
 
+    @property
+    def current_rows(self) -> FloatArray:
+        """``(B, n, F)`` the reference rows ``TABLE_FIELDS`` of the current step."""
+        return self._rows.transpose(1, 2, 0)
+
     def row(self, name: str) -> FloatArray:
         """Field ``name`` of the reference table at each formation's step."""
-        rows = self.current_rows
         if name == "pose":
-            return rows[..., _POSE]
+            return self._rows[_POSE].transpose(1, 2, 0)
         if name == "time":
             return self.time
-        return rows[..., _COLUMN[name]]
+        return self._rows[_COLUMN[name]]
 
     def reset(self, poses: ArrayLike, table_index: ArrayLike | None = None) -> Tracking:
         """Start ``B = len(poses)`` formations at step 0 from ``poses (B, n, 3)``."""
-        poses = self._check_poses(poses)
-        batch = poses.shape[0]
-        self.poses = poses
+        soa = self._check_poses(poses)
+        batch = soa.shape[1]
+        self._pose_soa = soa
         self.table_index = self._check_index(table_index, batch)
         self.step_index = np.zeros(batch, dtype=np.intp)
         self._set_slots()
         if self.leader == "ideal":
-            self.poses[:, 0] = self._packed[self.table_index, 0, 0, _POSE]
-        self.tracking = self._track_all()
-        return self.tracking
+            soa[:, :, 0] = self._store[_POSE, self.table_index, 0, 0]
+        self._start_memo(np.arange(batch, dtype=np.intp))
+        return self._track_all()
 
     def reset_slots(
         self,
@@ -276,20 +319,24 @@ class FormationSimulator:
         restarted ones is recomputed.
         """
         slots = np.asarray(slots, dtype=np.intp)
-        poses = self._check_poses(poses)
-        if slots.ndim != 1 or poses.shape[0] != slots.size:
+        soa = self._check_poses(poses)
+        if slots.ndim != 1 or soa.shape[1] != slots.size:
             raise ValueError("need one (n, 3) start pose per slot")
         if table_index is not None:
             self.table_index[slots] = self._check_index(table_index, slots.size)
-        self.poses[slots] = poses
+        self._pose_soa[:, slots] = soa
         self.step_index[slots] = 0
         self._set_slots()
         if self.leader == "ideal":
-            self.poses[slots, 0] = self._packed[self.table_index[slots], 0, 0, _POSE]
-        sub = self._track(slots)
-        for full, part in zip(self.tracking, sub, strict=True):
-            full[slots] = part
-        self.current_rows = self._rows()
+            self._pose_soa[:, slots, 0] = self._store[
+                _POSE, self.table_index[slots], 0, 0
+            ]
+        self._start_memo(slots)
+        self._rows = self._store[:, self.table_index, self.step_index]
+        desired, observation, cost = self._track(slots)
+        self._desired[:, slots] = desired
+        self._observation[:, slots] = observation
+        self._cost[slots] = cost
         return self.tracking
 
     def leader_action(self) -> FloatArray:
@@ -297,7 +344,7 @@ class FormationSimulator:
         return rhlf_action(self.tracking.observation[:, 0], self.leader_gains)
 
     def step(
-        self, actions: FloatArray
+        self, actions: ArrayLike
     ) -> tuple[Tracking, FloatArray, NDArray[np.bool_]]:
         """Apply ``(B, n, 2)`` actions for one ``dt``, clipped to (22).
 
@@ -307,55 +354,66 @@ class FormationSimulator:
             The new tracking state, the applied actions ``(B, n, 2)`` and
             ``(B, n)`` flags of the actions that were clipped.
         """
-        applied = np.minimum(actions, self._high)
-        np.maximum(applied, self._low, out=applied)
+        wanted = np.asarray(actions, dtype=np.float64).transpose(2, 0, 1)
+        act = np.minimum(wanted, self._high)  # (2, B, n)
+        np.maximum(act, self._low, out=act)
         # Round-off is not clipping: float32(0.6) of the action Box, or the
         # normalized +1 mapped to 0.6 + 1 ulp, are on the limit.
-        excess = np.abs(np.subtract(applied, actions))
-        clipped = np.logical_or(
-            excess[..., 0] > CLIP_TOLERANCE, excess[..., 1] > CLIP_TOLERANCE
-        )
+        excess = np.subtract(act, wanted)
+        np.abs(excess, out=excess)
+        flags = excess > CLIP_TOLERANCE
+        clipped = np.logical_or(flags[0], flags[1])
         if self.leader == "rhlf":
-            rhlf_action(
-                self.tracking.observation[:, 0], self.leader_gains, out=applied[:, 0]
-            )
+            if self._replay_steps > 0:
+                self._replay_steps -= 1
+                act[:, :, 0] = self._memo_actions[:, self.table_index, self.step_index]
+            else:
+                self._live_leader(act)
             clipped[:, 0] = False
         elif self.leader == "ideal":
-            applied[:, 0] = self.current_rows[:, 0, _VEL]
+            act[:, :, 0] = self._rows[_VEL, :, 0]
             clipped[:, 0] = False
-        unicycle_step(self.poses, applied, self.dt, out=self.poses)
+        applied = act.transpose(1, 2, 0)
+        poses = np.empty_like(self._pose_soa)
+        unicycle_step(self.poses, applied, self.dt, out=poses.transpose(1, 2, 0))
+        self._pose_soa = poses
         self.step_index += 1
         np.minimum(self.step_index, self._slot_steps, out=self.step_index)
+        self._rows = self._store[:, self.table_index, self.step_index]
         if self.leader == "ideal":
-            self.poses[:, 0] = self._rows()[:, 0, _POSE]
-        self.tracking = self._track_all()
-        return self.tracking, applied, clipped
+            poses[:, :, 0] = self._rows[_POSE, :, 0]
+        self._desired, self._observation, self._cost = self._track(None)
+        return self._publish(), applied, clipped
 
     def leaders(self) -> tuple[FloatArray, FloatArray]:
         """``(B, n, 3)`` actual poses of every robot's first and second leader."""
-        lead = self.poses.reshape(-1, 3)[self._lead_flat]
-        return lead[0], lead[1]
+        lead_i, lead_k = self._leaders(self._pose_soa)
+        return lead_i.transpose(1, 2, 0), lead_k.transpose(1, 2, 0)
 
     def formation(self) -> tuple[FloatArray, FloatArray]:
         """Actual and desired ``(B, n, 4)`` ``(l_ij, psi_ij, beta_ij, l_kj)``."""
-        poses = self.poses
-        lead = poses.reshape(-1, 3)[self._lead_flat]  # (2, B, n, 3)
-        params = np.empty(lead.shape)
-        formation_parameters(lead, poses, out=params)
-        actual = np.empty(poses.shape[:-1] + (4,))
-        actual[..., :3] = params[0]
-        actual[..., 3] = params[1, ..., 0]
-        return actual, self.current_rows[..., _SEP:_SIDE]
+        soa = self._pose_soa
+        lead_i, lead_k = self._leaders(soa)
+        actual = np.empty((4,) + soa.shape[1:])
+        formation_parameters(
+            lead_i.transpose(1, 2, 0),
+            self.poses,
+            out=actual[:3].transpose(1, 2, 0),
+        )
+        # l_kj = |p_j - p_k|: the separation to the second leader.
+        np.hypot(soa[0] - lead_k[0], soa[1] - lead_k[1], out=actual[3])
+        return actual.transpose(1, 2, 0), self._rows[_SEP:_SIDE].transpose(1, 2, 0)
 
     # ------------------------------------------------------------ helpers
 
     def _check_poses(self, poses: ArrayLike) -> FloatArray:
-        poses = np.array(poses, dtype=np.float64)
-        if poses.ndim != 3 or poses.shape[1:] != (self.n_robots, 3):
+        """Start poses ``(k, n, 3)`` as a new ``(3, k, n)`` array."""
+        array = np.asarray(poses, dtype=np.float64)
+        if array.ndim != 3 or array.shape[1:] != (self.n_robots, 3):
             raise ValueError(
-                f"poses must have shape (B, {self.n_robots}, 3), got {poses.shape}"
+                f"poses must have shape (B, {self.n_robots}, 3), got {array.shape}"
             )
-        return poses
+        return array.transpose(2, 0, 1).copy()
 
     def _check_index(self, table_index: ArrayLike | None, batch: int) -> NDArray:
         index = (
@@ -370,65 +428,144 @@ class FormationSimulator:
         return index.astype(np.intp)
 
     def _set_slots(self) -> None:
-        """Per-formation constants: flat indices of every robot's two leaders."""
-        batch = self.poses.shape[0]
-        base = (np.arange(batch, dtype=np.intp) * self.n_robots)[:, None]
-        self._lead_flat = np.stack(
-            (
-                self.first[self.table_index] + base,
-                self.second[self.table_index] + base,
-            )
+        """Per-formation constants: who leads whom, and which robots use SSOC."""
+        batch = self.batch_size
+        first = self.first[self.table_index]
+        second = self.second[self.table_index]
+        # One graph for all: the leaders are columns; otherwise flat indices.
+        self._uniform = bool(
+            batch and (first == first[0]).all() and (second == second[0]).all()
         )
-        self._ssoc = self.is_ssoc[self.table_index][..., None]  # (B, n, 1)
-        self._any_ssoc = bool(self._ssoc.any())
+        if self._uniform:
+            self._lead_cols = (first[0].copy(), second[0].copy())
+        base = (np.arange(batch, dtype=np.intp) * self.n_robots)[:, None]
+        self._lead_flat = np.stack((first + base, second + base))
+        ssoc = self.is_ssoc[self.table_index]
+        columns = np.flatnonzero(ssoc.any(axis=0)) if batch else np.zeros(0)
+        # SSOC is evaluated on the columns from the first to the last SSOC robot.
+        self._ssoc_cols = (
+            slice(int(columns[0]), int(columns[-1]) + 1) if columns.size else None
+        )
+        self._ssoc = ssoc[:, self._ssoc_cols or slice(0, 0), None]  # (B, k, 1)
         self._slot_steps = self.table_steps[self.table_index]
 
-    def _rows(self) -> FloatArray:
-        return self._packed[self.table_index, self.step_index]
+    def _leaders(
+        self, soa: FloatArray, slots: NDArray[np.intp] | None = None
+    ) -> tuple[FloatArray, FloatArray]:
+        """``(3, B, n)`` poses of every robot's first and second leader."""
+        if self._uniform:
+            first, second = self._lead_cols
+            return soa[:, :, first], soa[:, :, second]
+        lead_flat = self._lead_flat
+        if slots is not None:
+            local = (np.arange(slots.size, dtype=np.intp) - slots) * self.n_robots
+            lead_flat = lead_flat[:, slots] + local[:, None]
+        lead = soa.reshape(3, -1)[:, lead_flat]
+        return lead[:, 0], lead[:, 1]
+
+    def _start_memo(self, slots: NDArray[np.intp]) -> None:
+        """Decide, for restarted ``slots``, whether their leader replays or records."""
+        if self._replay.shape[0] != self.batch_size:
+            self._replay = np.zeros(self.batch_size, dtype=bool)
+        self._recorder[np.isin(self._recorder, slots)] = -1
+        if self.leader != "rhlf":
+            self._replay_steps = 0
+            return
+        tables = self.table_index[slots]
+        starts = self._pose_soa[:, slots, 0].T  # (k, 3)
+        same = np.all(starts == self._memo_start[tables], axis=1)
+        self._replay[slots] = same & (self._memo_len[tables] > 0)
+        for slot, table, known in zip(
+            slots.tolist(), tables.tolist(), same.tolist(), strict=True
+        ):
+            length = self._memo_len[table]
+            if self._recorder[table] >= 0 or length >= self.table_steps[table]:
+                continue
+            if length == 0:  # a new memo from this start
+                self._memo_start[table] = self._pose_soa[:, slot, 0]
+            elif not known:
+                continue
+            self._recorder[table] = slot  # records (or completes) the memo
+        self._update_replay()
+
+    def _update_replay(self) -> None:
+        """Steps for which every formation can replay its leader's actions."""
+        if self.batch_size == 0 or not self._replay.all():
+            self._replay_steps = 0
+            return
+        left = self._memo_len[self.table_index] - self.step_index
+        self._replay_steps = max(int(left.min()), 0)
+
+    def _live_leader(self, act: FloatArray) -> None:
+        """The RH-LF law on the leader's observation; recorders write the memo."""
+        leader_act = act[:, :, 0].T  # (B, 2) view
+        rhlf_action(self._observation[:, :, 0].T, self.leader_gains, out=leader_act)
+        recording = self._recorder >= 0
+        if recording.any():
+            tables = np.flatnonzero(recording)
+            slots = self._recorder[tables]
+            steps = self.step_index[slots]
+            self._memo_actions[:, tables, steps] = act[:, slots, 0]
+            self._memo_len[tables] = steps + 1
+            done = steps + 1 >= self.table_steps[tables]
+            self._recorder[tables[done]] = -1
+
+    def _publish(self) -> Tracking:
+        observation = self._observation.transpose(1, 2, 0)
+        self.tracking = Tracking(
+            self._desired.transpose(1, 2, 0),
+            observation[..., :3],
+            observation,
+            self._cost,
+        )
+        return self.tracking
 
     def _track_all(self) -> Tracking:
-        self.current_rows = self._rows()
-        if self.poses.shape[0] == 0:
-            n = self.n_robots
-            return Tracking(
-                np.zeros((0, n, 3)),
-                np.zeros((0, n, 3)),
-                np.zeros((0, n, 5)),
-                np.zeros((0, n)),
-            )
-        return self._track(None)
+        self._rows = self._store[:, self.table_index, self.step_index]
+        self._desired, self._observation, self._cost = self._track(None)
+        return self._publish()
 
-    def _track(self, slots: NDArray[np.intp] | None) -> Tracking:
-        """The tracking state of all formations, or of ``slots`` only."""
+    def _track(
+        self, slots: NDArray[np.intp] | None
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Desired poses ``(3, B, n)``, observations ``(5, B, n)``, costs ``(B, n)``.
+
+        Of all formations, or of ``slots`` only.
+        """
         if slots is None:
-            poses, rows = self.poses, self.current_rows
-            lead_flat, ssoc = self._lead_flat, self._ssoc
+            soa, rows, ssoc = self._pose_soa, self._rows, self._ssoc
         else:
-            poses = self.poses[slots]
-            rows = self._packed[self.table_index[slots], self.step_index[slots]]
-            local = (np.arange(slots.size, dtype=np.intp) - slots) * self.n_robots
-            lead_flat = self._lead_flat[:, slots] + local[:, None]
+            soa = self._pose_soa[:, slots]
+            rows = self._store[:, self.table_index[slots], self.step_index[slots]]
             ssoc = self._ssoc[slots]
-        lead = poses.reshape(-1, 3)[lead_flat]  # (2, B, n, 3) first, second leader
-        separation = rows[..., _SEP]
-        desired = sboc_desired_pose(
-            lead[0], separation, rows[..., _BEAR], rows[..., _DEV]
+        shape = soa.shape
+        desired_soa = np.empty(shape)
+        observation_soa = np.empty((5,) + shape[1:])
+        if shape[1] == 0:
+            return desired_soa, observation_soa, np.empty(shape[1:])
+        poses = soa.transpose(1, 2, 0)
+        lead_i, lead_k = self._leaders(soa, slots)  # (3, B, n) each
+        desired = desired_soa.transpose(1, 2, 0)
+        separation = rows[_SEP]
+        sboc_desired_pose(
+            lead_i.transpose(1, 2, 0), separation, rows[_BEAR], rows[_DEV], out=desired
         )
-        if self._any_ssoc:
+        cols = self._ssoc_cols
+        if cols is not None:
             ssoc_xy = ssoc_desired_position(
-                lead[0],
-                lead[1],
-                separation,
-                rows[..., _SEP2],
-                rows[..., _SIDE],
-                desired,
+                lead_i[:, :, cols].transpose(1, 2, 0),
+                lead_k[:, :, cols].transpose(1, 2, 0),
+                separation[:, cols],
+                rows[_SEP2, :, cols],
+                rows[_SIDE, :, cols],
+                desired[:, cols],
             )
-            np.copyto(desired[..., :2], ssoc_xy, where=ssoc)
-        desired[:, 0] = rows[:, 0, _POSE]
-        observation = np.empty(poses.shape[:-1] + (5,))
+            np.copyto(desired[:, cols, :2], ssoc_xy, where=ssoc)
+        desired_soa[:, :, 0] = rows[_POSE, :, 0]
+        observation = observation_soa.transpose(1, 2, 0)
         error = kanayama_error(poses, desired, out=observation[..., :3])
-        observation[..., 3:] = rows[..., _VEL]
-        return Tracking(desired, error, observation, stage_cost(error, self.weights))
+        observation_soa[3:] = rows[_VEL]
+        return desired_soa, observation_soa, stage_cost(error, self.weights)
 
 
 # --------------------------------------------------------------- episodes

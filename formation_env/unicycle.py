@@ -26,7 +26,10 @@ def wrap_angle(angle: ArrayLike, out: FloatArray | None = None) -> FloatArray:
 
     Just below ``-pi`` the sum ``angle + pi`` rounds so that the remainder is
     ``2 pi``: such angles come out as the float just below ``pi`` (which is
-    what they are, to round-off).
+    what they are, to round-off). With ``out`` and at least
+    ``FLOOR_WRAP_SIZE`` angles, ``angle - 2 pi floor((angle + pi) / 2 pi)``
+    (clamped to the range) replaces ``np.mod``, which is ten times slower
+    there; the two agree to round-off.
 
     Args:
         angle: Angles in rad, any shape.
@@ -35,10 +38,22 @@ def wrap_angle(angle: ArrayLike, out: FloatArray | None = None) -> FloatArray:
     if out is None:
         wrapped = np.mod(np.asarray(angle, dtype=np.float64) + np.pi, TWO_PI) - np.pi
         return np.minimum(wrapped, BELOW_PI)
-    np.add(angle, np.pi, out=out)
-    np.mod(out, TWO_PI, out=out)
-    np.subtract(out, np.pi, out=out)
+    if out.size >= FLOOR_WRAP_SIZE:
+        turns = np.add(angle, np.pi)
+        turns *= 1.0 / TWO_PI
+        np.floor(turns, out=turns)
+        turns *= TWO_PI
+        np.subtract(angle, turns, out=out)
+        np.maximum(out, -np.pi, out=out)
+    else:
+        np.add(angle, np.pi, out=out)
+        np.mod(out, TWO_PI, out=out)
+        np.subtract(out, np.pi, out=out)
     return np.minimum(out, BELOW_PI, out=out)
+
+
+FLOOR_WRAP_SIZE = 256
+"""From this many angles on, ``wrap_angle(..., out=)`` uses ``floor``, not ``mod``."""
 
 
 @dataclass(frozen=True)
