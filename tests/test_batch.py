@@ -10,6 +10,8 @@ from formation_env.batch import BatchedFormationEnv
 
 CASES = [
     pytest.param("paper", {}, {}, id="paper"),
+    # several episodes of the fixed paper start: the leader's actions replayed
+    pytest.param("paper", {}, {"max_cycles": 25}, id="paper-episodes"),
     pytest.param("random", {}, {"max_cycles": 60}, id="random"),
     pytest.param("random", {"n_robots": 5}, {"max_cycles": 45}, id="random-n5"),
     pytest.param("straight", {"n_robots": 4}, {"max_cycles": 50}, id="straight-n4"),
@@ -216,3 +218,52 @@ def test_inf_names_the_formation_and_agent():
 def test_bad_arguments_are_refused(kwargs):
     with pytest.raises(ValueError):
         BatchedFormationEnv(**kwargs)
+
+
+def rollout(env, episodes, rng):
+    rows = []
+    for _ in range(episodes):
+        env.reset(seed=3)
+        while env.agents:
+            acts = {a: rng.uniform(-0.6, 0.6, 2) for a in env.agents}
+            _, rewards, _, _, infos = env.step(acts)
+            rows.append(
+                np.concatenate(
+                    [env.sim.poses.ravel(), list(rewards.values())]
+                    + [infos[a]["action_applied"] for a in env.possible_agents]
+                )
+            )
+    return np.stack(rows)
+
+
+def test_replayed_leader_is_bit_for_bit_the_live_one():
+    """Later episodes from the same start replay the leader's recorded actions."""
+    env = formation_env.parallel_env("paper", max_cycles=40)
+    again = rollout(env, 3, np.random.default_rng(0))
+    env.reset(seed=3)
+    assert env.sim is not None and env.sim._replay_steps == 40  # replays next
+    fresh = [
+        rollout(formation_env.parallel_env("paper", max_cycles=40), 1, rng)
+        for rng in [np.random.default_rng(0)]
+    ][0]
+    np.testing.assert_array_equal(again[:40], fresh)
+    # same actions in every episode: the episodes of `again` differ only
+    # through the followers' random actions, never through the leader
+    leader = again.reshape(3, 40, -1)[:, :, 0:3]
+    np.testing.assert_array_equal(leader[0], leader[1])
+    np.testing.assert_array_equal(leader[0], leader[2])
+
+
+def test_replay_does_not_outlive_a_new_table():
+    batch = BatchedFormationEnv(2, "random", max_cycles=30)
+    batch.reset(seed=0)
+    for _ in range(70):
+        batch.step(np.zeros((2, 2, 2)))
+    # every episode of `random` has a new table and start: never replayed
+    assert batch.sim._replay_steps == 0
+    single = formation_env.parallel_env("random", max_cycles=30)
+    single.reset(seed=0)
+    assert single.sim is not None
+    for _ in range(29):
+        single.step({a: np.zeros(2) for a in single.agents})
+    assert single.sim._replay_steps == 0
