@@ -8,6 +8,7 @@ import pytest
 pytest.importorskip("stable_baselines3")
 import torch  # noqa: E402
 from stable_baselines3 import PPO  # noqa: E402
+from stable_baselines3.common.evaluation import evaluate_policy  # noqa: E402
 from stable_baselines3.common.vec_env import (  # noqa: E402
     VecCheckNan,
     VecEnv,
@@ -188,3 +189,6 @@ def test_ppo_learns_on_it():
     zero = evaluate(None, test_env, 60)
     trained = evaluate(model, test_env, 60)
     assert trained > zero
+    # SB3's own evaluation loop runs on it too (episodes end by truncation).
+    mean, _ = evaluate_policy(model, VecMonitor(test_env), n_eval_episodes=8)
+    assert np.isfinite(mean)
