@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import importlib.util
 import json
 import shlex
 import shutil
@@ -34,7 +35,16 @@ from .evaluation import (
 from .policy import BUILTIN_POLICIES, POLICY_SPEC_HELP, resolve_policy
 from .scenarios import SCENARIOS, list_scenarios
 
-COMPARED = ("rhlf", "rhlf-rh", "kanayama")
+
+def _default_compared() -> tuple[str, ...]:
+    """The baselines, and the shipped PPO agents where the rl extra is installed."""
+    baselines = ("rhlf", "rhlf-rh", "kanayama")
+    if importlib.util.find_spec("stable_baselines3") is None:
+        return baselines
+    return (*baselines, "ppo", "ppo-residual")
+
+
+COMPARED = _default_compared()
 """The policies ``formation run`` compares by default."""
 
 RUN_COLUMNS = (
