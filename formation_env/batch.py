@@ -201,22 +201,26 @@ class BatchedFormationEnv:
             seed: None keeps each formation's generator (as
                 ``FormationEnv.reset()``); an int gives formation ``b`` the
                 generator ``default_rng(seed + b)``; a sequence gives one seed
-                per formation (None entries keep theirs).
+                per formation (None entries keep theirs). Only the formations
+                reset are reseeded.
             slots: Formations to reset (default all).
 
         Returns:
             ``(B, m, 5)`` float32 observations.
         """
+        index = (
+            np.arange(self.num_formations)
+            if slots is None
+            else np.unique(np.asarray(slots, dtype=np.intp))
+        )
         if seed is not None:
             seeds = self._seeds(seed)
-            for b, s in enumerate(seeds):
-                if s is not None:
-                    self._rngs[b] = np.random.default_rng(s)
+            for b in index.tolist():
+                if seeds[b] is not None:
+                    self._rngs[b] = np.random.default_rng(seeds[b])
         if slots is None:
-            poses = self._start(np.arange(self.num_formations))
-            self.sim.reset(poses, self._table_of)
+            self.sim.reset(self._start(index), self._table_of)
         else:
-            index = np.unique(np.asarray(slots, dtype=np.intp))
             self._restart(index)
         return self.observation()
 

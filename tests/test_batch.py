@@ -267,3 +267,14 @@ def test_replay_does_not_outlive_a_new_table():
     for _ in range(29):
         single.step({a: np.zeros(2) for a in single.agents})
     assert single.sim._replay_steps == 0
+
+
+def test_partial_reset_reseeds_only_its_slots():
+    a = BatchedFormationEnv(2, "random")
+    a.reset(seed=0)
+    start = a.poses.copy()
+    a.reset(seed=0, slots=[1])
+    np.testing.assert_array_equal(a.poses, start)  # slot 1 reseeded: same draw
+    a.reset(slots=[0])  # slot 0 keeps its generator: its next episode
+    assert not np.array_equal(a.poses[0], start[0])
+    np.testing.assert_array_equal(a.poses[1], start[1])
