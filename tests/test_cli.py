@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from baselines import KanayamaPolicy, RHLFPolicy
-from formation_env.cli import main
+from formation_env.cli import COMPARED, main
 from formation_env.policy import Policy, as_policy, resolve_policy
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -151,7 +151,8 @@ def test_run_writes_figures_metrics_and_comparison(tmp_path, capsys):
         "fig8_formation_errors.png",
     ]
     comparison = json.loads((out / "comparison.json").read_text())
-    assert [row["policy"] for row in comparison] == ["rhlf", "rhlf-rh", "kanayama"]
+    assert [row["policy"] for row in comparison] == list(COMPARED)
+    assert COMPARED[:3] == ("rhlf", "rhlf-rh", "kanayama")
     metrics = json.loads((out / "metrics.json").read_text())
     assert comparison[0]["J total"] == metrics[-1]["J"]
     printed = capsys.readouterr().out
