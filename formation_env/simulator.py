@@ -176,6 +176,8 @@ class FormationSimulator:
         self._memo_start = np.zeros((0, 3))
         self._memo_len = np.zeros(0, dtype=np.intp)
         self._recorder = np.zeros(0, dtype=np.intp)
+        # Tables replaced after construction change every episode: never recorded.
+        self._volatile = np.zeros(0, dtype=bool)
         self._replay = np.zeros(0, dtype=bool)
         self._replay_steps = 0
         for table, graph in zip(tables, graphs, strict=True):
@@ -206,17 +208,26 @@ class FormationSimulator:
         self._memo_start = grow(self._memo_start, 0)
         self._memo_len = grow(self._memo_len, 0)
         self._recorder = grow(self._recorder, 0)
+        self._volatile = grow(self._volatile, 0)
         self.table_steps = grow(self.table_steps, 0)
         self.first = np.concatenate((self.first, np.zeros((1, n), dtype=np.intp)))
         self.second = np.concatenate((self.second, np.zeros((1, n), dtype=np.intp)))
         self.is_ssoc = np.concatenate((self.is_ssoc, np.zeros((1, n), dtype=bool)))
-        self.set_table(index, table, graph)
+        self._fill(index, table, graph)
         return index
 
     def set_table(
         self, index: int, table: ReferenceTable, graph: InteractionGraph
     ) -> None:
-        """Replace table ``index`` (formations on it see the new one at once)."""
+        """Replace table ``index`` (formations on it see the new one at once).
+
+        A replaced table is taken to change every episode (a randomized
+        scenario): the leader's actions on it are not recorded for replay.
+        """
+        self._fill(index, table, graph)
+        self._volatile[index] = True
+
+    def _fill(self, index: int, table: ReferenceTable, graph: InteractionGraph) -> None:
         if graph.n_robots != self.n_robots or table.pose.shape[1] != self.n_robots:
             raise ValueError(
                 f"every table needs {self.n_robots} robots, got {graph.n_robots}"
@@ -467,7 +478,11 @@ class FormationSimulator:
         """Decide, for restarted ``slots``, whether their leader replays or records."""
         if self._replay.shape[0] != self.batch_size:
             self._replay = np.zeros(self.batch_size, dtype=bool)
-        self._recorder[np.isin(self._recorder, slots)] = -1
+        if slots.size * self._recorder.size <= 4096:
+            stopped = (self._recorder[:, None] == slots[None, :]).any(axis=1)
+        else:
+            stopped = np.isin(self._recorder, slots)
+        self._recorder[stopped] = -1
         if self.leader != "rhlf":
             self._replay_steps = 0
             return
@@ -479,7 +494,11 @@ class FormationSimulator:
             slots.tolist(), tables.tolist(), same.tolist(), strict=True
         ):
             length = self._memo_len[table]
-            if self._recorder[table] >= 0 or length >= self.table_steps[table]:
+            if (
+                self._volatile[table]
+                or self._recorder[table] >= 0
+                or length >= self.table_steps[table]
+            ):
                 continue
             if length == 0:  # a new memo from this start
                 self._memo_start[table] = self._pose_soa[:, slot, 0]
