@@ -23,7 +23,6 @@ def formation_parameters(
     leader: ArrayLike,
     follower: ArrayLike,
     *,
-    leader_rotation: tuple[ArrayLike, ArrayLike] | None = None,
     out: FloatArray | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Separation, bearing and orientation deviation of a leader-follower pair.
@@ -35,8 +34,6 @@ def formation_parameters(
     Args:
         leader: ``(..., 3)`` poses of ``R_i``.
         follower: ``(..., 3)`` poses of ``R_j``.
-        leader_rotation: Optional ``(cos(theta_i), sin(theta_i))``, when the
-            caller has them already.
         out: Optional float64 array ``(..., 3)`` to hold ``l, psi, beta``.
 
     Returns:
@@ -44,10 +41,7 @@ def formation_parameters(
     """
     leader = np.asarray(leader, dtype=np.float64)
     diff = np.subtract(follower, leader, dtype=np.float64)
-    if leader_rotation is None:
-        cos_t, sin_t = np.cos(leader[..., 2]), np.sin(leader[..., 2])
-    else:
-        cos_t, sin_t = leader_rotation
+    cos_t, sin_t = np.cos(leader[..., 2]), np.sin(leader[..., 2])
     if out is None:
         out = np.empty(diff.shape)
     dx, dy = diff[..., 0], diff[..., 1]

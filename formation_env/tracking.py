@@ -18,7 +18,6 @@ def kanayama_error(
     pose: ArrayLike,
     desired: ArrayLike,
     *,
-    rotation: tuple[ArrayLike, ArrayLike] | None = None,
     out: FloatArray | None = None,
 ) -> FloatArray:
     """Tracking error of eq. (5): ``e = R(theta)^T (p_d - p)``, heading wrapped.
@@ -26,8 +25,6 @@ def kanayama_error(
     Args:
         pose: ``(..., 3)`` actual poses ``(x, y, theta)``.
         desired: ``(..., 3)`` desired poses ``(x_d, y_d, theta_d)``.
-        rotation: Optional ``(cos(theta), sin(theta))`` of ``pose``, when the
-            caller has them already.
         out: Optional float64 array of the broadcast shape ``(..., 3)``.
 
     Returns:
@@ -37,10 +34,7 @@ def kanayama_error(
     """
     pose = np.asarray(pose, dtype=np.float64)
     diff = np.subtract(desired, pose, dtype=np.float64)
-    if rotation is None:
-        cos_t, sin_t = np.cos(pose[..., 2]), np.sin(pose[..., 2])
-    else:
-        cos_t, sin_t = rotation
+    cos_t, sin_t = np.cos(pose[..., 2]), np.sin(pose[..., 2])
     if out is None:
         out = np.empty(diff.shape)
     dx, dy = diff[..., 0], diff[..., 1]
