@@ -394,7 +394,10 @@ def _start_ray(address: str | None, num_cpus: int | None) -> bool:
     if address:
         ray.init(address=address, log_to_driver=False)
     else:
+        # "local": a new instance, never a cluster found through RAY_ADDRESS or
+        # the file a `ray start` on this machine leaves behind.
         ray.init(
+            address="local",
             num_cpus=num_cpus,
             include_dashboard=False,
             log_to_driver=False,

@@ -50,7 +50,9 @@ def ray_instance():
     """One local Ray for the module (train_rllib uses it and leaves it running)."""
     started = not ray.is_initialized()
     if started:
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+        ray.init(
+            address="local", num_cpus=2, include_dashboard=False, log_to_driver=False
+        )
     yield
     if started:
         ray.shutdown()
