@@ -9,8 +9,16 @@ all robots. ``FormationEnv`` is this simulator at ``B = 1``;
 Each formation follows one of ``S`` reference tables (``table_index``), so
 formations that share a scenario share its table; a table can be replaced
 (``set_table``) when a formation starts a new episode of a randomized
-scenario. The tables are packed into one array ``(S, T, n, F)`` so that one
-gather per step fetches every formation's reference row.
+scenario. The tables are packed into one array ``(F, S, T, n)`` (the
+columns ``TABLE_FIELDS``) so that one gather per step fetches every
+formation's reference row, and the state is stored component-first
+(``(3, B, n)`` poses) so that every numpy call runs on contiguous blocks.
+
+Performance notes: at ``B = 1`` a step costs the fixed overhead of its
+numpy calls (~0.5 us each), so the code keeps their number down (``out=``
+arguments, one gather per table, SSOC only on the SSOC columns, the
+leader's RH-LF actions replayed on fixed starts); at large ``B`` it is
+bound by float64 ``sin``/``cos`` and memory traffic.
 """
 
 from __future__ import annotations
