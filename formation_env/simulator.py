@@ -323,6 +323,7 @@ class FormationSimulator:
         self._set_slots()
         if self.leader == "ideal":
             soa[:, :, 0] = self._store[_POSE, self.table_index, 0, 0]
+        self._recorder[:] = -1  # every formation starts over
         self._start_memo(np.arange(batch, dtype=np.intp))
         return self._track_all()
 

@@ -278,3 +278,16 @@ def test_partial_reset_reseeds_only_its_slots():
     a.reset(slots=[0])  # slot 0 keeps its generator: its next episode
     assert not np.array_equal(a.poses[0], start[0])
     np.testing.assert_array_equal(a.poses[1], start[1])
+
+
+def test_simulator_reset_to_another_batch_size():
+    env = BatchedFormationEnv(4, "paper")
+    env.reset(seed=0)
+    sim = env.sim
+    poses = sim.poses.copy()
+    for _ in range(3):
+        sim.step(np.zeros((4, 3, 2)))
+    sim.reset(poses[2:], np.zeros(2, dtype=np.intp))
+    for _ in range(3):
+        sim.step(np.zeros((2, 3, 2)))
+    assert sim.poses.shape == (2, 3, 3)
