@@ -269,13 +269,13 @@ def ppo_figures(formations: int, timesteps: int) -> dict[str, float] | None:
     profiler.disable()
     stats = pstats.Stats(profiler)
     total = max(v[3] for v in stats.stats.values())  # type: ignore[attr-defined]
-    env_time = 0.0
-    for (filename, _, name), v in stats.stats.items():  # type: ignore[attr-defined]
-        if filename.endswith("vec_env.py") and name in ("step_wait", "reset"):
-            if "agents" in filename:
-                env_time += v[3]
-    # TimedVecEnv.step_wait calls FormationVecEnv.step_wait: count it once.
-    env_time /= 2.0
+    # FormationVecEnv.step_wait and .reset (agents/vec_env.py), cumulative.
+    env_time = sum(
+        v[3]
+        for (filename, _, name), v in stats.stats.items()  # type: ignore[attr-defined]
+        if filename.endswith(os.path.join("agents", "vec_env.py"))
+        and name in ("step_wait", "reset")
+    )
     return {
         "rate": steps / wall,
         "timer_share": timer_share,
