@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -51,6 +51,9 @@ class Scenario:
     duration: float
     initial_poses: FloatArray | None = None
     initial_noise: tuple[float, float] = (0.0, 0.0)
+    _tables: dict[float, ReferenceTable] = field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
 
     def __post_init__(self) -> None:
         n = self.graph.n_robots
@@ -88,11 +91,21 @@ class Scenario:
     def reference(
         self, dt: float, limits: InputLimits = PAPER_LIMITS, check: bool = True
     ) -> ReferenceTable:
-        """The reference table on the grid ``t_k = k dt``, checked against (22)."""
-        time = np.arange(self.num_steps(dt) + 1, dtype=np.float64) * dt
-        table = reference_table(
-            self.path.evaluate(time), self.schedule.offsets(time), self.graph, time
-        )
+        """The reference table on the grid ``t_k = k dt``, checked against (22).
+
+        The table is built once per ``dt`` and kept (read-only) on the
+        scenario, so a builder that checked it does not pay for it twice.
+        """
+        key = float(dt)
+        table = self._tables.get(key)
+        if table is None:
+            time = np.arange(self.num_steps(dt) + 1, dtype=np.float64) * dt
+            table = reference_table(
+                self.path.evaluate(time), self.schedule.offsets(time), self.graph, time
+            )
+            for array in table:
+                array.setflags(write=False)
+            self._tables[key] = table
         if check:
             check_reference_limits(table, limits, self.name)
         return table
