@@ -44,7 +44,12 @@ test-rllib: $(RLLIB_STAMP)
 
 test: lint test-main test-rllib
 
-bench: $(STAMP)
+# The peers (MPE2, VMAS) are the optional `bench` extra, installed on first use.
+$(VENV)/.bench-installed: $(STAMP)
+	$(PY) -m pip install -q "torch==2.13.0" -e ".[bench]"
+	touch $@
+
+bench: $(VENV)/.bench-installed
 	$(PY) scripts/benchmark.py
 
 clean:
