@@ -12,7 +12,21 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 from .policy import PolicyHead, TrainedPolicy, load_policy
-from .vec_env import FormationVecEnv
+
+if TYPE_CHECKING:
+    from .vec_env import FormationVecEnv
 
 __all__ = ["FormationVecEnv", "PolicyHead", "TrainedPolicy", "load_policy"]
+
+
+def __getattr__(name: str) -> Any:
+    # FormationVecEnv needs stable-baselines3 (the rl extra): imported on first
+    # use, so that `import agents` (agents.rllib, Ray workers) does without it.
+    if name == "FormationVecEnv":
+        from .vec_env import FormationVecEnv
+
+        return FormationVecEnv
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

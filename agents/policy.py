@@ -19,6 +19,8 @@ import numpy as np
 from formation_env.control import PAPER_GAINS, RHLFGains, rhlf_feedback
 from formation_env.unicycle import PAPER_LIMITS, FloatArray, InputLimits
 
+from .rllib import RLlibPolicy, is_rllib_checkpoint, load_rllib_policy
+
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 """Where the shipped models live (``agents/models/NAME``)."""
 
@@ -148,14 +150,24 @@ def resolve_model_dir(path: str | Path) -> Path:
     )
 
 
-def load_policy(path: str | Path) -> TrainedPolicy:
+def load_policy(path: str | Path) -> TrainedPolicy | RLlibPolicy:
     """Load a trained agent (a directory from ``formation train``, or ``"ppo"``).
+
+    A directory from ``formation train --backend rllib`` (``rllib_policy.json``)
+    or a bare RLlib checkpoint (``rllib_checkpoint.json``) loads with
+    ``agents.rllib.load_rllib_policy``.
 
     Raises:
         FileNotFoundError: the directory or one of its files is missing.
-        ValueError: a file is there but not a valid agent.
+        ValueError: a file is there but not a valid agent, or an RLlib agent
+            without Ray RLlib installed.
     """
     directory = resolve_model_dir(path)
+    if is_rllib_checkpoint(directory):
+        try:
+            return load_rllib_policy(directory)
+        except ImportError as error:
+            raise ValueError(f"{directory} is an RLlib agent: {error}") from error
     head_file, model_file = directory / POLICY_FILE, directory / MODEL_FILE
     for needed in (head_file, model_file):
         if not needed.is_file():

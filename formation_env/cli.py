@@ -352,6 +352,14 @@ def _train_parser(commands: Any) -> None:
         "--algo", choices=("ppo",), default="ppo", help="the algorithm (default ppo)"
     )
     tr.add_argument(
+        "--backend",
+        choices=("sb3", "rllib"),
+        default="sb3",
+        help="sb3: stable-baselines3 on the batched env (the rl extra); rllib: Ray "
+        "RLlib's multi-agent PPO, locally or on a cluster (the rllib extra) "
+        "(default sb3)",
+    )
+    tr.add_argument(
         "--kind",
         choices=("ppo", "ppo-residual"),
         default=None,
@@ -367,9 +375,10 @@ def _train_parser(commands: Any) -> None:
     tr.add_argument(
         "--timesteps",
         type=int,
-        required=True,
+        default=None,
         metavar="N",
-        help="total env steps (one per follower slot and control step)",
+        help="total env steps (one per follower slot and control step); required "
+        "for sb3; for rllib, agent steps (or use --iterations)",
     )
     tr.add_argument(
         "--out", type=Path, required=True, metavar="DIR", help="output directory"
@@ -393,10 +402,19 @@ def _train_parser(commands: Any) -> None:
         action="store_false",
         help="do not show the progress bar",
     )
+    from agents.rllib import add_rllib_arguments
+
+    add_rllib_arguments(tr)
 
 
 def train_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """``formation train``."""
+    if args.backend == "rllib":
+        from agents.rllib import run_rllib_training
+
+        return run_rllib_training(args, parser)
+    if args.timesteps is None:
+        parser.error("--timesteps is required (for --backend sb3)")
     if args.timesteps <= 0:
         parser.error(f"--timesteps must be a positive integer, got {args.timesteps}")
     try:

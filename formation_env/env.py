@@ -292,8 +292,25 @@ class FormationEnv(ParallelEnv):
             (sim.poses[0].ravel(), obs[:, :3].ravel(), obs[:, 3], obs[:, 4])
         ).astype(np.float32)
 
-    def render(self) -> np.ndarray | None:
-        """Draw the formation: an ``HxWx3`` uint8 frame, or a window for ``"human"``."""
+    def render(self, mode: str | None = None) -> np.ndarray | None:
+        """Draw the formation: an ``HxWx3`` uint8 frame, or a window for ``"human"``.
+
+        Args:
+            mode: None (the mode given at construction), or that same mode.
+                Accepted for clients that pass one: RLlib's
+                ``ParallelPettingZooEnv.render()`` calls
+                ``env.render(self.render_mode)`` with its own ``render_mode``,
+                which is None.
+
+        Raises:
+            ValueError: ``mode`` is not the env's ``render_mode``.
+        """
+        if mode is not None and mode != self.render_mode:
+            raise ValueError(
+                f"render({mode!r}): this env was made with render_mode="
+                f"{self.render_mode!r}; the mode is fixed at construction: "
+                f"parallel_env(..., render_mode={mode!r})"
+            )
         if self.render_mode is None:
             gymnasium.logger.warn(
                 "render() called without a render_mode; returning None"
