@@ -28,7 +28,6 @@ when it is absent.
 from __future__ import annotations
 
 import argparse
-import ast
 import json
 import os
 import shlex
@@ -42,6 +41,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from formation_env.cli import parse_option
 from formation_env.policy import check_observation
 from formation_env.unicycle import PAPER_LIMITS, FloatArray
 
@@ -889,16 +889,6 @@ def load_rllib_policy(path: str | Path) -> RLlibPolicy:
 # ---------------------------------------------------------------------- CLI
 
 
-def _env_option(text: str) -> tuple[str, Any]:
-    key, sep, value = text.partition("=")
-    if not sep or not key:
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
-    try:
-        return key, ast.literal_eval(value)
-    except (ValueError, SyntaxError):
-        return key, value
-
-
 def add_rllib_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``--backend rllib`` options to the ``formation train`` parser.
 
@@ -966,7 +956,7 @@ def add_rllib_arguments(parser: argparse.ArgumentParser) -> None:
             "--option",
             dest="options",
             metavar="KEY=VALUE",
-            type=_env_option,
+            type=parse_option,
             action="append",
             default=[],
             help="an env or scenario option, e.g. n_robots=4 (repeatable; default: "

@@ -74,7 +74,8 @@ SUMMARY_COLUMNS = (
 )
 
 
-def _env_option(text: str) -> tuple[str, Any]:
+def parse_option(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` of ``--option``: VALUE as a Python literal, else as text."""
     key, sep, value = text.partition("=")
     if not sep or not key:
         raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
@@ -89,7 +90,7 @@ def _common(parser: argparse.ArgumentParser) -> None:
         "--option",
         dest="options",
         metavar="KEY=VALUE",
-        type=_env_option,
+        type=parse_option,
         action="append",
         default=[],
         help="an env or scenario option for every episode, e.g. n_robots=5 or "
