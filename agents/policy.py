@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from formation_env.control import PAPER_GAINS, RHLFGains, rhlf_feedback
+from formation_env.files import atomic_write_text
 from formation_env.unicycle import PAPER_LIMITS, FloatArray, InputLimits
 
 from .rllib import RLlibPolicy, is_rllib_checkpoint, load_rllib_policy
@@ -125,10 +126,7 @@ class TrainedPolicy:
 
 def save_head(directory: Path, head: PolicyHead) -> None:
     """Write ``policy.json`` (atomically: a temporary file, then a rename)."""
-    target = Path(directory) / POLICY_FILE
-    tmp = target.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(asdict(head), indent=2))
-    tmp.replace(target)
+    atomic_write_text(Path(directory) / POLICY_FILE, json.dumps(asdict(head), indent=2))
 
 
 def resolve_model_dir(path: str | Path) -> Path:

@@ -12,7 +12,6 @@ carries a killed run on to the same total number of steps.
 from __future__ import annotations
 
 import json
-import os
 import shlex
 import sys
 import time
@@ -21,6 +20,8 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+
+from formation_env.files import atomic_path, atomic_write_text
 
 from .policy import MODEL_FILE, PolicyHead, save_head
 
@@ -106,24 +107,16 @@ def config_for(scenario: str, config: str | Path | None = None) -> Path:
     return path
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def _save_checkpoint(model: Any, venv: Any, directory: Path) -> Path:
     """Model + optimizer, normalization statistics and step count, atomically."""
     directory.mkdir(parents=True, exist_ok=True)
     steps = int(model.num_timesteps)
     stem = directory / f"step_{steps:010d}"
-    tmp_model = Path(str(stem) + ".zip.tmp")
-    model.save(tmp_model)
-    os.replace(tmp_model, str(stem) + ".zip")
-    tmp_stats = Path(str(stem) + ".pkl.tmp")
-    venv.save(tmp_stats)
-    os.replace(tmp_stats, str(stem) + ".pkl")
-    _atomic_write_text(
+    with atomic_path(str(stem) + ".zip") as tmp:
+        model.save(tmp)
+    with atomic_path(str(stem) + ".pkl") as tmp:
+        venv.save(tmp)
+    atomic_write_text(
         directory / "latest.json", json.dumps({"steps": steps, "stem": stem.name})
     )
     for old in sorted(directory.glob("step_*.zip"))[:-KEEP_CHECKPOINTS]:
@@ -286,9 +279,8 @@ def train(
     seconds = time.perf_counter() - start
     _save_checkpoint(model, venv, checkpoints)
 
-    tmp = out / (MODEL_FILE + ".tmp")
-    model.save(tmp)
-    os.replace(tmp, out / MODEL_FILE)
+    with atomic_path(out / MODEL_FILE) as tmp:
+        model.save(tmp)
     stats = venv.obs_rms
     save_head(
         out,
@@ -317,6 +309,6 @@ def train(
         record["earlier_runs"] = json.loads(previous.read_text()).get(
             "earlier_runs", []
         ) + [json.loads(previous.read_text()).get("train_seconds_this_run")]
-    _atomic_write_text(previous, json.dumps(record, indent=2))
+    atomic_write_text(previous, json.dumps(record, indent=2))
     venv.close()
     return TrainResult(out=out, timesteps=int(model.num_timesteps), seconds=seconds)

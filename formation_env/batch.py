@@ -22,9 +22,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .control import RHLFGains
+from .realism import RealismOptions, episode_realism, realism_options, sim_realism
 from .reference import ReferenceTable
 from .scenarios import Scenario
-from .simulator import LEADER_MODES, EpisodeSource, FormationSimulator
+from .simulator import EpisodeSource, FormationSimulator, check_env_options
 from .tracking import CostWeights
 from .unicycle import FloatArray, InputLimits
 
@@ -42,11 +43,16 @@ class BatchStep(NamedTuple):
     """
 
     observation: NDArray[np.float32]  # (B, m, 5)
-    reward: FloatArray  # (B, m) -L dt
-    terminated: NDArray[np.bool_]  # (B,) always False: the task has no termination
+    reward: FloatArray  # (B, m) -L dt (and the contact penalty)
+    terminated: NDArray[np.bool_]  # (B,) a contact ended it (terminate_on_contact)
     truncated: NDArray[np.bool_]  # (B,) the episode reached its time limit
     final_observation: NDArray[np.float32]  # (B, m, 5) before auto-reset
     clipped: NDArray[np.bool_]  # (B, m) the agent's action was clipped
+    # With safety_radius (else None), of the step's end, before auto-reset:
+    robot_distance: FloatArray | None = None  # (B, n) to the nearest robot, m
+    obstacle_distance: FloatArray | None = None  # (B, n) signed (1e6: none), m
+    contact: NDArray[np.bool_] | None = None  # (B, n) touching a robot or obstacle
+    avoiding: NDArray[np.bool_] | None = None  # (B, n) the A3 layer overrode it
 
 
 class BatchedFormationEnv:
@@ -68,6 +74,11 @@ class BatchedFormationEnv:
         weights: ``(q1, q2, q3)`` of the stage cost (13).
         leader_gains: ``RHLFGains`` of the leader's RH-LF law.
         auto_reset: Start a formation's next episode as soon as one ends.
+        **realism: The realism options of ``FormationEnv`` (``pose_noise``,
+            ``actuator_noise``, ``delay``, ``robot_limits``,
+            ``safety_radius``, ``terminate_on_contact``, ``contact_penalty``,
+            ``avoidance``, ``avoidance_distance``), the same for every
+            formation; all off by default.
     """
 
     def __init__(
@@ -83,6 +94,7 @@ class BatchedFormationEnv:
         weights: tuple[float, float, float] | CostWeights = (0.1, 0.1, 0.05),
         leader_gains: RHLFGains | None = None,
         auto_reset: bool = True,
+        **realism: Any,
     ) -> None:
         if not (isinstance(num_formations, (int, np.integer)) and num_formations > 0):
             raise ValueError(
@@ -100,24 +112,15 @@ class BatchedFormationEnv:
             raise ValueError(
                 f"need {batch} scenario option mappings, got {len(options)}"
             )
-        if leader not in LEADER_MODES:
-            raise ValueError(f"leader must be one of {LEADER_MODES}, got {leader!r}")
-        if not (isinstance(dt, (int, float)) and np.isfinite(dt) and 0 < dt <= 1.0):
-            raise ValueError(f"dt must be a number of seconds in (0, 1], got {dt!r}")
-        if max_cycles is not None and not (
-            isinstance(max_cycles, (int, np.integer)) and max_cycles > 0
-        ):
-            raise ValueError(
-                f"max_cycles must be a positive integer or None, got {max_cycles!r}"
-            )
+        weights = check_env_options(
+            leader, dt, max_cycles, weights, leader_gains, normalize_actions
+        )
         self.num_formations = batch
         self.leader = leader
         self.normalize_actions = bool(normalize_actions)
         self.max_cycles = max_cycles
         self.dt = float(dt)
-        self.weights = (
-            weights if isinstance(weights, CostWeights) else CostWeights(*weights)
-        )
+        self.weights = weights
         self.leader_gains = leader_gains or RHLFGains(weights=self.weights)
         self.limits: InputLimits = self.leader_gains.limits
         self.auto_reset = bool(auto_reset)
@@ -140,17 +143,26 @@ class BatchedFormationEnv:
         self.agent_rows = np.arange(0 if leader == "agent" else 1, n, dtype=np.intp)
         self.possible_agents = [f"robot_{j + 1}" for j in self.agent_rows]
         self.n_agents = len(self.possible_agents)
+        self.realism: RealismOptions = realism_options(n, **realism)
+        distinct = list(dict.fromkeys(self._sources))
+        self._sim_realism = sim_realism(
+            self.realism, [s.first for s in distinct], [s.max_delay for s in distinct]
+        )
+        self._report_safety = self.realism.safety_radius is not None
+        self._contact_end = self.realism.terminate_on_contact
 
         # Fixed scenarios share one table each; a randomized one has a table
         # per formation, replaced at every reset.
         shared = list(dict.fromkeys(s for s in self._sources if not s.randomized))
         tables: list[ReferenceTable] = []
         graphs = []
+        obstacles = []
         for source in shared:
             assert source.fixed is not None
             scen, table = source.fixed
             tables.append(table)
             graphs.append(scen.graph)
+            obstacles.append(scen.obstacles)
         first_table = {id(s): i for i, s in enumerate(shared)}
         self._table_of = np.empty(batch, dtype=np.intp)
         for b, source in enumerate(self._sources):
@@ -159,6 +171,7 @@ class BatchedFormationEnv:
                 scen = source.first
                 tables.append(scen.reference(self.dt, self.limits))
                 graphs.append(scen.graph)
+                obstacles.append(scen.obstacles)
             else:
                 self._table_of[b] = first_table[id(source)]
         self.sim = FormationSimulator(
@@ -169,11 +182,18 @@ class BatchedFormationEnv:
             weights=self.weights,
             leader=leader,
             leader_gains=self.leader_gains,
+            realism=self._sim_realism,
+            obstacles=obstacles,
         )
         self.scenarios: list[Scenario] = [s.first for s in self._sources]
         self._rngs = [np.random.default_rng() for _ in range(batch)]
         self._scale = 0.5 * (self.limits.high - self.limits.low)
         self._centre = 0.5 * (self.limits.high + self.limits.low)
+        if self.realism.robot_limits is not None:  # (m, 2): each agent onto its robot's
+            agent_limits = [self.realism.robot_limits[j] for j in self.agent_rows]
+            self._scale = np.array([0.5 * (m.high - m.low) for m in agent_limits])
+            self._centre = np.array([0.5 * (m.high + m.low) for m in agent_limits])
+        self._episodes: list[Any] = [None] * batch
         self.episode_steps = np.zeros(batch, dtype=np.intp)
         self.step_count = np.zeros(batch, dtype=np.intp)
         self.episode_count = np.zeros(batch, dtype=np.intp)
@@ -219,7 +239,16 @@ class BatchedFormationEnv:
                 if seeds[b] is not None:
                     self._rngs[b] = np.random.default_rng(seeds[b])
         if slots is None:
-            self.sim.reset(self._start(index), self._table_of)
+            poses = self._start(index)
+            if self._sim_realism is None:
+                self.sim.reset(poses, self._table_of)
+            else:
+                self.sim.reset(
+                    poses,
+                    self._table_of,
+                    episodes=self._episodes,
+                    rngs=self._rngs,
+                )
         else:
             self._restart(index)
         return self.observation()
@@ -246,6 +275,8 @@ class BatchedFormationEnv:
         obs = tracking.observation[:, rows].astype(np.float32)
         reward = tracking.cost[:, rows] * -self.dt
         agent_clipped = clipped[:, rows] | self._normalized_clipped
+        if self._sim_realism is not None:
+            return self._finish_real(obs, reward, done, agent_clipped)
         final = obs
         if done.any():
             ended = np.flatnonzero(done)
@@ -262,6 +293,54 @@ class BatchedFormationEnv:
             truncated=done,
             final_observation=final,
             clipped=agent_clipped,
+        )
+
+    def _finish_real(
+        self,
+        obs: NDArray[np.float32],
+        reward: FloatArray,
+        done: NDArray[np.bool_],
+        clipped: NDArray[np.bool_],
+    ) -> BatchStep:
+        """The end of ``step`` with realism: contacts, penalty, then auto-reset."""
+        sim = self.sim
+        safety = sim.safety
+        terminated = np.zeros(self.num_formations, dtype=bool)
+        extras: dict[str, Any] = {}
+        if safety is not None:
+            extras = {
+                "robot_distance": safety.robot_distance.copy(),
+                "obstacle_distance": safety.obstacle_distance.copy(),
+                "contact": safety.contact.copy(),
+            }
+            if self._contact_end:
+                terminated = np.asarray(safety.contact.any(axis=1))
+                if terminated.any():
+                    # The cost to the end at the current error, plus a constant.
+                    left = (self.episode_steps - self.step_count) * self.dt
+                    cost = sim.tracking.cost[:, self.agent_rows]
+                    penalty = cost * left[:, None] + self.realism.contact_penalty
+                    reward = np.where(terminated[:, None], reward - penalty, reward)
+        if sim.avoiding is not None:
+            extras["avoiding"] = sim.avoiding.copy()
+        ended = done | terminated
+        final = obs
+        if ended.any():
+            index = np.flatnonzero(ended)
+            if self.auto_reset:
+                final = obs.copy()
+                self._restart(index)
+                obs[index] = self.sim.tracking.observation[index][:, self.agent_rows]
+            else:
+                self._needs_reset[index] = True
+        return BatchStep(
+            observation=obs,
+            reward=reward,
+            terminated=terminated,
+            truncated=done & ~terminated,
+            final_observation=final,
+            clipped=clipped,
+            **extras,
         )
 
     def observation(self) -> NDArray[np.float32]:
@@ -298,6 +377,10 @@ class BatchedFormationEnv:
             scenario, table, poses[i] = source.draw(self._rngs[b])
             if source.randomized:
                 self.sim.set_table(int(self._table_of[b]), table, scenario.graph)
+            if self._sim_realism is not None:
+                self._episodes[b] = episode_realism(
+                    self.realism, scenario, self.limits, self.n_robots
+                )
             self.scenarios[b] = scenario
             steps = table.time.shape[0] - 1
             if self.max_cycles is not None:
@@ -310,7 +393,16 @@ class BatchedFormationEnv:
 
     def _restart(self, slots: NDArray[np.intp]) -> None:
         poses = self._start(slots)
-        self.sim.reset_slots(slots, poses, self._table_of[slots])
+        if self._sim_realism is None:
+            self.sim.reset_slots(slots, poses, self._table_of[slots])
+        else:
+            self.sim.reset_slots(
+                slots,
+                poses,
+                self._table_of[slots],
+                episodes=[self._episodes[b] for b in slots.tolist()],
+                rngs=[self._rngs[b] for b in slots.tolist()],
+            )
 
     def _validate(self, actions: ArrayLike) -> FloatArray:
         """Check ``(B, m, 2)`` actions and build the ``(B, n, 2)`` physical command."""

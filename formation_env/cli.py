@@ -32,6 +32,7 @@ from .evaluation import (
     time_per_step,
     write_rows,
 )
+from .files import atomic_write_text
 from .policy import BUILTIN_POLICIES, POLICY_SPEC_HELP, resolve_policy
 from .scenarios import SCENARIOS, list_scenarios
 
@@ -509,8 +510,9 @@ def run_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
         written.extend(write_rows(table, out / "comparison"))
         print(f"\ncomparison on {args.scenario} (J per follower and total):")
         print(format_table(table, list(table[0])))
-    timing_path = out / "timing.json"
-    timing_path.write_text(json.dumps({"ms_per_control_step": timing}, indent=1))
+    timing_path = atomic_write_text(
+        out / "timing.json", json.dumps({"ms_per_control_step": timing}, indent=1)
+    )
     written.append(timing_path)
     _print_files(written)
     return 0
@@ -539,9 +541,9 @@ def evaluate_command(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         *write_rows(result.rows, args.out / "metrics"),
         *write_rows(summary, args.out / "summary"),
     ]
-    timing_path = args.out / "timing.json"
-    timing_path.write_text(
-        json.dumps({"ms_per_control_step": result.step_ms}, indent=1)
+    timing_path = atomic_write_text(
+        args.out / "timing.json",
+        json.dumps({"ms_per_control_step": result.step_ms}, indent=1),
     )
     written.append(timing_path)
     for log in result.logs:

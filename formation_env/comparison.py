@@ -9,7 +9,6 @@ held-out seeds. The metric is always the paper's cost ``J`` (9) with ``R = 0``.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from .evaluation import evaluate, summarize, write_rows
+from .files import atomic_write_text
 
 HELD_OUT_SEED_START = 1_000_000_000
 """The held-out random seeds are ``HELD_OUT_SEED_START + k``. Training seeds its
@@ -162,16 +162,9 @@ def compare(
         )
     markdown = "\n".join(lines) + "\n"
     path = out / "comparison.md"
-    _atomic_write(path, markdown)
+    atomic_write_text(path, markdown)
     files.append(path)
     return Comparison(markdown, paper.rows, held_out.rows, ratios, files)
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def update_readme(readme: str | Path, markdown: str, note: str = "") -> None:
@@ -184,4 +177,4 @@ def update_readme(readme: str | Path, markdown: str, note: str = "") -> None:
             f"{path} has no '{README_START}' ... '{README_END}' block to replace"
         )
     block = f"{README_START}\n{note}{markdown}{README_END}"
-    _atomic_write(path, text[:start] + block + text[end + len(README_END) :])
+    atomic_write_text(path, text[:start] + block + text[end + len(README_END) :])

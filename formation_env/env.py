@@ -9,8 +9,15 @@ import numpy as np
 from pettingzoo import ParallelEnv
 
 from .control import RHLFGains
+from .realism import (
+    REALISM_OPTIONS,
+    RealismOptions,
+    episode_realism,
+    realism_options,
+    sim_realism,
+)
 from .scenarios import Scenario, get_scenario
-from .simulator import LEADER_MODES, EpisodeSource, FormationSimulator
+from .simulator import EpisodeSource, FormationSimulator, check_env_options
 from .tracking import CostWeights
 from .unicycle import FloatArray, InputLimits
 
@@ -21,7 +28,9 @@ ENV_OPTIONS = (
     "dt",
     "weights",
     "leader_gains",
+    *REALISM_OPTIONS,
 )
+"""The env's own options (any other keyword is a scenario option)."""
 
 
 class FormationEnv(ParallelEnv):
@@ -76,7 +85,22 @@ class FormationEnv(ParallelEnv):
     ## Episode end
 
     Truncation at the scenario's end (``ceil(duration / dt)`` steps) or at
-    ``max_cycles``, whichever comes first. There is no termination.
+    ``max_cycles``, whichever comes first. There is no termination, unless
+    ``terminate_on_contact``: then a contact ends the episode of every agent
+    (termination), and each agent's last reward also pays
+    ``L(e) dt K_left + contact_penalty``, the cost to the end at its current
+    error (``K_left`` steps left) plus a constant, so ending early never pays.
+
+    ## Realism (all off by default)
+
+    ``pose_noise``, ``actuator_noise``, ``delay``, ``robot_limits``,
+    ``safety_radius``, ``terminate_on_contact``, ``contact_penalty``,
+    ``avoidance``, ``avoidance_distance``: see ``formation_env.realism``,
+    ``formation_env.obstacles`` and ``formation_env.avoidance``. Noise and
+    delay change what the agents observe, never the true state, the reward
+    or the cost. With ``safety_radius`` the infos also hold
+    ``robot_distance``, ``contact`` (and ``obstacle_distance`` where the
+    scenario has obstacles); with ``avoidance``, ``avoiding``.
 
     ## Arguments
 
@@ -97,6 +121,19 @@ class FormationEnv(ParallelEnv):
     * ``dt``: the control period in s (default 0.1).
     * ``weights``: ``(q1, q2, q3)`` of the stage cost (default the paper's).
     * ``leader_gains``: ``RHLFGains`` of the leader's RH-LF law.
+    * ``pose_noise``: pose-measurement noise stds ``(x, y, theta)``, m, m,
+      rad (one number: all three; default 0).
+    * ``actuator_noise``: actuator noise stds ``(v, omega)``, m/s, rad/s
+      (default 0).
+    * ``delay``: measurement delay in control steps (default 0).
+    * ``robot_limits``: one ``InputLimits`` (or ``((v_min, v_max),
+      (omega_min, omega_max))``) per robot (default: (22) for all).
+    * ``safety_radius``: robots are discs of this radius in m; distances and
+      contacts in the infos (default None: off).
+    * ``terminate_on_contact``: end the episode at a contact (default False).
+    * ``contact_penalty``: constant part of the contact penalty (default 1).
+    * ``avoidance``: the A3 avoidance layer (default False);
+      ``avoidance_distance``: the gap in m within which it acts (0.25).
     * any other keyword: an option of the scenario
       (``formation_env.scenario_options(name)``).
 
@@ -123,24 +160,28 @@ class FormationEnv(ParallelEnv):
         dt: float = 0.1,
         weights: tuple[float, float, float] | CostWeights = (0.1, 0.1, 0.05),
         leader_gains: RHLFGains | None = None,
+        pose_noise: Any = (0.0, 0.0, 0.0),
+        actuator_noise: Any = (0.0, 0.0),
+        delay: int = 0,
+        robot_limits: Any = None,
+        safety_radius: float | None = None,
+        terminate_on_contact: bool = False,
+        contact_penalty: float = 1.0,
+        avoidance: bool = False,
+        avoidance_distance: float = 0.25,
         **scenario_options: Any,
     ) -> None:
+        if not isinstance(scenario, str):
+            raise ValueError(f"scenario must be a name (str), got {scenario!r}")
         self._spec = get_scenario(scenario)
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(
                 f"render_mode must be None or one of {self.metadata['render_modes']}, "
                 f"got {render_mode!r}"
             )
-        if leader not in LEADER_MODES:
-            raise ValueError(f"leader must be one of {LEADER_MODES}, got {leader!r}")
-        if not (isinstance(dt, (int, float)) and np.isfinite(dt) and 0 < dt <= 1.0):
-            raise ValueError(f"dt must be a number of seconds in (0, 1], got {dt!r}")
-        if max_cycles is not None and not (
-            isinstance(max_cycles, (int, np.integer)) and max_cycles > 0
-        ):
-            raise ValueError(
-                f"max_cycles must be a positive integer or None, got {max_cycles!r}"
-            )
+        weights = check_env_options(
+            leader, dt, max_cycles, weights, leader_gains, normalize_actions
+        )
         unknown = sorted(set(scenario_options) - set(self._spec.options))
         if unknown:
             raise ValueError(
@@ -154,9 +195,7 @@ class FormationEnv(ParallelEnv):
         self.normalize_actions = bool(normalize_actions)
         self.max_cycles = max_cycles
         self.dt = float(dt)
-        self.weights = (
-            weights if isinstance(weights, CostWeights) else CostWeights(*weights)
-        )
+        self.weights = weights
         self.leader_gains = leader_gains or RHLFGains(weights=self.weights)
         self.limits: InputLimits = self.leader_gains.limits
         self._scenario_options = dict(scenario_options)
@@ -167,6 +206,25 @@ class FormationEnv(ParallelEnv):
         first = self._source.first
         n = first.n_robots
         self.n_robots = n
+        self.realism: RealismOptions = realism_options(
+            n,
+            pose_noise=pose_noise,
+            actuator_noise=actuator_noise,
+            delay=delay,
+            robot_limits=robot_limits,
+            safety_radius=safety_radius,
+            terminate_on_contact=terminate_on_contact,
+            contact_penalty=contact_penalty,
+            avoidance=avoidance,
+            avoidance_distance=avoidance_distance,
+        )
+        self._sim_realism = sim_realism(self.realism, [first], [self._source.max_delay])
+        real = self.realism
+        self._report_safety = real.safety_radius is not None
+        self._report_obstacles = self._report_safety and bool(first.obstacles)
+        self._report_avoidance = real.avoidance
+        self._contact_end = real.terminate_on_contact
+        self._extras = self._report_safety or self._report_avoidance
         self.possible_agents = [
             f"robot_{j}" for j in range(1 if leader == "agent" else 2, n + 1)
         ]
@@ -181,13 +239,24 @@ class FormationEnv(ParallelEnv):
             self.limits.low.astype(np.float32),
             self.limits.high.astype(np.float32),
         )
+        # Each agent's action space: its robot's limits (the same for all by default).
+        robot_limits = real.robot_limits or (self.limits,) * n
+        agent_limits = [robot_limits[self._robot_of[a]] for a in self.possible_agents]
         if self.normalize_actions:
             action_space = gymnasium.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
-        else:
+            self.action_spaces = {a: action_space for a in self.possible_agents}
+        elif real.robot_limits is None:
             action_space = gymnasium.spaces.Box(low, high, dtype=np.float32)
+            self.action_spaces = {a: action_space for a in self.possible_agents}
+        else:
+            self.action_spaces = {
+                a: gymnasium.spaces.Box(
+                    lim.low.astype(np.float32), lim.high.astype(np.float32)
+                )
+                for a, lim in zip(self.possible_agents, agent_limits, strict=True)
+            }
         obs_low = np.array([-np.inf, -np.inf, -np.pi, 0.0, low[1]], dtype=np.float32)
         obs_high = np.array([np.inf, np.inf, np.pi, high[0], high[1]], dtype=np.float32)
-        self.action_spaces = {a: action_space for a in self.possible_agents}
         self.observation_spaces = {
             a: gymnasium.spaces.Box(obs_low, obs_high, dtype=np.float32)
             for a in self.possible_agents
@@ -197,6 +266,9 @@ class FormationEnv(ParallelEnv):
         )
         self._scale = 0.5 * (self.limits.high - self.limits.low)
         self._centre = 0.5 * (self.limits.high + self.limits.low)
+        if real.robot_limits is not None:  # (m, 2): each agent onto its robot's
+            self._scale = np.array([0.5 * (m.high - m.low) for m in agent_limits])
+            self._centre = np.array([0.5 * (m.high + m.low) for m in agent_limits])
         self.scenario: Scenario = first
         self.sim: FormationSimulator | None = None
         self._applied = np.zeros((1, n, 2))
@@ -232,10 +304,18 @@ class FormationEnv(ParallelEnv):
                 weights=self.weights,
                 leader=self.leader,
                 leader_gains=self.leader_gains,
+                realism=self._sim_realism,
+                obstacles=[scenario.obstacles],
             )
         elif self._source.randomized:
             self.sim.set_table(0, table, scenario.graph)
-        self.sim.reset(poses[None])
+        if self._sim_realism is None:
+            self.sim.reset(poses[None])
+        else:
+            episode = episode_realism(
+                self.realism, scenario, self.limits, self.n_robots
+            )
+            self.sim.reset(poses[None], episodes=[episode], rngs=[self._rng])
         steps = int(self.sim.num_steps[0])
         self._episode_steps = (
             steps if self.max_cycles is None else min(steps, int(self.max_cycles))
@@ -270,12 +350,15 @@ class FormationEnv(ParallelEnv):
             self._history.append(self.sim.poses[0].copy())
         agents = self.agents
         reward = tracking.cost[0, self._sel] * -self.dt
-        rewards = dict(zip(agents, reward.tolist(), strict=True))
         done = self._step_count >= self._episode_steps
+        ended = False
+        if self._contact_end:
+            reward, ended = self._contact_penalty(reward)
+        rewards = dict(zip(agents, reward.tolist(), strict=True))
         observations, infos = self._observations(), self._infos()
-        terminations = dict.fromkeys(agents, False)
-        truncations = dict.fromkeys(agents, done)
-        if done:
+        terminations = dict.fromkeys(agents, ended)
+        truncations = dict.fromkeys(agents, done and not ended)
+        if done or ended:
             self.agents = []
         if self.render_mode == "human":
             self.render()
@@ -287,9 +370,10 @@ class FormationEnv(ParallelEnv):
         Poses ``(n, 3)``, Kanayama errors ``(n, 3)``, ``v_r (n)``, ``omega_r (n)``.
         """
         sim = self._require_sim()
-        obs = sim.tracking.observation[0]
+        tracking = sim.tracking
+        obs = tracking.observation[0]
         return np.concatenate(
-            (sim.poses[0].ravel(), obs[:, :3].ravel(), obs[:, 3], obs[:, 4])
+            (sim.poses[0].ravel(), tracking.error[0].ravel(), obs[:, 3], obs[:, 4])
         ).astype(np.float32)
 
     def render(self, mode: str | None = None) -> np.ndarray | None:
@@ -328,6 +412,7 @@ class FormationEnv(ParallelEnv):
             sim.row("pose")[0],
             float(sim.time[0]),
             self.scenario.name,
+            obstacles=self.scenario.obstacles,
         )
 
     def close(self) -> None:
@@ -337,6 +422,22 @@ class FormationEnv(ParallelEnv):
             self._renderer = None
 
     # ------------------------------------------------------------- helpers
+
+    def _contact_penalty(self, reward: FloatArray) -> tuple[FloatArray, bool]:
+        """On a contact: the rewards with the penalty, and True (the episode ends).
+
+        The penalty of each agent is ``L(e) dt K_left + contact_penalty``: the
+        cost it would pay to the end of the episode at its current (true)
+        error, plus a constant, so ending early never pays.
+        """
+        sim = self._require_sim()
+        assert sim.safety is not None
+        if not sim.safety.contact[0].any():
+            return reward, False
+        left = self._episode_steps - self._step_count
+        cost = sim.tracking.cost[0, self._sel]
+        penalty = cost * (self.dt * left) + self.realism.contact_penalty
+        return reward - penalty, True
 
     def _require_sim(self) -> FormationSimulator:
         if self.sim is None:
@@ -428,6 +529,8 @@ class FormationEnv(ParallelEnv):
         velocities = tracking.observation[0, sel, 3:].tolist()
         costs = tracking.cost[0, sel].tolist()
         clipped = self._clipped[0, sel].tolist()
+        if self._extras:
+            return self._infos_with_extras(block, velocities, costs, clipped)
         return {
             agent: {
                 "desired_pose": row[0:3],
@@ -444,3 +547,45 @@ class FormationEnv(ParallelEnv):
                 self.agents, block, velocities, costs, clipped, strict=True
             )
         }
+
+    def _infos_with_extras(
+        self,
+        block: FloatArray,
+        velocities: list[list[float]],
+        costs: list[float],
+        clipped: list[bool],
+    ) -> dict[str, dict[str, Any]]:
+        """The infos with the realism entries (distances, contacts, avoidance)."""
+        sim = self._require_sim()
+        sel = self._sel
+        extra: dict[str, list[Any]] = {}
+        if self._report_safety:
+            assert sim.safety is not None
+            extra["robot_distance"] = sim.safety.robot_distance[0, sel].tolist()
+            extra["contact"] = sim.safety.contact[0, sel].tolist()
+            if self._report_obstacles:
+                distance = sim.safety.obstacle_distance[0, sel]
+                extra["obstacle_distance"] = distance.tolist()
+        if self._report_avoidance:
+            avoiding = sim.avoiding
+            extra["avoiding"] = (
+                [False] * len(self.agents)
+                if avoiding is None or self._step_count == 0
+                else avoiding[0, sel].tolist()
+            )
+        infos = {}
+        for i, agent in enumerate(self.agents):
+            row = block[i]
+            infos[agent] = {
+                "desired_pose": row[0:3],
+                "reference_pose": row[3:6],
+                "v_r": velocities[i][0],
+                "omega_r": velocities[i][1],
+                "formation": row[6:10],
+                "formation_desired": row[10:14],
+                "cost": costs[i],
+                "action_applied": row[14:16],
+                "clipped": clipped[i],
+                **{key: values[i] for key, values in extra.items()},
+            }
+        return infos

@@ -28,6 +28,17 @@ combines them:
   a limit of (22) (mean);
 * ``min_distance``: the closest approach to any other robot, in m (min over
   all pairs of robots).
+
+With a ``safety_radius`` (an env option) or obstacles (the ``paper``
+garden, or a scenario's ``obstacles``), the rows also have
+(``SAFETY_METRICS``):
+
+* ``contacts``: the number of sampled states ``t_0 .. t_K`` in which the
+  robot touches another robot (centres closer than twice the radius) or an
+  obstacle (closer than the radius), with the env's ``safety_radius``
+  (the total: states in which any robot does);
+* ``min_obstacle_distance``: the closest approach to an obstacle, in m,
+  negative inside one (min).
 """
 
 from __future__ import annotations
@@ -44,7 +55,10 @@ from typing import Any
 import numpy as np
 
 from .env import FormationEnv
+from .files import atomic_open, atomic_write_text
+from .obstacles import contacts, nearest_obstacle, nearest_robot
 from .policy import as_policy
+from .realism import REALISM_DEFAULTS, RealismOptions
 from .unicycle import FloatArray, InputLimits, wrap_angle
 
 METRICS = (
@@ -60,6 +74,9 @@ METRICS = (
     "min_distance",
 )
 """The metrics of ``episode_metrics``, in table order."""
+
+SAFETY_METRICS = ("contacts", "min_obstacle_distance")
+"""The metrics added with a safety radius or obstacles (see the module)."""
 
 DEFAULT_SETTLE_TIME = 20.0
 """Errors are scored from this time on (s)."""
@@ -100,6 +117,11 @@ class EpisodeLog:
     formation_desired: FloatArray  # (K + 1, A, 4) desired
     diagnostics: dict[str, np.ndarray] = field(default_factory=dict)  # (K, A) each
     step_seconds: float = math.nan  # mean wall time of one policy call (not saved)
+    obstacles: list[FloatArray] = field(default_factory=list)  # polygons (m, 2)
+    safety_radius: float | None = None  # m, the env's (None: not checked)
+    realism: dict[str, Any] = field(default_factory=dict)  # non-default options
+    terminated: bool = False  # a contact ended the episode (terminate_on_contact)
+    avoiding: np.ndarray | None = None  # (K, A) the A3 layer overrode the command
 
     @property
     def n_robots(self) -> int:
@@ -178,6 +200,11 @@ class EpisodeLog:
             **arrays,
             "clipped": self.clipped.astype(bool).tolist(),
             "diagnostics": {k: v.tolist() for k, v in self.diagnostics.items()},
+            "obstacles": [np.asarray(p).tolist() for p in self.obstacles],
+            "safety_radius": self.safety_radius,
+            "realism": self.realism,
+            "terminated": self.terminated,
+            "avoiding": None if self.avoiding is None else self.avoiding.tolist(),
         }
 
     @classmethod
@@ -211,6 +238,17 @@ class EpisodeLog:
             formation=array("formation"),
             formation_desired=array("formation_desired"),
             diagnostics={k: np.array(v) for k, v in data["diagnostics"].items()},
+            obstacles=[np.array(p, dtype=float) for p in data.get("obstacles", [])],
+            safety_radius=data.get("safety_radius"),
+            realism=dict(data.get("realism", {})),
+            terminated=bool(data.get("terminated", False)),
+            avoiding=(
+                None
+                if data.get("avoiding") is None
+                else np.array(data["avoiding"], dtype=bool).reshape(
+                    -1, len(data["agents"])
+                )
+            ),
         )
 
 
@@ -233,6 +271,21 @@ def formation_labels(leaders: Sequence[Sequence[int]], j: int) -> dict[int, str]
     if len(lead) == 2:
         labels[3] = f"l{pair_label(lead[1], j)}"
     return labels
+
+
+def realism_record(options: RealismOptions) -> dict[str, Any]:
+    """The realism options that differ from their defaults, JSON-ready."""
+    out: dict[str, Any] = {}
+    for name, default in REALISM_DEFAULTS.items():
+        value = getattr(options, name)
+        if value == default:
+            continue
+        if name == "robot_limits":
+            value = [[[m.v_min, m.v_max], [m.omega_min, m.omega_max]] for m in value]
+        elif isinstance(value, tuple):
+            value = list(value)
+        out[name] = value
+    return out
 
 
 def _finite_or_none(array: np.ndarray) -> Any:
@@ -302,6 +355,8 @@ def run_episode(
     }
     steps: dict[str, list[np.ndarray]] = {"action": [], "applied": [], "clipped": []}
     diagnostics: dict[str, list[np.ndarray]] = {}
+    avoiding: list[np.ndarray] = []
+    terminated = False
 
     def record(infos: Mapping[str, Mapping[str, Any]]) -> None:
         tracking = sim.tracking
@@ -332,9 +387,12 @@ def run_episode(
             action, diag = pol.act(obs), {}
         elapsed += time.perf_counter() - start
         action = np.asarray(action, dtype=np.float64).reshape(len(agents), 2)
-        observations, _, _, _, infos = env.step(
+        observations, _, terminations, _, infos = env.step(
             {a: action[i] for i, a in enumerate(agents)}
         )
+        terminated = terminated or any(terminations.values())
+        if env.realism.avoidance:
+            avoiding.append(np.array([infos[a]["avoiding"] for a in agents]))
         steps["action"].append(action)
         steps["applied"].append(np.stack([infos[a]["action_applied"] for a in agents]))
         steps["clipped"].append(np.array([infos[a]["clipped"] for a in agents]))
@@ -360,6 +418,11 @@ def run_episode(
         clipped=np.stack(steps["clipped"]),
         diagnostics={k: np.stack(v) for k, v in diagnostics.items()},
         step_seconds=elapsed / max(n_steps, 1),
+        obstacles=[np.array(p) for p in env.scenario.obstacles],
+        safety_radius=env.realism.safety_radius,
+        realism=realism_record(env.realism),
+        terminated=terminated,
+        avoiding=np.stack(avoiding) if avoiding else None,
     )
 
 
@@ -434,6 +497,23 @@ def episode_metrics(
         "saturated_fraction": np.mean(saturated, axis=0),
         "min_distance": closest[rows].min(axis=-1),
     }
+    safety: dict[str, FloatArray] = {}
+    safety_total: dict[str, float] = {}
+    if log.obstacles:
+        from .obstacles import pack_polygons
+
+        vertices, valid = pack_polygons(log.obstacles)
+        obstacle = nearest_obstacle(log.poses[..., :2], vertices, valid)  # (K+1, n)
+    else:
+        obstacle = np.full(log.poses.shape[:2], np.inf)
+    if log.safety_radius is not None:
+        touching = contacts(nearest_robot(log.poses), obstacle, log.safety_radius)
+        safety["contacts"] = np.sum(touching[:, rows], axis=0).astype(float)
+        safety_total["contacts"] = float(np.sum(np.any(touching, axis=1)))
+    if log.obstacles:
+        safety["min_obstacle_distance"] = obstacle[:, rows].min(axis=0)
+        safety_total["min_obstacle_distance"] = float(obstacle.min())
+    per_agent.update(safety)
     head = {"policy": log.policy, "scenario": log.scenario, "seed": log.seed}
     out = [
         {**head, "robot": agent, **{k: float(v[a]) for k, v in per_agent.items()}}
@@ -454,6 +534,7 @@ def episode_metrics(
             "feedback_effort": float(np.sum(per_agent["feedback_effort"])),
             "saturated_fraction": float(np.mean(saturated)),
             "min_distance": float(closest.min()),
+            **safety_total,
         }
     )
     return out
@@ -540,8 +621,11 @@ def summarize(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
             "robot": robot,
             "episodes": len(members),
         }
-        for metric in METRICS:
-            values = np.array([m[metric] for m in members], dtype=np.float64)
+        present = [k for k in SAFETY_METRICS if any(k in m for m in members)]
+        for metric in (*METRICS, *present):
+            values = np.array(
+                [m.get(metric, math.nan) for m in members], dtype=np.float64
+            )
             finite = values[np.isfinite(values)]
             entry[metric] = float(np.mean(finite)) if finite.size else math.nan
         entry["settled"] = int(
@@ -573,13 +657,14 @@ def write_rows(
     for row in rows:
         columns.extend(k for k in row if k not in columns)
     csv_path, json_path = stem.with_suffix(".csv"), stem.with_suffix(".json")
-    with csv_path.open("w", newline="") as file:
+    json_rows = [{k: _json_value(v) for k, v in row.items()} for row in rows]
+    text = json.dumps(json_rows, indent=1, allow_nan=False) + "\n"
+    with atomic_open(csv_path, "w", newline="") as file:
         writer = csv.DictWriter(file, fieldnames=columns)
         writer.writeheader()
         for row in rows:
             writer.writerow({k: _csv_value(row.get(k)) for k in columns})
-    json_rows = [{k: _json_value(v) for k, v in row.items()} for row in rows]
-    json_path.write_text(json.dumps(json_rows, indent=1) + "\n")
+    atomic_write_text(json_path, text)
     return csv_path, json_path
 
 
@@ -595,21 +680,35 @@ def save_log(log: EpisodeLog, path_stem: str | Path) -> tuple[Path, Path]:
     stem.parent.mkdir(parents=True, exist_ok=True)
     columns = log.columns()
     csv_path, json_path = stem.with_suffix(".csv"), stem.with_suffix(".json")
-    with csv_path.open("w", newline="") as file:
+    text = json.dumps(log.to_json(), allow_nan=False) + "\n"
+    table = np.column_stack(list(columns.values()))
+    with atomic_open(csv_path, "w", newline="") as file:
         writer = csv.writer(file)
         writer.writerow(list(columns))
-        table = np.column_stack(list(columns.values()))
         for values in table:
             writer.writerow(
                 ["" if not np.isfinite(v) else repr(float(v)) for v in values]
             )
-    json_path.write_text(json.dumps(log.to_json()) + "\n")
+    atomic_write_text(json_path, text)
     return csv_path, json_path
 
 
 def load_log(path: str | Path) -> EpisodeLog:
-    """Read an episode log written by ``save_log`` (its JSON file)."""
-    return EpisodeLog.from_json(json.loads(Path(path).read_text()))
+    """Read an episode log written by ``save_log`` (its JSON file).
+
+    Raises:
+        ValueError: the file is not valid JSON or not an episode log.
+    """
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+        return EpisodeLog.from_json(data)
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise ValueError(f"{path} is not a JSON episode log: {error}") from error
+    except (KeyError, TypeError, ValueError, AttributeError) as error:
+        raise ValueError(
+            f"{path} is not an episode log written by save_log: {error!r}"
+        ) from error
 
 
 # ---------------------------------------------------------------------- output

@@ -21,7 +21,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .evaluation import EpisodeLog, formation_labels
-from .render import robot_colour, robot_marker
+from .files import atomic_path
+from .render import draw_obstacles, robot_colour, robot_marker
 from .unicycle import FloatArray, wrap_angle
 
 if TYPE_CHECKING:
@@ -90,9 +91,11 @@ def plot_paths(log: EpisodeLog) -> Figure:
 
     Filled triangles are the actual poses at the start and the end, hollow
     ones the desired poses; the leader's desired path is its reference.
+    Obstacles (the ``paper`` garden) are hatched grey.
     """
     figure = _figure(7.0, 6.0)
     ax = figure.add_subplot(1, 1, 1)
+    draw_obstacles(ax, log.obstacles)
     for j in range(log.n_robots):
         colour = robot_colour(j)
         ax.plot(log.desired[:, j, 0], log.desired[:, j, 1], "--", color=colour, lw=1.0)
@@ -186,7 +189,8 @@ def save_figures(
     paths = {}
     for key, figure in drawn.items():
         path = out / FIGURE_FILES[key]
-        figure.savefig(path, dpi=dpi, metadata={"Software": None})
+        with atomic_path(path) as tmp:
+            figure.savefig(tmp, dpi=dpi, metadata={"Software": None})
         paths[key] = path
     return paths
 
@@ -218,11 +222,11 @@ def animate(
     if frames[-1] != steps - 1:
         frames.append(steps - 1)
     images = _frames(log, frames, dpi, speed=stride * log.dt * fps)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    if suffix == ".gif":
-        _write_gif(images, target, fps)
-    else:
-        _write_mp4(images, target, fps)
+    with atomic_path(target) as tmp:
+        if suffix == ".gif":
+            _write_gif(images, tmp, fps)
+        else:
+            _write_mp4(images, tmp, fps)
     return target
 
 
@@ -242,6 +246,7 @@ def _frames(
     ax.set_xlim(centre[0] - half, centre[0] + half)
     ax.set_ylim(centre[1] - half, centre[1] + half)
     ax.set_aspect("equal")
+    draw_obstacles(ax, log.obstacles)
     ax.grid(True, alpha=0.3)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
@@ -334,6 +339,6 @@ def plot_j_distribution(
     ax.set_title(f"J over {data[0].size if data else 0} held-out random episodes")
     ax.grid(True, axis="y", alpha=0.3)
     out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(out, dpi=dpi, metadata={"Software": None})
+    with atomic_path(out) as tmp:
+        figure.savefig(tmp, dpi=dpi, metadata={"Software": None})
     return out

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -56,6 +57,25 @@ def robot_marker(
     )
 
 
+def draw_obstacles(ax: Any, obstacles: Sequence[FloatArray]) -> None:
+    """Draw static obstacles (polygons ``(m, 2)``) as grey patches."""
+    from matplotlib.patches import Polygon
+
+    for k, polygon in enumerate(obstacles):
+        ax.add_patch(
+            Polygon(
+                np.asarray(polygon),
+                closed=True,
+                facecolor="0.85",
+                edgecolor="0.45",
+                hatch="//",
+                lw=1.0,
+                zorder=0,
+                label="obstacle" if k == 0 else None,
+            )
+        )
+
+
 class FormationRenderer:
     """A matplotlib figure that draws an env's state, to an array or a window."""
 
@@ -86,10 +106,12 @@ class FormationRenderer:
         reference: FloatArray,
         time: float,
         title: str,
+        obstacles: Sequence[FloatArray] = (),
     ) -> np.ndarray | None:
-        """Draw the paths so far, the robots, their desired and reference poses."""
+        """Draw obstacles, paths so far, robots, their desired and reference poses."""
         ax = self.axes
         ax.clear()
+        draw_obstacles(ax, obstacles)
         n = history.shape[1]
         for j in range(n):
             colour = robot_colour(j)

@@ -10,12 +10,14 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
+from .obstacles import as_polygons
 from .path import LeaderPath, PiecewiseLinear, ramped_turn_rate
+from .realism import MAX_DELAY, check_range
 from .reference import (
     InteractionGraph,
     ReferenceTable,
@@ -27,6 +29,53 @@ from .unicycle import PAPER_LIMITS, FloatArray, InputLimits, wrap_angle
 
 GraphSpec = Sequence[Sequence[int]] | None
 """Leaders of ``R_2 .. R_n``, numbered from 1 as in the paper: ``[[1], [1, 2]]``."""
+
+
+@dataclass(frozen=True)
+class RealismRanges:
+    """Domain randomization: ranges drawn from the env's generator every episode.
+
+    Each is ``(lo, hi)`` or None (not drawn). The draws come after the
+    scenario and its start poses, so a seed gives the same path and start
+    with or without them.
+
+    Attributes:
+        noise: Pose-measurement noise std ``s ~ U(lo, hi)``: ``(s, s, s)`` in
+            m, m, rad.
+        actuator_noise: Actuator noise std ``a ~ U(lo, hi)``: ``(a, a)`` in
+            m/s, rad/s.
+        delay: Measurement delay, an integer in ``[lo, hi]`` steps.
+        limit_scale: A factor ``~ U(lo, hi)`` per robot on its input limits.
+    """
+
+    noise: tuple[float, float] | None = None
+    actuator_noise: tuple[float, float] | None = None
+    delay: tuple[float, float] | None = None
+    limit_scale: tuple[float, float] | None = None
+
+    @property
+    def max_delay(self) -> int:
+        """The longest delay drawn, in steps."""
+        return 0 if self.delay is None else int(self.delay[1])
+
+    def draw(self, rng: np.random.Generator, scenario: Scenario) -> Scenario:
+        """``scenario`` with this episode's values drawn from ``rng``."""
+        drawn: dict[str, Any] = {}
+        if self.noise is not None:
+            drawn["pose_noise"] = (float(rng.uniform(*self.noise)),) * 3
+        if self.actuator_noise is not None:
+            drawn["actuator_noise"] = (float(rng.uniform(*self.actuator_noise)),) * 2
+        if self.delay is not None:
+            lo, hi = int(self.delay[0]), int(self.delay[1])
+            drawn["delay"] = int(rng.integers(lo, hi + 1))
+        if self.limit_scale is not None:
+            factors = rng.uniform(*self.limit_scale, size=scenario.n_robots)
+            drawn["limit_scale"] = tuple(float(f) for f in factors)
+        if not drawn:
+            return scenario
+        randomized = replace(scenario, **drawn)
+        randomized._tables.update(scenario._tables)  # the same reference tables
+        return randomized
 
 
 @dataclass(frozen=True)
@@ -42,6 +91,15 @@ class Scenario:
         initial_poses: ``(n, 3)`` start poses, or None for the references at 0.
         initial_noise: Standard deviations (m, rad) of Gaussian noise added to
             the start poses at every reset, drawn from the env's generator.
+        obstacles: Static obstacles, each an ``(m, 2)`` polygon in m.
+        realism_ranges: Ranges of noise, delay and limit factors drawn for
+            every episode (domain randomization), or None.
+        pose_noise: This episode's pose-measurement noise stds (m, m, rad),
+            drawn from ``realism_ranges``; None: the env's option.
+        actuator_noise: This episode's actuator noise stds (m/s, rad/s), or None.
+        delay: This episode's measurement delay in steps, or None.
+        limit_scale: This episode's factor on each robot's input limits
+            ``(n,)``, or None.
     """
 
     name: str
@@ -51,6 +109,12 @@ class Scenario:
     duration: float
     initial_poses: FloatArray | None = None
     initial_noise: tuple[float, float] = (0.0, 0.0)
+    obstacles: tuple[FloatArray, ...] = ()
+    realism_ranges: RealismRanges | None = None
+    pose_noise: tuple[float, float, float] | None = None
+    actuator_noise: tuple[float, float] | None = None
+    delay: int | None = None
+    limit_scale: tuple[float, ...] | None = None
     _tables: dict[float, ReferenceTable] = field(
         default_factory=dict, init=False, repr=False, compare=False
     )
@@ -73,10 +137,40 @@ class Scenario:
                     f"{self.name}: initial_poses must be finite, of shape ({n}, 3), "
                     f"got shape {poses.shape}"
                 )
-        if min(self.initial_noise) < 0 or not np.all(np.isfinite(self.initial_noise)):
+        noise = np.asarray(self.initial_noise, dtype=object)
+        if (
+            noise.shape != (2,)
+            or not all(isinstance(v, (int, float, np.number)) for v in noise)
+            or not np.all(np.isfinite(noise.astype(float)))
+            or min(noise) < 0
+        ):
             raise ValueError(
                 f"{self.name}: initial_noise must be two finite stds >= 0 (m, rad), "
                 f"got {self.initial_noise}"
+            )
+        object.__setattr__(
+            self, "obstacles", as_polygons(self.obstacles, f"{self.name}: obstacles")
+        )
+        for name, count in (("pose_noise", 3), ("actuator_noise", 2)):
+            value = getattr(self, name)
+            if value is not None and (
+                len(value) != count or not all(np.isfinite(value)) or min(value) < 0
+            ):
+                raise ValueError(
+                    f"{self.name}: {name} must be {count} finite stds >= 0, got {value}"
+                )
+        if self.delay is not None and not 0 <= self.delay <= MAX_DELAY:
+            raise ValueError(
+                f"{self.name}: delay must be 0..{MAX_DELAY} steps, got {self.delay}"
+            )
+        if self.limit_scale is not None and (
+            len(self.limit_scale) != n
+            or not all(np.isfinite(self.limit_scale))
+            or min(self.limit_scale) <= 0
+        ):
+            raise ValueError(
+                f"{self.name}: limit_scale must be {n} factors > 0, got "
+                f"{self.limit_scale}"
             )
 
     @property
@@ -143,15 +237,43 @@ def _check_n(n_robots: int) -> int:
 
 
 def _poses(initial_poses: Any) -> FloatArray | None:
-    return (
-        None if initial_poses is None else np.asarray(initial_poses, dtype=np.float64)
-    )
+    if initial_poses is None:
+        return None
+    try:
+        return np.asarray(initial_poses, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(
+            "initial_poses must be an (n, 3) array of (x, y, theta) in m, m, rad, "
+            f"got {initial_poses!r}"
+        ) from None
+
+
+def _pair(value: Any, name: str = "initial_noise") -> tuple[float, float]:
+    """Two stds (m, rad) from a pair (or one number for both)."""
+    if isinstance(value, (int, float, np.number)) and not isinstance(value, bool):
+        return (float(value), float(value))
+    try:
+        pair: tuple[Any, ...] = tuple(value)
+    except TypeError:
+        pair = ()
+    if len(pair) != 2:
+        raise ValueError(
+            f"{name} must be two stds >= 0 (m, rad), e.g. (0.3, 0.3), got {value!r}"
+        )
+    return (pair[0], pair[1])
+
+
+PAPER_GARDEN = ((2.5, 2.5), (10.5, 2.5), (10.5, 12.0), (2.5, 12.0))
+"""The garden of the paper scenario: the rectangle inside the corner the path
+goes round (x in [2.5, 10.5] m, y in [2.5, 12] m), 0.5 m clear of every
+robot's reference (R2 passes it at 0.5 m in the collateral shape, before
+and after the corner)."""
 
 
 # --------------------------------------------------------------------- builders
 
 
-def paper(initial_poses: Any = None) -> Scenario:
+def paper(initial_poses: Any = None, obstacles: Any = (PAPER_GARDEN,)) -> Scenario:
     """The paper's task (section 4, Fig. 5): collateral, sequential, collateral.
 
     Three robots start at ``(1, 1, 0)``, ``(0, 3, 1.5 pi)``, ``(1, 0, 0.5 pi)``.
@@ -160,11 +282,13 @@ def paper(initial_poses: Any = None) -> Scenario:
     linearly over 3 s centred on each end of the arc. R2 follows R1 by SBOC,
     R3 follows R1 and R2 by SSOC. Collateral (R2 ``(0, 1)``, R3 ``(0, -1)``),
     blended to sequential (R2 ``(-1, 0)``, R3 ``(-2, 0)``) over 10-24 s, and
-    back to collateral over 44-60 s. The geometry of Fig. 5 is not in the
-    paper's text: these numbers are our reconstruction.
+    back to collateral over 44-60 s. The garden inside the corner
+    (``PAPER_GARDEN``) is a static obstacle. The geometry of Fig. 5 is not
+    in the paper's text: these numbers are our reconstruction.
 
     Args:
         initial_poses: ``(3, 3)`` start poses instead of the paper's.
+        obstacles: Polygons (lists of ``(x, y)`` in m); default the garden.
     """
     speed, radius, straight, ramp = 0.3, 2.0, 9.0, 3.0
     omega = speed / radius
@@ -198,6 +322,7 @@ def paper(initial_poses: Any = None) -> Scenario:
         graph=InteractionGraph.chain(3),
         duration=turn_end + straight / speed,
         initial_poses=poses,
+        obstacles=obstacles,
     )
 
 
@@ -215,6 +340,7 @@ def straight(
     graph: GraphSpec = None,
     initial_poses: Any = None,
     initial_noise: tuple[float, float] = (0.3, 0.3),
+    obstacles: Any = (),
 ) -> Scenario:
     """One formation driving a straight line along +x from the origin.
 
@@ -227,6 +353,7 @@ def straight(
         graph: Leaders of R2..Rn, 1-based (default: the paper's chain).
         initial_poses: ``(n, 3)`` start poses (default: the references).
         initial_noise: Start-pose noise stds (m, rad) drawn at each reset.
+        obstacles: Static obstacles: polygons, lists of ``(x, y)`` in m.
     """
     n = _check_n(n_robots)
     return Scenario(
@@ -240,7 +367,8 @@ def straight(
         graph=_graph(graph, n),
         duration=duration,
         initial_poses=_poses(initial_poses),
-        initial_noise=tuple(initial_noise),  # type: ignore[arg-type]
+        initial_noise=_pair(initial_noise),
+        obstacles=obstacles,
     )
 
 
@@ -254,6 +382,7 @@ def circle(
     graph: GraphSpec = None,
     initial_poses: Any = None,
     initial_noise: tuple[float, float] = (0.3, 0.3),
+    obstacles: Any = (),
 ) -> Scenario:
     """A 5 s straight lead-in, then ``laps`` turns of a left circle.
 
@@ -267,6 +396,7 @@ def circle(
         graph: Leaders of R2..Rn, 1-based (default: the paper's chain).
         initial_poses: ``(n, 3)`` start poses (default: the references).
         initial_noise: Start-pose noise stds (m, rad) drawn at each reset.
+        obstacles: Static obstacles: polygons, lists of ``(x, y)`` in m.
     """
     n = _check_n(n_robots)
     omega = speed / radius
@@ -282,7 +412,8 @@ def circle(
         graph=_graph(graph, n),
         duration=lead_in + laps * 2.0 * np.pi / omega,
         initial_poses=_poses(initial_poses),
-        initial_noise=tuple(initial_noise),  # type: ignore[arg-type]
+        initial_noise=_pair(initial_noise),
+        obstacles=obstacles,
     )
 
 
@@ -295,6 +426,7 @@ def s_curve(
     graph: GraphSpec = None,
     initial_poses: Any = None,
     initial_noise: tuple[float, float] = (0.3, 0.3),
+    obstacles: Any = (),
 ) -> Scenario:
     """An S: 5 s straight, a 90-degree left arc, a 90-degree right arc, 5 s straight.
 
@@ -307,6 +439,7 @@ def s_curve(
         graph: Leaders of R2..Rn, 1-based (default: the paper's chain).
         initial_poses: ``(n, 3)`` start poses (default: the references).
         initial_noise: Start-pose noise stds (m, rad) drawn at each reset.
+        obstacles: Static obstacles: polygons, lists of ``(x, y)`` in m.
     """
     n = _check_n(n_robots)
     omega = speed / radius
@@ -323,7 +456,8 @@ def s_curve(
         graph=_graph(graph, n),
         duration=t3 + 5.0,
         initial_poses=_poses(initial_poses),
-        initial_noise=tuple(initial_noise),  # type: ignore[arg-type]
+        initial_noise=_pair(initial_noise),
+        obstacles=obstacles,
     )
 
 
@@ -339,6 +473,11 @@ def random(
     graph: GraphSpec = None,
     initial_noise: tuple[float, float] = (0.5, 0.5),
     max_tries: int = 100,
+    obstacles: Any = (),
+    noise_range: tuple[float, float] | None = None,
+    actuator_noise_range: tuple[float, float] | None = None,
+    delay_range: tuple[int, int] | None = None,
+    limit_scale_range: tuple[float, float] | None = None,
 ) -> Scenario:
     """The training distribution: a random smooth path, shapes, switches, graph, start.
 
@@ -350,6 +489,17 @@ def random(
     SBOC on one earlier robot or SSOC on two. Start poses are the references
     plus Gaussian noise. Draws come from ``rng`` only; a draw whose
     references break (22) is drawn again, up to ``max_tries`` times.
+
+    Domain randomization (each off by default; drawn after the scenario
+    and its start poses, so the same seed gives the same path and start
+    with or without it, ``RealismRanges``): every episode
+    draws its pose-measurement noise ``s ~ U(noise_range)`` (stds ``(s, s,
+    s)`` in m, m, rad), its actuator noise ``a ~ U(actuator_noise_range)``
+    (``(a, a)`` in m/s, rad/s), its measurement delay, an integer in
+    ``delay_range`` (inclusive, steps), and a factor ``~ U(limit_scale_range)``
+    per robot on its input limits (22). They replace the env's
+    ``pose_noise``, ``actuator_noise``, ``delay`` (which must then be left
+    at their defaults).
 
     Args:
         rng: The env's generator.
@@ -363,8 +513,35 @@ def random(
         graph: Fixed leaders of R2..Rn, 1-based, instead of random ones.
         initial_noise: Start-pose noise stds (m, rad).
         max_tries: Draws before giving up.
+        obstacles: Static obstacles: polygons, lists of ``(x, y)`` in m.
+        noise_range: Range of the pose-measurement noise std, m (and rad).
+        actuator_noise_range: Range of the actuator noise std, m/s (and rad/s).
+        delay_range: Range of the measurement delay, steps (inclusive).
+        limit_scale_range: Range of the per-robot factor on the limits (22).
     """
     n = _check_n(n_robots)
+    if not (isinstance(max_tries, (int, np.integer)) and max_tries > 0):
+        raise ValueError(f"max_tries must be a positive integer, got {max_tries!r}")
+    noise = check_range(noise_range, "noise_range", 0.0, units="m")
+    actuator = check_range(
+        actuator_noise_range, "actuator_noise_range", 0.0, units="m/s"
+    )
+    delays = check_range(delay_range, "delay_range", 0.0, integer=True, units="steps")
+    if delays is not None and delays[1] > MAX_DELAY:
+        raise ValueError(f"delay_range must be within 0..{MAX_DELAY}, got {delays}")
+    scales = check_range(limit_scale_range, "limit_scale_range", 1e-3)
+    polygons = as_polygons(obstacles, "random: obstacles")
+    ranges = (
+        None
+        if noise is None and actuator is None and delays is None and scales is None
+        else RealismRanges(noise, actuator, delays, scales)
+    )
+    for name, bounds in (
+        ("speed_range", speed_range),
+        ("segment_range", segment_range),
+        ("spacing_range", spacing_range),
+    ):
+        check_range(bounds, name, 1e-9)
     names = sorted(SHAPES)
     last_error: Exception | None = None
     for _ in range(max_tries):
@@ -417,7 +594,9 @@ def random(
             schedule=schedule,
             graph=interaction,
             duration=duration,
-            initial_noise=tuple(initial_noise),  # type: ignore[arg-type]
+            initial_noise=_pair(initial_noise),
+            obstacles=polygons,
+            realism_ranges=ranges,
         )
         try:
             scenario.reference(0.1)

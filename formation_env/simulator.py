@@ -19,6 +19,15 @@ numpy calls (~0.5 us each), so the code keeps their number down (``out=``
 arguments, one gather per table, SSOC only on the SSOC columns, the
 leader's RH-LF actions replayed on fixed starts); at large ``B`` it is
 bound by float64 ``sin``/``cos`` and memory traffic.
+
+Realism (``formation_env.realism``: noise, delay, per-robot limits,
+contacts, the A3 avoidance layer of ``formation_env.avoidance``, the
+obstacles of ``formation_env.obstacles``) runs on a separate step
+(``_step_real``), chosen by one branch: with it off (``realism=None``), the
+step is the ideal one above, unchanged. With it on, the true state moves
+and is scored as before; the observations (and the leader's RH-LF law) see
+the measured, delayed poses; the leader's actions are not replayed (they
+depend on the noise).
 """
 
 from __future__ import annotations
@@ -29,8 +38,17 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .avoidance import avoidance_override
 from .control import PAPER_GAINS, RHLFGains, rhlf_action
 from .geometry import formation_parameters, sboc_desired_pose, ssoc_desired_position
+from .obstacles import FAR, contacts, nearest_obstacle, nearest_robot, pack_polygons
+from .realism import (
+    DelayLine,
+    EpisodeRealism,
+    NoiseStream,
+    SimRealism,
+    measured_poses,
+)
 from .reference import InteractionGraph, ReferenceTable
 from .scenarios import Scenario, get_scenario
 from .tracking import PAPER_WEIGHTS, CostWeights, kanayama_error, stage_cost
@@ -56,6 +74,60 @@ TABLE_FIELDS = (
 )
 """The per-robot columns of the packed reference store, in order."""
 
+
+def check_env_options(
+    leader: Any,
+    dt: Any,
+    max_cycles: Any,
+    weights: Any,
+    leader_gains: Any,
+    normalize_actions: Any,
+) -> CostWeights:
+    """Check the options shared by the env and the batched env; the weights.
+
+    Raises:
+        ValueError: naming the option, the value and what is allowed.
+    """
+    if not isinstance(leader, str) or leader not in LEADER_MODES:
+        raise ValueError(f"leader must be one of {LEADER_MODES}, got {leader!r}")
+    if not (
+        isinstance(dt, (int, float, np.integer, np.floating))
+        and not isinstance(dt, bool)
+        and np.isfinite(dt)
+        and 0 < dt <= 1.0
+    ):
+        raise ValueError(f"dt must be a number of seconds in (0, 1], got {dt!r}")
+    if max_cycles is not None and not (
+        isinstance(max_cycles, (int, np.integer))
+        and not isinstance(max_cycles, bool)
+        and max_cycles > 0
+    ):
+        raise ValueError(
+            f"max_cycles must be a positive integer or None, got {max_cycles!r}"
+        )
+    if not isinstance(normalize_actions, (bool, np.bool_)):
+        raise ValueError(
+            f"normalize_actions must be True or False, got {normalize_actions!r}"
+        )
+    if leader_gains is not None and not isinstance(leader_gains, RHLFGains):
+        raise ValueError(
+            "leader_gains must be a formation_env.RHLFGains or None, got "
+            f"{leader_gains!r}"
+        )
+    if isinstance(weights, CostWeights):
+        return weights
+    try:
+        values = tuple(float(q) for q in weights)
+    except (TypeError, ValueError):
+        values = ()
+    if len(values) != 3 or not all(np.isfinite(values)) or min(values) < 0:
+        raise ValueError(
+            f"weights must be three numbers (q1, q2, q3) >= 0 of the stage cost "
+            f"(13), got {weights!r}"
+        )
+    return CostWeights(*values)
+
+
 _POSE, _VEL = slice(0, 3), slice(3, 5)
 _V_R, _OMEGA_R, _SEP, _BEAR, _DEV, _SEP2, _SIDE = range(3, 10)
 _COLUMN = {
@@ -70,12 +142,25 @@ _COLUMN = {
 
 
 class Tracking(NamedTuple):
-    """The tracking state of every robot at the current step."""
+    """The tracking state of every robot at the current step.
 
-    desired: FloatArray  # (B, n, 3) desired poses
-    error: FloatArray  # (B, n, 3) Kanayama errors (5)
+    With measurement noise or delay, ``observation`` is what the robots
+    observe (measured, delayed) and ``error`` the true error; otherwise
+    ``error`` is ``observation[..., :3]``.
+    """
+
+    desired: FloatArray  # (B, n, 3) desired poses (true)
+    error: FloatArray  # (B, n, 3) Kanayama errors (5) (true)
     observation: FloatArray  # (B, n, 5) x_e, y_e, theta_e, v_r, omega_r
-    cost: FloatArray  # (B, n) stage cost L (13)
+    cost: FloatArray  # (B, n) stage cost L (13) on the true error
+
+
+class Safety(NamedTuple):
+    """Distances and contacts of every robot (with ``safety_radius``)."""
+
+    robot_distance: FloatArray  # (B, n) to the nearest other robot's centre, m
+    obstacle_distance: FloatArray  # (B, n) signed, to the nearest obstacle (FAR: none)
+    contact: NDArray[np.bool_]  # (B, n) touching a robot or an obstacle
 
 
 def pack_table(table: ReferenceTable) -> FloatArray:
@@ -144,6 +229,9 @@ class FormationSimulator:
         weights: Stage-cost weights (13).
         leader: One of ``LEADER_MODES``.
         leader_gains: The RH-LF law's parameters for ``leader="rhlf"``.
+        realism: What to run beyond the ideal model (None: nothing); the
+            per-episode values come with ``reset`` / ``reset_slots``.
+        obstacles: The obstacles (polygons) of each table (default none).
     """
 
     def __init__(
@@ -156,6 +244,8 @@ class FormationSimulator:
         weights: CostWeights = PAPER_WEIGHTS,
         leader: str = "rhlf",
         leader_gains: RHLFGains = PAPER_GAINS,
+        realism: SimRealism | None = None,
+        obstacles: Sequence[Sequence[FloatArray]] | None = None,
     ) -> None:
         if leader not in LEADER_MODES:
             raise ValueError(f"leader must be one of {LEADER_MODES}, got {leader!r}")
@@ -188,8 +278,22 @@ class FormationSimulator:
         self._volatile = np.zeros(0, dtype=bool)
         self._replay = np.zeros(0, dtype=bool)
         self._replay_steps = 0
-        for table, graph in zip(tables, graphs, strict=True):
-            self.add_table(table, graph)
+        self._real = realism
+        self._polygons: list[tuple[FloatArray, ...]] = []
+        self.safety: Safety | None = None
+        self.avoiding: NDArray[np.bool_] | None = None
+        if obstacles is not None and len(obstacles) != len(tables):
+            raise ValueError("need one sequence of obstacles per reference table")
+        for k, (table, graph) in enumerate(zip(tables, graphs, strict=True)):
+            self.add_table(table, graph, () if obstacles is None else obstacles[k])
+        self._pose_std = np.zeros((3, 0, 1))
+        self._act_std = np.zeros((2, 0, 1))
+        self._delay = np.zeros(0, dtype=np.intp)
+        self._low_b = self._high_b = np.zeros((2, 0, n))
+        if realism is not None:
+            self._noise = NoiseStream(n)
+            self._delay_line = DelayLine(realism.max_delay, n)
+            self._set_episodes(np.zeros(0, dtype=np.intp), [], [])
         self._set_slots()
         self._track_all()
 
@@ -200,9 +304,16 @@ class FormationSimulator:
         """Number of reference tables ``S``."""
         return int(self._store.shape[1])
 
-    def add_table(self, table: ReferenceTable, graph: InteractionGraph) -> int:
-        """Append a reference table; returns its index."""
+    def add_table(
+        self,
+        table: ReferenceTable,
+        graph: InteractionGraph,
+        obstacles: Sequence[FloatArray] = (),
+    ) -> int:
+        """Append a reference table (with its obstacles); returns its index."""
         index = self.n_tables
+        self._polygons.append(tuple(obstacles))
+        self._pack_obstacles()
         n = self.n_robots
 
         def grow(a: NDArray[Any], axis: int) -> NDArray[Any]:
@@ -225,15 +336,39 @@ class FormationSimulator:
         return index
 
     def set_table(
-        self, index: int, table: ReferenceTable, graph: InteractionGraph
+        self,
+        index: int,
+        table: ReferenceTable,
+        graph: InteractionGraph,
+        obstacles: Sequence[FloatArray] | None = None,
     ) -> None:
         """Replace table ``index`` (formations on it see the new one at once).
 
         A replaced table is taken to change every episode (a randomized
         scenario): the leader's actions on it are not recorded for replay.
+        ``obstacles`` None keeps the table's obstacles.
         """
         self._fill(index, table, graph)
         self._volatile[index] = True
+        if obstacles is not None:
+            self._polygons[index] = tuple(obstacles)
+            self._pack_obstacles()
+
+    def _pack_obstacles(self) -> None:
+        """All tables' obstacles as ``(S, K, M, 2)`` vertices and a ``(S, K)`` mask."""
+        count = max((len(p) for p in self._polygons), default=0)
+        width = max((len(v) for p in self._polygons for v in p), default=3)
+        self._obstacles = np.full((len(self._polygons), count, width, 2), FAR)
+        self._obstacle_mask = np.zeros((len(self._polygons), count), dtype=bool)
+        for index, polygons in enumerate(self._polygons):
+            if polygons:
+                packed, valid = pack_polygons(polygons, width)
+                self._obstacles[index, : len(polygons)] = packed
+                self._obstacle_mask[index, : len(polygons)] = valid
+
+    def obstacles(self, table: int) -> tuple[FloatArray, ...]:
+        """The obstacles (polygons ``(m, 2)``) of table ``table``."""
+        return self._polygons[table]
 
     def _fill(self, index: int, table: ReferenceTable, graph: InteractionGraph) -> None:
         if graph.n_robots != self.n_robots or table.pose.shape[1] != self.n_robots:
@@ -313,8 +448,18 @@ class FormationSimulator:
             return self.time
         return self._rows[_COLUMN[name]]
 
-    def reset(self, poses: ArrayLike, table_index: ArrayLike | None = None) -> Tracking:
-        """Start ``B = len(poses)`` formations at step 0 from ``poses (B, n, 3)``."""
+    def reset(
+        self,
+        poses: ArrayLike,
+        table_index: ArrayLike | None = None,
+        episodes: Sequence[EpisodeRealism] | None = None,
+        rngs: Sequence[np.random.Generator] | None = None,
+    ) -> Tracking:
+        """Start ``B = len(poses)`` formations at step 0 from ``poses (B, n, 3)``.
+
+        With realism, ``episodes`` gives each formation's values and ``rngs``
+        its generator (the noise is drawn from it).
+        """
         soa = self._check_poses(poses)
         batch = soa.shape[1]
         self._pose_soa = soa
@@ -325,18 +470,26 @@ class FormationSimulator:
             soa[:, :, 0] = self._store[_POSE, self.table_index, 0, 0]
         self._recorder[:] = -1  # every formation starts over
         self._start_memo(np.arange(batch, dtype=np.intp))
-        return self._track_all()
+        if self._real is None:
+            return self._track_all()
+        everyone = np.arange(batch, dtype=np.intp)
+        self._set_episodes(everyone, episodes, rngs)
+        self._rows = self._store[:, self.table_index, self.step_index]
+        self._desired, self._observation, self._cost = self._track(None)
+        return self._observe(everyone)
 
     def reset_slots(
         self,
         slots: ArrayLike,
         poses: ArrayLike,
         table_index: ArrayLike | None = None,
+        episodes: Sequence[EpisodeRealism] | None = None,
+        rngs: Sequence[np.random.Generator] | None = None,
     ) -> Tracking:
         """Restart formations ``slots`` at step 0 from ``poses (k, n, 3)``.
 
         The other formations keep their state; the tracking state of the
-        restarted ones is recomputed.
+        restarted ones is recomputed. ``episodes`` and ``rngs`` as ``reset``.
         """
         slots = np.asarray(slots, dtype=np.intp)
         soa = self._check_poses(poses)
@@ -353,6 +506,10 @@ class FormationSimulator:
             ]
         self._start_memo(slots)
         self._rows = self._store[:, self.table_index, self.step_index]
+        if self._real is not None:
+            self._set_episodes(slots, episodes, rngs)
+            self._desired, self._observation, self._cost = self._track(None)
+            return self._observe(slots)
         desired, observation, cost = self._track(slots)
         self._desired[:, slots] = desired
         self._observation[:, slots] = observation
@@ -374,6 +531,8 @@ class FormationSimulator:
             The new tracking state, the applied actions ``(B, n, 2)`` and
             ``(B, n)`` flags of the actions that were clipped.
         """
+        if self._real is not None:
+            return self._step_real(actions)
         wanted = np.asarray(actions, dtype=np.float64).transpose(2, 0, 1)
         act = np.minimum(wanted, self._high)  # (2, B, n)
         np.maximum(act, self._low, out=act)
@@ -492,7 +651,7 @@ class FormationSimulator:
         else:
             stopped = np.isin(self._recorder, slots)
         self._recorder[stopped] = -1
-        if self.leader != "rhlf":
+        if self.leader != "rhlf" or self._real is not None:
             self._replay_steps = 0
             return
         tables = self.table_index[slots]
@@ -554,14 +713,16 @@ class FormationSimulator:
         return self._publish()
 
     def _track(
-        self, slots: NDArray[np.intp] | None
+        self, slots: NDArray[np.intp] | None, soa: FloatArray | None = None
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Desired poses ``(3, B, n)``, observations ``(5, B, n)``, costs ``(B, n)``.
 
-        Of all formations, or of ``slots`` only.
+        Of all formations, or of ``slots`` only; from the true poses, or from
+        ``soa`` (all formations' measured poses).
         """
         if slots is None:
-            soa, rows, ssoc = self._pose_soa, self._rows, self._ssoc
+            rows, ssoc = self._rows, self._ssoc
+            soa = self._pose_soa if soa is None else soa
         else:
             soa = self._pose_soa[:, slots]
             rows = self._store[:, self.table_index[slots], self.step_index[slots]]
@@ -594,6 +755,138 @@ class FormationSimulator:
         error = kanayama_error(poses, desired, out=observation[..., :3])
         observation_soa[3:] = rows[_VEL]
         return desired_soa, observation_soa, stage_cost(error, self.weights)
+
+    # ------------------------------------------------------------ realism
+
+    def _set_episodes(
+        self,
+        slots: NDArray[np.intp],
+        episodes: Sequence[EpisodeRealism] | None,
+        rngs: Sequence[np.random.Generator] | None,
+    ) -> None:
+        """Per-formation realism values of the restarted ``slots``."""
+        real = self._real
+        assert real is not None
+        batch, n = self.batch_size, self.n_robots
+        if self._pose_std.shape[1] != batch:
+            self._pose_std = np.zeros((3, batch, 1))
+            self._act_std = np.zeros((2, batch, 1))
+            self._delay = np.zeros(batch, dtype=np.intp)
+            self._low_b = np.broadcast_to(self._low, (2, batch, n)).copy()
+            self._high_b = np.broadcast_to(self._high, (2, batch, n)).copy()
+        if slots.size == 0:
+            return
+        if episodes is None or len(episodes) != slots.size:
+            raise ValueError(f"with realism, need {slots.size} episode values")
+        for slot, episode in zip(slots.tolist(), episodes, strict=True):
+            self._pose_std[:, slot, 0] = episode.pose_std
+            self._act_std[:, slot, 0] = episode.actuator_std
+            if episode.delay > real.max_delay:
+                raise ValueError(
+                    f"delay {episode.delay} beyond the simulator's {real.max_delay}"
+                )
+            self._delay[slot] = episode.delay
+            self._low_b[:, slot] = episode.low.T
+            self._high_b[:, slot] = episode.high.T
+        if real.noise:
+            if rngs is None or len(rngs) != slots.size:
+                raise ValueError(f"with noise, need {slots.size} generators")
+            self._noise.restart(slots.tolist(), rngs, batch)
+
+    def _observe(self, restarted: NDArray[np.intp] | None) -> Tracking:
+        """Measure (noise), delay, and check contacts; then publish.
+
+        ``self._observation`` holds the true observations on entry and what
+        the robots observe on exit. Recomputing a formation that was not
+        restarted gives the same numbers (the same noise rows and ring slots).
+        """
+        real = self._real
+        assert real is not None
+        true = self._observation
+        observed = true
+        if real.noise:
+            noise = self._noise.rows(self.step_index)
+            measured = measured_poses(self._pose_soa, self._pose_std, noise[:3])
+            observed = self._track(None, measured)[1]
+        if real.max_delay:
+            if restarted is not None:
+                self._delay_line.restart(
+                    restarted, observed[:, restarted], self.batch_size
+                )
+            observed = self._delay_line.push(self.step_index, observed, self._delay)
+        self._observation = observed
+        if real.safety_radius is not None:
+            self.safety = self._safety(real.safety_radius)
+        tracking = self._publish()
+        self.tracking = tracking._replace(error=true[:3].transpose(1, 2, 0))
+        return self.tracking
+
+    def _safety(self, radius: float) -> Safety:
+        """Distances and contacts of the true poses."""
+        poses = self.poses
+        robot = nearest_robot(poses)
+        if self._obstacles.shape[1]:
+            obstacle = nearest_obstacle(
+                poses[..., :2],
+                self._obstacles[self.table_index],
+                self._obstacle_mask[self.table_index],
+            )
+        else:
+            obstacle = np.full(robot.shape, FAR)
+        return Safety(robot, obstacle, contacts(robot, obstacle, radius))
+
+    def _step_real(
+        self, actions: ArrayLike
+    ) -> tuple[Tracking, FloatArray, NDArray[np.bool_]]:
+        """``step`` with realism: limits per robot, avoidance, noise, delay."""
+        real = self._real
+        assert real is not None
+        wanted = np.asarray(actions, dtype=np.float64).transpose(2, 0, 1)
+        act = wanted.copy()
+        if self.leader == "rhlf":
+            leader = rhlf_action(self._observation[:, :, 0].T, self.leader_gains)
+            act[:, :, 0] = leader.T
+        np.minimum(act, self._high_b, out=act)
+        np.maximum(act, self._low_b, out=act)
+        excess = np.abs(act - wanted) > CLIP_TOLERANCE
+        clipped = excess[0] | excess[1]
+        if self.leader != "agent":
+            clipped[:, 0] = False
+        if real.avoidance_distance is not None:
+            has = self._obstacles.shape[1] > 0
+            layer = avoidance_override(
+                self.poses,
+                act.transpose(1, 2, 0),
+                self.dt,
+                real.safety_radius or 0.0,
+                real.avoidance_distance,
+                self._high_b[1],
+                self._obstacles[self.table_index] if has else None,
+                self._obstacle_mask[self.table_index] if has else None,
+            )
+            act = layer.command.transpose(2, 0, 1).copy()
+            np.minimum(act, self._high_b, out=act)
+            np.maximum(act, self._low_b, out=act)
+            self.avoiding = layer.active
+        if real.noise:
+            act += self._act_std * self._noise.rows(self.step_index)[3:]
+            np.minimum(act, self._high_b, out=act)
+            np.maximum(act, self._low_b, out=act)
+        if self.leader == "ideal":
+            act[:, :, 0] = self._rows[_VEL, :, 0]
+            if self.avoiding is not None:
+                self.avoiding[:, 0] = False
+        applied = act.transpose(1, 2, 0)
+        poses = np.empty_like(self._pose_soa)
+        unicycle_step(self.poses, applied, self.dt, out=poses.transpose(1, 2, 0))
+        self._pose_soa = poses
+        self.step_index += 1
+        np.minimum(self.step_index, self._slot_steps, out=self.step_index)
+        self._rows = self._store[:, self.table_index, self.step_index]
+        if self.leader == "ideal":
+            poses[:, :, 0] = self._rows[_POSE, :, 0]
+        self._desired, self._observation, self._cost = self._track(None)
+        return self._observe(None), applied, clipped
 
 
 # --------------------------------------------------------------- episodes
@@ -634,6 +927,9 @@ class EpisodeSource:
         self.limits = limits
         # Build once: checks the options and, for fixed scenarios, the limits (22).
         self.first = self.spec.build(np.random.default_rng(0), self.options)
+        ranges = self.first.realism_ranges
+        # The longest measurement delay an episode can draw (steps).
+        self.max_delay = 0 if ranges is None else ranges.max_delay
         self.fixed: tuple[Scenario, ReferenceTable] | None = None
         if not self.spec.randomized:
             self.fixed = (self.first, self.first.reference(self.dt, self.limits))
@@ -660,4 +956,7 @@ class EpisodeSource:
     ) -> tuple[Scenario, ReferenceTable, FloatArray]:
         """Scenario, table and ``(n, 3)`` start poses of a new episode."""
         scenario, table = self.scenario(rng)
-        return scenario, table, scenario.start_poses(table, rng)
+        poses = scenario.start_poses(table, rng)
+        if scenario.realism_ranges is not None:  # domain randomization
+            scenario = scenario.realism_ranges.draw(rng, scenario)
+        return scenario, table, poses
