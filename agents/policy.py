@@ -58,6 +58,28 @@ class PolicyHead:
             )
         if len(self.obs_mean) != 5 or len(self.obs_var) != 5:
             raise ValueError("obs_mean and obs_var must have 5 entries")
+        try:
+            mean = np.array(self.obs_mean, dtype=np.float64)
+            var = np.array(self.obs_var, dtype=np.float64)
+            scalars = np.array(
+                [self.residual_scale, self.clip_obs, self.epsilon], dtype=np.float64
+            )
+        except (TypeError, ValueError):
+            raise ValueError(
+                "obs_mean, obs_var (5 numbers each), residual_scale, clip_obs and "
+                "epsilon must be numbers"
+            ) from None
+        if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(var))):
+            raise ValueError("obs_mean and obs_var must be finite")
+        if np.any(var < 0):
+            raise ValueError(f"obs_var must be >= 0, got {self.obs_var}")
+        if not np.all(np.isfinite(scalars)) or np.any(scalars < 0):
+            raise ValueError(
+                "residual_scale, clip_obs and epsilon must be finite numbers >= 0, "
+                f"got {scalars.tolist()}"
+            )
+        if self.clip_obs <= 0:
+            raise ValueError(f"clip_obs must be > 0, got {self.clip_obs}")
 
     def normalize(self, obs: FloatArray) -> FloatArray:
         """Normalize observations as VecNormalize did in training."""
@@ -172,13 +194,19 @@ def load_policy(path: str | Path) -> TrainedPolicy | RLlibPolicy:
             raise FileNotFoundError(
                 f"{directory} is not a trained agent: no {needed.name}"
             )
+    allowed = sorted(PolicyHead.__dataclass_fields__)
     try:
-        raw: dict[str, Any] = json.loads(head_file.read_text())
+        raw = json.loads(head_file.read_text())
+        if not isinstance(raw, dict):
+            raise ValueError(f"it must hold a JSON object with the keys {allowed}")
+        unknown = sorted(set(raw) - set(allowed))
+        if unknown:
+            raise ValueError(f"unknown key(s) {unknown}; the keys are {allowed}")
         fields: dict[str, Any] = {
             k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()
         }
         head = PolicyHead(**fields)
-    except (json.JSONDecodeError, TypeError, ValueError) as error:
+    except (json.JSONDecodeError, UnicodeDecodeError, TypeError, ValueError) as error:
         raise ValueError(f"{head_file} is not a valid policy file: {error}") from error
     from stable_baselines3 import PPO
 

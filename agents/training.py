@@ -12,6 +12,7 @@ carries a killed run on to the same total number of steps.
 from __future__ import annotations
 
 import json
+import math
 import shlex
 import sys
 import time
@@ -66,10 +67,53 @@ class TrainConfig:
             "checkpoint_every",
         ):
             value = getattr(self, name)
-            if not isinstance(value, int) or value <= 0:
+            if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
                 raise ValueError(
                     f"config {name} must be a positive integer, got {value!r}"
                 )
+        for name, low, high, closed in (
+            ("learning_rate", 0.0, math.inf, False),
+            ("gamma", 0.0, 1.0, False),
+            ("gae_lambda", 0.0, 1.0, True),
+            ("clip_range", 0.0, math.inf, False),
+            ("ent_coef", 0.0, math.inf, True),
+            ("vf_coef", 0.0, math.inf, True),
+            ("max_grad_norm", 0.0, math.inf, False),
+            ("clip_obs", 0.0, math.inf, False),
+            ("log_std_init", -math.inf, math.inf, False),
+        ):
+            value = getattr(self, name)
+            number = isinstance(value, (int, float)) and not isinstance(value, bool)
+            inside = number and math.isfinite(value) and value <= high
+            inside = inside and (value >= low if closed else value > low)
+            if not inside:
+                bounds = (
+                    "a finite number"
+                    if low == -math.inf
+                    else f"a number {'>=' if closed else '>'} {low:g}"
+                    + (f" and <= {high:g}" if math.isfinite(high) else "")
+                )
+                hint = " (YAML reads 3e-4 as text: write 3.0e-4)" * isinstance(
+                    value, str
+                )
+                raise ValueError(f"config {name} must be {bounds}, got {value!r}{hint}")
+        if not isinstance(self.norm_reward, bool):
+            raise ValueError(
+                f"config norm_reward must be true or false, got {self.norm_reward!r}"
+            )
+        if not self.net_arch or not all(
+            isinstance(w, int) and not isinstance(w, bool) and w > 0
+            for w in self.net_arch
+        ):
+            raise ValueError(
+                "config net_arch must be a list of positive layer widths, e.g. "
+                f"[64, 64], got {list(self.net_arch)!r}"
+            )
+        if not isinstance(self.scenario_options, dict):
+            raise ValueError(
+                "config scenario_options must be a mapping of scenario options, got "
+                f"{self.scenario_options!r}"
+            )
 
     @classmethod
     def from_yaml(cls, path: str | Path, **overrides: Any) -> TrainConfig:
@@ -89,8 +133,17 @@ class TrainConfig:
                 f"{path}: unknown key(s) {unknown}; the keys are {sorted(known)}"
             )
         if "net_arch" in raw:
-            raw["net_arch"] = tuple(raw["net_arch"])
-        return cls(**raw)
+            arch = raw["net_arch"]
+            if not isinstance(arch, list):
+                raise ValueError(
+                    f"{path}: net_arch must be a list of layer widths, e.g. [64, 64], "
+                    f"got {arch!r}"
+                )
+            raw["net_arch"] = tuple(arch)
+        try:
+            return cls(**raw)
+        except ValueError as error:
+            raise ValueError(f"{path}: {error}") from None
 
 
 def config_for(scenario: str, config: str | Path | None = None) -> Path:

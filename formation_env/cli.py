@@ -12,6 +12,7 @@ import argparse
 import ast
 import importlib.util
 import json
+import math
 import shlex
 import shutil
 import sys
@@ -86,6 +87,63 @@ def parse_option(text: str) -> tuple[str, Any]:
         return key, value
 
 
+def _integer(low: int) -> Any:
+    """An argparse type: an integer ``>= low``, or an error that says so."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected an integer >= {low}, got {text!r}"
+            ) from None
+        if value < low:
+            raise argparse.ArgumentTypeError(
+                f"expected an integer >= {low}, got {value}"
+            )
+        return value
+
+    parse.__name__ = f"integer >= {low}"
+    return parse
+
+
+def _number(positive: bool) -> Any:
+    """An argparse type: a finite number ``> 0`` (or ``>= 0``)."""
+    bound = "> 0" if positive else ">= 0"
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not math.isfinite(value) or value < 0 or (positive and value == 0):
+            raise argparse.ArgumentTypeError(
+                f"expected a finite number {bound}, got {text!r}"
+            )
+        return value
+
+    parse.__name__ = f"number {bound}"
+    return parse
+
+
+def check_options(
+    parser: argparse.ArgumentParser, scenarios: Sequence[str], options: dict[str, Any]
+) -> None:
+    """Refuse bad ``--option`` values before anything runs (or is written)."""
+    from .env import FormationEnv
+
+    for scenario in scenarios:
+        try:
+            FormationEnv(scenario, **options)
+        except (ValueError, TypeError) as error:
+            parser.error(f"--option on scenario {scenario}: {error}")
+
+
+def _check_out(parser: argparse.ArgumentParser, out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        parser.error(f"--out {out} is a file; give a directory (new or existing)")
+
+
 def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--option",
@@ -99,7 +157,7 @@ def _common(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--settle-time",
-        type=float,
+        type=_number(positive=False),
         default=DEFAULT_SETTLE_TIME,
         metavar="S",
         help="RMS and max errors are scored from this time on, in s "
@@ -107,7 +165,7 @@ def _common(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--tolerance",
-        type=float,
+        type=_number(positive=True),
         default=DEFAULT_TOLERANCE,
         metavar="M",
         help="position error in m under which a follower counts as settled "
@@ -158,7 +216,9 @@ def build_parser() -> argparse.ArgumentParser:
         choices=list_scenarios(),
         help="the scenario (default paper)",
     )
-    run.add_argument("--seed", type=int, default=0, help="the env seed (default 0)")
+    run.add_argument(
+        "--seed", type=_integer(0), default=0, help="the env seed, >= 0 (default 0)"
+    )
     run.add_argument(
         "--out",
         type=Path,
@@ -231,7 +291,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument(
         "--seed-start",
-        type=int,
+        type=_integer(0),
         default=0,
         metavar="K",
         help="the first seed: seeds K .. K+N-1 (default 0)",
@@ -283,7 +343,7 @@ def _compare_parser(commands: Any) -> None:
     )
     cp.add_argument(
         "--seed-start",
-        type=int,
+        type=_integer(0),
         default=HELD_OUT_SEED_START,
         metavar="K",
         help=f"the first held-out seed (default {HELD_OUT_SEED_START})",
@@ -314,6 +374,7 @@ def compare_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -
     """``formation compare``."""
     if args.seeds < 1:
         parser.error(f"--seeds must be >= 1, got {args.seeds}")
+    _check_out(parser, args.out)
     specs = list(dict.fromkeys(args.policies))
     if "rhlf" not in specs:
         specs.insert(0, "rhlf")
@@ -385,7 +446,9 @@ def _train_parser(commands: Any) -> None:
     tr.add_argument(
         "--out", type=Path, required=True, metavar="DIR", help="output directory"
     )
-    tr.add_argument("--seed", type=int, default=0, help="PPO and env seed (default 0)")
+    tr.add_argument(
+        "--seed", type=_integer(0), default=0, help="PPO and env seed (default 0)"
+    )
     tr.add_argument(
         "--config",
         type=Path,
@@ -463,6 +526,8 @@ def run_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
     """``formation run``."""
     out: Path = args.out or Path("runs") / args.scenario
     options = dict(args.options)
+    _check_out(parser, out)
+    check_options(parser, [args.scenario], options)
     policy = _resolve(parser, args.policy)
     specs = [args.policy] + [p for p in args.compare if p != args.policy]
     compared = {spec: _resolve(parser, spec) for spec in specs[1:]}
@@ -522,6 +587,8 @@ def evaluate_command(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     """``formation evaluate``."""
     if args.seeds < 1:
         parser.error(f"--seeds must be >= 1, got {args.seeds}")
+    _check_out(parser, args.out)
+    check_options(parser, args.scenarios, dict(args.options))
     policies = {spec: _resolve(parser, spec) for spec in dict.fromkeys(args.policies)}
     seeds = range(args.seed_start, args.seed_start + args.seeds)
     result = evaluate(

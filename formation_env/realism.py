@@ -120,15 +120,20 @@ def check_limits(value: Any, n_robots: int, name: str = "robot_limits") -> tuple
 
 
 def check_range(
-    value: Any, name: str, low: float, integer: bool = False, units: str = ""
+    value: Any,
+    name: str,
+    low: float,
+    integer: bool = False,
+    units: str = "",
+    optional: bool = True,
 ) -> tuple[float, float] | None:
     """A ``(lo, hi)`` range with ``low <= lo <= hi``, finite (or None: off)."""
-    if value is None:
+    if value is None and optional:
         return None
     kind = "integers" if integer else "numbers"
     allowed = (
-        f"{name} must be None or two {kind} (lo, hi) with {low:g} <= lo <= hi"
-        f"{' in ' + units if units else ''}"
+        f"{name} must be {'None or ' if optional else ''}two {kind} (lo, hi) with "
+        f"{low:g} <= lo <= hi{' in ' + units if units else ''}"
     )
     if (
         isinstance(value, (str, bytes))

@@ -221,13 +221,46 @@ class Scenario:
 def _graph(graph: GraphSpec, n: int) -> InteractionGraph:
     if graph is None:
         return InteractionGraph.chain(n)
-    leaders = [tuple(int(i) - 1 for i in lead) for lead in graph]
+    allowed = (
+        f"graph must list the leaders of R2..R{n}, numbered from 1: one (SBOC) or "
+        f"two (SSOC) each, e.g. {[[1]] + [[j - 1, j] for j in range(2, n)]}"
+    )
+    try:
+        leaders = [
+            tuple(_robot_number(i) - 1 for i in lead)
+            for lead in graph
+            if not isinstance(lead, (str, bytes))
+        ]
+    except TypeError:
+        raise ValueError(f"{allowed}; got {graph!r}") from None
+    if isinstance(graph, (str, bytes)) or len(leaders) != len(graph):
+        raise ValueError(f"{allowed}; got {graph!r}")
     if len(leaders) != n - 1:
         raise ValueError(
             f"graph must list the leaders of R2..R{n} ({n - 1} entries), got "
             f"{len(leaders)}"
         )
     return InteractionGraph(((),) + tuple(leaders))
+
+
+def _robot_number(value: Any) -> int:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise TypeError(value)
+    return int(value)
+
+
+def _positive(value: Any, name: str, units: str, zero: bool = False) -> float:
+    """A finite number > 0 (>= 0 with ``zero``), or an error saying so."""
+    ok = (
+        isinstance(value, (int, float, np.integer, np.floating))
+        and not isinstance(value, (bool, np.bool_))
+        and np.isfinite(value)
+        and (value >= 0 if zero else value > 0)
+    )
+    if not ok:
+        bound = ">= 0" if zero else "> 0"
+        raise ValueError(f"{name} must be a number {bound} ({units}), got {value!r}")
+    return float(value)
 
 
 def _check_n(n_robots: int) -> int:
@@ -356,6 +389,9 @@ def straight(
         obstacles: Static obstacles: polygons, lists of ``(x, y)`` in m.
     """
     n = _check_n(n_robots)
+    spacing = _positive(spacing, "spacing", "m")
+    speed = _positive(speed, "speed", "m/s", zero=True)
+    duration = _positive(duration, "duration", "s")
     return Scenario(
         name="straight",
         path=LeaderPath(
@@ -399,6 +435,10 @@ def circle(
         obstacles: Static obstacles: polygons, lists of ``(x, y)`` in m.
     """
     n = _check_n(n_robots)
+    spacing = _positive(spacing, "spacing", "m")
+    speed = _positive(speed, "speed", "m/s")
+    radius = _positive(radius, "radius", "m")
+    laps = _positive(laps, "laps", "turns")
     omega = speed / radius
     lead_in = 5.0
     return Scenario(
@@ -442,6 +482,9 @@ def s_curve(
         obstacles: Static obstacles: polygons, lists of ``(x, y)`` in m.
     """
     n = _check_n(n_robots)
+    spacing = _positive(spacing, "spacing", "m")
+    speed = _positive(speed, "speed", "m/s")
+    radius = _positive(radius, "radius", "m")
     omega = speed / radius
     arc = 0.5 * np.pi / omega
     t1, t2, t3 = 5.0, 5.0 + arc, 5.0 + 2 * arc
@@ -520,8 +563,16 @@ def random(
         limit_scale_range: Range of the per-robot factor on the limits (22).
     """
     n = _check_n(n_robots)
-    if not (isinstance(max_tries, (int, np.integer)) and max_tries > 0):
-        raise ValueError(f"max_tries must be a positive integer, got {max_tries!r}")
+    duration = _positive(duration, "duration", "s")
+    max_curvature = _positive(max_curvature, "max_curvature", "1/m", zero=True)
+    for name, count in (("max_tries", max_tries), ("max_switches", max_switches)):
+        if not (
+            isinstance(count, (int, np.integer))
+            and not isinstance(count, bool)
+            and count >= (1 if name == "max_tries" else 0)
+        ):
+            bound = "a positive" if name == "max_tries" else "a non-negative"
+            raise ValueError(f"{name} must be {bound} integer, got {count!r}")
     noise = check_range(noise_range, "noise_range", 0.0, units="m")
     actuator = check_range(
         actuator_noise_range, "actuator_noise_range", 0.0, units="m/s"
@@ -541,7 +592,7 @@ def random(
         ("segment_range", segment_range),
         ("spacing_range", spacing_range),
     ):
-        check_range(bounds, name, 1e-9)
+        check_range(bounds, name, 1e-9, optional=False)
     names = sorted(SHAPES)
     last_error: Exception | None = None
     for _ in range(max_tries):
