@@ -102,7 +102,9 @@ class PolygonDistance(NamedTuple):
     closest: FloatArray  # (..., 2) the nearest point of the polygon's boundary
 
 
-def polygon_distance(points: ArrayLike, vertices: ArrayLike) -> PolygonDistance:
+def polygon_distance(
+    points: ArrayLike, vertices: ArrayLike, closest: bool = True
+) -> PolygonDistance:
     """Signed distance of points to polygons (negative inside), and the closest points.
 
     The distance is that to the nearest edge (segment); the inside test is
@@ -112,6 +114,7 @@ def polygon_distance(points: ArrayLike, vertices: ArrayLike) -> PolygonDistance:
         points: ``(..., 2)`` points.
         vertices: ``(..., M, 2)`` polygons, broadcasting with ``points``'
             leading dimensions.
+        closest: Also find the closest points (else they are NaN).
 
     Returns:
         ``(...)`` signed distances in m and ``(..., 2)`` closest boundary points.
@@ -127,9 +130,13 @@ def polygon_distance(points: ArrayLike, vertices: ArrayLike) -> PolygonDistance:
     nearest = a + t[..., None] * edge  # (..., M, 2)
     gap = p - nearest
     dist = np.hypot(gap[..., 0], gap[..., 1])  # (..., M)
-    k = np.argmin(dist, axis=-1)[..., None]
-    distance = np.take_along_axis(dist, k, axis=-1)[..., 0]
-    closest = np.take_along_axis(nearest, k[..., None], axis=-2)[..., 0, :]
+    if closest:
+        k = np.argmin(dist, axis=-1)[..., None]
+        distance = np.take_along_axis(dist, k, axis=-1)[..., 0]
+        point = np.take_along_axis(nearest, k[..., None], axis=-2)[..., 0, :]
+    else:
+        distance = dist.min(axis=-1)
+        point = np.full(distance.shape + (2,), np.nan)
     # Even-odd rule: edges that straddle the point's y, crossed right of it.
     ay, by = a[..., 1], b[..., 1]
     py = p[..., 1]
@@ -138,11 +145,14 @@ def polygon_distance(points: ArrayLike, vertices: ArrayLike) -> PolygonDistance:
     x_cross = a[..., 0] + (py - ay) * edge[..., 0] / rise
     crossings = np.count_nonzero(straddle & (p[..., 0] < x_cross), axis=-1)
     inside = crossings % 2 == 1
-    return PolygonDistance(np.where(inside, -distance, distance), closest)
+    return PolygonDistance(np.where(inside, -distance, distance), point)
 
 
 def obstacle_distances(
-    points: ArrayLike, vertices: ArrayLike, valid: ArrayLike | None = None
+    points: ArrayLike,
+    vertices: ArrayLike,
+    valid: ArrayLike | None = None,
+    closest: bool = True,
 ) -> PolygonDistance:
     """Signed distances of ``P`` points to each of ``K`` packed polygons.
 
@@ -150,13 +160,14 @@ def obstacle_distances(
         points: ``(..., P, 2)`` points (robot positions).
         vertices: ``(..., K, M, 2)`` packed polygons (``pack_polygons``).
         valid: ``(..., K)`` mask of the real polygons; the others are ``FAR``.
+        closest: Also find the closest points.
 
     Returns:
         ``(..., P, K)`` signed distances and ``(..., P, K, 2)`` closest points.
     """
     p = np.asarray(points, dtype=np.float64)[..., :, None, :]  # (..., P, 1, 2)
     v = np.asarray(vertices, dtype=np.float64)[..., None, :, :, :]  # (..., 1, K, M, 2)
-    found = polygon_distance(p, v)
+    found = polygon_distance(p, v, closest)
     if valid is None:
         return found
     mask = np.asarray(valid, dtype=bool)[..., None, :]  # (..., 1, K)
@@ -171,7 +182,8 @@ def nearest_obstacle(
     vertices = np.asarray(vertices, dtype=np.float64)
     if vertices.shape[-3] == 0:
         return np.full(points.shape[:-1], FAR)
-    return obstacle_distances(points, vertices, valid).distance.min(axis=-1)
+    found = obstacle_distances(points, vertices, valid, closest=False)
+    return found.distance.min(axis=-1)
 
 
 def robot_distances(positions: ArrayLike) -> FloatArray:

@@ -15,6 +15,12 @@ torch is set to one thread, also for the peers):
 - the peak memory;
 - MPE2 ``simple_spread`` (parallel, continuous, N=3) and VMAS ``navigation``
   (3 agents, CPU) on the same settings, with the ratio ours/theirs;
+- a soak (``--soak N``, 1,000,000 formation-steps by default, 20,000 with
+  ``--quick``, 0 to skip): random, extreme and alternating-saturation actions
+  over every scenario, with the realism options off and on, through
+  ``BatchedFormationEnv`` (and a share through ``FormationEnv``), counting
+  failures (an exception, a NaN or inf anywhere, a robot beyond
+  ``SOAK_BOUND`` m);
 
 and a table of the targets with the measured values. The peers come from the
 ``bench`` extra (``pip install -e '.[bench]'``); a peer that does not import
@@ -301,6 +307,195 @@ def batched_memory(batch: int, steps: int) -> float:
     return peak / 1e6
 
 
+# ------------------------------------------------------------------------ soak
+
+SOAK_BOUND = 500.0
+"""m: no robot of any scenario gets this far from the origin (failure if so)."""
+
+REALISM_ON = {
+    "pose_noise": (0.05, 0.05, 0.05),
+    "actuator_noise": (0.05, 0.05),
+    "delay": 3,
+    "safety_radius": 0.2,
+    "avoidance": True,
+}
+
+SOAK_CONFIGS: list[tuple[str, str, dict[str, Any], dict[str, Any]]] = [
+    ("paper", "paper", {}, {}),
+    ("straight", "straight", {"n_robots": 3}, {}),
+    ("circle", "circle", {}, {}),
+    ("s_curve", "s_curve", {}, {}),
+    ("random", "random", {}, {}),
+    ("paper + realism", "paper", {}, REALISM_ON),
+    ("straight + realism", "straight", {"n_robots": 3}, REALISM_ON),
+    ("circle + realism", "circle", {}, REALISM_ON),
+    ("s_curve + realism", "s_curve", {}, REALISM_ON),
+    ("random + realism", "random", {}, REALISM_ON),
+    (
+        "random, randomized + contacts end",
+        "random",
+        {
+            "noise_range": (0.0, 0.1),
+            "actuator_noise_range": (0.0, 0.05),
+            "delay_range": (0, 5),
+            "limit_scale_range": (0.6, 1.2),
+        },
+        {"safety_radius": 0.2, "terminate_on_contact": True, "avoidance": True},
+    ),
+    (
+        "paper, per-robot limits, agent leader",
+        "paper",
+        {},
+        {
+            "robot_limits": [
+                ((-0.5, 0.6), (-0.5, 0.5)),
+                ((-0.2, 0.4), (-0.3, 0.3)),
+                ((-0.5, 0.7), (-0.6, 0.6)),
+            ],
+            "leader": "agent",
+            "normalize_actions": True,
+        },
+    ),
+]
+
+
+def soak_actions(rng: np.random.Generator, k: int, shape: tuple[int, ...]) -> Any:
+    """Random, extreme, far-out or alternating-saturation actions (by ``k``)."""
+    kind = k % 4
+    if kind == 0:
+        return rng.uniform(-1.5, 1.5, shape)
+    if kind == 1:
+        return rng.choice([-1.0, 1.0], shape) * rng.choice([0.6, 5.0, 1e9], shape)
+    if kind == 2:
+        sign = 1.0 if (k // 4) % 2 else -1.0
+        return np.full(shape, sign)
+    return rng.normal(0.0, 0.3, shape)
+
+
+def soak_batched(
+    name: str,
+    scenario: str,
+    scenario_options: dict[str, Any],
+    options: dict[str, Any],
+    steps: int,
+    batch: int,
+    seed: int,
+) -> tuple[int, int, list[str]]:
+    """Formation-steps run and failures of one configuration (batched)."""
+    failures: list[str] = []
+    done = 0
+    opts = dict(options)
+    leader = opts.pop("leader", "rhlf")
+    normalize = opts.pop("normalize_actions", False)
+
+    def build() -> BatchedFormationEnv:
+        env = BatchedFormationEnv(
+            batch,
+            scenario,
+            scenario_options,
+            leader=leader,
+            normalize_actions=normalize,
+            **opts,
+        )
+        env.reset(seed=seed + 1000 * len(failures))
+        return env
+
+    env = build()
+    rng = np.random.default_rng(seed)
+    shape = (batch, env.n_agents, 2)
+    k = 0
+    while done < steps:
+        try:
+            out = env.step(soak_actions(rng, k, shape))
+            for field, value in out._asdict().items():
+                if value is not None and not np.all(np.isfinite(value)):
+                    raise FloatingPointError(f"non-finite {field}")
+            poses = env.poses
+            if not np.all(np.isfinite(poses)):
+                raise FloatingPointError("non-finite poses")
+            if np.abs(poses[..., :2]).max() > SOAK_BOUND:
+                raise FloatingPointError("a robot beyond the bound")
+        except Exception as error:  # every failure is counted, then carry on
+            failures.append(f"{name}: step {k}: {type(error).__name__}: {error}")
+            env = build()
+        done += batch
+        k += 1
+    return done, len(failures), failures[:3]
+
+
+def soak_single(steps: int, seed: int) -> tuple[int, int, list[str]]:
+    """Steps and failures of ``FormationEnv`` (PettingZoo glue, infos, state)."""
+    failures: list[str] = []
+    done = 0
+    rng = np.random.default_rng(seed)
+    k = 0
+    for name, scenario, scenario_options, options in SOAK_CONFIGS:
+        env = formation_env.parallel_env(scenario, **scenario_options, **options)
+        env.reset(seed=seed)
+        for _ in range(steps // len(SOAK_CONFIGS)):
+            try:
+                if not env.agents:
+                    env.reset()
+                actions = soak_actions(rng, k, (len(env.agents), 2))
+                obs, rewards, _, _, infos = env.step(
+                    {a: actions[i] for i, a in enumerate(env.agents)}
+                )
+                values = [*obs.values(), *rewards.values(), env.state()]
+                for info in infos.values():
+                    values.extend(float(np.sum(v)) for v in info.values())
+                if not all(np.all(np.isfinite(v)) for v in values):
+                    raise FloatingPointError("non-finite output")
+            except Exception as error:
+                failures.append(f"{name} (env): {type(error).__name__}: {error}")
+                env.reset(seed=seed + len(failures))
+            done += 1
+            k += 1
+    return done, len(failures), failures[:3]
+
+
+def soak(total: int, seed: int = 0, batch: int = 64) -> dict[str, float]:
+    """Drive every configuration with adversarial actions; print the figures."""
+    single = max(total // 50, len(SOAK_CONFIGS))  # 2% through FormationEnv
+    share = max((total - single) // len(SOAK_CONFIGS), batch)
+    start, wall = CLOCK(), time.perf_counter()
+    steps = failures = 0
+    messages: list[str] = []
+    for index, (name, scenario, scenario_options, options) in enumerate(SOAK_CONFIGS):
+        began = CLOCK()
+        done, failed, first = soak_batched(
+            name, scenario, scenario_options, options, share, batch, seed + index
+        )
+        used = CLOCK() - began
+        line(
+            f"{name}",
+            done,
+            "formation-steps",
+            f"  {failed} failures, {done / max(used, 1e-9):,.0f}/s",
+        )
+        steps += done
+        failures += failed
+        messages.extend(first)
+    done, failed, first = soak_single(single, seed)
+    line(
+        "FormationEnv, every configuration above", done, "steps", f"  {failed} failures"
+    )
+    steps += done
+    failures += failed
+    messages.extend(first)
+    used = CLOCK() - start
+    print(
+        f"  soak: {steps:,} steps in {used:.1f} CPU-s ({steps / max(used, 1e-9):,.0f} "
+        f"steps/s; {time.perf_counter() - wall:.1f} s wall), {failures} failures"
+    )
+    for message in messages:
+        print(f"    {message}")
+    return {
+        "steps": float(steps),
+        "rate": steps / max(used, 1e-9),
+        "failures": failures,
+    }
+
+
 # ------------------------------------------------------------------------ main
 
 
@@ -310,7 +505,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=None, help="per figure")
     parser.add_argument("--no-peers", action="store_true", help="skip MPE2, VMAS")
     parser.add_argument("--no-ppo", action="store_true", help="skip the PPO run")
+    parser.add_argument(
+        "--soak",
+        type=int,
+        default=None,
+        metavar="N",
+        help="soak steps (default 1,000,000; 20,000 with --quick; 0 skips it)",
+    )
     args = parser.parse_args(argv)
+    if args.soak is not None and args.soak < 0:
+        parser.error(f"--soak must be >= 0, got {args.soak}")
     seconds = args.seconds or (0.5 if args.quick else 2.0)
     peers = not args.no_peers
 
@@ -400,6 +604,18 @@ def main(argv: list[str] | None = None) -> int:
     line("BatchedFormationEnv B=4096, peak allocation", traced, "MB (tracemalloc)")
     line("peak resident memory of this process", peak, "MB (ru_maxrss)")
 
+    soak_steps = (
+        args.soak if args.soak is not None else (20_000 if args.quick else 1_000_000)
+    )
+    if soak_steps:
+        print(
+            f"\nSoak ({soak_steps:,} steps: random, extreme, far-out and alternating "
+            "actions; every scenario, realism off and on; batched B=64, 2% single env)"
+        )
+        figures = soak(soak_steps)
+        results["soak_failures"] = figures["failures"]
+        results["soak_steps"] = figures["steps"]
+
     print("\nTargets")
     mpe2 = results["mpe2"] or MPE2_SPREAD_REFERENCE
     source = "measured" if results["mpe2"] else "the issue's figure"
@@ -426,6 +642,11 @@ def main(argv: list[str] | None = None) -> int:
     for label, value, target, unit in rows:
         status = "met" if value >= target else "NOT met"
         print(f"  {label:<52s} {value:>14,.1f}{unit}  {status}")
+    if "soak_failures" in results:
+        failed = int(results["soak_failures"])
+        label = f"soak: zero failures in {int(results['soak_steps']):,} steps"
+        status = "met" if failed == 0 else "NOT met"
+        print(f"  {label:<52s} {failed:>14d}   {status}")
     if "ppo_share" in results:
         share = results["ppo_share"]
         status = "met" if share <= 0.10 else "NOT met"

@@ -367,3 +367,53 @@ def test_batched_equals_single_env_with_everything_on():
                     np.stack(list(obs.values())), out.observation[b]
                 )
     assert batch.episode_count.min() >= 2
+
+
+# ------------------------------------------------------- the PettingZoo API
+
+REALISM_CONFIGS = {
+    "everything": (
+        "paper",
+        {
+            "pose_noise": 0.05,
+            "actuator_noise": 0.05,
+            "delay": 2,
+            "safety_radius": 0.2,
+            "avoidance": True,
+        },
+    ),
+    "contacts end": (
+        "random",
+        {"safety_radius": 0.5, "terminate_on_contact": True, "initial_noise": (1, 1)},
+    ),
+    "randomized": (
+        "random",
+        {"noise_range": (0, 0.1), "delay_range": (0, 3), "limit_scale_range": (0.5, 1)},
+    ),
+    "per-robot, normalized": (
+        "paper",
+        {
+            "robot_limits": [fe.PAPER_LIMITS, InputLimits(-0.2, 0.3, -0.4, 0.4)] * 2,
+            "normalize_actions": True,
+            "leader": "agent",
+        },
+    ),
+}
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")
+@pytest.mark.parametrize("config", list(REALISM_CONFIGS))
+def test_pettingzoo_api_with_realism(config):
+    from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
+    from pettingzoo.utils.conversions import parallel_to_aec
+
+    scenario, options = REALISM_CONFIGS[config]
+    if "robot_limits" in options:
+        options = {**options, "robot_limits": options["robot_limits"][:3]}
+
+    def make():
+        return fe.parallel_env(scenario, max_cycles=60, **options)
+
+    parallel_api_test(make(), num_cycles=80)
+    parallel_seed_test(make)
+    api_test(parallel_to_aec(make()), num_cycles=80)
