@@ -24,6 +24,7 @@ from .comparison import DEFAULT_POLICIES, HELD_OUT_SEED_START, compare, update_r
 from .evaluation import (
     DEFAULT_SETTLE_TIME,
     DEFAULT_TOLERANCE,
+    SAFETY_METRICS,
     EpisodeLog,
     episode_metrics,
     evaluate,
@@ -518,6 +519,11 @@ def _resolve(parser: argparse.ArgumentParser, spec: str) -> Any:
         parser.error(str(error))
 
 
+def _safety_columns(rows: Sequence[dict[str, Any]]) -> list[str]:
+    """The safety metrics some row has (a safety radius, or obstacles)."""
+    return [m for m in SAFETY_METRICS if any(m in row for row in rows)]
+
+
 def _print_files(paths: Sequence[Path]) -> None:
     print("wrote:", ", ".join(str(p) for p in paths))
 
@@ -549,7 +555,7 @@ def run_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
         f"{log.action.shape[0]} steps of {log.dt:g} s, "
         f"{1e3 * log.step_seconds:.3f} ms per control step"
     )
-    print(format_table(rows, RUN_COLUMNS))
+    print(format_table(rows, [*RUN_COLUMNS, *_safety_columns(rows)]))
 
     from .plotting import animate, save_figures
 
@@ -621,7 +627,9 @@ def evaluate_command(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         f"{len(policies)} policies x {len(args.scenarios)} scenarios x "
         f"{args.seeds} seeds; means over seeds (settling time over the settled ones):"
     )
-    print(format_table(summary, [*SUMMARY_COLUMNS, "ms/step"]))
+    print(
+        format_table(summary, [*SUMMARY_COLUMNS, *_safety_columns(summary), "ms/step"])
+    )
     if args.benchmark:
         print("\ntime per control step, 3 robots at once (benchmark):")
         for spec, policy in policies.items():

@@ -417,3 +417,31 @@ def test_pettingzoo_api_with_realism(config):
     parallel_api_test(make(), num_cycles=80)
     parallel_seed_test(make)
     api_test(parallel_to_aec(make()), num_cycles=80)
+
+
+def test_the_sb3_vec_env_passes_the_options_and_marks_contact_ends():
+    pytest.importorskip("stable_baselines3")
+    from agents.vec_env import FormationVecEnv
+
+    venv = FormationVecEnv(
+        3,
+        "random",
+        {"initial_noise": (1.0, 1.0), "noise_range": (0.0, 0.05)},
+        seed=0,
+        safety_radius=0.5,
+        terminate_on_contact=True,
+    )
+    venv.reset()
+    assert venv.batch.realism.terminate_on_contact
+    ended = 0
+    for _ in range(40):
+        venv.step_async(np.zeros((venv.num_envs, 2)))
+        _, rewards, dones, infos = venv.step_wait()
+        assert np.all(np.isfinite(rewards))
+        for done, info in zip(dones, infos, strict=True):
+            if done:
+                ended += 1
+                # A contact is a termination: PPO must not bootstrap it.
+                assert info["TimeLimit.truncated"] is False
+                assert "terminal_observation" in info
+    assert ended > 0
