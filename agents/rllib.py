@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shlex
 import sys
 import time
@@ -42,6 +41,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from formation_env.cli import parse_option
+from formation_env.files import atomic_write_text
 from formation_env.policy import check_observation
 from formation_env.unicycle import PAPER_LIMITS, FloatArray
 
@@ -214,12 +214,6 @@ class RLlibTrainResult:
 def _json_number(value: Any) -> Any:
     number = float(value)
     return number if np.isfinite(number) else None
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _module_dir(module_id: str) -> str:
@@ -535,7 +529,7 @@ def train_rllib(
                 agent_steps=agent_steps,
                 seconds=time.perf_counter() - start,
             )
-            _atomic_write_text(out / RLLIB_POLICY_FILE, json.dumps(record, indent=2))
+            atomic_write_text(out / RLLIB_POLICY_FILE, json.dumps(record, indent=2))
 
         while (iterations is None or done < iterations) and (
             timesteps is None or agent_steps < timesteps
