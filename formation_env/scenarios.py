@@ -364,6 +364,31 @@ def collateral_shape(n: int) -> FloatArray:
     return make_shape("collateral", n)
 
 
+def _one_shape(
+    name: str,
+    path: LeaderPath,
+    duration: float,
+    n: int,
+    shape: str,
+    spacing: float,
+    graph: GraphSpec,
+    initial_poses: Any,
+    initial_noise: Any,
+    obstacles: Any,
+) -> Scenario:
+    """A scenario that keeps one shape the whole way (straight, circle, S-curve)."""
+    return Scenario(
+        name=name,
+        path=path,
+        schedule=FormationSchedule({shape: make_shape(shape, n, spacing)}, shape),
+        graph=_graph(graph, n),
+        duration=duration,
+        initial_poses=_poses(initial_poses),
+        initial_noise=_pair(initial_noise),
+        obstacles=obstacles,
+    )
+
+
 def straight(
     n_robots: int = 3,
     shape: str = "wedge",
@@ -392,19 +417,22 @@ def straight(
     spacing = _positive(spacing, "spacing", "m")
     speed = _positive(speed, "speed", "m/s", zero=True)
     duration = _positive(duration, "duration", "s")
-    return Scenario(
-        name="straight",
-        path=LeaderPath(
-            (0.0, 0.0, 0.0),
-            PiecewiseLinear.constant(speed),
-            PiecewiseLinear.constant(0.0),
-        ),
-        schedule=FormationSchedule({shape: make_shape(shape, n, spacing)}, shape),
-        graph=_graph(graph, n),
-        duration=duration,
-        initial_poses=_poses(initial_poses),
-        initial_noise=_pair(initial_noise),
-        obstacles=obstacles,
+    path = LeaderPath(
+        (0.0, 0.0, 0.0),
+        PiecewiseLinear.constant(speed),
+        PiecewiseLinear.constant(0.0),
+    )
+    return _one_shape(
+        "straight",
+        path,
+        duration,
+        n,
+        shape,
+        spacing,
+        graph,
+        initial_poses,
+        initial_noise,
+        obstacles,
     )
 
 
@@ -441,19 +469,22 @@ def circle(
     laps = _positive(laps, "laps", "turns")
     omega = speed / radius
     lead_in = 5.0
-    return Scenario(
-        name="circle",
-        path=LeaderPath(
-            (0.0, 0.0, 0.0),
-            PiecewiseLinear.constant(speed),
-            ramped_turn_rate([(0.0, 0.0), (lead_in, omega)], 3.0),
-        ),
-        schedule=FormationSchedule({shape: make_shape(shape, n, spacing)}, shape),
-        graph=_graph(graph, n),
-        duration=lead_in + laps * 2.0 * np.pi / omega,
-        initial_poses=_poses(initial_poses),
-        initial_noise=_pair(initial_noise),
-        obstacles=obstacles,
+    path = LeaderPath(
+        (0.0, 0.0, 0.0),
+        PiecewiseLinear.constant(speed),
+        ramped_turn_rate([(0.0, 0.0), (lead_in, omega)], 3.0),
+    )
+    return _one_shape(
+        "circle",
+        path,
+        lead_in + laps * 2.0 * np.pi / omega,
+        n,
+        shape,
+        spacing,
+        graph,
+        initial_poses,
+        initial_noise,
+        obstacles,
     )
 
 
@@ -488,19 +519,22 @@ def s_curve(
     omega = speed / radius
     arc = 0.5 * np.pi / omega
     t1, t2, t3 = 5.0, 5.0 + arc, 5.0 + 2 * arc
-    return Scenario(
-        name="s_curve",
-        path=LeaderPath(
-            (0.0, 0.0, 0.0),
-            PiecewiseLinear.constant(speed),
-            ramped_turn_rate([(0.0, 0.0), (t1, omega), (t2, -omega), (t3, 0.0)], 3.0),
-        ),
-        schedule=FormationSchedule({shape: make_shape(shape, n, spacing)}, shape),
-        graph=_graph(graph, n),
-        duration=t3 + 5.0,
-        initial_poses=_poses(initial_poses),
-        initial_noise=_pair(initial_noise),
-        obstacles=obstacles,
+    path = LeaderPath(
+        (0.0, 0.0, 0.0),
+        PiecewiseLinear.constant(speed),
+        ramped_turn_rate([(0.0, 0.0), (t1, omega), (t2, -omega), (t3, 0.0)], 3.0),
+    )
+    return _one_shape(
+        "s_curve",
+        path,
+        t3 + 5.0,
+        n,
+        shape,
+        spacing,
+        graph,
+        initial_poses,
+        initial_noise,
+        obstacles,
     )
 
 
