@@ -552,6 +552,16 @@ class FormationSimulator:
         elif self.leader == "ideal":
             act[:, :, 0] = self._rows[_VEL, :, 0]
             clipped[:, 0] = False
+        applied = self._advance(act)
+        return self._publish(), applied, clipped
+
+    def _advance(self, act: FloatArray) -> FloatArray:
+        """Move every robot by the ``(2, B, n)`` inputs ``act`` for one ``dt``.
+
+        The exact step (1), the next reference row, the ideal leader put back
+        on its reference, and the new tracking state. Returns the applied
+        actions as a ``(B, n, 2)`` view.
+        """
         applied = act.transpose(1, 2, 0)
         poses = np.empty_like(self._pose_soa)
         unicycle_step(self.poses, applied, self.dt, out=poses.transpose(1, 2, 0))
@@ -562,7 +572,7 @@ class FormationSimulator:
         if self.leader == "ideal":
             poses[:, :, 0] = self._rows[_POSE, :, 0]
         self._desired, self._observation, self._cost = self._track(None)
-        return self._publish(), applied, clipped
+        return applied
 
     def leaders(self) -> tuple[FloatArray, FloatArray]:
         """``(B, n, 3)`` actual poses of every robot's first and second leader."""
@@ -876,16 +886,7 @@ class FormationSimulator:
             act[:, :, 0] = self._rows[_VEL, :, 0]
             if self.avoiding is not None:
                 self.avoiding[:, 0] = False
-        applied = act.transpose(1, 2, 0)
-        poses = np.empty_like(self._pose_soa)
-        unicycle_step(self.poses, applied, self.dt, out=poses.transpose(1, 2, 0))
-        self._pose_soa = poses
-        self.step_index += 1
-        np.minimum(self.step_index, self._slot_steps, out=self.step_index)
-        self._rows = self._store[:, self.table_index, self.step_index]
-        if self.leader == "ideal":
-            poses[:, :, 0] = self._rows[_POSE, :, 0]
-        self._desired, self._observation, self._cost = self._track(None)
+        applied = self._advance(act)
         return self._observe(None), applied, clipped
 
 
