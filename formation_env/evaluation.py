@@ -78,6 +78,22 @@ METRICS = (
 SAFETY_METRICS = ("contacts", "min_obstacle_distance")
 """The metrics added with a safety radius or obstacles (see the module)."""
 
+STATE_ARRAYS = (
+    "time",
+    "poses",
+    "desired",
+    "reference",
+    "error",
+    "reference_velocity",
+    "cost",
+    "formation",
+    "formation_desired",
+)
+"""The arrays of an ``EpisodeLog`` sampled at every time ``t_0 .. t_K``."""
+
+STEP_ARRAYS = ("action", "action_applied")
+"""The arrays of an ``EpisodeLog`` with one row per step."""
+
 DEFAULT_SETTLE_TIME = 20.0
 """Errors are scored from this time on (s)."""
 
@@ -169,19 +185,7 @@ class EpisodeLog:
         """The log as JSON-ready nested lists."""
         arrays = {
             name: _finite_or_none(getattr(self, name))
-            for name in (
-                "time",
-                "poses",
-                "desired",
-                "reference",
-                "error",
-                "reference_velocity",
-                "cost",
-                "action",
-                "action_applied",
-                "formation",
-                "formation_desired",
-            )
+            for name in (*STATE_ARRAYS, *STEP_ARRAYS)
         }
         return {
             "policy": self.policy,
@@ -339,20 +343,7 @@ def run_episode(
     agents = list(env.agents)
     robots = [int(a.split("_")[1]) - 1 for a in agents]
     with_diagnostics = callable(getattr(pol, "act_with_diagnostics", None))
-    states: dict[str, list[np.ndarray]] = {
-        k: []
-        for k in (
-            "time",
-            "poses",
-            "desired",
-            "reference",
-            "error",
-            "reference_velocity",
-            "cost",
-            "formation",
-            "formation_desired",
-        )
-    }
+    states: dict[str, list[np.ndarray]] = {k: [] for k in STATE_ARRAYS}
     steps: dict[str, list[np.ndarray]] = {"action": [], "applied": [], "clipped": []}
     diagnostics: dict[str, list[np.ndarray]] = {}
     avoiding: list[np.ndarray] = []
