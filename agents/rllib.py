@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from formation_env.cli import parse_option
+from formation_env.cli import add_option_argument
 from formation_env.files import atomic_write_text
 from formation_env.policy import check_observation
 from formation_env.unicycle import PAPER_LIMITS, FloatArray
@@ -946,14 +946,9 @@ def add_rllib_arguments(parser: argparse.ArgumentParser) -> None:
         help="CPUs of the local Ray instance (default: all; not with --address)",
     )
     if "--option" not in parser._option_string_actions:
-        group.add_argument(
-            "--option",
-            dest="options",
-            metavar="KEY=VALUE",
-            type=parse_option,
-            action="append",
-            default=[],
-            help="an env or scenario option, e.g. n_robots=4 (repeatable; default: "
+        add_option_argument(
+            group,
+            "an env or scenario option, e.g. n_robots=4 (repeatable; default: "
             "the scenario_options of agents/config/SCENARIO.yaml, as for sb3)",
         )
 

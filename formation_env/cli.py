@@ -145,7 +145,8 @@ def _check_out(parser: argparse.ArgumentParser, out: Path) -> None:
         parser.error(f"--out {out} is a file; give a directory (new or existing)")
 
 
-def _common(parser: argparse.ArgumentParser) -> None:
+def add_option_argument(parser: Any, help_text: str) -> None:
+    """Add the repeatable ``--option KEY=VALUE`` (into ``args.options``)."""
     parser.add_argument(
         "--option",
         dest="options",
@@ -153,7 +154,14 @@ def _common(parser: argparse.ArgumentParser) -> None:
         type=parse_option,
         action="append",
         default=[],
-        help="an env or scenario option for every episode, e.g. n_robots=5 or "
+        help=help_text,
+    )
+
+
+def _common(parser: argparse.ArgumentParser) -> None:
+    add_option_argument(
+        parser,
+        "an env or scenario option for every episode, e.g. n_robots=5 or "
         "leader=ideal; VALUE is a Python literal (repeatable)",
     )
     parser.add_argument(
