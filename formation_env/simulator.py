@@ -38,9 +38,9 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from . import kernels
 from .avoidance import avoidance_override
 from .control import PAPER_GAINS, RHLFGains, rhlf_action
-from .geometry import formation_parameters, sboc_desired_pose, ssoc_desired_position
 from .obstacles import FAR, contacts, nearest_obstacle, nearest_robot, pack_polygons
 from .realism import (
     DelayLine,
@@ -51,8 +51,8 @@ from .realism import (
 )
 from .reference import InteractionGraph, ReferenceTable
 from .scenarios import Scenario, get_scenario
-from .tracking import PAPER_WEIGHTS, CostWeights, kanayama_error, stage_cost
-from .unicycle import PAPER_LIMITS, FloatArray, InputLimits, unicycle_step
+from .tracking import PAPER_WEIGHTS, CostWeights
+from .unicycle import PAPER_LIMITS, FloatArray, InputLimits
 
 CLIP_TOLERANCE = 1e-6
 """Actions beyond the limits (22) by at most this much are not flagged as clipped."""
@@ -254,6 +254,7 @@ class FormationSimulator:
         self.dt = float(dt)
         self.limits = limits
         self.weights = weights
+        self._weights = weights.as_array()
         self.leader = leader
         self.leader_gains = leader_gains
         n = self.n_robots = int(graphs[0].n_robots)
@@ -534,14 +535,13 @@ class FormationSimulator:
         if self._real is not None:
             return self._step_real(actions)
         wanted = np.asarray(actions, dtype=np.float64).transpose(2, 0, 1)
-        act = np.minimum(wanted, self._high)  # (2, B, n)
-        np.maximum(act, self._low, out=act)
+        act = np.empty(wanted.shape)
+        clipped = np.empty(wanted.shape[1:], dtype=bool)
         # Round-off is not clipping: float32(0.6) of the action Box, or the
         # normalized +1 mapped to 0.6 + 1 ulp, are on the limit.
-        excess = np.subtract(act, wanted)
-        np.abs(excess, out=excess)
-        flags = excess > CLIP_TOLERANCE
-        clipped = np.logical_or(flags[0], flags[1])
+        kernels.clip_actions(
+            wanted, self.limits.low, self.limits.high, CLIP_TOLERANCE, act, clipped
+        )
         if self.leader == "rhlf":
             if self._replay_steps > 0:
                 self._replay_steps -= 1
@@ -564,7 +564,7 @@ class FormationSimulator:
         """
         applied = act.transpose(1, 2, 0)
         poses = np.empty_like(self._pose_soa)
-        unicycle_step(self.poses, applied, self.dt, out=poses.transpose(1, 2, 0))
+        kernels.advance(self._pose_soa, act, self.dt, poses)
         self._pose_soa = poses
         self.step_index += 1
         np.minimum(self.step_index, self._slot_steps, out=self.step_index)
@@ -576,21 +576,16 @@ class FormationSimulator:
 
     def leaders(self) -> tuple[FloatArray, FloatArray]:
         """``(B, n, 3)`` actual poses of every robot's first and second leader."""
-        lead_i, lead_k = self._leaders(self._pose_soa)
-        return lead_i.transpose(1, 2, 0), lead_k.transpose(1, 2, 0)
+        poses = self.poses
+        first = np.take_along_axis(poses, self._first[..., None], axis=1)
+        second = np.take_along_axis(poses, self._second[..., None], axis=1)
+        return first, second
 
     def formation(self) -> tuple[FloatArray, FloatArray]:
         """Actual and desired ``(B, n, 4)`` ``(l_ij, psi_ij, beta_ij, l_kj)``."""
         soa = self._pose_soa
-        lead_i, lead_k = self._leaders(soa)
         actual = np.empty((4,) + soa.shape[1:])
-        formation_parameters(
-            lead_i.transpose(1, 2, 0),
-            self.poses,
-            out=actual[:3].transpose(1, 2, 0),
-        )
-        # l_kj = |p_j - p_k|: the separation to the second leader.
-        np.hypot(soa[0] - lead_k[0], soa[1] - lead_k[1], out=actual[3])
+        kernels.formation(soa, self._first, self._second, actual)
         return actual.transpose(1, 2, 0), self._rows[_SEP:_SIDE].transpose(1, 2, 0)
 
     # ------------------------------------------------------------ helpers
@@ -618,39 +613,10 @@ class FormationSimulator:
 
     def _set_slots(self) -> None:
         """Per-formation constants: who leads whom, and which robots use SSOC."""
-        batch = self.batch_size
-        first = self.first[self.table_index]
-        second = self.second[self.table_index]
-        # One graph for all: the leaders are columns; otherwise flat indices.
-        self._uniform = bool(
-            batch and (first == first[0]).all() and (second == second[0]).all()
-        )
-        if self._uniform:
-            self._lead_cols = (first[0].copy(), second[0].copy())
-        base = (np.arange(batch, dtype=np.intp) * self.n_robots)[:, None]
-        self._lead_flat = np.stack((first + base, second + base))
-        ssoc = self.is_ssoc[self.table_index]
-        columns = np.flatnonzero(ssoc.any(axis=0)) if batch else np.zeros(0)
-        # SSOC is evaluated on the columns from the first to the last SSOC robot.
-        self._ssoc_cols = (
-            slice(int(columns[0]), int(columns[-1]) + 1) if columns.size else None
-        )
-        self._ssoc = ssoc[:, self._ssoc_cols or slice(0, 0), None]  # (B, k, 1)
+        self._first = self.first[self.table_index]
+        self._second = self.second[self.table_index]
+        self._ssoc = self.is_ssoc[self.table_index]
         self._slot_steps = self.table_steps[self.table_index]
-
-    def _leaders(
-        self, soa: FloatArray, slots: NDArray[np.intp] | None = None
-    ) -> tuple[FloatArray, FloatArray]:
-        """``(3, B, n)`` poses of every robot's first and second leader."""
-        if self._uniform:
-            first, second = self._lead_cols
-            return soa[:, :, first], soa[:, :, second]
-        lead_flat = self._lead_flat
-        if slots is not None:
-            local = (np.arange(slots.size, dtype=np.intp) - slots) * self.n_robots
-            lead_flat = lead_flat[:, slots] + local[:, None]
-        lead = soa.reshape(3, -1)[:, lead_flat]
-        return lead[:, 0], lead[:, 1]
 
     def _start_memo(self, slots: NDArray[np.intp]) -> None:
         """Decide, for restarted ``slots``, whether their leader replays or records."""
@@ -732,39 +698,21 @@ class FormationSimulator:
         """
         if slots is None:
             rows, ssoc = self._rows, self._ssoc
+            first, second = self._first, self._second
             soa = self._pose_soa if soa is None else soa
         else:
             soa = self._pose_soa[:, slots]
             rows = self._store[:, self.table_index[slots], self.step_index[slots]]
+            first, second = self._first[slots], self._second[slots]
             ssoc = self._ssoc[slots]
         shape = soa.shape
-        desired_soa = np.empty(shape)
-        observation_soa = np.empty((5,) + shape[1:])
-        if shape[1] == 0:
-            return desired_soa, observation_soa, np.empty(shape[1:])
-        poses = soa.transpose(1, 2, 0)
-        lead_i, lead_k = self._leaders(soa, slots)  # (3, B, n) each
-        desired = desired_soa.transpose(1, 2, 0)
-        separation = rows[_SEP]
-        sboc_desired_pose(
-            lead_i.transpose(1, 2, 0), separation, rows[_BEAR], rows[_DEV], out=desired
+        desired = np.empty(shape)
+        observation = np.empty((5,) + shape[1:])
+        cost = np.empty(shape[1:])
+        kernels.track(
+            soa, rows, first, second, ssoc, self._weights, desired, observation, cost
         )
-        cols = self._ssoc_cols
-        if cols is not None:
-            ssoc_xy = ssoc_desired_position(
-                lead_i[:, :, cols].transpose(1, 2, 0),
-                lead_k[:, :, cols].transpose(1, 2, 0),
-                separation[:, cols],
-                rows[_SEP2, :, cols],
-                rows[_SIDE, :, cols],
-                desired[:, cols],
-            )
-            np.copyto(desired[:, cols, :2], ssoc_xy, where=ssoc)
-        desired_soa[:, :, 0] = rows[_POSE, :, 0]
-        observation = observation_soa.transpose(1, 2, 0)
-        error = kanayama_error(poses, desired, out=observation[..., :3])
-        observation_soa[3:] = rows[_VEL]
-        return desired_soa, observation_soa, stage_cost(error, self.weights)
+        return desired, observation, cost
 
     # ------------------------------------------------------------ realism
 

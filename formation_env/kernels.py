@@ -1,0 +1,259 @@
+"""The simulator's per-step loops, compiled with numba: one call per stage.
+
+``FormationSimulator`` steps ``B`` formations of ``n`` robots with four
+kernels over component-first arrays (``(3, B, n)`` poses, ``(2, B, n)``
+actions, ``(F, B, n)`` reference rows in the columns of
+``simulator.TABLE_FIELDS``):
+
+- ``clip_actions``: the input limits (22), and which actions they changed;
+- ``advance``: the exact zero-order-hold step of the unicycle (1);
+- ``track``: the desired poses from the leaders' actual poses (SBOC (4),
+  SSOC), the Kanayama errors (5) and the stage cost (13);
+- ``formation``: the actual formation parameters ``(l_ij, psi_ij, beta_ij,
+  l_kj)`` of every robot.
+
+Each is a loop over the ``B n`` robots, so a step costs a few calls
+whatever ``B`` is, where the array functions of ``formation_env.unicycle``,
+``formation_env.geometry`` and ``formation_env.tracking`` cost ~0.5 us per
+numpy call at small ``B``. Those array functions are the reference: the
+kernels evaluate the same formulas in the same order, and the tests hold
+them to each other (and both to independent computations). Compiled code is
+cached on disk (``cache=True``), so a new process loads it in milliseconds.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from .geometry import COINCIDENT_TOLERANCE
+from .unicycle import BELOW_PI, TWO_PI, FloatArray
+
+BoolArray = NDArray[np.bool_]
+IndexArray = NDArray[np.intp]
+
+# Columns of the reference rows (simulator.TABLE_FIELDS).
+_X, _Y, _THETA, _V_R, _OMEGA_R, _SEP, _BEAR, _DEV, _SEP2, _SIDE = range(10)
+
+
+@njit(cache=True, inline="always")
+def _wrap(angle: float) -> float:
+    """``angle`` wrapped to ``[-pi, pi)``, as ``unicycle.wrap_angle``."""
+    return min((angle + math.pi) % TWO_PI - math.pi, BELOW_PI)
+
+
+@njit(cache=True)
+def clip_actions(
+    wanted: FloatArray,
+    low: FloatArray,
+    high: FloatArray,
+    tolerance: float,
+    act: FloatArray,
+    clipped: BoolArray,
+) -> None:
+    """Clip ``(2, B, n)`` actions to ``[low, high]`` (22), into ``act``.
+
+    ``clipped[b, j]`` is True where either input moved by more than
+    ``tolerance`` (round-off at the limits is not clipping).
+    """
+    _, batch, n = wanted.shape
+    for b in range(batch):
+        for j in range(n):
+            flag = False
+            for c in range(2):
+                value = wanted[c, b, j]
+                bounded = max(min(value, high[c]), low[c])
+                act[c, b, j] = bounded
+                if abs(bounded - value) > tolerance:
+                    flag = True
+            clipped[b, j] = flag
+
+
+@njit(cache=True)
+def advance(pose: FloatArray, act: FloatArray, dt: float, out: FloatArray) -> None:
+    """Exact step of eq. (1) under constant ``(2, B, n)`` inputs for ``dt``.
+
+    With ``h = omega dt / 2``: the chord ``v dt sin(h) / h`` along ``theta +
+    h``, then ``theta + 2 h`` wrapped (``unicycle.unicycle_step``). ``out``
+    ``(3, B, n)`` may not be ``pose``.
+    """
+    _, batch, n = pose.shape
+    for b in range(batch):
+        for j in range(n):
+            half_turn = act[1, b, j] * (0.5 * dt)
+            safe = max(abs(half_turn), 1e-20)
+            chord = math.sin(safe) / safe
+            chord *= act[0, b, j]
+            chord *= dt
+            mid_heading = pose[2, b, j] + half_turn
+            out[0, b, j] = pose[0, b, j] + math.cos(mid_heading) * chord
+            out[1, b, j] = pose[1, b, j] + math.sin(mid_heading) * chord
+            out[2, b, j] = _wrap(mid_heading + half_turn)
+
+
+@njit(cache=True)
+def _ssoc_point(
+    xi: float,
+    yi: float,
+    xk: float,
+    yk: float,
+    r_i: float,
+    r_k: float,
+    side: float,
+    gx: float,
+    gy: float,
+) -> tuple[float, float]:
+    """The SSOC circles' intersection, as ``geometry.ssoc_desired_position``."""
+    ux = xk - xi
+    uy = yk - yi
+    dist = math.hypot(ux, uy)
+    coincident = dist < COINCIDENT_TOLERANCE
+    safe = 1.0 if coincident else dist
+    ux /= safe
+    uy /= safe
+    along = r_i - r_k
+    along *= r_i + r_k
+    along /= safe
+    along += safe
+    along *= 0.5
+    along = max(min(along, r_i), -r_i)
+    across = math.sqrt(max(r_i * r_i - along * along, 0.0))
+    if side == 0.0:
+        offside = ux * (gy - yi)
+        offside -= uy * (gx - xi)
+        across = across * math.copysign(1.0, offside)
+    else:
+        across = across * side
+    if not coincident:
+        px = along * ux
+        px -= across * uy
+        py = along * uy
+        py += across * ux
+        return px + xi, py + yi
+    tx = gx - xi
+    ty = gy - yi
+    norm = math.hypot(tx, ty)
+    if norm > COINCIDENT_TOLERANCE:
+        return xi + r_i * (tx / norm), yi + r_i * (ty / norm)
+    return xi + r_i, yi
+
+
+@njit(cache=True)
+def track(
+    pose: FloatArray,
+    rows: FloatArray,
+    first: IndexArray,
+    second: IndexArray,
+    ssoc: BoolArray,
+    weights: FloatArray,
+    desired: FloatArray,
+    observation: FloatArray,
+    cost: FloatArray,
+) -> None:
+    """Desired poses, observations and stage costs of every robot.
+
+    Robot 0 (the group leader) is to be on its reference pose. A follower
+    ``j`` with leader ``i = first[b, j]`` has the SBOC desired pose (4)
+    ``p_i + l (cos(theta_i + psi), sin(theta_i + psi))``, ``theta_i -
+    beta``; with SSOC (``ssoc[b, j]``, second leader ``k = second[b, j]``)
+    its position is the circles' intersection on the reference's side,
+    with the SBOC position as the prediction. Then the Kanayama error (5)
+    ``R(theta)^T (p_d - p)``, ``wrap(theta_d - theta)``, the observation
+    ``(x_e, y_e, theta_e, v_r, omega_r)`` and ``L = q1 x_e^2 + q2 y_e^2 +
+    q3 theta_e^2`` (13).
+
+    Args:
+        pose: ``(3, B, n)`` actual poses.
+        rows: ``(F, B, n)`` reference rows (``TABLE_FIELDS``).
+        first: ``(B, n)`` index of each robot's first leader.
+        second: ``(B, n)`` index of each robot's second leader.
+        ssoc: ``(B, n)`` whether the robot uses SSOC.
+        weights: ``(3,)`` ``q1, q2, q3``.
+        desired: ``(3, B, n)`` out.
+        observation: ``(5, B, n)`` out.
+        cost: ``(B, n)`` out.
+    """
+    _, batch, n = pose.shape
+    q1, q2, q3 = weights[0], weights[1], weights[2]
+    for b in range(batch):
+        for j in range(n):
+            if j == 0:
+                xd = rows[_X, b, 0]
+                yd = rows[_Y, b, 0]
+                td = rows[_THETA, b, 0]
+            else:
+                i = first[b, j]
+                xi = pose[0, b, i]
+                yi = pose[1, b, i]
+                ti = pose[2, b, i]
+                separation = rows[_SEP, b, j]
+                direction = ti + rows[_BEAR, b, j]
+                xd = xi + separation * math.cos(direction)
+                yd = yi + separation * math.sin(direction)
+                td = _wrap(ti - rows[_DEV, b, j])
+                if ssoc[b, j]:
+                    k = second[b, j]
+                    xd, yd = _ssoc_point(
+                        xi,
+                        yi,
+                        pose[0, b, k],
+                        pose[1, b, k],
+                        separation,
+                        rows[_SEP2, b, j],
+                        rows[_SIDE, b, j],
+                        xd,
+                        yd,
+                    )
+            desired[0, b, j] = xd
+            desired[1, b, j] = yd
+            desired[2, b, j] = td
+            theta = pose[2, b, j]
+            dx = xd - pose[0, b, j]
+            dy = yd - pose[1, b, j]
+            cos_t = math.cos(theta)
+            sin_t = math.sin(theta)
+            x_e = cos_t * dx
+            x_e += sin_t * dy
+            y_e = cos_t * dy
+            y_e -= sin_t * dx
+            theta_e = _wrap(td - theta)
+            observation[0, b, j] = x_e
+            observation[1, b, j] = y_e
+            observation[2, b, j] = theta_e
+            observation[3, b, j] = rows[_V_R, b, j]
+            observation[4, b, j] = rows[_OMEGA_R, b, j]
+            cost[b, j] = q1 * (x_e * x_e) + q2 * (y_e * y_e) + q3 * (theta_e * theta_e)
+
+
+@njit(cache=True)
+def formation(
+    pose: FloatArray, first: IndexArray, second: IndexArray, out: FloatArray
+) -> None:
+    """Actual ``(l_ij, psi_ij, beta_ij, l_kj)`` of every robot, into ``(4, B, n)``.
+
+    With ``d = R(theta_i)^T (p_j - p_i)``: ``l_ij = |d|``, ``psi_ij =
+    atan2(d_y, d_x)``, ``beta_ij = wrap(theta_i - theta_j)``
+    (``geometry.formation_parameters``), and ``l_kj = |p_j - p_k|``.
+    """
+    _, batch, n = pose.shape
+    for b in range(batch):
+        for j in range(n):
+            i = first[b, j]
+            k = second[b, j]
+            xj = pose[0, b, j]
+            yj = pose[1, b, j]
+            dx = xj - pose[0, b, i]
+            dy = yj - pose[1, b, i]
+            cos_t = math.cos(pose[2, b, i])
+            sin_t = math.sin(pose[2, b, i])
+            fwd = cos_t * dx
+            fwd += sin_t * dy
+            left = cos_t * dy
+            left -= sin_t * dx
+            out[0, b, j] = math.hypot(fwd, left)
+            out[1, b, j] = math.atan2(left, fwd)
+            out[2, b, j] = _wrap(-(pose[2, b, j] - pose[2, b, i]))
+            out[3, b, j] = math.hypot(xj - pose[0, b, k], yj - pose[1, b, k])
