@@ -1,19 +1,24 @@
 """The RH-LF feedback law, eq. (14) with the gains (23), on observations.
 
 Pure functions over ``(..., 5)`` observations ``(x_e, y_e, theta_e, v_r,
-omega_r)``; used by the env's leader and by ``baselines.RHLFPolicy``.
+omega_r)``; used by the env's leader and by ``baselines.RHLFPolicy``. The
+law is one compiled loop over the observations (numba), so it costs a few
+microseconds for one robot and tens of millions of actions per second in a
+batch.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from .tracking import PAPER_WEIGHTS, CostWeights
-from .unicycle import PAPER_LIMITS, FloatArray, InputLimits, sin_ratio
+from .unicycle import PAPER_LIMITS, FloatArray, InputLimits
 
 BRANCH_RHLF = 0
 """The law (14) with the gains (23)."""
@@ -74,56 +79,128 @@ def rhlf_gains(observation: ArrayLike, gains: RHLFGains = PAPER_GAINS) -> FloatA
     ``k3 = m + q3`` (``m = 0.1``). They exceed the bounds (16) by ``m``, so
     (11) holds. ``k1`` is capped at ``k1_max`` (and is ``k1_max`` at ``x_e = 0``).
     """
-    obs = np.asarray(observation, dtype=np.float64)
-    k1, k2, k3 = _gains(obs, gains)
-    k = np.empty(obs.shape[:-1] + (3,))
-    k[..., 0], k[..., 1], k[..., 2] = k1, k2, k3
-    return k
+    return _evaluate(np.asarray(observation, dtype=np.float64), gains, None, True)[5]
 
 
-def _gains(obs: FloatArray, gains: RHLFGains) -> tuple[FloatArray, FloatArray, float]:
-    """``k1, k2`` of (23) as arrays and the constant ``k3``."""
-    q = gains.weights
-    # k1 -> k1_max as x_e -> 0: the ratio y_e^2 / x_e^2 is inf where x_e^2 = 0.
-    x_sq = np.square(obs[..., 0])
-    ratio = np.divide(
-        np.square(obs[..., 1]),
-        x_sq,
-        out=np.full(np.shape(x_sq), np.inf),
-        where=x_sq != 0.0,
-    )
-    k1 = np.minimum(ratio * q.q2 + (gains.margin + q.q1), gains.k1_max)
-    k2 = obs[..., 3] * sin_ratio(obs[..., 2])
-    k2 += gains.margin
-    return k1, k2, gains.margin + q.q3
+def _parameters(gains: RHLFGains) -> FloatArray:
+    """The law's constants as one array (``_PARAMETER_NAMES``), made once per gains."""
+    params = _PARAMETERS.get(gains)
+    if params is None:
+        q, lim = gains.weights, gains.limits
+        params = np.array(
+            [
+                q.q1,
+                q.q2,
+                q.q3,
+                gains.margin,
+                gains.x_eps,
+                gains.y_eps,
+                gains.k1_max,
+                lim.v_min,
+                lim.v_max,
+                lim.omega_min,
+                lim.omega_max,
+            ]
+        )
+        params = _PARAMETERS.setdefault(gains, params)
+    return params
 
 
-def _law(
-    obs: FloatArray, gains: RHLFGains, out: FloatArray | None
+_PARAMETERS: dict[RHLFGains, FloatArray] = {}
+
+
+@njit(cache=True)
+def _law_kernel(
+    obs: FloatArray,
+    params: FloatArray,
+    action: FloatArray,
+    diagnostics: bool,
+    v_raw_out: FloatArray,
+    omega_raw_out: FloatArray,
+    switch_out: NDArray[np.bool_],
+    gains_out: FloatArray,
+) -> None:
+    """Eq. (14) with the gains (23) and the switch on ``(N, 5)`` observations.
+
+    Writes the clipped ``(N, 2)`` actions; with ``diagnostics`` also the raw
+    ``v``, ``omega``, whether the switch ran, and ``k1, k2, k3``.
+    """
+    q1, q2, q3, margin, x_eps, y_eps, k1_max = params[:7]
+    v_min, v_max, omega_min, omega_max = params[7:11]
+    k3 = margin + q3
+    for r in range(obs.shape[0]):
+        x_e, y_e, theta_e, v_r, omega_r = (
+            obs[r, 0],
+            obs[r, 1],
+            obs[r, 2],
+            obs[r, 3],
+            obs[r, 4],
+        )
+        # k1 -> k1_max as x_e -> 0: y_e^2 / x_e^2 is inf where x_e^2 = 0.
+        x_sq = x_e * x_e
+        ratio = (y_e * y_e) / x_sq if x_sq != 0.0 else np.inf
+        k1 = min(ratio * q2 + (margin + q1), k1_max)
+        safe = max(abs(theta_e), 1e-20)  # sin(theta_e) / theta_e, 1 at 0
+        k2 = v_r * (math.sin(safe) / safe)
+        k2 += margin
+        omega_raw = k2 * y_e
+        omega_raw += omega_r
+        omega_raw += k3 * theta_e
+        omega = max(min(omega_raw, omega_max), omega_min)
+        switch = abs(x_e) <= x_eps and abs(y_e) >= y_eps
+        v_raw = y_e * omega if switch else k1 * x_e
+        v_raw += v_r * math.cos(theta_e)
+        action[r, 0] = max(min(v_raw, v_max), v_min)
+        action[r, 1] = omega
+        if diagnostics:
+            v_raw_out[r] = v_raw
+            omega_raw_out[r] = omega_raw
+            switch_out[r] = switch
+            gains_out[r, 0] = k1
+            gains_out[r, 1] = k2
+            gains_out[r, 2] = k3
+
+
+def _evaluate(
+    obs: FloatArray, gains: RHLFGains, out: FloatArray | None, diagnostics: bool
 ) -> tuple[
-    FloatArray, FloatArray, FloatArray, NDArray[np.bool_], FloatArray, FloatArray, float
+    FloatArray, FloatArray, FloatArray, NDArray[np.bool_], FloatArray, FloatArray
 ]:
-    """Eq. (14) with the switch: ``(action, v_raw, omega_raw, switch, k1, k2, k3)``."""
-    x_e, y_e, theta_e = obs[..., 0], obs[..., 1], obs[..., 2]
-    k1, k2, k3 = _gains(obs, gains)
-    lim = gains.limits
+    """The law on ``(..., 5)`` observations.
+
+    Returns ``(action, v_raw, omega_raw, switch, k1, gains)``: ``(..., 2)``,
+    three ``(...)`` arrays and ``(..., 3)`` gains (the last five empty without
+    ``diagnostics``).
+    """
+    if obs.shape[-1:] != (5,):
+        raise ValueError(
+            "observations must have shape (..., 5) = (x_e, y_e, theta_e, v_r, "
+            f"omega_r), got {obs.shape}"
+        )
+    lead = obs.shape[:-1]
+    flat = obs.reshape(-1, 5)
+    rows = flat.shape[0] if diagnostics else 0
+    action = np.empty((flat.shape[0], 2))
+    v_raw, omega_raw = np.empty(rows), np.empty(rows)
+    switch = np.empty(rows, dtype=np.bool_)
+    k = np.empty((rows, 3))
+    _law_kernel(
+        flat, _parameters(gains), action, diagnostics, v_raw, omega_raw, switch, k
+    )
     if out is None:
-        out = np.empty(obs.shape[:-1] + (2,))
-    omega_raw = k2 * y_e
-    omega_raw += obs[..., 4]
-    omega_raw += k3 * theta_e
-    omega = out[..., 1]
-    np.minimum(omega_raw, lim.omega_max, out=omega)
-    np.maximum(omega, lim.omega_min, out=omega)
-    magnitude = np.abs(obs[..., :2])
-    switch = magnitude[..., 0] <= gains.x_eps
-    switch &= magnitude[..., 1] >= gains.y_eps
-    v_raw = np.where(switch, y_e * omega, k1 * x_e)
-    v_raw += obs[..., 3] * np.cos(theta_e)
-    v = out[..., 0]
-    np.minimum(v_raw, lim.v_max, out=v)
-    np.maximum(v, lim.v_min, out=v)
-    return out, v_raw, omega_raw, switch, k1, k2, k3
+        out = action.reshape(lead + (2,))
+    else:
+        out[...] = action.reshape(lead + (2,))
+    if not diagnostics:
+        return out, v_raw, omega_raw, switch, k[:, 0], k
+    return (
+        out,
+        v_raw.reshape(lead),
+        omega_raw.reshape(lead),
+        switch.reshape(lead),
+        k[:, 0].reshape(lead),
+        k.reshape(lead + (3,)),
+    )
 
 
 def rhlf_action(
@@ -141,7 +218,7 @@ def rhlf_action(
     Returns:
         ``(..., 2)`` actions ``(v, omega)`` inside the limits (22).
     """
-    return _law(np.asarray(observation, dtype=np.float64), gains, out)[0]
+    return _evaluate(np.asarray(observation, dtype=np.float64), gains, out, False)[0]
 
 
 def rhlf_feedback(observation: ArrayLike, gains: RHLFGains = PAPER_GAINS) -> RHLFOutput:
@@ -163,12 +240,10 @@ def rhlf_feedback(observation: ArrayLike, gains: RHLFGains = PAPER_GAINS) -> RHL
         output saturated, and the gains.
     """
     obs = np.asarray(observation, dtype=np.float64)
-    action, v_raw, omega_raw, switch, k1, k2, k3 = _law(obs, gains, None)
+    action, v_raw, omega_raw, switch, k1, k = _evaluate(obs, gains, None, True)
     guard = ~switch & (k1 >= gains.k1_max)
     branch = np.where(switch, BRANCH_SWITCH, np.where(guard, BRANCH_GUARD, BRANCH_RHLF))
     saturated = (action[..., 0] != v_raw) | (action[..., 1] != omega_raw)
-    k = np.empty(obs.shape[:-1] + (3,))
-    k[..., 0], k[..., 1], k[..., 2] = k1, k2, k3
     return RHLFOutput(
         action=action,
         branch=branch.astype(np.int8),
