@@ -415,17 +415,20 @@ class BatchedFormationEnv:
             raise ValueError(
                 f"actions must have shape (B, m, 2) = {shape}, got {value.shape}"
             )
-        bad = ~np.isfinite(value)
-        if bad.any():
-            b, j, _ = np.argwhere(bad)[0]
+        if not np.isfinite(value).all():
+            b, j, _ = np.argwhere(~np.isfinite(value))[0]
             raise ValueError(
                 f"action of formation {b}, agent {self.possible_agents[j]} must be "
                 f"finite, got {value[b, j]}"
             )
         if self.normalize_actions:
-            bounded = np.clip(value, -1.0, 1.0)
-            self._normalized_clipped = np.any(bounded != value, axis=-1)
-            value = self._centre + self._scale * bounded
+            bounded = np.minimum(value, 1.0)
+            np.maximum(bounded, -1.0, out=bounded)
+            differs = bounded != value
+            self._normalized_clipped = differs[..., 0] | differs[..., 1]
+            bounded *= self._scale
+            bounded += self._centre
+            value = bounded
         else:
             self._normalized_clipped = np.zeros(shape[:2], dtype=bool)
         self._command[:, :, self.agent_rows] = value.transpose(2, 0, 1)

@@ -83,30 +83,35 @@ def rhlf_gains(observation: ArrayLike, gains: RHLFGains = PAPER_GAINS) -> FloatA
 
 
 def _parameters(gains: RHLFGains) -> FloatArray:
-    """The law's constants as one array (``_PARAMETER_NAMES``), made once per gains."""
-    params = _PARAMETERS.get(gains)
-    if params is None:
-        q, lim = gains.weights, gains.limits
-        params = np.array(
-            [
-                q.q1,
-                q.q2,
-                q.q3,
-                gains.margin,
-                gains.x_eps,
-                gains.y_eps,
-                gains.k1_max,
-                lim.v_min,
-                lim.v_max,
-                lim.omega_min,
-                lim.omega_max,
-            ]
-        )
-        params = _PARAMETERS.setdefault(gains, params)
+    """The law's constants as one array, made once per ``RHLFGains`` object."""
+    known = _PARAMETERS.get(id(gains))
+    if known is not None and known[0] is gains:
+        return known[1]
+    q, lim = gains.weights, gains.limits
+    params = np.array(
+        [
+            q.q1,
+            q.q2,
+            q.q3,
+            gains.margin,
+            gains.x_eps,
+            gains.y_eps,
+            gains.k1_max,
+            lim.v_min,
+            lim.v_max,
+            lim.omega_min,
+            lim.omega_max,
+        ]
+    )
+    if len(_PARAMETERS) >= 64:
+        _PARAMETERS.clear()
+    _PARAMETERS[id(gains)] = (gains, params)
     return params
 
 
-_PARAMETERS: dict[RHLFGains, FloatArray] = {}
+# By id (hashing the nested frozen dataclasses costs microseconds); each
+# entry holds its gains, so an id is not reused while it is cached.
+_PARAMETERS: dict[int, tuple[RHLFGains, FloatArray]] = {}
 
 
 @njit(cache=True)

@@ -261,8 +261,9 @@ class FormationSimulator:
         self._pose_soa = np.zeros((3, 0, n))
         self.step_index = np.zeros(0, dtype=np.intp)
         self.table_index = np.zeros(0, dtype=np.intp)
-        self._low = limits.low[:, None, None]
-        self._high = limits.high[:, None, None]
+        self._limit_low, self._limit_high = limits.low, limits.high
+        self._low = self._limit_low[:, None, None]
+        self._high = self._limit_high[:, None, None]
         length = max(t.time.shape[0] for t in tables)
         self._store = np.zeros((len(TABLE_FIELDS), 0, length, n))
         self._time = np.zeros((0, length))
@@ -475,7 +476,7 @@ class FormationSimulator:
             return self._track_all()
         everyone = np.arange(batch, dtype=np.intp)
         self._set_episodes(everyone, episodes, rngs)
-        self._rows = self._store[:, self.table_index, self.step_index]
+        self._rows = self._gather(self.table_index, self.step_index)
         self._desired, self._observation, self._cost = self._track(None)
         return self._observe(everyone)
 
@@ -506,7 +507,7 @@ class FormationSimulator:
                 _POSE, self.table_index[slots], 0, 0
             ]
         self._start_memo(slots)
-        self._rows = self._store[:, self.table_index, self.step_index]
+        self._rows = self._gather(self.table_index, self.step_index)
         if self._real is not None:
             self._set_episodes(slots, episodes, rngs)
             self._desired, self._observation, self._cost = self._track(None)
@@ -540,7 +541,7 @@ class FormationSimulator:
         # Round-off is not clipping: float32(0.6) of the action Box, or the
         # normalized +1 mapped to 0.6 + 1 ulp, are on the limit.
         kernels.clip_actions(
-            wanted, self.limits.low, self.limits.high, CLIP_TOLERANCE, act, clipped
+            wanted, self._limit_low, self._limit_high, CLIP_TOLERANCE, act, clipped
         )
         if self.leader == "rhlf":
             if self._replay_steps > 0:
@@ -568,7 +569,7 @@ class FormationSimulator:
         self._pose_soa = poses
         self.step_index += 1
         np.minimum(self.step_index, self._slot_steps, out=self.step_index)
-        self._rows = self._store[:, self.table_index, self.step_index]
+        self._rows = self._gather(self.table_index, self.step_index)
         if self.leader == "ideal":
             poses[:, :, 0] = self._rows[_POSE, :, 0]
         self._desired, self._observation, self._cost = self._track(None)
@@ -598,6 +599,14 @@ class FormationSimulator:
                 f"poses must have shape (B, {self.n_robots}, 3), got {array.shape}"
             )
         return array.transpose(2, 0, 1).copy()
+
+    def _gather(
+        self, table_index: NDArray[np.intp], step_index: NDArray[np.intp]
+    ) -> FloatArray:
+        """``(F, k, n)`` reference rows of steps ``step_index`` of ``table_index``."""
+        fields, tables, length, n = self._store.shape
+        flat = self._store.reshape(fields, tables * length, n)  # a view
+        return flat.take(table_index * length + step_index, axis=1)
 
     def _check_index(self, table_index: ArrayLike | None, batch: int) -> NDArray:
         index = (
@@ -684,7 +693,7 @@ class FormationSimulator:
         return self.tracking
 
     def _track_all(self) -> Tracking:
-        self._rows = self._store[:, self.table_index, self.step_index]
+        self._rows = self._gather(self.table_index, self.step_index)
         self._desired, self._observation, self._cost = self._track(None)
         return self._publish()
 
@@ -702,7 +711,7 @@ class FormationSimulator:
             soa = self._pose_soa if soa is None else soa
         else:
             soa = self._pose_soa[:, slots]
-            rows = self._store[:, self.table_index[slots], self.step_index[slots]]
+            rows = self._gather(self.table_index[slots], self.step_index[slots])
             first, second = self._first[slots], self._second[slots]
             ssoc = self._ssoc[slots]
         shape = soa.shape
