@@ -163,49 +163,6 @@ class Safety(NamedTuple):
     contact: NDArray[np.bool_]  # (B, n) touching a robot or an obstacle
 
 
-def pack_table(table: ReferenceTable) -> FloatArray:
-    """One reference table as ``(T, n, F)`` columns ``TABLE_FIELDS``."""
-    return np.concatenate(
-        (
-            table.pose,
-            np.stack(
-                (
-                    table.v_r,
-                    table.omega_r,
-                    table.separation,
-                    table.bearing,
-                    table.deviation,
-                    table.separation2,
-                    table.side,
-                ),
-                axis=-1,
-            ),
-        ),
-        axis=-1,
-    )
-
-
-def stack_tables(
-    tables: Sequence[ReferenceTable],
-) -> tuple[ReferenceTable, NDArray[np.intp]]:
-    """Stack tables of possibly different lengths to ``(S, T_max, ...)``.
-
-    Shorter tables are padded with their last row. Returns the stacked table
-    and each table's number of steps (``T - 1``).
-    """
-    length = max(t.time.shape[0] for t in tables)
-
-    def pad(a: FloatArray) -> FloatArray:
-        extra = length - a.shape[0]
-        return np.concatenate((a, np.repeat(a[-1:], extra, axis=0))) if extra else a
-
-    stacked = ReferenceTable(
-        *(np.stack([pad(a) for a in field]) for field in zip(*tables, strict=True))
-    )
-    steps = np.array([t.time.shape[0] - 1 for t in tables], dtype=np.intp)
-    return stacked, steps
-
-
 class FormationSimulator:
     """``B`` formations of ``n`` robots, stepped together.
 
@@ -390,9 +347,11 @@ class FormationSimulator:
             self._memo_actions = np.concatenate(
                 (self._memo_actions, np.zeros((2, self.n_tables, extra))), axis=2
             )
-        packed = pack_table(table).transpose(2, 0, 1)  # (F, T, n)
-        self._store[:, index, :rows] = packed
-        self._store[:, index, rows:] = packed[:, -1:]
+        store = self._store[:, index]  # (F, T, n) view
+        store[_POSE, :rows] = table.pose.transpose(2, 0, 1)
+        for column, name in enumerate(TABLE_FIELDS[3:], start=3):
+            store[column, :rows] = getattr(table, name)
+        store[:, rows:] = store[:, rows - 1 : rows]
         self._time[index, :rows] = table.time
         self._time[index, rows:] = table.time[-1]
         self.table_steps[index] = rows - 1
@@ -574,13 +533,6 @@ class FormationSimulator:
             poses[:, :, 0] = self._rows[_POSE, :, 0]
         self._desired, self._observation, self._cost = self._track(None)
         return applied
-
-    def leaders(self) -> tuple[FloatArray, FloatArray]:
-        """``(B, n, 3)`` actual poses of every robot's first and second leader."""
-        poses = self.poses
-        first = np.take_along_axis(poses, self._first[..., None], axis=1)
-        second = np.take_along_axis(poses, self._second[..., None], axis=1)
-        return first, second
 
     def formation(self) -> tuple[FloatArray, FloatArray]:
         """Actual and desired ``(B, n, 4)`` ``(l_ij, psi_ij, beta_ij, l_kj)``."""

@@ -4,14 +4,16 @@ One command (``make bench``)::
 
     .venv/bin/python scripts/benchmark.py [--quick] [--seconds S] [--no-peers]
 
-prints, on this machine, in one process (numpy is single-threaded here;
-torch is set to one thread, also for the peers):
+prints, on this machine, in one process (numpy and the numba kernels are
+single-threaded; torch is set to one thread, also for the peers):
 
 - ``FormationEnv`` steps/s on ``paper`` (random actions, resets included);
 - batched formation-steps/s and robot-steps/s for B in 1, 64, 1024, 4096;
 - RH-LF feedback-mode actions/s on batches of observations;
 - SB3 PPO training env-steps/s on ``FormationVecEnv`` and the share of the
-  training wall time spent in the env (by cProfile, and by a timer);
+  training wall time spent in the env (by cProfile, and by a timer), over
+  16 rollouts (5 episodes of every formation, so that the episode draws of
+  the auto-resets count as they do in a long training run);
 - the peak memory;
 - MPE2 ``simple_spread`` (parallel, continuous, N=3) and VMAS ``navigation``
   (3 agents, CPU) on the same settings, with the ratio ours/theirs;
@@ -543,7 +545,10 @@ def main(argv: list[str] | None = None) -> int:
             ratio_text(ours, theirs),
         )
 
-    print("\nBatched (BatchedFormationEnv 'paper', 3 robots, auto-reset; numpy)")
+    print(
+        "\nBatched (BatchedFormationEnv 'paper', 3 robots, auto-reset; "
+        "numba kernels, one thread)"
+    )
     print("  vs VMAS navigation (3 agents, CPU, torch 1 thread, max_steps 705)")
     for batch in BATCH_SIZES:
         rate = batched_rate(batch, seconds)
@@ -573,7 +578,9 @@ def main(argv: list[str] | None = None) -> int:
 
     if not args.no_ppo:
         formations = 32
-        timesteps = 8192 if args.quick else 3 * 8192
+        # One rollout is 128 steps of 64 slots; an episode of 'random' is 400
+        # steps: 16 rollouts hold 5 episodes of every formation (8 in --quick: 2.5).
+        timesteps = 8 * 8192 if args.quick else 16 * 8192
         print(
             f"\nSB3 PPO on FormationVecEnv ({formations} formations 'random' = "
             f"{2 * formations} slots; the training config agents/config/random.yaml:"
