@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from .unicycle import FloatArray
 
@@ -25,9 +25,48 @@ MAX_PIECE = 1.0
 on it for turn rates up to a few rad/s (the limits (22) allow 0.5)."""
 
 
+class _Pieces(NamedTuple):
+    """A ``PiecewiseLinear``'s closed-form coefficients on its ``n + 1`` pieces.
+
+    Piece ``k = 0..n`` runs from knot ``k - 1`` to knot ``k`` (the first and
+    the last are unbounded). Each is anchored at ``a = knots[max(k - 1, 0)]``:
+    its start, or for the first piece its end. The outer pieces have zero
+    slope and zero width.
+    """
+
+    bounds: FloatArray  # (n,) the knots, the last nudged up to close its piece
+    start: FloatArray  # (n + 1,) the anchor a
+    value: FloatArray  # (n + 1,) f(a)
+    cumulative: FloatArray  # (n + 1,) F(a), with F(knots[0]) = 0
+    slope: FloatArray  # (n + 1,) df/dt on the piece
+    half_slope: FloatArray  # (n + 1,) slope / 2
+    width: FloatArray  # (n + 1,) the piece's length (0 for the outer pieces)
+
+    @classmethod
+    def of(cls, t: FloatArray, f: FloatArray, widths: FloatArray) -> _Pieces:
+        """The coefficients for knots ``t``, values ``f`` and ``widths = diff(t)``."""
+        cumulative = np.concatenate(([0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * widths)))
+        anchor = np.concatenate(([0], np.arange(t.size)))
+        slope = np.concatenate(([0.0], (f[1:] - f[:-1]) / widths, [0.0]))
+        bounds = t.copy()
+        bounds[-1] = np.nextafter(t[-1], np.inf)
+        return cls(
+            bounds=bounds,
+            start=t[anchor],
+            value=f[anchor],
+            cumulative=cumulative[anchor],
+            slope=slope,
+            half_slope=0.5 * slope,
+            width=np.concatenate(([0.0], widths, [0.0])),
+        )
+
+
 @dataclass(frozen=True)
 class PiecewiseLinear:
     """A function of time, linear between knots and constant outside them.
+
+    The slopes and the integral up to every knot are computed once, when
+    the profile is made.
 
     Attributes:
         knots: Strictly increasing times in seconds.
@@ -38,6 +77,8 @@ class PiecewiseLinear:
     values: tuple[float, ...]
     _t: FloatArray = field(init=False, repr=False, compare=False)
     _f: FloatArray = field(init=False, repr=False, compare=False)
+    _pieces: _Pieces = field(init=False, repr=False, compare=False)
+    _at_zero: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         t = np.asarray(self.knots, dtype=np.float64)
@@ -47,12 +88,15 @@ class PiecewiseLinear:
                 "a profile needs as many knots as values (at least one), got "
                 f"{t.size} knots and {f.size} values"
             )
-        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(f))):
+        if not (np.isfinite(t).all() and np.isfinite(f).all()):
             raise ValueError("profile knots and values must be finite")
-        if np.any(np.diff(t) <= 0):
+        widths = t[1:] - t[:-1]
+        if (widths <= 0).any():
             raise ValueError(f"profile knots must increase strictly, got {self.knots}")
         object.__setattr__(self, "_t", t)
         object.__setattr__(self, "_f", f)
+        object.__setattr__(self, "_pieces", _Pieces.of(t, f, widths))
+        object.__setattr__(self, "_at_zero", self._antiderivative(np.zeros(())))
 
     @classmethod
     def constant(cls, value: float) -> PiecewiseLinear:
@@ -66,32 +110,49 @@ class PiecewiseLinear:
     def slope(self, time: ArrayLike) -> FloatArray:
         """The time derivative at ``time`` (right derivative at a knot)."""
         time = np.asarray(time, dtype=np.float64)
-        if self._t.size == 1:
-            return np.zeros_like(time)
-        slopes = np.diff(self._f) / np.diff(self._t)
-        piece = np.searchsorted(self._t, time, side="right") - 1
-        inside = (piece >= 0) & (piece < slopes.size)
-        return np.where(inside, slopes[np.clip(piece, 0, slopes.size - 1)], 0.0)
+        # Knot k opens piece k + 1, so a knot takes the slope on its right.
+        return np.asarray(self._pieces.slope[np.searchsorted(self._t, time, "right")])
 
     def integral(self, time: ArrayLike) -> FloatArray:
         """``int_0^time f(s) ds``, in closed form (exact for linear pieces)."""
         time = np.asarray(time, dtype=np.float64)
-        return self._antiderivative(time) - self._antiderivative(np.zeros(()))
+        return self._antiderivative(time) - self._at_zero
 
-    def _antiderivative(self, s: FloatArray) -> FloatArray:
-        """An antiderivative ``F`` with ``F(knots[0]) = 0``."""
-        t, f = self._t, self._f
-        if t.size == 1:
-            return (s - t[0]) * f[0]
-        cum = np.concatenate(([0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * np.diff(t))))
-        piece = np.clip(np.searchsorted(t, s, side="right") - 1, 0, t.size - 2)
-        t0, f0 = t[piece], f[piece]
-        slope = (f[piece + 1] - f0) / (t[piece + 1] - t0)
-        ds = s - t0
-        inner = cum[piece] + f0 * ds + 0.5 * slope * ds**2
-        before = (s - t[0]) * f[0]
-        after = cum[-1] + (s - t[-1]) * f[-1]
-        return np.where(s < t[0], before, np.where(s > t[-1], after, inner))
+    def _piece_of(self, time: ArrayLike) -> NDArray[np.intp]:
+        """The piece ``0..n`` of ``time`` for ``_integral_on``.
+
+        Piece ``k`` runs from knot ``k - 1`` to knot ``k``: every knot but
+        the last opens the piece after it; the last closes the piece before.
+        """
+        return np.searchsorted(self._pieces.bounds, time, side="right")
+
+    def _integral_on(self, time: FloatArray, piece: NDArray[np.intp]) -> FloatArray:
+        """``integral(time)`` given ``_piece_of(time)`` (broadcastable to ``time``).
+
+        Where many times share a few pieces (quadrature nodes), finding the
+        pieces once for all of them saves the search.
+        """
+        return self._antiderivative(time, piece) - self._at_zero
+
+    def _antiderivative(
+        self, s: FloatArray, piece: NDArray[np.intp] | None = None
+    ) -> FloatArray:
+        """An antiderivative ``F`` with ``F(knots[0]) = 0``.
+
+        ``F(s) = F(a) + f(a) (s - a) + slope (s - a)^2 / 2`` from the anchor
+        ``a`` of the piece of ``s``. The square is clipped to the piece (a
+        no-op inside it), so an infinite ``s`` stays on the constant ends.
+        """
+        pieces = self._pieces
+        if piece is None:
+            piece = self._piece_of(s)
+        ds = s - pieces.start[piece]
+        inside = np.minimum(np.maximum(ds, 0.0), pieces.width[piece])
+        return (
+            pieces.cumulative[piece]
+            + pieces.value[piece] * ds
+            + pieces.half_slope[piece] * inside**2
+        )
 
     @property
     def knot_times(self) -> FloatArray:
@@ -103,6 +164,15 @@ class PiecewiseLinear:
         return float(np.max(np.abs(self._f)))
 
 
+class LeaderRates(NamedTuple):
+    """The leader's reference velocities at a set of times (each ``(T,)``)."""
+
+    speed: FloatArray  # v
+    accel: FloatArray  # dv/dt
+    turn_rate: FloatArray  # omega
+    turn_accel: FloatArray  # d omega / dt
+
+
 class LeaderMotion(NamedTuple):
     """The leader's reference at a set of times (arrays of shape ``(T,)``)."""
 
@@ -111,6 +181,14 @@ class LeaderMotion(NamedTuple):
     accel: FloatArray  # dv/dt
     turn_rate: FloatArray  # omega
     turn_accel: FloatArray  # d omega / dt
+
+
+def _check_times(times: ArrayLike) -> FloatArray:
+    """``times`` as a float array, or an error unless 1-D, finite and >= 0."""
+    times = np.asarray(times, dtype=np.float64)
+    if times.ndim != 1 or (times < 0).any() or not np.isfinite(times).all():
+        raise ValueError("times must be a 1-D array of finite values >= 0")
+    return times
 
 
 @dataclass(frozen=True)
@@ -139,10 +217,25 @@ class LeaderPath:
         time and every ``MAX_PIECE`` seconds, and each piece done by 8-point
         Gauss-Legendre quadrature.
         """
-        times = np.asarray(times, dtype=np.float64)
-        if times.ndim != 1 or np.any(times < 0) or not np.all(np.isfinite(times)):
-            raise ValueError("times must be a 1-D array of finite values >= 0")
-        order = np.argsort(times, kind="stable")
+        times = _check_times(times)
+        return LeaderMotion(self.pose(times), *self.rates(times))
+
+    def rates(self, times: ArrayLike) -> LeaderRates:
+        """The speed, turn rate and their derivatives at ``times >= 0``.
+
+        All that the robots' reference velocities need: no position integral.
+        """
+        times = _check_times(times)
+        return LeaderRates(
+            speed=self.speed(times),
+            accel=self.speed.slope(times),
+            turn_rate=self.turn_rate(times),
+            turn_accel=self.turn_rate.slope(times),
+        )
+
+    def pose(self, times: ArrayLike) -> FloatArray:
+        """The reference pose ``(T, 3)`` at ``times >= 0`` (see ``evaluate``)."""
+        times = _check_times(times)
         knots = np.concatenate((self.speed.knot_times, self.turn_rate.knot_times))
         top = times.max(initial=0.0)
         # Pieces of at most MAX_PIECE seconds keep the quadrature exact to
@@ -153,25 +246,21 @@ class LeaderPath:
         )
         lo, hi = breaks[:-1], breaks[1:]
         half = 0.5 * (hi - lo)
-        nodes = (lo + half)[:, None] + half[:, None] * _GAUSS_NODES  # (P, 8)
+        middle = lo + half
+        nodes = middle[:, None] + half[:, None] * _GAUSS_NODES  # (P, 8)
+        # No knot is inside a piece: all its nodes share its middle's piece
+        # of the turn-rate profile.
+        turn_piece = self.turn_rate._piece_of(middle)[:, None]
         speed = self.speed(nodes)
-        heading = self.heading(nodes)
+        heading = self.start[2] + self.turn_rate._integral_on(nodes, turn_piece)
         dx = half * ((speed * np.cos(heading)) @ _GAUSS_WEIGHTS)
         dy = half * ((speed * np.sin(heading)) @ _GAUSS_WEIGHTS)
-        xs = self.start[0] + np.concatenate(([0.0], np.cumsum(dx)))
-        ys = self.start[1] + np.concatenate(([0.0], np.cumsum(dy)))
-        where = np.searchsorted(breaks, times[order])
+        at_times = np.searchsorted(breaks, times)
         pose = np.empty((times.size, 3))
-        pose[order, 0] = xs[where]
-        pose[order, 1] = ys[where]
+        pose[:, 0] = self.start[0] + np.concatenate(([0.0], np.cumsum(dx)))[at_times]
+        pose[:, 1] = self.start[1] + np.concatenate(([0.0], np.cumsum(dy)))[at_times]
         pose[:, 2] = self.heading(times)
-        return LeaderMotion(
-            pose=pose,
-            speed=self.speed(times),
-            accel=self.speed.slope(times),
-            turn_rate=self.turn_rate(times),
-            turn_accel=self.turn_rate.slope(times),
-        )
+        return pose
 
 
 def ramped_turn_rate(

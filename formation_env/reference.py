@@ -18,8 +18,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .geometry import formation_parameters, reference_side
-from .path import LeaderMotion
-from .shapes import Offsets
+from .path import LeaderMotion, LeaderPath, LeaderRates
+from .shapes import FormationSchedule, Offsets
 from .unicycle import FloatArray, InputLimits, wrap_angle
 
 
@@ -29,6 +29,61 @@ class RobotReference(NamedTuple):
     pose: FloatArray
     v_r: FloatArray
     omega_r: FloatArray
+
+
+class RobotVelocities(NamedTuple):
+    """Reference velocities of every robot, each ``(T, n)``.
+
+    ``course`` is the direction of motion of each reference point in the
+    leader's reference body frame, ``atan2(u_y, u_x)``: the reference
+    heading is ``theta_r = theta_1 + course``.
+    """
+
+    course: FloatArray
+    v_r: FloatArray
+    omega_r: FloatArray
+
+
+def robot_velocities(
+    leader: LeaderRates | LeaderMotion, offsets: Offsets
+) -> RobotVelocities:
+    """Reference speeds, turn rates and courses of all robots, in closed form.
+
+    The velocity part of ``robot_references``: it needs the leader's ``v,
+    dv, omega, domega`` but not its pose.
+
+    Args:
+        leader: The leader's reference at ``T`` times (``LeaderPath.rates``).
+        offsets: Offsets ``(T, n, 2)`` and their derivatives at the same times.
+    """
+    o, do, d2o = offsets.value, offsets.rate, offsets.accel
+    v = leader.speed[:, None]
+    dv = leader.accel[:, None]
+    w = leader.turn_rate[:, None]
+    dw = leader.turn_accel[:, None]
+    ux = v - w * o[..., 1] + do[..., 0]
+    uy = w * o[..., 0] + do[..., 1]
+    dux = dv - dw * o[..., 1] - w * do[..., 1] + d2o[..., 0]
+    duy = dw * o[..., 0] + w * do[..., 0] + d2o[..., 1]
+    speed_sq = ux**2 + uy**2
+    v_r = np.sqrt(speed_sq)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        omega_r = w + np.where(speed_sq > 0, (ux * duy - uy * dux) / speed_sq, 0.0)
+    return RobotVelocities(np.arctan2(uy, ux), v_r, omega_r)
+
+
+def _reference_poses(
+    leader_pose: FloatArray, offsets: FloatArray, course: FloatArray
+) -> FloatArray:
+    """Poses ``(T, n, 3)``: ``p_1 + R(theta_1) o`` heading ``theta_1 + course``."""
+    theta1 = leader_pose[:, None, 2]
+    cos1, sin1 = np.cos(theta1), np.sin(theta1)
+    ox, oy = offsets[..., 0], offsets[..., 1]
+    pose = np.empty(offsets.shape[:-1] + (3,))
+    pose[..., 0] = leader_pose[:, None, 0] + cos1 * ox - sin1 * oy
+    pose[..., 1] = leader_pose[:, None, 1] + sin1 * ox + cos1 * oy
+    pose[..., 2] = wrap_angle(theta1 + course)
+    return pose
 
 
 def robot_references(leader: LeaderMotion, offsets: Offsets) -> RobotReference:
@@ -47,27 +102,9 @@ def robot_references(leader: LeaderMotion, offsets: Offsets) -> RobotReference:
     Returns:
         The references; row 0 is the leader's own (zero offset).
     """
-    o, do, d2o = offsets.value, offsets.rate, offsets.accel
-    v = leader.speed[:, None]
-    dv = leader.accel[:, None]
-    w = leader.turn_rate[:, None]
-    dw = leader.turn_accel[:, None]
-    ux = v - w * o[..., 1] + do[..., 0]
-    uy = w * o[..., 0] + do[..., 1]
-    dux = dv - dw * o[..., 1] - w * do[..., 1] + d2o[..., 0]
-    duy = dw * o[..., 0] + w * do[..., 0] + d2o[..., 1]
-    speed_sq = ux**2 + uy**2
-    v_r = np.sqrt(speed_sq)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        omega_r = w + np.where(speed_sq > 0, (ux * duy - uy * dux) / speed_sq, 0.0)
-
-    theta1 = leader.pose[:, None, 2]
-    cos1, sin1 = np.cos(theta1), np.sin(theta1)
-    pose = np.empty(o.shape[:-1] + (3,))
-    pose[..., 0] = leader.pose[:, None, 0] + cos1 * o[..., 0] - sin1 * o[..., 1]
-    pose[..., 1] = leader.pose[:, None, 1] + sin1 * o[..., 0] + cos1 * o[..., 1]
-    pose[..., 2] = wrap_angle(theta1 + np.arctan2(uy, ux))
-    return RobotReference(pose, v_r, omega_r)
+    velocities = robot_velocities(leader, offsets)
+    pose = _reference_poses(leader.pose, offsets.value, velocities.course)
+    return RobotReference(pose, velocities.v_r, velocities.omega_r)
 
 
 @dataclass(frozen=True)
@@ -157,17 +194,60 @@ def reference_table(
     ``psi_ij = atan2(d_y, d_x)``, ``beta_ij = theta_i - theta_j``, all on the
     references (DESIGN.md section 2).
     """
-    ref = robot_references(leader, offsets)
-    first, second = graph.first, graph.second
-    lead_i, lead_k = ref.pose[:, first], ref.pose[:, second]
-    separation, bearing, deviation = formation_parameters(lead_i, ref.pose)
-    separation2, _, _ = formation_parameters(lead_k, ref.pose)
-    side = np.where(graph.is_ssoc, reference_side(lead_i, lead_k, ref.pose), 0.0)
+    velocities = robot_velocities(leader, offsets)
+    return _formation_table(leader.pose, offsets, velocities, graph, time)
+
+
+def path_reference_table(
+    path: LeaderPath,
+    schedule: FormationSchedule,
+    graph: InteractionGraph,
+    time: FloatArray,
+    limits: InputLimits | None = None,
+    scenario: str = "scenario",
+) -> ReferenceTable:
+    """``reference_table`` of a path and schedule on ``time``, checked on the way.
+
+    With ``limits``, the robots' reference velocities are checked against
+    them (``check_reference_limits``) before the leader's position is
+    integrated, so a refused path costs little.
+
+    Raises:
+        LimitViolation: as ``check_reference_limits``.
+    """
+    rates = path.rates(time)
+    offsets = schedule.offsets(time)
+    velocities = robot_velocities(rates, offsets)
+    if limits is not None:
+        _check_limits(time, velocities.v_r, velocities.omega_r, limits, scenario)
+    return _formation_table(path.pose(time), offsets, velocities, graph, time)
+
+
+def _formation_table(
+    leader_pose: FloatArray,
+    offsets: Offsets,
+    velocities: RobotVelocities,
+    graph: InteractionGraph,
+    time: FloatArray,
+) -> ReferenceTable:
+    """The table of ``reference_table`` from the robots' reference velocities."""
+    pose = _reference_poses(leader_pose, offsets.value, velocities.course)
+    lead_i = pose[:, graph.first]
+    separation, bearing, deviation = formation_parameters(lead_i, pose)
+    # The second leader and the side only exist for the SSOC followers; for
+    # the others l_kj is l_ij and the side 0.
+    separation2 = separation.copy()
+    side = np.zeros_like(separation)
+    ssoc = np.flatnonzero(graph.is_ssoc)
+    if ssoc.size:
+        lead_k, follower = pose[:, graph.second[ssoc]], pose[:, ssoc]
+        separation2[:, ssoc] = formation_parameters(lead_k, follower)[0]
+        side[:, ssoc] = reference_side(lead_i[:, ssoc], lead_k, follower)
     return ReferenceTable(
         time=time,
-        pose=ref.pose,
-        v_r=ref.v_r,
-        omega_r=ref.omega_r,
+        pose=pose,
+        v_r=velocities.v_r,
+        omega_r=velocities.omega_r,
         separation=separation,
         bearing=bearing,
         deviation=deviation,
@@ -194,27 +274,50 @@ def check_reference_limits(
             reference leaves the limits (the paper, section 3.2: otherwise the
             terminal region (19) does not exist).
     """
+    _check_limits(table.time, table.v_r, table.omega_r, limits, scenario)
+
+
+def _check_limits(
+    time: FloatArray,
+    v_r: FloatArray,
+    omega_r: FloatArray,
+    limits: InputLimits,
+    scenario: str,
+) -> None:
+    """``check_reference_limits`` on the ``(T, n)`` reference velocities."""
+    v_low, v_high = _extremes(v_r)
+    omega_low, omega_high = _extremes(omega_r)
     checks = (
-        ("v_r", table.v_r, limits.v_max, 1.0, "above v_max"),
+        ("v_r", v_r, v_high, limits.v_max, 1.0, "above v_max"),
         (
             "v_r",
-            table.v_r,
+            v_r,
+            v_low,
             MIN_REFERENCE_SPEED,
             -1.0,
             "too slow: its heading is undefined",
         ),
-        ("omega_r", table.omega_r, limits.omega_max, 1.0, "above omega_max"),
-        ("omega_r", table.omega_r, limits.omega_min, -1.0, "below omega_min"),
+        ("omega_r", omega_r, omega_high, limits.omega_max, 1.0, "above omega_max"),
+        ("omega_r", omega_r, omega_low, limits.omega_min, -1.0, "below omega_min"),
     )
-    for name, values, bound, sense, what in checks:
+    for name, values, extreme, bound, sense, what in checks:
+        # The extreme on the bound's side is out if any value is.
+        if not sense * (extreme - bound) > 0:
+            continue
         excess = sense * (values - bound)
-        if np.any(excess > 0):
-            k, j = np.unravel_index(np.argmax(excess), excess.shape)
-            raise LimitViolation(
-                f"{scenario}: robot R{j + 1}'s reference {name} = {values[k, j]:.4f} "
-                f"at t = {table.time[k]:.2f} s is {what} (bound {bound:.4f}) by "
-                f"{excess[k, j]:.4f}; the input limits (22) are v in "
-                f"[{limits.v_min}, {limits.v_max}] m/s, omega in "
-                f"[{limits.omega_min}, {limits.omega_max}] rad/s, and a reference "
-                f"needs v_r >= {MIN_REFERENCE_SPEED} m/s"
-            )
+        k, j = np.unravel_index(np.argmax(excess), excess.shape)
+        raise LimitViolation(
+            f"{scenario}: robot R{j + 1}'s reference {name} = {values[k, j]:.4f} "
+            f"at t = {time[k]:.2f} s is {what} (bound {bound:.4f}) by "
+            f"{excess[k, j]:.4f}; the input limits (22) are v in "
+            f"[{limits.v_min}, {limits.v_max}] m/s, omega in "
+            f"[{limits.omega_min}, {limits.omega_max}] rad/s, and a reference "
+            f"needs v_r >= {MIN_REFERENCE_SPEED} m/s"
+        )
+
+
+def _extremes(values: FloatArray) -> tuple[float, float]:
+    """The smallest and the largest of ``values``, NaN ignored (+-inf if none)."""
+    low = np.fmin.reduce(values, axis=None, initial=np.inf)
+    high = np.fmax.reduce(values, axis=None, initial=-np.inf)
+    return float(low), float(high)

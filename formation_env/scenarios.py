@@ -22,7 +22,7 @@ from .reference import (
     InteractionGraph,
     ReferenceTable,
     check_reference_limits,
-    reference_table,
+    path_reference_table,
 )
 from .shapes import SHAPES, FormationSchedule, ShapeSwitch, make_shape
 from .unicycle import PAPER_LIMITS, FloatArray, InputLimits, wrap_angle
@@ -192,16 +192,23 @@ class Scenario:
         """
         key = float(dt)
         table = self._tables.get(key)
-        if table is None:
-            time = np.arange(self.num_steps(dt) + 1, dtype=np.float64) * dt
-            table = reference_table(
-                self.path.evaluate(time), self.schedule.offsets(time), self.graph, time
-            )
-            for array in table:
-                array.setflags(write=False)
-            self._tables[key] = table
-        if check:
-            check_reference_limits(table, limits, self.name)
+        if table is not None:
+            if check:
+                check_reference_limits(table, limits, self.name)
+            return table
+        time = np.arange(self.num_steps(dt) + 1, dtype=np.float64) * dt
+        # Checked while it is built: a refused path is not integrated.
+        table = path_reference_table(
+            self.path,
+            self.schedule,
+            self.graph,
+            time,
+            limits if check else None,
+            self.name,
+        )
+        for array in table:
+            array.setflags(write=False)
+        self._tables[key] = table
         return table
 
     def start_poses(
