@@ -104,8 +104,9 @@ def reference_side(
     pi = np.asarray(leader_i, dtype=np.float64)[..., :2]
     to_k = np.asarray(leader_k, dtype=np.float64)[..., :2] - pi
     to_j = np.asarray(follower, dtype=np.float64)[..., :2] - pi
-    cross = to_k[..., 0] * to_j[..., 1] - to_k[..., 1] * to_j[..., 0]
-    scale = np.linalg.norm(to_k, axis=-1) * np.linalg.norm(to_j, axis=-1)
+    kx, ky, jx, jy = to_k[..., 0], to_k[..., 1], to_j[..., 0], to_j[..., 1]
+    cross = kx * jy - ky * jx
+    scale = np.sqrt(kx * kx + ky * ky) * np.sqrt(jx * jx + jy * jy)
     return np.where(np.abs(cross) > COLLINEAR_TOLERANCE * scale, np.sign(cross), 0.0)
 
 

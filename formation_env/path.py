@@ -11,6 +11,7 @@ round-off.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -43,8 +44,9 @@ class _Pieces(NamedTuple):
     width: FloatArray  # (n + 1,) the piece's length (0 for the outer pieces)
 
     @classmethod
-    def of(cls, t: FloatArray, f: FloatArray, widths: FloatArray) -> _Pieces:
-        """The coefficients for knots ``t``, values ``f`` and ``widths = diff(t)``."""
+    def of(cls, t: FloatArray, f: FloatArray) -> _Pieces:
+        """The coefficients for knots ``t`` and values ``f``."""
+        widths = t[1:] - t[:-1]
         cumulative = np.concatenate(([0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * widths)))
         anchor = np.concatenate(([0], np.arange(t.size)))
         slope = np.concatenate(([0.0], (f[1:] - f[:-1]) / widths, [0.0]))
@@ -65,8 +67,8 @@ class _Pieces(NamedTuple):
 class PiecewiseLinear:
     """A function of time, linear between knots and constant outside them.
 
-    The slopes and the integral up to every knot are computed once, when
-    the profile is made.
+    The slopes and the integral up to every knot are computed once, on
+    first use.
 
     Attributes:
         knots: Strictly increasing times in seconds.
@@ -77,8 +79,6 @@ class PiecewiseLinear:
     values: tuple[float, ...]
     _t: FloatArray = field(init=False, repr=False, compare=False)
     _f: FloatArray = field(init=False, repr=False, compare=False)
-    _pieces: _Pieces = field(init=False, repr=False, compare=False)
-    _at_zero: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         t = np.asarray(self.knots, dtype=np.float64)
@@ -90,13 +90,20 @@ class PiecewiseLinear:
             )
         if not (np.isfinite(t).all() and np.isfinite(f).all()):
             raise ValueError("profile knots and values must be finite")
-        widths = t[1:] - t[:-1]
-        if (widths <= 0).any():
+        if (t[1:] <= t[:-1]).any():
             raise ValueError(f"profile knots must increase strictly, got {self.knots}")
         object.__setattr__(self, "_t", t)
         object.__setattr__(self, "_f", f)
-        object.__setattr__(self, "_pieces", _Pieces.of(t, f, widths))
-        object.__setattr__(self, "_at_zero", self._antiderivative(np.zeros(())))
+
+    @functools.cached_property
+    def _pieces(self) -> _Pieces:
+        """The closed-form coefficients on every piece."""
+        return _Pieces.of(self._t, self._f)
+
+    @functools.cached_property
+    def _at_zero(self) -> FloatArray:
+        """``F(0)``: ``integral`` is ``F(t) - F(0)``."""
+        return self._antiderivative(np.zeros(()))
 
     @classmethod
     def constant(cls, value: float) -> PiecewiseLinear:
@@ -110,6 +117,8 @@ class PiecewiseLinear:
     def slope(self, time: ArrayLike) -> FloatArray:
         """The time derivative at ``time`` (right derivative at a knot)."""
         time = np.asarray(time, dtype=np.float64)
+        if self._t.size == 1:
+            return np.zeros_like(time)
         # Knot k opens piece k + 1, so a knot takes the slope on its right.
         return np.asarray(self._pieces.slope[np.searchsorted(self._t, time, "right")])
 
@@ -280,7 +289,8 @@ def ramped_turn_rate(
     if ramp <= 0:
         raise ValueError(f"ramp must be > 0 s, got {ramp}")
     starts = [s for s, _ in segments]
-    if not segments or starts[0] != 0.0 or np.any(np.diff(starts) <= ramp):
+    too_short = any(b - a <= ramp for a, b in zip(starts[:-1], starts[1:], strict=True))
+    if not segments or starts[0] != 0.0 or too_short:
         raise ValueError(
             "segments must start at t=0 and be longer than the ramp "
             f"({ramp} s), got start times {starts}"

@@ -8,6 +8,7 @@ input limits (22), or it is refused with the robot, the time and the excess.
 
 from __future__ import annotations
 
+import functools
 import inspect
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -702,6 +703,13 @@ def random(
     )
 
 
+@functools.cache
+def _builder_options(builder: Callable[..., Scenario]) -> tuple[tuple[str, Any], ...]:
+    """A builder's keyword options and defaults (its signature, read once)."""
+    params = inspect.signature(builder).parameters
+    return tuple((k, p.default) for k, p in params.items() if k != "rng")
+
+
 @dataclass(frozen=True)
 class ScenarioSpec:
     """A registered scenario: its builder and whether it draws from the env's RNG."""
@@ -713,8 +721,7 @@ class ScenarioSpec:
     @property
     def options(self) -> dict[str, Any]:
         """Option names and defaults."""
-        params = inspect.signature(self.builder).parameters
-        return {k: p.default for k, p in params.items() if k != "rng"}
+        return dict(_builder_options(self.builder))
 
     @property
     def description(self) -> str:

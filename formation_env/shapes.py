@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from .unicycle import FloatArray
 
@@ -21,34 +21,34 @@ from .unicycle import FloatArray
 def collateral(n: int, spacing: float = 1.0) -> FloatArray:
     """Line abreast: ``R_2`` left of ``R_1``, ``R_3`` right, then further out."""
     k = np.arange(1, n)
-    return _with_leader(
-        np.stack((0.0 * k, spacing * ((k + 1) // 2) * (-1.0) ** (k + 1)), -1)
-    )
+    return _with_leader(0.0 * k, spacing * ((k + 1) // 2) * (-1.0) ** (k + 1))
 
 
 def sequential(n: int, spacing: float = 1.0) -> FloatArray:
     """Column: every robot ``spacing`` behind the one before."""
     k = np.arange(1, n)
-    return _with_leader(np.stack((-spacing * k, 0.0 * k), -1))
+    return _with_leader(-spacing * k, 0.0 * k)
 
 
 def wedge(n: int, spacing: float = 1.0) -> FloatArray:
     """A V opening backwards: pairs at ``(-k, +k)`` and ``(-k, -k)``."""
     k = np.arange(1, n)
     rank = (k + 1) // 2
-    return _with_leader(
-        np.stack((-spacing * rank, spacing * rank * (-1.0) ** (k + 1)), -1)
-    )
+    return _with_leader(-spacing * rank, spacing * rank * (-1.0) ** (k + 1))
 
 
 def echelon(n: int, spacing: float = 1.0) -> FloatArray:
     """A diagonal line behind and to the right of ``R_1``."""
     k = np.arange(1, n)
-    return _with_leader(np.stack((-spacing * k, -spacing * k), -1))
+    return _with_leader(-spacing * k, -spacing * k)
 
 
-def _with_leader(followers: FloatArray) -> FloatArray:
-    return np.concatenate((np.zeros((1, 2)), followers.reshape(-1, 2)), axis=0)
+def _with_leader(ahead: NDArray[np.floating], left: NDArray[np.floating]) -> FloatArray:
+    """Offsets ``(n, 2)``: ``R_1`` at the origin, then the followers' ``(a, b)``."""
+    offsets = np.zeros((ahead.size + 1, 2))
+    offsets[1:, 0] = ahead
+    offsets[1:, 1] = left
+    return offsets
 
 
 SHAPES: Mapping[str, Callable[..., FloatArray]] = {
@@ -77,11 +77,12 @@ def raised_cosine(
     """
     time = np.asarray(time, dtype=np.float64)
     width = end - start
-    u = np.clip((time - start) / width, 0.0, 1.0)
+    phase = np.pi * np.minimum(np.maximum((time - start) / width, 0.0), 1.0)
+    cos_phase = np.cos(phase)
     inside = (time > start) & (time < end)
-    s = 0.5 * (1.0 - np.cos(np.pi * u))
-    ds = np.where(inside, 0.5 * np.pi / width * np.sin(np.pi * u), 0.0)
-    d2s = np.where(inside, 0.5 * (np.pi / width) ** 2 * np.cos(np.pi * u), 0.0)
+    s = 0.5 * (1.0 - cos_phase)
+    ds = np.where(inside, 0.5 * np.pi / width * np.sin(phase), 0.0)
+    d2s = np.where(inside, 0.5 * (np.pi / width) ** 2 * cos_phase, 0.0)
     return s, ds, d2s
 
 
@@ -144,15 +145,15 @@ class FormationSchedule:
         """Offsets and their first two derivatives at ``times`` (shape ``(T,)``)."""
         times = np.asarray(times, dtype=np.float64)
         current = np.asarray(self.shapes[self.initial], dtype=np.float64)
-        value = np.broadcast_to(current, times.shape + current.shape).copy()
-        rate = np.zeros_like(value)
-        accel = np.zeros_like(value)
+        # Value, rate and accel together, ``(3, n, 2, T)``: time last, so each
+        # switch adds its step times its blend along contiguous rows.
+        along_time = current.shape + (1,) * times.ndim
+        total = np.zeros((3,) + current.shape + times.shape)
+        total[0] = current.reshape(along_time)
         for switch in self.switches:
             target = np.asarray(self.shapes[switch.shape], dtype=np.float64)
-            s, ds, d2s = raised_cosine(times, switch.start, switch.end)
-            step = target - current
-            value += s[:, None, None] * step
-            rate += ds[:, None, None] * step
-            accel += d2s[:, None, None] * step
+            blend = np.array(raised_cosine(times, switch.start, switch.end))
+            total += (target - current).reshape(along_time) * blend[:, None, None]
             current = target
+        value, rate, accel = np.ascontiguousarray(np.moveaxis(total, (1, 2), (-2, -1)))
         return Offsets(value, rate, accel)
