@@ -82,7 +82,7 @@ def rhlf_gains(observation: ArrayLike, gains: RHLFGains = PAPER_GAINS) -> FloatA
     return _evaluate(np.asarray(observation, dtype=np.float64), gains, None, True)[5]
 
 
-def _parameters(gains: RHLFGains) -> FloatArray:
+def law_parameters(gains: RHLFGains) -> FloatArray:
     """The law's constants as one array, made once per ``RHLFGains`` object."""
     known = _PARAMETERS.get(id(gains))
     if known is not None and known[0] is gains:
@@ -115,6 +115,40 @@ _PARAMETERS: dict[int, tuple[RHLFGains, FloatArray]] = {}
 
 
 @njit(cache=True)
+def law_row(
+    x_e: float,
+    y_e: float,
+    theta_e: float,
+    v_r: float,
+    omega_r: float,
+    params: FloatArray,
+) -> tuple[float, float, float, float, bool, float, float]:
+    """Eq. (14) with the gains (23) and the switch for one observation (compiled).
+
+    ``params`` is ``law_parameters(gains)``. Returns the clipped ``v, omega``,
+    the raw ``v, omega``, whether the switch ran, and ``k1, k2``.
+    """
+    q1, q2, q3, margin, x_eps, y_eps, k1_max = params[:7]
+    v_min, v_max, omega_min, omega_max = params[7:11]
+    # k1 -> k1_max as x_e -> 0: y_e^2 / x_e^2 is inf where x_e^2 = 0.
+    x_sq = x_e * x_e
+    ratio = (y_e * y_e) / x_sq if x_sq != 0.0 else np.inf
+    k1 = min(ratio * q2 + (margin + q1), k1_max)
+    safe = max(abs(theta_e), 1e-20)  # sin(theta_e) / theta_e, 1 at 0
+    k2 = v_r * (math.sin(safe) / safe)
+    k2 += margin
+    omega_raw = k2 * y_e
+    omega_raw += omega_r
+    omega_raw += (margin + q3) * theta_e
+    omega = max(min(omega_raw, omega_max), omega_min)
+    switch = abs(x_e) <= x_eps and abs(y_e) >= y_eps
+    v_raw = y_e * omega if switch else k1 * x_e
+    v_raw += v_r * math.cos(theta_e)
+    v = max(min(v_raw, v_max), v_min)
+    return v, omega, v_raw, omega_raw, switch, k1, k2
+
+
+@njit(cache=True)
 def _law_kernel(
     obs: FloatArray,
     params: FloatArray,
@@ -125,37 +159,17 @@ def _law_kernel(
     switch_out: NDArray[np.bool_],
     gains_out: FloatArray,
 ) -> None:
-    """Eq. (14) with the gains (23) and the switch on ``(N, 5)`` observations.
+    """``law_row`` on ``(N, 5)`` observations, into ``(N, 2)`` actions.
 
-    Writes the clipped ``(N, 2)`` actions; with ``diagnostics`` also the raw
-    ``v``, ``omega``, whether the switch ran, and ``k1, k2, k3``.
+    With ``diagnostics`` also the raw ``v``, ``omega``, whether the switch
+    ran, and ``k1, k2, k3``.
     """
-    q1, q2, q3, margin, x_eps, y_eps, k1_max = params[:7]
-    v_min, v_max, omega_min, omega_max = params[7:11]
-    k3 = margin + q3
+    k3 = params[3] + params[2]
     for r in range(obs.shape[0]):
-        x_e, y_e, theta_e, v_r, omega_r = (
-            obs[r, 0],
-            obs[r, 1],
-            obs[r, 2],
-            obs[r, 3],
-            obs[r, 4],
+        v, omega, v_raw, omega_raw, switch, k1, k2 = law_row(
+            obs[r, 0], obs[r, 1], obs[r, 2], obs[r, 3], obs[r, 4], params
         )
-        # k1 -> k1_max as x_e -> 0: y_e^2 / x_e^2 is inf where x_e^2 = 0.
-        x_sq = x_e * x_e
-        ratio = (y_e * y_e) / x_sq if x_sq != 0.0 else np.inf
-        k1 = min(ratio * q2 + (margin + q1), k1_max)
-        safe = max(abs(theta_e), 1e-20)  # sin(theta_e) / theta_e, 1 at 0
-        k2 = v_r * (math.sin(safe) / safe)
-        k2 += margin
-        omega_raw = k2 * y_e
-        omega_raw += omega_r
-        omega_raw += k3 * theta_e
-        omega = max(min(omega_raw, omega_max), omega_min)
-        switch = abs(x_e) <= x_eps and abs(y_e) >= y_eps
-        v_raw = y_e * omega if switch else k1 * x_e
-        v_raw += v_r * math.cos(theta_e)
-        action[r, 0] = max(min(v_raw, v_max), v_min)
+        action[r, 0] = v
         action[r, 1] = omega
         if diagnostics:
             v_raw_out[r] = v_raw
@@ -190,7 +204,7 @@ def _evaluate(
     switch = np.empty(rows, dtype=np.bool_)
     k = np.empty((rows, 3))
     _law_kernel(
-        flat, _parameters(gains), action, diagnostics, v_raw, omega_raw, switch, k
+        flat, law_parameters(gains), action, diagnostics, v_raw, omega_raw, switch, k
     )
     if out is None:
         out = action.reshape(lead + (2,))

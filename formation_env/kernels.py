@@ -29,6 +29,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from .control import law_row
 from .geometry import COINCIDENT_TOLERANCE
 from .unicycle import BELOW_PI, TWO_PI, FloatArray
 
@@ -46,6 +47,28 @@ def _wrap(angle: float) -> float:
 
 
 @njit(cache=True)
+def _clip_formation(
+    b: int,
+    wanted: FloatArray,
+    low: FloatArray,
+    high: FloatArray,
+    tolerance: float,
+    act: FloatArray,
+    clipped: BoolArray,
+) -> None:
+    """``clip_actions`` for formation ``b``."""
+    for j in range(wanted.shape[2]):
+        flag = False
+        for c in range(2):
+            value = wanted[c, b, j]
+            bounded = max(min(value, high[c]), low[c])
+            act[c, b, j] = bounded
+            if abs(bounded - value) > tolerance:
+                flag = True
+        clipped[b, j] = flag
+
+
+@njit(cache=True)
 def clip_actions(
     wanted: FloatArray,
     low: FloatArray,
@@ -59,17 +82,25 @@ def clip_actions(
     ``clipped[b, j]`` is True where either input moved by more than
     ``tolerance`` (round-off at the limits is not clipping).
     """
-    _, batch, n = wanted.shape
-    for b in range(batch):
-        for j in range(n):
-            flag = False
-            for c in range(2):
-                value = wanted[c, b, j]
-                bounded = max(min(value, high[c]), low[c])
-                act[c, b, j] = bounded
-                if abs(bounded - value) > tolerance:
-                    flag = True
-            clipped[b, j] = flag
+    for b in range(wanted.shape[1]):
+        _clip_formation(b, wanted, low, high, tolerance, act, clipped)
+
+
+@njit(cache=True)
+def _advance_formation(
+    b: int, pose: FloatArray, act: FloatArray, dt: float, out: FloatArray
+) -> None:
+    """``advance`` for formation ``b``."""
+    for j in range(pose.shape[2]):
+        half_turn = act[1, b, j] * (0.5 * dt)
+        safe = max(abs(half_turn), 1e-20)
+        chord = math.sin(safe) / safe
+        chord *= act[0, b, j]
+        chord *= dt
+        mid_heading = pose[2, b, j] + half_turn
+        out[0, b, j] = pose[0, b, j] + math.cos(mid_heading) * chord
+        out[1, b, j] = pose[1, b, j] + math.sin(mid_heading) * chord
+        out[2, b, j] = _wrap(mid_heading + half_turn)
 
 
 @njit(cache=True)
@@ -80,18 +111,8 @@ def advance(pose: FloatArray, act: FloatArray, dt: float, out: FloatArray) -> No
     h``, then ``theta + 2 h`` wrapped (``unicycle.unicycle_step``). ``out``
     ``(3, B, n)`` may not be ``pose``.
     """
-    _, batch, n = pose.shape
-    for b in range(batch):
-        for j in range(n):
-            half_turn = act[1, b, j] * (0.5 * dt)
-            safe = max(abs(half_turn), 1e-20)
-            chord = math.sin(safe) / safe
-            chord *= act[0, b, j]
-            chord *= dt
-            mid_heading = pose[2, b, j] + half_turn
-            out[0, b, j] = pose[0, b, j] + math.cos(mid_heading) * chord
-            out[1, b, j] = pose[1, b, j] + math.sin(mid_heading) * chord
-            out[2, b, j] = _wrap(mid_heading + half_turn)
+    for b in range(pose.shape[1]):
+        _advance_formation(b, pose, act, dt, out)
 
 
 @njit(cache=True)
@@ -176,56 +197,74 @@ def track(
         observation: ``(5, B, n)`` out.
         cost: ``(B, n)`` out.
     """
-    _, batch, n = pose.shape
+    for b in range(pose.shape[1]):
+        _track_formation(
+            b, pose, rows, first, second, ssoc, weights, desired, observation, cost
+        )
+
+
+@njit(cache=True)
+def _track_formation(
+    b: int,
+    pose: FloatArray,
+    rows: FloatArray,
+    first: IndexArray,
+    second: IndexArray,
+    ssoc: BoolArray,
+    weights: FloatArray,
+    desired: FloatArray,
+    observation: FloatArray,
+    cost: FloatArray,
+) -> None:
+    """``track`` for formation ``b``."""
     q1, q2, q3 = weights[0], weights[1], weights[2]
-    for b in range(batch):
-        for j in range(n):
-            if j == 0:
-                xd = rows[_X, b, 0]
-                yd = rows[_Y, b, 0]
-                td = rows[_THETA, b, 0]
-            else:
-                i = first[b, j]
-                xi = pose[0, b, i]
-                yi = pose[1, b, i]
-                ti = pose[2, b, i]
-                separation = rows[_SEP, b, j]
-                direction = ti + rows[_BEAR, b, j]
-                xd = xi + separation * math.cos(direction)
-                yd = yi + separation * math.sin(direction)
-                td = _wrap(ti - rows[_DEV, b, j])
-                if ssoc[b, j]:
-                    k = second[b, j]
-                    xd, yd = _ssoc_point(
-                        xi,
-                        yi,
-                        pose[0, b, k],
-                        pose[1, b, k],
-                        separation,
-                        rows[_SEP2, b, j],
-                        rows[_SIDE, b, j],
-                        xd,
-                        yd,
-                    )
-            desired[0, b, j] = xd
-            desired[1, b, j] = yd
-            desired[2, b, j] = td
-            theta = pose[2, b, j]
-            dx = xd - pose[0, b, j]
-            dy = yd - pose[1, b, j]
-            cos_t = math.cos(theta)
-            sin_t = math.sin(theta)
-            x_e = cos_t * dx
-            x_e += sin_t * dy
-            y_e = cos_t * dy
-            y_e -= sin_t * dx
-            theta_e = _wrap(td - theta)
-            observation[0, b, j] = x_e
-            observation[1, b, j] = y_e
-            observation[2, b, j] = theta_e
-            observation[3, b, j] = rows[_V_R, b, j]
-            observation[4, b, j] = rows[_OMEGA_R, b, j]
-            cost[b, j] = q1 * (x_e * x_e) + q2 * (y_e * y_e) + q3 * (theta_e * theta_e)
+    for j in range(pose.shape[2]):
+        if j == 0:
+            xd = rows[_X, b, 0]
+            yd = rows[_Y, b, 0]
+            td = rows[_THETA, b, 0]
+        else:
+            i = first[b, j]
+            xi = pose[0, b, i]
+            yi = pose[1, b, i]
+            ti = pose[2, b, i]
+            separation = rows[_SEP, b, j]
+            direction = ti + rows[_BEAR, b, j]
+            xd = xi + separation * math.cos(direction)
+            yd = yi + separation * math.sin(direction)
+            td = _wrap(ti - rows[_DEV, b, j])
+            if ssoc[b, j]:
+                k = second[b, j]
+                xd, yd = _ssoc_point(
+                    xi,
+                    yi,
+                    pose[0, b, k],
+                    pose[1, b, k],
+                    separation,
+                    rows[_SEP2, b, j],
+                    rows[_SIDE, b, j],
+                    xd,
+                    yd,
+                )
+        desired[0, b, j] = xd
+        desired[1, b, j] = yd
+        desired[2, b, j] = td
+        theta = pose[2, b, j]
+        dx = xd - pose[0, b, j]
+        dy = yd - pose[1, b, j]
+        cos_t = math.cos(theta)
+        sin_t = math.sin(theta)
+        x_e = cos_t * dx
+        x_e += sin_t * dy
+        y_e = cos_t * dy
+        y_e -= sin_t * dx
+        theta_e = _wrap(td - theta)
+        observation[0, b, j] = x_e
+        observation[1, b, j] = y_e
+        observation[2, b, j] = theta_e
+        observation[3, b, j] = rows[_V_R, b, j]
+        observation[4, b, j] = rows[_OMEGA_R, b, j]
+        cost[b, j] = q1 * (x_e * x_e) + q2 * (y_e * y_e) + q3 * (theta_e * theta_e)
 
 
 @njit(cache=True)
@@ -257,3 +296,85 @@ def formation(
             out[1, b, j] = math.atan2(left, fwd)
             out[2, b, j] = _wrap(-(pose[2, b, j] - pose[2, b, i]))
             out[3, b, j] = math.hypot(xj - pose[0, b, k], yj - pose[1, b, k])
+
+
+LEADER_AGENT, LEADER_GIVEN, LEADER_LAW, LEADER_IDEAL = 0, 1, 2, 3
+"""How ``step`` moves robot 0: as commanded, by ``leader_act``, by the RH-LF
+law on its observation, or exactly on its reference."""
+
+
+@njit(cache=True)
+def step(
+    pose: FloatArray,
+    wanted: FloatArray,
+    low: FloatArray,
+    high: FloatArray,
+    tolerance: float,
+    dt: float,
+    leader_mode: int,
+    leader_act: FloatArray,
+    law: FloatArray,
+    previous: FloatArray,
+    store: FloatArray,
+    table_index: IndexArray,
+    step_index: IndexArray,
+    last_step: IndexArray,
+    first: IndexArray,
+    second: IndexArray,
+    ssoc: BoolArray,
+    weights: FloatArray,
+    new_pose: FloatArray,
+    act: FloatArray,
+    clipped: BoolArray,
+    rows: FloatArray,
+    desired: FloatArray,
+    observation: FloatArray,
+    cost: FloatArray,
+) -> None:
+    """One step of every formation: clip, the leader, ``advance``, ``track``.
+
+    Per formation ``b``: the ``(2, B, n)`` ``wanted`` actions clipped to (22)
+    into ``act`` (and ``clipped``); robot 0's action replaced by
+    ``leader_act[:, b]`` (``LEADER_GIVEN``), by the RH-LF law (14) with the
+    constants ``law`` on its ``previous`` observation (``LEADER_LAW``), or by
+    its reference velocities (``LEADER_IDEAL``, then it is put on its next
+    reference pose), unflagged; the exact step (1) into ``new_pose``;
+    ``step_index[b]`` advanced (up to ``last_step[b]``) and the reference
+    rows of ``store (F, S, T, n)`` gathered into ``rows``; and the tracking
+    state into ``desired``, ``observation``, ``cost`` (as ``track``).
+    """
+    for b in range(pose.shape[1]):
+        _clip_formation(b, wanted, low, high, tolerance, act, clipped)
+        if leader_mode != LEADER_AGENT:
+            clipped[b, 0] = False
+            if leader_mode == LEADER_GIVEN:
+                act[0, b, 0] = leader_act[0, b]
+                act[1, b, 0] = leader_act[1, b]
+            elif leader_mode == LEADER_LAW:
+                v, omega, _, _, _, _, _ = law_row(
+                    previous[0, b, 0],
+                    previous[1, b, 0],
+                    previous[2, b, 0],
+                    previous[3, b, 0],
+                    previous[4, b, 0],
+                    law,
+                )
+                act[0, b, 0] = v
+                act[1, b, 0] = omega
+            else:
+                act[0, b, 0] = previous[3, b, 0]
+                act[1, b, 0] = previous[4, b, 0]
+        _advance_formation(b, pose, act, dt, new_pose)
+        k = min(step_index[b] + 1, last_step[b])
+        step_index[b] = k
+        table = table_index[b]
+        for f in range(store.shape[0]):
+            for j in range(store.shape[3]):
+                rows[f, b, j] = store[f, table, k, j]
+        if leader_mode == LEADER_IDEAL:
+            new_pose[0, b, 0] = rows[_X, b, 0]
+            new_pose[1, b, 0] = rows[_Y, b, 0]
+            new_pose[2, b, 0] = rows[_THETA, b, 0]
+        _track_formation(
+            b, new_pose, rows, first, second, ssoc, weights, desired, observation, cost
+        )

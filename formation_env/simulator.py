@@ -40,7 +40,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import kernels
 from .avoidance import avoidance_override
-from .control import PAPER_GAINS, RHLFGains, rhlf_action
+from .control import PAPER_GAINS, RHLFGains, law_parameters, rhlf_action
 from .obstacles import FAR, contacts, nearest_obstacle, nearest_robot, pack_polygons
 from .realism import (
     DelayLine,
@@ -212,6 +212,7 @@ class FormationSimulator:
         self.limits = limits
         self.weights = weights
         self._weights = weights.as_array()
+        self._no_actions = np.zeros((2, 0))
         self.leader = leader
         self.leader_gains = leader_gains
         n = self.n_robots = int(graphs[0].n_robots)
@@ -495,25 +496,63 @@ class FormationSimulator:
         if self._real is not None:
             return self._step_real(actions)
         wanted = np.asarray(actions, dtype=np.float64).transpose(2, 0, 1)
+        mode, leader_act = self._leader_mode()
+        recording = mode == kernels.LEADER_LAW and bool((self._recorder >= 0).any())
+        before = self.step_index.copy() if recording else self.step_index
+        shape = self._pose_soa.shape
+        poses = np.empty(shape)
         act = np.empty(wanted.shape)
-        clipped = np.empty(wanted.shape[1:], dtype=bool)
+        clipped = np.empty(shape[1:], dtype=bool)
+        rows = np.empty((self._store.shape[0],) + shape[1:])
+        desired = np.empty(shape)
+        observation = np.empty((5,) + shape[1:])
+        cost = np.empty(shape[1:])
         # Round-off is not clipping: float32(0.6) of the action Box, or the
         # normalized +1 mapped to 0.6 + 1 ulp, are on the limit.
-        kernels.clip_actions(
-            wanted, self._limit_low, self._limit_high, CLIP_TOLERANCE, act, clipped
+        kernels.step(
+            self._pose_soa,
+            wanted,
+            self._limit_low,
+            self._limit_high,
+            CLIP_TOLERANCE,
+            self.dt,
+            mode,
+            leader_act,
+            law_parameters(self.leader_gains),
+            self._observation,
+            self._store,
+            self.table_index,
+            self.step_index,
+            self._slot_steps,
+            self._first,
+            self._second,
+            self._ssoc,
+            self._weights,
+            poses,
+            act,
+            clipped,
+            rows,
+            desired,
+            observation,
+            cost,
         )
-        if self.leader == "rhlf":
-            if self._replay_steps > 0:
-                self._replay_steps -= 1
-                act[:, :, 0] = self._memo_actions[:, self.table_index, self.step_index]
-            else:
-                self._live_leader(act)
-            clipped[:, 0] = False
-        elif self.leader == "ideal":
-            act[:, :, 0] = self._rows[_VEL, :, 0]
-            clipped[:, 0] = False
-        applied = self._advance(act)
-        return self._publish(), applied, clipped
+        if recording:
+            self._record(act, before)
+        self._pose_soa, self._rows = poses, rows
+        self._desired, self._observation, self._cost = desired, observation, cost
+        return self._publish(), act.transpose(1, 2, 0), clipped
+
+    def _leader_mode(self) -> tuple[int, FloatArray]:
+        """How ``kernels.step`` moves the group leader, and its given actions."""
+        if self.leader == "agent":
+            return kernels.LEADER_AGENT, self._no_actions
+        if self.leader == "ideal":
+            return kernels.LEADER_IDEAL, self._no_actions
+        if self._replay_steps > 0:
+            self._replay_steps -= 1
+            replay = self._memo_actions[:, self.table_index, self.step_index]
+            return kernels.LEADER_GIVEN, replay
+        return kernels.LEADER_LAW, self._no_actions
 
     def _advance(self, act: FloatArray) -> FloatArray:
         """Move every robot by the ``(2, B, n)`` inputs ``act`` for one ``dt``.
@@ -620,19 +659,15 @@ class FormationSimulator:
         left = self._memo_len[self.table_index] - self.step_index
         self._replay_steps = max(int(left.min()), 0)
 
-    def _live_leader(self, act: FloatArray) -> None:
-        """The RH-LF law on the leader's observation; recorders write the memo."""
-        leader_act = act[:, :, 0].T  # (B, 2) view
-        rhlf_action(self._observation[:, :, 0].T, self.leader_gains, out=leader_act)
-        recording = self._recorder >= 0
-        if recording.any():
-            tables = np.flatnonzero(recording)
-            slots = self._recorder[tables]
-            steps = self.step_index[slots]
-            self._memo_actions[:, tables, steps] = act[:, slots, 0]
-            self._memo_len[tables] = steps + 1
-            done = steps + 1 >= self.table_steps[tables]
-            self._recorder[tables[done]] = -1
+    def _record(self, act: FloatArray, steps_before: NDArray[np.intp]) -> None:
+        """The recorders write their leader's actions ``act`` into the memo."""
+        tables = np.flatnonzero(self._recorder >= 0)
+        slots = self._recorder[tables]
+        steps = steps_before[slots]
+        self._memo_actions[:, tables, steps] = act[:, slots, 0]
+        self._memo_len[tables] = steps + 1
+        done = steps + 1 >= self.table_steps[tables]
+        self._recorder[tables[done]] = -1
 
     def _publish(self) -> Tracking:
         observation = self._observation.transpose(1, 2, 0)
