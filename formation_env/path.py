@@ -44,12 +44,11 @@ class _Pieces(NamedTuple):
     width: FloatArray  # (n + 1,) the piece's length (0 for the outer pieces)
 
     @classmethod
-    def of(cls, t: FloatArray, f: FloatArray) -> _Pieces:
-        """The coefficients for knots ``t`` and values ``f``."""
+    def of(cls, t: FloatArray, f: FloatArray, slope: FloatArray) -> _Pieces:
+        """The coefficients for knots ``t``, values ``f``, piece slopes ``slope``."""
         widths = t[1:] - t[:-1]
         cumulative = np.concatenate(([0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * widths)))
         anchor = np.concatenate(([0], np.arange(t.size)))
-        slope = np.concatenate(([0.0], (f[1:] - f[:-1]) / widths, [0.0]))
         bounds = t.copy()
         bounds[-1] = np.nextafter(t[-1], np.inf)
         return cls(
@@ -96,14 +95,22 @@ class PiecewiseLinear:
         object.__setattr__(self, "_f", f)
 
     @functools.cached_property
-    def _pieces(self) -> _Pieces:
-        """The closed-form coefficients on every piece."""
-        return _Pieces.of(self._t, self._f)
+    def _slopes(self) -> FloatArray:
+        """``(n + 1,)`` the slope on every piece (0 on the outer two)."""
+        t, f = self._t, self._f
+        return np.concatenate(([0.0], (f[1:] - f[:-1]) / (t[1:] - t[:-1]), [0.0]))
 
     @functools.cached_property
-    def _at_zero(self) -> FloatArray:
-        """``F(0)``: ``integral`` is ``F(t) - F(0)``."""
-        return self._antiderivative(np.zeros(()))
+    def _pieces(self) -> _Pieces:
+        """The closed-form coefficients on every piece."""
+        return _Pieces.of(self._t, self._f, self._slopes)
+
+    @functools.cached_property
+    def _at_zero(self) -> float:
+        """``F(0)``: ``integral`` is ``F(t) - F(0)`` (0 if the knots start at 0)."""
+        if self._t[0] == 0.0:
+            return 0.0
+        return float(self._antiderivative(np.zeros(())))
 
     @classmethod
     def constant(cls, value: float) -> PiecewiseLinear:
@@ -120,7 +127,7 @@ class PiecewiseLinear:
         if self._t.size == 1:
             return np.zeros_like(time)
         # Knot k opens piece k + 1, so a knot takes the slope on its right.
-        return np.asarray(self._pieces.slope[np.searchsorted(self._t, time, "right")])
+        return np.asarray(self._slopes[np.searchsorted(self._t, time, "right")])
 
     def integral(self, time: ArrayLike) -> FloatArray:
         """``int_0^time f(s) ds``, in closed form (exact for linear pieces)."""
@@ -138,8 +145,8 @@ class PiecewiseLinear:
     def _integral_on(self, time: FloatArray, piece: NDArray[np.intp]) -> FloatArray:
         """``integral(time)`` given ``_piece_of(time)`` (broadcastable to ``time``).
 
-        Where many times share a few pieces (quadrature nodes), finding the
-        pieces once for all of them saves the search.
+        For finite times: where many share a few pieces (quadrature nodes),
+        finding the pieces once for all of them saves the search.
         """
         return self._antiderivative(time, piece) - self._at_zero
 
@@ -149,14 +156,17 @@ class PiecewiseLinear:
         """An antiderivative ``F`` with ``F(knots[0]) = 0``.
 
         ``F(s) = F(a) + f(a) (s - a) + slope (s - a)^2 / 2`` from the anchor
-        ``a`` of the piece of ``s``. The square is clipped to the piece (a
-        no-op inside it), so an infinite ``s`` stays on the constant ends.
+        ``a`` of the piece of ``s`` (given for finite ``s``, or found).
         """
         pieces = self._pieces
         if piece is None:
             piece = self._piece_of(s)
-        ds = s - pieces.start[piece]
-        inside = np.minimum(np.maximum(ds, 0.0), pieces.width[piece])
+            ds = s - pieces.start[piece]
+            # The square clipped to the piece (a no-op for a finite s in it),
+            # so an infinite s stays on the constant ends.
+            inside = np.minimum(np.maximum(ds, 0.0), pieces.width[piece])
+        else:
+            ds = inside = s - pieces.start[piece]
         return (
             pieces.cumulative[piece]
             + pieces.value[piece] * ds
@@ -190,6 +200,12 @@ class LeaderMotion(NamedTuple):
     accel: FloatArray  # dv/dt
     turn_rate: FloatArray  # omega
     turn_accel: FloatArray  # d omega / dt
+
+
+def _sorted_unique(values: FloatArray) -> FloatArray:
+    """``np.unique`` of a 1-D float array without NaN, in fewer steps."""
+    ordered = np.sort(values)
+    return ordered[np.concatenate(([True], ordered[1:] != ordered[:-1]))]
 
 
 def _check_times(times: ArrayLike) -> FloatArray:
@@ -250,25 +266,28 @@ class LeaderPath:
         # Pieces of at most MAX_PIECE seconds keep the quadrature exact to
         # round-off however sparse the requested times are.
         grid = np.arange(0.0, top, MAX_PIECE)
-        breaks = np.unique(
+        breaks = _sorted_unique(
             np.concatenate(([0.0], times, knots[(knots > 0) & (knots < top)], grid))
         )
         lo, hi = breaks[:-1], breaks[1:]
         half = 0.5 * (hi - lo)
         middle = lo + half
-        nodes = middle[:, None] + half[:, None] * _GAUSS_NODES  # (P, 8)
+        # The nodes (8, P) node by node, the pieces along contiguous rows.
+        nodes = middle + _GAUSS_NODES[:, None] * half
         # No knot is inside a piece: all its nodes share its middle's piece
         # of the turn-rate profile.
-        turn_piece = self.turn_rate._piece_of(middle)[:, None]
+        turn_piece = self.turn_rate._piece_of(middle)
         speed = self.speed(nodes)
         heading = self.start[2] + self.turn_rate._integral_on(nodes, turn_piece)
-        dx = half * ((speed * np.cos(heading)) @ _GAUSS_WEIGHTS)
-        dy = half * ((speed * np.sin(heading)) @ _GAUSS_WEIGHTS)
+        # The weighted sums piece by piece, (P, 8) @ (8,).
+        dx = half * (np.ascontiguousarray((speed * np.cos(heading)).T) @ _GAUSS_WEIGHTS)
+        dy = half * (np.ascontiguousarray((speed * np.sin(heading)).T) @ _GAUSS_WEIGHTS)
         at_times = np.searchsorted(breaks, times)
         pose = np.empty((times.size, 3))
         pose[:, 0] = self.start[0] + np.concatenate(([0.0], np.cumsum(dx)))[at_times]
         pose[:, 1] = self.start[1] + np.concatenate(([0.0], np.cumsum(dy)))[at_times]
-        pose[:, 2] = self.heading(times)
+        heading_at = self.turn_rate._integral_on(times, self.turn_rate._piece_of(times))
+        pose[:, 2] = self.start[2] + heading_at  # = self.heading(times)
         return pose
 
 

@@ -11,8 +11,9 @@ leader-follower pair (the interaction graph ``G_LF``) follow from them.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import NamedTuple, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -21,6 +22,8 @@ from .geometry import formation_parameters, reference_side
 from .path import LeaderMotion, LeaderPath, LeaderRates
 from .shapes import FormationSchedule, Offsets
 from .unicycle import FloatArray, InputLimits, wrap_angle
+
+_ScalarT = TypeVar("_ScalarT", bound=np.generic)
 
 
 class RobotReference(NamedTuple):
@@ -44,6 +47,17 @@ class RobotVelocities(NamedTuple):
     omega_r: FloatArray
 
 
+def _robots_first(array: FloatArray) -> FloatArray:
+    """``(T, n, k)`` as ``(n, k, T)`` (a view): time along the rows.
+
+    The computations here run robot by robot, time along contiguous rows
+    when the arrays come so (``FormationSchedule.offsets``), so the leader's
+    ``(T,)`` arrays broadcast along the rows; the results are handed back
+    time first, as views.
+    """
+    return array.transpose(1, 2, 0)
+
+
 def robot_velocities(
     leader: LeaderRates | LeaderMotion, offsets: Offsets
 ) -> RobotVelocities:
@@ -56,33 +70,37 @@ def robot_velocities(
         leader: The leader's reference at ``T`` times (``LeaderPath.rates``).
         offsets: Offsets ``(T, n, 2)`` and their derivatives at the same times.
     """
-    o, do, d2o = offsets.value, offsets.rate, offsets.accel
-    v = leader.speed[:, None]
-    dv = leader.accel[:, None]
-    w = leader.turn_rate[:, None]
-    dw = leader.turn_accel[:, None]
-    ux = v - w * o[..., 1] + do[..., 0]
-    uy = w * o[..., 0] + do[..., 1]
-    dux = dv - dw * o[..., 1] - w * do[..., 1] + d2o[..., 0]
-    duy = dw * o[..., 0] + w * do[..., 0] + d2o[..., 1]
+    o, do, d2o = (_robots_first(array) for array in offsets)  # (n, 2, T)
+    v, dv = leader.speed, leader.accel
+    w, dw = leader.turn_rate, leader.turn_accel
+    ux = v - w * o[:, 1] + do[:, 0]
+    uy = w * o[:, 0] + do[:, 1]
+    dux = dv - dw * o[:, 1] - w * do[:, 1] + d2o[:, 0]
+    duy = dw * o[:, 0] + w * do[:, 0] + d2o[:, 1]
     speed_sq = ux**2 + uy**2
     v_r = np.sqrt(speed_sq)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        omega_r = w + np.where(speed_sq > 0, (ux * duy - uy * dux) / speed_sq, 0.0)
-    return RobotVelocities(np.arctan2(uy, ux), v_r, omega_r)
+    # The turn of the reference point's course, 0 where it stands still.
+    turn = np.zeros_like(speed_sq)
+    np.divide(ux * duy - uy * dux, speed_sq, out=turn, where=speed_sq > 0)
+    return RobotVelocities(np.arctan2(uy, ux).T, v_r.T, (w + turn).T)
 
 
 def _reference_poses(
     leader_pose: FloatArray, offsets: FloatArray, course: FloatArray
 ) -> FloatArray:
-    """Poses ``(T, n, 3)``: ``p_1 + R(theta_1) o`` heading ``theta_1 + course``."""
-    theta1 = leader_pose[:, None, 2]
+    """Poses ``(n, T, 3)``: ``p_1 + R(theta_1) o`` heading ``theta_1 + course``.
+
+    Robots first (see ``_robots_first``); ``offsets`` is ``(T, n, 2)``,
+    ``course`` ``(T, n)``.
+    """
+    x1, y1, theta1 = leader_pose[:, 0], leader_pose[:, 1], leader_pose[:, 2]
     cos1, sin1 = np.cos(theta1), np.sin(theta1)
-    ox, oy = offsets[..., 0], offsets[..., 1]
-    pose = np.empty(offsets.shape[:-1] + (3,))
-    pose[..., 0] = leader_pose[:, None, 0] + cos1 * ox - sin1 * oy
-    pose[..., 1] = leader_pose[:, None, 1] + sin1 * ox + cos1 * oy
-    pose[..., 2] = wrap_angle(theta1 + course)
+    o = _robots_first(offsets)  # (n, 2, T)
+    ox, oy = o[:, 0], o[:, 1]
+    pose = np.empty(ox.shape + (3,))
+    pose[..., 0] = x1 + cos1 * ox - sin1 * oy
+    pose[..., 1] = y1 + sin1 * ox + cos1 * oy
+    pose[..., 2] = wrap_angle(theta1 + course.T)
     return pose
 
 
@@ -104,7 +122,7 @@ def robot_references(leader: LeaderMotion, offsets: Offsets) -> RobotReference:
     """
     velocities = robot_velocities(leader, offsets)
     pose = _reference_poses(leader.pose, offsets.value, velocities.course)
-    return RobotReference(pose, velocities.v_r, velocities.omega_r)
+    return RobotReference(pose.transpose(1, 0, 2), velocities.v_r, velocities.omega_r)
 
 
 @dataclass(frozen=True)
@@ -147,24 +165,46 @@ class InteractionGraph:
         """Number of robots."""
         return len(self.leaders)
 
-    @property
+    @functools.cached_property
     def first(self) -> NDArray[np.intp]:
         """``(n,)`` index of each robot's first leader (itself for ``R_1``)."""
-        return np.array(
-            [lead[0] if lead else 0 for lead in self.leaders], dtype=np.intp
+        return _read_only(
+            np.array([lead[0] if lead else 0 for lead in self.leaders], dtype=np.intp)
         )
 
-    @property
+    @functools.cached_property
     def second(self) -> NDArray[np.intp]:
         """``(n,)`` index of the second leader; the first again for SBOC."""
-        return np.array(
-            [lead[-1] if lead else 0 for lead in self.leaders], dtype=np.intp
+        return _read_only(
+            np.array([lead[-1] if lead else 0 for lead in self.leaders], dtype=np.intp)
         )
 
-    @property
+    @functools.cached_property
     def is_ssoc(self) -> NDArray[np.bool_]:
         """``(n,)`` True for the SSOC followers."""
-        return np.array([len(lead) == 2 for lead in self.leaders])
+        return _read_only(np.array([len(lead) == 2 for lead in self.leaders]))
+
+    @functools.cached_property
+    def _ssoc(self) -> NDArray[np.intp]:
+        """The SSOC followers' indices."""
+        return _read_only(np.nonzero(self.is_ssoc)[0])
+
+    @functools.cached_property
+    def _pairs(self) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+        """Leaders and followers of the pairs, one pass of geometry for all.
+
+        ``(first[j], j)`` for each robot, then ``(second[j], j)`` for each
+        SSOC follower.
+        """
+        leaders = np.concatenate((self.first, self.second[self._ssoc]))
+        followers = np.concatenate((np.arange(self.n_robots), self._ssoc))
+        return _read_only(leaders), _read_only(followers)
+
+
+def _read_only(array: NDArray[_ScalarT]) -> NDArray[_ScalarT]:
+    """``array``, made read-only (it is kept and handed out again)."""
+    array.setflags(write=False)
+    return array
 
 
 class ReferenceTable(NamedTuple):
@@ -231,28 +271,33 @@ def _formation_table(
     time: FloatArray,
 ) -> ReferenceTable:
     """The table of ``reference_table`` from the robots' reference velocities."""
-    pose = _reference_poses(leader_pose, offsets.value, velocities.course)
-    lead_i = pose[:, graph.first]
-    separation, bearing, deviation = formation_parameters(lead_i, pose)
-    # The second leader and the side only exist for the SSOC followers; for
-    # the others l_kj is l_ij and the side 0.
+    pose = _reference_poses(leader_pose, offsets.value, velocities.course)  # (n, T, 3)
+    # Every pair (i, j) and, for the SSOC followers, (k, j) in one pass; the
+    # second leader and the side only exist for the SSOC followers (for the
+    # others l_kj is l_ij and the side 0).
+    n, ssoc = graph.n_robots, graph._ssoc
+    leaders, followers = graph._pairs
+    lengths, bearings, deviations = formation_parameters(
+        pose[leaders], pose[followers]
+    )  # (n + m, T)
+    separation, bearing, deviation = lengths[:n], bearings[:n], deviations[:n]
     separation2 = separation.copy()
-    side = np.zeros_like(separation)
-    ssoc = np.flatnonzero(graph.is_ssoc)
+    separation2[ssoc] = lengths[n:]
+    side = np.zeros(separation.shape)
     if ssoc.size:
-        lead_k, follower = pose[:, graph.second[ssoc]], pose[:, ssoc]
-        separation2[:, ssoc] = formation_parameters(lead_k, follower)[0]
-        side[:, ssoc] = reference_side(lead_i[:, ssoc], lead_k, follower)
+        side[ssoc] = reference_side(
+            pose[graph.first[ssoc]], pose[graph.second[ssoc]], pose[ssoc]
+        )
     return ReferenceTable(
         time=time,
-        pose=pose,
+        pose=pose.transpose(1, 0, 2),
         v_r=velocities.v_r,
         omega_r=velocities.omega_r,
-        separation=separation,
-        bearing=bearing,
-        deviation=deviation,
-        separation2=separation2,
-        side=side,
+        separation=separation.T,
+        bearing=bearing.T,
+        deviation=deviation.T,
+        separation2=separation2.T,
+        side=side.T,
     )
 
 

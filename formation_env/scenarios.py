@@ -76,6 +76,7 @@ class RealismRanges:
             return scenario
         randomized = replace(scenario, **drawn)
         randomized._tables.update(scenario._tables)  # the same reference tables
+        randomized._checked.update(scenario._checked)
         return randomized
 
 
@@ -119,6 +120,9 @@ class Scenario:
     _tables: dict[float, ReferenceTable] = field(
         default_factory=dict, init=False, repr=False, compare=False
     )
+    _checked: set[tuple[float, InputLimits]] = field(
+        default_factory=set, init=False, repr=False, compare=False
+    )
 
     def __post_init__(self) -> None:
         n = self.graph.n_robots
@@ -142,7 +146,7 @@ class Scenario:
         if (
             noise.shape != (2,)
             or not all(isinstance(v, (int, float, np.number)) for v in noise)
-            or not np.all(np.isfinite(noise.astype(float)))
+            or not np.isfinite(noise.astype(float)).all()
             or min(noise) < 0
         ):
             raise ValueError(
@@ -189,13 +193,15 @@ class Scenario:
         """The reference table on the grid ``t_k = k dt``, checked against (22).
 
         The table is built once per ``dt`` and kept (read-only) on the
-        scenario, so a builder that checked it does not pay for it twice.
+        scenario, so a builder that checked it does not pay for it twice;
+        nor is it checked twice against the same limits.
         """
         key = float(dt)
         table = self._tables.get(key)
         if table is not None:
-            if check:
+            if check and (key, limits) not in self._checked:
                 check_reference_limits(table, limits, self.name)
+                self._checked.add((key, limits))
             return table
         time = np.arange(self.num_steps(dt) + 1, dtype=np.float64) * dt
         # Checked while it is built: a refused path is not integrated.
@@ -210,6 +216,8 @@ class Scenario:
         for array in table:
             array.setflags(write=False)
         self._tables[key] = table
+        if check:
+            self._checked.add((key, limits))
         return table
 
     def start_poses(

@@ -146,7 +146,8 @@ class FormationSchedule:
         times = np.asarray(times, dtype=np.float64)
         current = np.asarray(self.shapes[self.initial], dtype=np.float64)
         # Value, rate and accel together, ``(3, n, 2, T)``: time last, so each
-        # switch adds its step times its blend along contiguous rows.
+        # switch adds its step times its blend along contiguous rows. They
+        # are handed out as ``(T, n, 2)`` views.
         along_time = current.shape + (1,) * times.ndim
         total = np.zeros((3,) + current.shape + times.shape)
         total[0] = current.reshape(along_time)
@@ -155,5 +156,6 @@ class FormationSchedule:
             blend = np.array(raised_cosine(times, switch.start, switch.end))
             total += (target - current).reshape(along_time) * blend[:, None, None]
             current = target
-        value, rate, accel = np.ascontiguousarray(np.moveaxis(total, (1, 2), (-2, -1)))
+        time_axes = tuple(range(3, total.ndim))
+        value, rate, accel = total.transpose((0, *time_axes, 1, 2))
         return Offsets(value, rate, accel)
