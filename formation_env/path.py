@@ -39,24 +39,19 @@ class _Pieces(NamedTuple):
     start: FloatArray  # (n + 1,) the anchor a
     value: FloatArray  # (n + 1,) f(a)
     cumulative: FloatArray  # (n + 1,) F(a), with F(knots[0]) = 0
-    slope: FloatArray  # (n + 1,) df/dt on the piece
-    half_slope: FloatArray  # (n + 1,) slope / 2
+    half_slope: FloatArray  # (n + 1,) half the slope df/dt on the piece
     width: FloatArray  # (n + 1,) the piece's length (0 for the outer pieces)
 
     @classmethod
     def of(cls, t: FloatArray, f: FloatArray, slope: FloatArray) -> _Pieces:
         """The coefficients for knots ``t``, values ``f``, piece slopes ``slope``."""
         widths = t[1:] - t[:-1]
-        cumulative = np.concatenate(([0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * widths)))
-        anchor = np.concatenate(([0], np.arange(t.size)))
-        bounds = t.copy()
-        bounds[-1] = np.nextafter(t[-1], np.inf)
+        areas = 0.5 * (f[1:] + f[:-1]) * widths
         return cls(
-            bounds=bounds,
-            start=t[anchor],
-            value=f[anchor],
-            cumulative=cumulative[anchor],
-            slope=slope,
+            bounds=np.concatenate((t[:-1], [np.nextafter(t[-1], np.inf)])),
+            start=np.concatenate((t[:1], t)),
+            value=np.concatenate((f[:1], f)),
+            cumulative=np.concatenate(([0.0, 0.0], np.cumsum(areas))),
             half_slope=0.5 * slope,
             width=np.concatenate(([0.0], widths, [0.0])),
         )

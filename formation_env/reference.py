@@ -277,17 +277,14 @@ def _formation_table(
     # others l_kj is l_ij and the side 0).
     n, ssoc = graph.n_robots, graph._ssoc
     leaders, followers = graph._pairs
-    lengths, bearings, deviations = formation_parameters(
-        pose[leaders], pose[followers]
-    )  # (n + m, T)
+    lead, follow = pose[leaders], pose[followers]  # (n + m, T, 3)
+    lengths, bearings, deviations = formation_parameters(lead, follow)
     separation, bearing, deviation = lengths[:n], bearings[:n], deviations[:n]
     separation2 = separation.copy()
     separation2[ssoc] = lengths[n:]
     side = np.zeros(separation.shape)
     if ssoc.size:
-        side[ssoc] = reference_side(
-            pose[graph.first[ssoc]], pose[graph.second[ssoc]], pose[ssoc]
-        )
+        side[ssoc] = reference_side(lead[ssoc], lead[n:], follow[n:])
     return ReferenceTable(
         time=time,
         pose=pose.transpose(1, 0, 2),
