@@ -127,7 +127,7 @@ class PiecewiseLinear:
     def integral(self, time: ArrayLike) -> FloatArray:
         """``int_0^time f(s) ds``, in closed form (exact for linear pieces)."""
         time = np.asarray(time, dtype=np.float64)
-        return self._antiderivative(time) - self._at_zero
+        return self._from_zero(self._antiderivative(time))
 
     def _piece_of(self, time: ArrayLike) -> NDArray[np.intp]:
         """The piece ``0..n`` of ``time`` for ``_integral_on``.
@@ -143,7 +143,11 @@ class PiecewiseLinear:
         For finite times: where many share a few pieces (quadrature nodes),
         finding the pieces once for all of them saves the search.
         """
-        return self._antiderivative(time, piece) - self._at_zero
+        return self._from_zero(self._antiderivative(time, piece))
+
+    def _from_zero(self, antiderivative: FloatArray) -> FloatArray:
+        """``F(t) - F(0)`` from ``F(t)``: nothing to subtract when ``F(0) = 0``."""
+        return antiderivative - self._at_zero if self._at_zero else antiderivative
 
     def _antiderivative(
         self, s: FloatArray, piece: NDArray[np.intp] | None = None

@@ -73,10 +73,11 @@ def robot_velocities(
     o, do, d2o = (_robots_first(array) for array in offsets)  # (n, 2, T)
     v, dv = leader.speed, leader.accel
     w, dw = leader.turn_rate, leader.turn_accel
-    ux = v - w * o[:, 1] + do[:, 0]
-    uy = w * o[:, 0] + do[:, 1]
-    dux = dv - dw * o[:, 1] - w * do[:, 1] + d2o[:, 0]
-    duy = dw * o[:, 0] + w * do[:, 0] + d2o[:, 1]
+    w_o, dw_o, w_do = w * o, dw * o, w * do  # both components at once
+    ux = v - w_o[:, 1] + do[:, 0]
+    uy = w_o[:, 0] + do[:, 1]
+    dux = dv - dw_o[:, 1] - w_do[:, 1] + d2o[:, 0]
+    duy = dw_o[:, 0] + w_do[:, 0] + d2o[:, 1]
     speed_sq = ux**2 + uy**2
     v_r = np.sqrt(speed_sq)
     # The turn of the reference point's course, 0 where it stands still.
@@ -96,10 +97,10 @@ def _reference_poses(
     x1, y1, theta1 = leader_pose[:, 0], leader_pose[:, 1], leader_pose[:, 2]
     cos1, sin1 = np.cos(theta1), np.sin(theta1)
     o = _robots_first(offsets)  # (n, 2, T)
-    ox, oy = o[:, 0], o[:, 1]
-    pose = np.empty(ox.shape + (3,))
-    pose[..., 0] = x1 + cos1 * ox - sin1 * oy
-    pose[..., 1] = y1 + sin1 * ox + cos1 * oy
+    cos_o, sin_o = cos1 * o, sin1 * o
+    pose = np.empty(o.shape[:1] + o.shape[2:] + (3,))
+    pose[..., 0] = x1 + cos_o[:, 0] - sin_o[:, 1]
+    pose[..., 1] = y1 + sin_o[:, 0] + cos_o[:, 1]
     pose[..., 2] = wrap_angle(theta1 + course.T)
     return pose
 
