@@ -307,8 +307,8 @@ def ramped_turn_rate(
     if ramp <= 0:
         raise ValueError(f"ramp must be > 0 s, got {ramp}")
     starts = [s for s, _ in segments]
-    too_short = any(b - a <= ramp for a, b in zip(starts[:-1], starts[1:], strict=True))
-    if not segments or starts[0] != 0.0 or too_short:
+    steps = zip(starts[:-1], starts[1:], strict=True)
+    if not segments or starts[0] != 0.0 or any(b - a <= ramp for a, b in steps):
         raise ValueError(
             "segments must start at t=0 and be longer than the ramp "
             f"({ramp} s), got start times {starts}"
