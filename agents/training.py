@@ -56,6 +56,7 @@ class TrainConfig:
     norm_reward: bool = True
     clip_obs: float = 10.0
     checkpoint_every: int = 100_000
+    prefetch: bool = True
 
     def __post_init__(self) -> None:
         PolicyHead(kind=self.kind, residual_scale=self.residual_scale)
@@ -97,10 +98,11 @@ class TrainConfig:
                     value, str
                 )
                 raise ValueError(f"config {name} must be {bounds}, got {value!r}{hint}")
-        if not isinstance(self.norm_reward, bool):
-            raise ValueError(
-                f"config norm_reward must be true or false, got {self.norm_reward!r}"
-            )
+        for flag in ("norm_reward", "prefetch"):
+            if not isinstance(getattr(self, flag), bool):
+                raise ValueError(
+                    f"config {flag} must be true or false, got {getattr(self, flag)!r}"
+                )
         if not self.net_arch or not all(
             isinstance(w, int) and not isinstance(w, bool) and w > 0
             for w in self.net_arch
@@ -210,7 +212,9 @@ def make_vec_env(
 
     options = dict(config.scenario_options)
     options.update(scenario_options or {})
-    venv: Any = FormationVecEnv(config.num_formations, scenario, options, seed=seed)
+    venv: Any = FormationVecEnv(
+        config.num_formations, scenario, options, seed=seed, prefetch=config.prefetch
+    )
     if config.kind == "ppo-residual":
         from .residual import ResidualActions
 

@@ -47,8 +47,10 @@ class FormationVecEnv(VecEnv):
         scenario_options: The scenario's options, or one mapping per formation.
         seed: Seeds the formations at the first ``reset`` (as ``seed(seed)``).
         **env_options: ``leader``, ``max_cycles``, ``dt``, ``weights``,
-            ``leader_gains`` of ``BatchedFormationEnv`` (actions are always
-            normalized).
+            ``leader_gains``, ``prefetch`` and the realism options of
+            ``BatchedFormationEnv`` (actions are always normalized).
+            ``prefetch=True`` draws randomized episodes in a worker process;
+            ``close()`` stops it.
     """
 
     render_mode: str | None = None
@@ -145,7 +147,8 @@ class FormationVecEnv(VecEnv):
         return obs, rewards, dones, infos
 
     def close(self) -> None:
-        """Nothing to release."""
+        """Stop the batched env's prefetch worker, if any."""
+        self.batch.close()
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         """The batched env's attribute ``attr_name``, once per slot in ``indices``."""

@@ -21,13 +21,18 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from . import kernels
 from .control import RHLFGains
+from .prefetch import EpisodePrefetcher
 from .realism import RealismOptions, episode_realism, realism_options, sim_realism
 from .reference import ReferenceTable
 from .scenarios import Scenario
 from .simulator import EpisodeSource, FormationSimulator, check_env_options
 from .tracking import CostWeights
 from .unicycle import FloatArray, InputLimits
+
+COLLECT_EVERY = 16
+"""With ``prefetch``: steps between receiving the worker's episodes."""
 
 SeedLike = int | Sequence[int | None] | None
 """A base seed (formation ``b`` gets ``seed + b``), one seed per formation, or None."""
@@ -74,6 +79,11 @@ class BatchedFormationEnv:
         weights: ``(q1, q2, q3)`` of the stage cost (13).
         leader_gains: ``RHLFGains`` of the leader's RH-LF law.
         auto_reset: Start a formation's next episode as soon as one ends.
+        prefetch: Draw the next episodes of randomized scenarios ahead, in a
+            worker process (``formation_env.prefetch``): the same episodes,
+            bit for bit, off the stepping process (not with pose or actuator
+            noise, which also draw from the formations' generators). Call
+            ``close()`` to stop the worker.
         **realism: The realism options of ``FormationEnv`` (``pose_noise``,
             ``actuator_noise``, ``delay``, ``robot_limits``,
             ``safety_radius``, ``terminate_on_contact``, ``contact_penalty``,
@@ -94,6 +104,7 @@ class BatchedFormationEnv:
         weights: tuple[float, float, float] | CostWeights = (0.1, 0.1, 0.05),
         leader_gains: RHLFGains | None = None,
         auto_reset: bool = True,
+        prefetch: bool = False,
         **realism: Any,
     ) -> None:
         if not (isinstance(num_formations, (int, np.integer)) and num_formations > 0):
@@ -189,16 +200,22 @@ class BatchedFormationEnv:
         self._rngs = [np.random.default_rng() for _ in range(batch)]
         self._scale = 0.5 * (self.limits.high - self.limits.low)
         self._centre = 0.5 * (self.limits.high + self.limits.low)
-        if self.realism.robot_limits is not None:  # (m, 2): each agent onto its robot's
+        if self.realism.robot_limits is not None:  # each agent onto its robot's
             agent_limits = [self.realism.robot_limits[j] for j in self.agent_rows]
             self._scale = np.array([0.5 * (m.high - m.low) for m in agent_limits])
             self._centre = np.array([0.5 * (m.high + m.low) for m in agent_limits])
+        # (m, 2): agent a's action a_n is centre[a] + scale[a] * a_n.
+        self._scale = np.broadcast_to(self._scale, (self.n_agents, 2)).copy()
+        self._centre = np.broadcast_to(self._centre, (self.n_agents, 2)).copy()
         self._episodes: list[Any] = [None] * batch
         self.episode_steps = np.zeros(batch, dtype=np.intp)
         self.step_count = np.zeros(batch, dtype=np.intp)
         self.episode_count = np.zeros(batch, dtype=np.intp)
         self._needs_reset = np.ones(batch, dtype=bool)
         self._command = np.zeros((2, batch, n))  # (v, omega) components
+        self._prefetch = self._prefetcher(prefetch)
+        self._never = np.zeros(batch, dtype=bool)  # no termination without realism
+        self._never.setflags(write=False)
 
     # ------------------------------------------------------------------ API
 
@@ -268,13 +285,26 @@ class BatchedFormationEnv:
                 f"{np.flatnonzero(self._needs_reset).tolist()} need reset() first"
             )
         command = self._validate(actions)
+        if self._prefetch is not None and self.step_count[0] % COLLECT_EVERY == 0:
+            self._prefetch.collect()
         tracking, _, clipped = self.sim.step(command)
         self.step_count += 1
         done = self.step_count >= self.episode_steps
         rows = self.agent_rows
-        obs = tracking.observation[:, rows].astype(np.float32)
-        reward = tracking.cost[:, rows] * -self.dt
-        agent_clipped = clipped[:, rows] | self._normalized_clipped
+        obs = np.empty((self.num_formations, self.n_agents, 5), dtype=np.float32)
+        reward = np.empty((self.num_formations, self.n_agents))
+        agent_clipped = np.empty((self.num_formations, self.n_agents), dtype=bool)
+        kernels.agent_outputs(
+            self.sim.observation_soa,
+            tracking.cost,
+            clipped,
+            self._normalized_clipped,
+            rows,
+            self.dt,
+            obs,
+            reward,
+            agent_clipped,
+        )
         if self._sim_realism is not None:
             return self._finish_real(obs, reward, done, agent_clipped)
         final = obs
@@ -289,7 +319,7 @@ class BatchedFormationEnv:
         return BatchStep(
             observation=obs,
             reward=reward,
-            terminated=np.zeros(self.num_formations, dtype=bool),
+            terminated=self._never,
             truncated=done,
             final_observation=final,
             clipped=agent_clipped,
@@ -354,7 +384,27 @@ class BatchedFormationEnv:
         """``(B, n, 3)`` actual poses of every robot."""
         return self.sim.poses
 
+    def close(self) -> None:
+        """Stop the prefetch worker, if any (the env stays usable, drawing in place)."""
+        if self._prefetch is not None:
+            self._prefetch.close()
+            self._prefetch = None
+
     # ------------------------------------------------------------- helpers
+
+    def _prefetcher(self, prefetch: Any) -> EpisodePrefetcher | None:
+        """The worker that draws randomized episodes ahead, if asked for and useful."""
+        if not isinstance(prefetch, (bool, np.bool_)):
+            raise ValueError(f"prefetch must be True or False, got {prefetch!r}")
+        if not prefetch or not any(s.randomized for s in self._sources):
+            return None
+        if self._sim_realism is not None and self._sim_realism.noise:
+            raise ValueError(
+                "prefetch=True needs the formations' generators for the draws "
+                "alone; pose or actuator noise also draws from them during an "
+                "episode: use prefetch=False with noise"
+            )
+        return EpisodePrefetcher(self._sources)
 
     def _seeds(self, seed: SeedLike) -> list[int | None]:
         if seed is None:
@@ -374,7 +424,10 @@ class BatchedFormationEnv:
         poses = np.empty((slots.size, self.n_robots, 3))
         for i, b in enumerate(slots.tolist()):
             source = self._sources[b]
-            scenario, table, poses[i] = source.draw(self._rngs[b])
+            if self._prefetch is not None and source.randomized:
+                scenario, table, poses[i] = self._prefetch.take(b, self._rngs[b])
+            else:
+                scenario, table, poses[i] = source.draw(self._rngs[b])
             if source.randomized:
                 self.sim.set_table(int(self._table_of[b]), table, scenario.graph)
             if self._sim_realism is not None:
@@ -408,28 +461,30 @@ class BatchedFormationEnv:
         """Check ``(B, m, 2)`` actions and build the ``(B, n, 2)`` physical command."""
         shape = (self.num_formations, self.n_agents, 2)
         try:
-            value = np.asarray(actions, dtype=np.float64)
+            value = np.asarray(actions)
+            if value.dtype not in (np.float32, np.float64):
+                value = value.astype(np.float64)
         except (TypeError, ValueError):
             raise ValueError(f"actions are not numeric: {actions!r}") from None
         if value.shape != shape:
             raise ValueError(
                 f"actions must have shape (B, m, 2) = {shape}, got {value.shape}"
             )
-        if not np.isfinite(value).all():
-            b, j, _ = np.argwhere(~np.isfinite(value))[0]
+        normalized_clipped = np.empty(shape[:2], dtype=bool)
+        bad = kernels.agent_command(
+            value,
+            self.agent_rows,
+            self.normalize_actions,
+            self._centre,
+            self._scale,
+            self._command,
+            normalized_clipped,
+        )
+        if bad >= 0:
+            b, j = divmod(bad, self.n_agents)
             raise ValueError(
                 f"action of formation {b}, agent {self.possible_agents[j]} must be "
                 f"finite, got {value[b, j]}"
             )
-        if self.normalize_actions:
-            bounded = np.minimum(value, 1.0)
-            np.maximum(bounded, -1.0, out=bounded)
-            differs = bounded != value
-            self._normalized_clipped = differs[..., 0] | differs[..., 1]
-            bounded *= self._scale
-            bounded += self._centre
-            value = bounded
-        else:
-            self._normalized_clipped = np.zeros(shape[:2], dtype=bool)
-        self._command[:, :, self.agent_rows] = value.transpose(2, 0, 1)
+        self._normalized_clipped = normalized_clipped
         return self._command.transpose(1, 2, 0)

@@ -378,3 +378,68 @@ def step(
         _track_formation(
             b, new_pose, rows, first, second, ssoc, weights, desired, observation, cost
         )
+
+
+@njit(cache=True)
+def agent_command(
+    actions: FloatArray,
+    agent_rows: IndexArray,
+    normalize: bool,
+    centre: FloatArray,
+    scale: FloatArray,
+    command: FloatArray,
+    normalized_clipped: BoolArray,
+) -> int:
+    """The ``(2, B, n)`` command from the ``(B, m, 2)`` actions of the agents.
+
+    Agent ``a`` drives robot ``agent_rows[a]``. With ``normalize`` each
+    action is first bounded to ``[-1, 1]`` (``normalized_clipped`` says
+    where that changed it) and mapped to ``centre[a] + scale[a] * action``.
+    Returns the flat index ``b m + a`` of the first action that is not
+    finite, having written nothing, or -1.
+    """
+    batch, agents, _ = actions.shape
+    for b in range(batch):
+        for a in range(agents):
+            if not (np.isfinite(actions[b, a, 0]) and np.isfinite(actions[b, a, 1])):
+                return b * agents + a
+    for b in range(batch):
+        for a in range(agents):
+            j = agent_rows[a]
+            if normalize:
+                changed = False
+                for c in range(2):
+                    value = actions[b, a, c]
+                    bounded = max(min(value, 1.0), -1.0)
+                    if bounded != value:
+                        changed = True
+                    command[c, b, j] = bounded * scale[a, c] + centre[a, c]
+                normalized_clipped[b, a] = changed
+            else:
+                command[0, b, j] = actions[b, a, 0]
+                command[1, b, j] = actions[b, a, 1]
+                normalized_clipped[b, a] = False
+    return -1
+
+
+@njit(cache=True)
+def agent_outputs(
+    observation: FloatArray,
+    cost: FloatArray,
+    clipped: BoolArray,
+    normalized_clipped: BoolArray,
+    agent_rows: IndexArray,
+    dt: float,
+    agent_observation: NDArray[np.float32],
+    reward: FloatArray,
+    agent_clipped: BoolArray,
+) -> None:
+    """Per agent: float32 observation ``(B, m, 5)``, reward ``-L dt``, clipped."""
+    batch = observation.shape[1]
+    for b in range(batch):
+        for a in range(agent_rows.shape[0]):
+            j = agent_rows[a]
+            for c in range(5):
+                agent_observation[b, a, c] = np.float32(observation[c, b, j])
+            reward[b, a] = cost[b, j] * -dt
+            agent_clipped[b, a] = clipped[b, j] or normalized_clipped[b, a]

@@ -398,6 +398,11 @@ class FormationSimulator:
         return self.table_steps[self.table_index]
 
     @property
+    def observation_soa(self) -> FloatArray:
+        """``(5, B, n)`` the observations, component first (``tracking`` is a view)."""
+        return self._observation
+
+    @property
     def current_rows(self) -> FloatArray:
         """``(B, n, F)`` the reference rows ``TABLE_FIELDS`` of the current step."""
         return self._rows.transpose(1, 2, 0)
@@ -499,14 +504,14 @@ class FormationSimulator:
         mode, leader_act = self._leader_mode()
         recording = mode == kernels.LEADER_LAW and bool((self._recorder >= 0).any())
         before = self.step_index.copy() if recording else self.step_index
-        shape = self._pose_soa.shape
-        poses = np.empty(shape)
-        act = np.empty(wanted.shape)
-        clipped = np.empty(shape[1:], dtype=bool)
-        rows = np.empty((self._store.shape[0],) + shape[1:])
-        desired = np.empty(shape)
-        observation = np.empty((5,) + shape[1:])
-        cost = np.empty(shape[1:])
+        fields = self._store.shape[0]
+        # One new block for the step's arrays: poses, actions, reference rows,
+        # desired poses, observations, costs (components of (B, n) each).
+        block = np.empty((3 + 2 + fields + 3 + 5 + 1,) + wanted.shape[1:])
+        poses, act, rows = block[:3], block[3:5], block[5 : 5 + fields]
+        desired = block[5 + fields : 8 + fields]
+        observation, cost = block[8 + fields : 13 + fields], block[13 + fields]
+        clipped = np.empty(wanted.shape[1:], dtype=bool)
         # Round-off is not clipping: float32(0.6) of the action Box, or the
         # normalized +1 mapped to 0.6 + 1 ulp, are on the limit.
         kernels.step(

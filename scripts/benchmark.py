@@ -11,9 +11,12 @@ single-threaded; torch is set to one thread, also for the peers):
 - batched formation-steps/s and robot-steps/s for B in 1, 64, 1024, 4096;
 - RH-LF feedback-mode actions/s on batches of observations;
 - SB3 PPO training env-steps/s on ``FormationVecEnv`` and the share of the
-  training wall time spent in the env (by cProfile, and by a timer), over
-  16 rollouts (5 episodes of every formation, so that the episode draws of
-  the auto-resets count as they do in a long training run);
+  training wall time spent in the env (by cProfile, and by a timer), with
+  the training set-up (``prefetch``: the next episodes drawn in a worker
+  process), over 16 rollouts (5 episodes of every formation, so that the
+  auto-resets count as in a long run) after a first run of 16 rollouts
+  from the first reset (whose share is printed too), and the worker's CPU
+  time;
 - the peak memory;
 - MPE2 ``simple_spread`` (parallel, continuous, N=3) and VMAS ``navigation``
   (3 agents, CPU) on the same settings, with the ratio ours/theirs;
@@ -260,21 +263,33 @@ def ppo_figures(formations: int, timesteps: int) -> dict[str, float] | None:
             verbose=0,
         )
 
-    venv = TimedVecEnv(formations, "random", options, seed=0)
+    # The training set-up: prefetch on (agents/config/random.yaml), so the
+    # next episodes are drawn by a worker process on the other core.
+    children_before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    venv = TimedVecEnv(formations, "random", options, seed=0, prefetch=True)
     ppo = model(venv)
+    # From the first reset: the start-up (first episodes drawn in place, the
+    # worker starting) included.
     TimedVecEnv.env_seconds = 0.0
     start = time.perf_counter()
     ppo.learn(timesteps)
+    start_share = TimedVecEnv.env_seconds / (time.perf_counter() - start)
+    # Then the same run goes on, as a long training run does: timed, then
+    # profiled.
+    TimedVecEnv.env_seconds = 0.0
+    start = time.perf_counter()
+    ppo.learn(timesteps, reset_num_timesteps=False)
     wall = time.perf_counter() - start
     timer_share = TimedVecEnv.env_seconds / wall
-    steps = ppo.num_timesteps
-
-    venv = TimedVecEnv(formations, "random", options, seed=1)
-    ppo = model(venv)
     profiler = cProfile.Profile()
     profiler.enable()
-    ppo.learn(timesteps)
+    ppo.learn(timesteps, reset_num_timesteps=False)
     profiler.disable()
+    venv.close()  # joins the worker, so its CPU time is counted below
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    worker = (children.ru_utime + children.ru_stime) - (
+        children_before.ru_utime + children_before.ru_stime
+    )
     stats = pstats.Stats(profiler)
     total = max(v[3] for v in stats.stats.values())  # type: ignore[attr-defined]
     # FormationVecEnv.step_wait and .reset (agents/vec_env.py), cumulative.
@@ -285,10 +300,12 @@ def ppo_figures(formations: int, timesteps: int) -> dict[str, float] | None:
         and name in ("step_wait", "reset")
     )
     return {
-        "rate": steps / wall,
+        "rate": timesteps / wall,
         "timer_share": timer_share,
         "profile_share": env_time / total,
-        "steps": float(steps),
+        "start_share": start_share,
+        "worker_seconds": worker,
+        "steps": float(3 * timesteps),
         "num_envs": float(venv.num_envs),
     }
 
@@ -579,7 +596,8 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_ppo:
         formations = 32
         # One rollout is 128 steps of 64 slots; an episode of 'random' is 400
-        # steps: 16 rollouts hold 5 episodes of every formation (8 in --quick: 2.5).
+        # steps: 16 rollouts hold 5 episodes of every formation (8 in --quick:
+        # 2.5). Three runs: from the first reset, then on: timed, profiled.
         timesteps = 8 * 8192 if args.quick else 16 * 8192
         print(
             f"\nSB3 PPO on FormationVecEnv ({formations} formations 'random' = "
@@ -597,6 +615,14 @@ def main(argv: list[str] | None = None) -> int:
                 f"  {'env share of training wall time':<44s} "
                 f"{100 * ppo['profile_share']:>13.1f}% (cProfile), "
                 f"{100 * ppo['timer_share']:.1f}% (timer)"
+            )
+            print(
+                f"  {'  the first run, from the first reset':<44s} "
+                f"{100 * ppo['start_share']:>13.1f}% (timer)"
+            )
+            print(
+                f"  {'  episode-draw worker (other core), CPU':<44s} "
+                f"{ppo['worker_seconds']:>13.2f} s over the three runs"
             )
 
     if cpu_share:

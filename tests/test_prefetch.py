@@ -1,0 +1,110 @@
+"""Episodes drawn ahead in a worker process are the episodes drawn in place."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from formation_env.batch import BatchedFormationEnv
+from formation_env.prefetch import EpisodePrefetcher
+from formation_env.simulator import EpisodeSource
+from formation_env.unicycle import PAPER_LIMITS
+
+# Short episodes: many auto-resets in few steps.
+OPTIONS = {"n_robots": 3, "duration": 3.0}
+
+
+def settle(prefetcher, formations, seconds=30.0):
+    """Wait until the worker has sent the next episode of every stream."""
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        prefetcher.collect()
+        if all(
+            prefetcher.pending(b) or not prefetcher.streaming(b) for b in formations
+        ):
+            return
+        time.sleep(0.01)
+
+
+def rollout(prefetch: bool, steps: int = 150, kill_worker_at: int | None = None):
+    env = BatchedFormationEnv(4, "random", OPTIONS, prefetch=prefetch)
+    rng = np.random.default_rng(0)
+    observations = [env.reset(seed=5)]
+    for i in range(steps):
+        if i == 70:  # a new seed for two formations; the others keep theirs
+            env.reset(seed=[None, 3, None, 11])
+        if i == 100:
+            env.seed(21)  # new generators, used at the next auto-reset
+        if i == kill_worker_at:
+            assert env._prefetch is not None
+            env._prefetch._process.terminate()
+        if env._prefetch is not None and kill_worker_at is None:
+            settle(env._prefetch, range(4))
+        out = env.step(rng.uniform(-0.6, 0.6, size=(4, 2, 2)))
+        observations.append(out.observation)
+    states = [r.bit_generator.state for r in env._rngs]
+    prefetched = env._prefetch.prefetched if env._prefetch is not None else 0
+    episodes = env.episode_count.copy()
+    env.close()
+    return np.array(observations), states, prefetched, episodes
+
+
+def test_prefetched_episodes_are_the_episodes_drawn_in_place():
+    plain, plain_states, none, episodes = rollout(False)
+    ahead, ahead_states, prefetched, same_episodes = rollout(True)
+    assert none == 0
+    np.testing.assert_array_equal(episodes, same_episodes)
+    assert episodes.sum() > 20
+    np.testing.assert_array_equal(ahead, plain)
+    assert ahead_states == plain_states
+    # The worker drew most of them: every episode but the first of a stream
+    # (after reset(seed), seed() and the start).
+    assert prefetched >= episodes.sum() - 3 * 4
+
+
+def test_a_dead_worker_leaves_the_episodes_unchanged():
+    plain, plain_states, _, _ = rollout(False)
+    ahead, ahead_states, _, _ = rollout(True, kill_worker_at=40)
+    np.testing.assert_array_equal(ahead, plain)
+    assert ahead_states == plain_states
+
+
+def test_take_follows_the_callers_generator():
+    source = EpisodeSource("random", OPTIONS, 0.1, PAPER_LIMITS)
+    prefetcher = EpisodePrefetcher([source, source])
+    try:
+        mine = [np.random.default_rng(1), np.random.default_rng(2)]
+        theirs = [np.random.default_rng(1), np.random.default_rng(2)]
+        for k in range(6):
+            for b in (0, 1):
+                if k == 3 and b == 1:  # someone else draws from the generator
+                    mine[b].random()
+                    theirs[b].random()
+                settle(prefetcher, [b])
+                _, table, poses = prefetcher.take(b, mine[b])
+                _, want_table, want_poses = source.draw(theirs[b])
+                np.testing.assert_array_equal(poses, want_poses)
+                np.testing.assert_array_equal(table.pose, want_table.pose)
+                assert mine[b].bit_generator.state == theirs[b].bit_generator.state
+        assert prefetcher.prefetched >= 12 - 3
+    finally:
+        prefetcher.close()
+    assert not prefetcher._process.is_alive()
+
+
+def test_prefetch_is_refused_with_noise_and_for_non_booleans():
+    with pytest.raises(ValueError, match="prefetch=True needs"):
+        BatchedFormationEnv(2, "random", OPTIONS, prefetch=True, pose_noise=0.01)
+    with pytest.raises(ValueError, match="prefetch must be True or False"):
+        BatchedFormationEnv(2, "random", OPTIONS, prefetch="yes")
+    with pytest.raises(ValueError, match="depth"):
+        EpisodePrefetcher([], depth=0)
+
+
+def test_fixed_scenarios_start_no_worker():
+    env = BatchedFormationEnv(2, "paper", prefetch=True)
+    assert env._prefetch is None
+    env.reset(seed=0)
+    env.close()
