@@ -10,7 +10,8 @@ one at once (auto-reset), drawing it from its own generator exactly as
 ``FormationEnv.reset()`` would. So formation ``b`` seeded with ``s`` runs the
 same episodes as a ``FormationEnv`` reset with ``seed=s``, bit for bit.
 
-numpy only; ``agents.vec_env`` puts a stable-baselines3 ``VecEnv`` over it.
+numpy and the compiled kernels (``formation_env.kernels``), no torch;
+``agents.vec_env`` puts a stable-baselines3 ``VecEnv`` over it.
 """
 
 from __future__ import annotations

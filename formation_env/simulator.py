@@ -2,9 +2,10 @@
 
 ``B`` formations of ``n`` robots step at once: the exact unicycle step (1),
 the desired poses from the leaders' actual poses (SBOC (4), SSOC), the
-Kanayama errors (5) and the stage cost (13), each as a few numpy calls over
-all robots. ``FormationEnv`` is this simulator at ``B = 1``;
-``BatchedFormationEnv`` (``formation_env.batch``) runs it at any ``B``.
+Kanayama errors (5) and the stage cost (13), each a loop over all robots
+in a compiled kernel (``formation_env.kernels``). ``FormationEnv`` is this
+simulator at ``B = 1``; ``BatchedFormationEnv`` (``formation_env.batch``)
+runs it at any ``B``.
 
 Each formation follows one of ``S`` reference tables (``table_index``), so
 formations that share a scenario share its table; a table can be replaced
@@ -12,13 +13,15 @@ formations that share a scenario share its table; a table can be replaced
 scenario. The tables are packed into one array ``(F, S, T, n)`` (the
 columns ``TABLE_FIELDS``) so that one gather per step fetches every
 formation's reference row, and the state is stored component-first
-(``(3, B, n)`` poses) so that every numpy call runs on contiguous blocks.
+(``(3, B, n)`` poses) so that every component is one contiguous block.
 
-Performance notes: at ``B = 1`` a step costs the fixed overhead of its
-numpy calls (~0.5 us each), so the code keeps their number down (``out=``
-arguments, one gather per table, SSOC only on the SSOC columns, the
-leader's RH-LF actions replayed on fixed starts); at large ``B`` it is
-bound by float64 ``sin``/``cos`` and memory traffic.
+Performance notes: the ideal step is one call of the compiled kernel
+``kernels.step`` (clip, the leader, the exact step, the reference rows, the
+tracking state) into one new block of arrays, so a step costs a few
+microseconds of Python whatever ``B`` is; the leader's RH-LF actions are
+replayed on fixed starts. Each kernel evaluates the formulas of the array
+functions (``unicycle``, ``geometry``, ``tracking``, ``control``), which
+``tests/test_kernels.py`` holds them to.
 
 Realism (``formation_env.realism``: noise, delay, per-robot limits,
 contacts, the A3 avoidance layer of ``formation_env.avoidance``, the
