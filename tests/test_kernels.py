@@ -269,3 +269,30 @@ def test_wrap_matches_wrap_angle():
     got = np.array([kernels._wrap(a) for a in angles])
     np.testing.assert_array_equal(got, wrap_angle(angles))
     assert np.all((got >= -np.pi) & (got < np.pi))
+
+
+# ------------------------------------- the fused step and the separate kernels
+
+
+def test_fused_step_matches_the_realism_step_built_from_the_separate_kernels():
+    # safety_radius alone switches the simulator to its realism step (numpy
+    # clipping, the law through control.rhlf_action, then advance and track),
+    # without changing the motion; the plain step is the fused kernels.step.
+    import formation_env as fe
+
+    rng = np.random.default_rng(3)
+    actions = rng.uniform([-0.6, -0.6], [0.7, 0.6], size=(300, 2, 2))
+    runs = []
+    for options in ({}, {"safety_radius": 1e-4}):
+        env = fe.parallel_env("random", n_robots=3, **options)
+        env.reset(seed=8)
+        assert (env.sim._real is None) == (not options)
+        poses = []
+        for action in actions:
+            if not env.agents:
+                env.reset()
+            env.step(dict(zip(env.agents, action, strict=True)))
+            poses.append(env.sim.poses.copy())
+        runs.append(np.array(poses))
+    np.testing.assert_allclose(runs[1][..., :2], runs[0][..., :2], atol=1e-12)
+    assert angle_gap(runs[1][..., 2], runs[0][..., 2]).max() < 1e-12
