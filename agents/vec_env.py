@@ -134,7 +134,7 @@ class FormationVecEnv(VecEnv):
         obs = out.observation.reshape(self.num_envs, OBS_DIM)
         rewards = out.reward.astype(np.float32).reshape(self.num_envs)
         ended = out.truncated | out.terminated
-        dones = np.repeat(ended, self.n_agents)
+        dones = ended[self._slot_formation]
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         if ended.any():
             final = out.final_observation

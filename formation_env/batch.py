@@ -213,6 +213,8 @@ class BatchedFormationEnv:
         self.step_count = np.zeros(batch, dtype=np.intp)
         self.episode_count = np.zeros(batch, dtype=np.intp)
         self._needs_reset = np.ones(batch, dtype=bool)
+        self._waiting = True  # some formation needs reset() (_needs_reset.any())
+        self._since_collect = 0
         self._command = np.zeros((2, batch, n))  # (v, omega) components
         self._prefetch = self._prefetcher(prefetch)
         self._never = np.zeros(batch, dtype=bool)  # no termination without realism
@@ -280,14 +282,17 @@ class BatchedFormationEnv:
             RuntimeError: when a formation's episode has ended and
                 ``auto_reset`` is off (call ``reset``).
         """
-        if self._needs_reset.any():
+        if self._waiting and self._needs_reset.any():
             raise RuntimeError(
                 "formations "
                 f"{np.flatnonzero(self._needs_reset).tolist()} need reset() first"
             )
         command = self._validate(actions)
-        if self._prefetch is not None and self.step_count[0] % COLLECT_EVERY == 0:
-            self._prefetch.collect()
+        if self._prefetch is not None:
+            self._since_collect += 1
+            if self._since_collect >= COLLECT_EVERY:
+                self._since_collect = 0
+                self._prefetch.collect()
         tracking, _, clipped = self.sim.step(command)
         self.step_count += 1
         done = self.step_count >= self.episode_steps
@@ -317,6 +322,7 @@ class BatchedFormationEnv:
                 obs[ended] = self.sim.tracking.observation[ended][:, rows]
             else:
                 self._needs_reset[ended] = True
+                self._waiting = True
         return BatchStep(
             observation=obs,
             reward=reward,
@@ -364,6 +370,7 @@ class BatchedFormationEnv:
                 obs[index] = self.sim.tracking.observation[index][:, self.agent_rows]
             else:
                 self._needs_reset[index] = True
+                self._waiting = True
         return BatchStep(
             observation=obs,
             reward=reward,
@@ -443,6 +450,7 @@ class BatchedFormationEnv:
         self.step_count[slots] = 0
         self.episode_count[slots] += 1
         self._needs_reset[slots] = False
+        self._waiting = bool(self._needs_reset.any())
         return poses
 
     def _restart(self, slots: NDArray[np.intp]) -> None:

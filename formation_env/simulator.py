@@ -237,6 +237,7 @@ class FormationSimulator:
         self._memo_start = np.zeros((0, 3))
         self._memo_len = np.zeros(0, dtype=np.intp)
         self._recorder = np.zeros(0, dtype=np.intp)
+        self._recording = False  # (self._recorder >= 0).any(), or True to look
         # Tables replaced after construction change every episode: never recorded.
         self._volatile = np.zeros(0, dtype=bool)
         self._replay = np.zeros(0, dtype=bool)
@@ -505,7 +506,7 @@ class FormationSimulator:
             return self._step_real(actions)
         wanted = np.asarray(actions, dtype=np.float64).transpose(2, 0, 1)
         mode, leader_act = self._leader_mode()
-        recording = mode == kernels.LEADER_LAW and bool((self._recorder >= 0).any())
+        recording = mode == kernels.LEADER_LAW and self._recording
         before = self.step_index.copy() if recording else self.step_index
         fields = self._store.shape[0]
         # One new block for the step's arrays: poses, actions, reference rows,
@@ -657,6 +658,7 @@ class FormationSimulator:
             elif not known:
                 continue
             self._recorder[table] = slot  # records (or completes) the memo
+        self._recording = bool((self._recorder >= 0).any())
         self._update_replay()
 
     def _update_replay(self) -> None:
@@ -676,6 +678,7 @@ class FormationSimulator:
         self._memo_len[tables] = steps + 1
         done = steps + 1 >= self.table_steps[tables]
         self._recorder[tables[done]] = -1
+        self._recording = bool((self._recorder >= 0).any())
 
     def _publish(self) -> Tracking:
         observation = self._observation.transpose(1, 2, 0)
