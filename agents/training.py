@@ -208,13 +208,22 @@ def make_vec_env(
     scenario_options: dict[str, Any] | None = None,
 ) -> Any:
     """The training VecEnv: formations of ``scenario``, residual actions if asked."""
+    from formation_env.prefetch import PrefetchError
+
     from .vec_env import FormationVecEnv
 
     options = dict(config.scenario_options)
     options.update(scenario_options or {})
-    venv: Any = FormationVecEnv(
-        config.num_formations, scenario, options, seed=seed, prefetch=config.prefetch
-    )
+    try:
+        venv: Any = FormationVecEnv(
+            config.num_formations,
+            scenario,
+            options,
+            seed=seed,
+            prefetch=config.prefetch,
+        )
+    except PrefetchError:  # noise draws from the generators too: draw in place
+        venv = FormationVecEnv(config.num_formations, scenario, options, seed=seed)
     if config.kind == "ppo-residual":
         from .residual import ResidualActions
 

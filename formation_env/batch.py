@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import kernels
 from .control import RHLFGains
-from .prefetch import EpisodePrefetcher
+from .prefetch import EpisodePrefetcher, PrefetchError
 from .realism import RealismOptions, episode_realism, realism_options, sim_realism
 from .reference import ReferenceTable
 from .scenarios import Scenario
@@ -407,7 +407,7 @@ class BatchedFormationEnv:
         if not prefetch or not any(s.randomized for s in self._sources):
             return None
         if self._sim_realism is not None and self._sim_realism.noise:
-            raise ValueError(
+            raise PrefetchError(
                 "prefetch=True needs the formations' generators for the draws "
                 "alone; pose or actuator noise also draws from them during an "
                 "episode: use prefetch=False with noise"

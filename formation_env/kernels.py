@@ -16,8 +16,12 @@ Each is a loop over the ``B n`` robots, so a step costs a few calls
 whatever ``B`` is, where the array functions of ``formation_env.unicycle``,
 ``formation_env.geometry`` and ``formation_env.tracking`` cost ~0.5 us per
 numpy call at small ``B``. Those array functions are the reference: the
-kernels evaluate the same formulas in the same order, and the tests hold
-them to each other (and both to independent computations). Compiled code is
+kernels evaluate the same formulas, and the tests hold them to each other
+to 1e-12 (and both to independent computations). They may differ in the
+last bits: the kernels sum the stage cost left to right (``stage_cost``
+uses a matrix product) and always wrap angles with ``mod`` (``wrap_angle``
+switches to ``floor`` from 256 angles on), so a kernel's result does not
+depend on ``B``. Compiled code is
 cached on disk (``cache=True``), so a new process loads it in milliseconds.
 """
 

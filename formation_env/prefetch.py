@@ -30,6 +30,7 @@ import os
 import pickle
 import sys
 import tempfile
+import time
 import weakref
 from collections import deque
 from collections.abc import Mapping, Sequence
@@ -42,11 +43,19 @@ from .scenarios import Scenario
 from .simulator import EpisodeSource
 from .unicycle import FloatArray
 
+
+class PrefetchError(ValueError):
+    """Prefetching cannot give the episodes drawn in place (noise is on)."""
+
+
 Episode = tuple[Scenario, ReferenceTable, FloatArray]
 """What ``EpisodeSource.draw`` returns: scenario, table, ``(n, 3)`` start poses."""
 
 DEPTH = 2
 """Episodes the worker keeps drawn ahead per formation."""
+
+STOP_SECONDS = 2.0
+"""How long ``close`` waits for the worker to end before terminating it."""
 
 
 class EpisodePrefetcher:
@@ -84,7 +93,17 @@ class EpisodePrefetcher:
             name="formation-env-prefetch",
             daemon=True,
         )
-        self._process.start()
+        try:
+            self._process.start()
+        except BaseException:
+            self._slots.remove()
+            raise
+        # Only the worker writes episodes: without this process's copy of the
+        # pipe's write end, a read from a worker that died mid-message ends
+        # (EOFError) instead of waiting for the rest.
+        writer = getattr(self._episodes, "_writer", None)
+        if writer is not None:
+            writer.close()
         self._generation = [0] * len(self._sources)
         # Per formation: (state before, state after, slot, rows, payload).
         self._ready: list[deque[tuple[Any, ...]]] = [deque() for _ in self._sources]
@@ -109,8 +128,11 @@ class EpisodePrefetcher:
         if ready is not None:
             after, slot, rows, payload = ready
             scenario, poses, table = pickle.loads(payload)
-            if table is None:  # in the shared slot: copied out before "took"
+            if slot >= 0:  # in the shared slot: copied out before "took"
                 table = self._slots.read(formation, slot, rows)
+                scenario._tables[self._sources[formation].dt] = table
+            elif table is None:  # too long for a slot: in a file of its own
+                table = _read_overflow(rows)
                 scenario._tables[self._sources[formation].dt] = table
             self._took(formation)
             rng.bit_generator.state = after
@@ -119,7 +141,7 @@ class EpisodePrefetcher:
             return scenario, table, poses
         drawn = self._sources[formation].draw(rng)
         after = rng.bit_generator.state
-        if self._streaming[formation] and self._expected[formation] == state:
+        if self._streaming[formation] and _same_state(self._expected[formation], state):
             self._expected[formation] = after  # the worker's stream goes on
         else:
             self._restart(formation, after)
@@ -146,6 +168,10 @@ class EpisodePrefetcher:
         """Stop the worker (also done when the prefetcher is collected)."""
         self._alive = False
         self._finalizer()
+        for ready in self._ready:
+            for entry in ready:
+                _drop(entry)
+            ready.clear()
 
     # ------------------------------------------------------------- helpers
 
@@ -155,8 +181,8 @@ class EpisodePrefetcher:
         """The ready episode drawn from ``state`` (without its ``before``), or None."""
         self._drain()
         ready = self._ready[formation]
-        while ready and ready[0][0] != state:
-            ready.popleft()  # from a state the generator has left
+        while ready and not _same_state(ready[0][0], state):
+            _drop(ready.popleft())  # from a state the generator has left
             self._took(formation)
         if ready:
             return ready.popleft()[1:]
@@ -179,7 +205,12 @@ class EpisodePrefetcher:
 
     def _file(self, message: tuple[Any, ...]) -> None:
         kind, formation, generation = message[:3]
+        if kind == "attached":  # both processes have it mapped: unlink it now
+            self._slots.remove()
+            return
         if generation != self._generation[formation]:
+            if kind == "episode":
+                _drop(message[3:])
             return  # a stream that was restarted since
         if kind == "episode":
             self._ready[formation].append(message[3:])
@@ -189,6 +220,8 @@ class EpisodePrefetcher:
     def _restart(self, formation: int, state: Mapping[str, Any]) -> None:
         """Start the worker drawing ``formation``'s episodes from ``state``."""
         self._generation[formation] += 1
+        for entry in self._ready[formation]:
+            _drop(entry)
         self._ready[formation].clear()
         self._expected[formation] = state
         self._streaming[formation] = self._alive
@@ -199,17 +232,31 @@ class EpisodePrefetcher:
 
 
 def _stop(requests: Any, episodes: Any, process: Any, slots: SlotStore) -> None:
-    """Ask the worker to stop; end it if it does not; remove the slots' file."""
+    """Ask the worker to stop; end it if it does not; remove the slots' file.
+
+    The episodes still in the pipe are read and dropped meanwhile, so that a
+    worker blocked on a full pipe can finish.
+    """
     try:
         requests.put(("stop", -1, -1))
     except Exception:  # pragma: no cover - the queue is already gone
         pass
-    process.join(timeout=2.0)
+    deadline = time.monotonic() + STOP_SECONDS
+    while process.is_alive() and time.monotonic() < deadline:
+        try:
+            while not episodes.empty():
+                message = episodes.get(timeout=0.05)
+                if message[0] == "episode":
+                    _drop(message[3:])
+        except Exception:  # empty, or a broken pipe: the worker is ending
+            pass
+        process.join(timeout=0.01)
     if process.is_alive():  # pragma: no cover - a stuck worker
         process.terminate()
-        process.join(timeout=2.0)
+        process.join(timeout=STOP_SECONDS)
     episodes.cancel_join_thread()
     episodes.close()
+    requests.close()
     slots.remove()
 
 
@@ -225,6 +272,7 @@ def _serve(
     # reads them; it must not wait 5 ms for the GIL behind a draw.
     sys.setswitchinterval(1e-4)
     slots = SlotStore.attach(address)
+    episodes.put(("attached", -1, -1))
     count = len(sources)
     rngs: list[np.random.Generator | None] = [None] * count
     generation = [0] * count
@@ -236,11 +284,18 @@ def _serve(
         if not wanting or not requests.empty():
             kind, b, gen, *rest = requests.get()
             if kind == "stop":
+                episodes.cancel_join_thread()  # what is unread is dropped
                 return
             if kind == "restart":
-                fresh = np.random.default_rng()
-                fresh.bit_generator.state = rest[0]
-                rngs[b], generation[b], queued[b] = fresh, gen, 0
+                generation[b], queued[b] = gen, 0
+                try:  # the caller's kind of bit generator, in its state
+                    state = rest[0]
+                    bits = getattr(np.random, state["bit_generator"])()
+                    bits.state = state
+                    rngs[b] = np.random.Generator(bits)
+                except Exception:  # not one numpy can rebuild: draw in place
+                    rngs[b] = None
+                    episodes.put(("stopped", b, gen))
             elif kind == "took" and gen == generation[b]:
                 queued[b] -= 1
             continue
@@ -260,16 +315,60 @@ def _serve(
         # `written % depth` is free once the one before it was taken.
         slot = written[b] % depth
         key = sources[b].dt
-        if slots.write(b, slot, table) and scenario._tables.get(key) is table:
-            del scenario._tables[key]  # it travels in the slot, not the pickle
-            payload = pickle.dumps((scenario, poses, None), pickle.HIGHEST_PROTOCOL)
+        rows: Any = table.time.shape[0]
+        cached = scenario._tables.get(key) is table
+        if cached:  # the table travels beside the pickle, not in it
+            del scenario._tables[key]
+        if not slots.write(b, slot, table):  # too long for a slot
+            slot, rows = -1, _write_overflow(table) if cached else None
+        inline = None if cached else table
+        payload = pickle.dumps((scenario, poses, inline), pickle.HIGHEST_PROTOCOL)
+        if cached:
             scenario._tables[key] = table
-        else:
-            payload = pickle.dumps((scenario, poses, table), pickle.HIGHEST_PROTOCOL)
         written[b] += 1
-        rows = table.time.shape[0]
         episodes.put(("episode", b, generation[b], before, after, slot, rows, payload))
         queued[b] += 1
+
+
+def _write_overflow(table: ReferenceTable) -> str:
+    """A table too long for a slot, in a temporary file of its own; its path."""
+    handle, path = tempfile.mkstemp(prefix="formation-env-table-")
+    with os.fdopen(handle, "wb") as file:
+        pickle.dump(table, file, pickle.HIGHEST_PROTOCOL)
+    return path
+
+
+def _read_overflow(path: str) -> ReferenceTable:
+    """The table of ``_write_overflow``; the file is removed."""
+    with open(path, "rb") as file:
+        table: ReferenceTable = pickle.load(file)
+    _discard_overflow(path)
+    for array in table:
+        array.setflags(write=False)
+    return table
+
+
+def _same_state(a: Any, b: Any) -> bool:
+    """Whether two ``bit_generator.state`` values are equal (arrays compared too)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same_state(a[k], b[k]) for k in a)
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return bool(np.array_equal(a, b))
+    return bool(a == b)
+
+
+def _drop(entry: tuple[Any, ...]) -> None:
+    """Forget a received episode ``(before, after, slot, rows, payload)``."""
+    _, _, slot, rows, _ = entry
+    if slot < 0 and isinstance(rows, str):
+        _discard_overflow(rows)
+
+
+def _discard_overflow(path: str) -> None:
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
 
 
 class SlotStore:
@@ -286,9 +385,10 @@ class SlotStore:
 
     @classmethod
     def create(cls, sources: Sequence[EpisodeSource], depth: int) -> SlotStore:
-        """A new store sized for the sources' first episodes."""
+        """A new store sized for the first episodes of the randomized sources."""
         n = sources[0].n_robots if sources else 1
-        rows = max((s.first.num_steps(s.dt) + 1 for s in sources), default=1)
+        drawn = [s for s in sources if s.randomized] or list(sources)
+        rows = max((s.first.num_steps(s.dt) + 1 for s in drawn), default=1)
         handle, path = tempfile.mkstemp(prefix="formation-env-episodes-")
         os.close(handle)
         return cls(path, (max(len(sources), 1), depth, rows * (1 + 10 * n)), n, "w+")

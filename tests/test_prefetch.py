@@ -108,3 +108,83 @@ def test_fixed_scenarios_start_no_worker():
     assert env._prefetch is None
     env.reset(seed=0)
     env.close()
+
+
+def test_tables_too_long_for_a_slot_travel_in_a_file(monkeypatch):
+    from formation_env import prefetch
+
+    create = prefetch.SlotStore.create
+
+    def tiny(sources, depth):
+        store = create(sources, depth)
+        store.remove()
+        path, _, n = store.address
+        return prefetch.SlotStore(path, (len(sources), depth, 8), n, "w+")
+
+    monkeypatch.setattr(prefetch.SlotStore, "create", tiny)
+    source = EpisodeSource("random", OPTIONS, 0.1, PAPER_LIMITS)
+    prefetcher = EpisodePrefetcher([source])
+    try:
+        mine, theirs = np.random.default_rng(4), np.random.default_rng(4)
+        for _ in range(4):
+            settle(prefetcher, [0])
+            scenario, table, poses = prefetcher.take(0, mine)
+            _, want, want_poses = source.draw(theirs)
+            for got, expected in zip(table, want, strict=True):
+                np.testing.assert_array_equal(got, expected)
+                assert not got.flags.writeable
+            np.testing.assert_array_equal(poses, want_poses)
+            assert scenario.reference(0.1) is table
+        assert prefetcher.prefetched >= 3
+    finally:
+        prefetcher.close()
+
+
+def test_close_is_clean_with_a_full_pipe_and_leaves_no_file():
+    import os
+
+    source = EpisodeSource("random", OPTIONS, 0.1, PAPER_LIMITS)
+    prefetcher = EpisodePrefetcher([source] * 32)
+    path = prefetcher._slots.path
+    rngs = [np.random.default_rng(b) for b in range(32)]
+    for b in range(32):
+        prefetcher.take(b, rngs[b])  # in place; the worker then draws ahead
+    deadline = time.monotonic() + 30
+    while prefetcher._process.is_alive() and time.monotonic() < deadline:
+        if not prefetcher._episodes.empty():
+            break  # the worker is sending: let the episodes pile up unread
+        time.sleep(0.01)
+    time.sleep(0.5)
+    prefetcher.close()
+    assert prefetcher._process.exitcode == 0  # it ended, not terminated
+    assert not os.path.exists(path)
+
+
+def test_other_bit_generators_are_drawn_in_place_and_others_still_prefetch():
+    source = EpisodeSource("random", OPTIONS, 0.1, PAPER_LIMITS)
+    prefetcher = EpisodePrefetcher([source, source])
+    try:
+        philox = np.random.Generator(np.random.Philox(1))
+        twin = np.random.Generator(np.random.Philox(1))
+        pcg = np.random.default_rng(2)
+        for _ in range(3):
+            settle(prefetcher, [0, 1])
+            _, _, poses = prefetcher.take(0, philox)
+            np.testing.assert_array_equal(poses, source.draw(twin)[2])
+            prefetcher.take(1, pcg)
+        assert prefetcher._process.is_alive()
+        assert prefetcher.prefetched >= 2
+    finally:
+        prefetcher.close()
+
+
+def test_training_with_noise_draws_in_place():
+    pytest.importorskip("stable_baselines3")
+    from agents.training import TrainConfig, make_vec_env
+
+    venv = make_vec_env("random", TrainConfig(), 0, {"noise_range": (0.0, 0.02)})
+    assert venv.batch._prefetch is None
+    venv.close()
+    venv = make_vec_env("random", TrainConfig(), 0)
+    assert venv.batch._prefetch is not None
+    venv.close()

@@ -21,4 +21,4 @@ log_std_init: -1.0
 norm_reward: true
 clip_obs: 10.0
 checkpoint_every: 100000  # env steps between checkpoints
-prefetch: true            # draw the next random episodes in a worker process (the same episodes)
+prefetch: true            # draw the next random episodes in a worker process (the same episodes; off with noise)
