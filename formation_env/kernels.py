@@ -344,7 +344,7 @@ def step(
     its reference velocities (``LEADER_IDEAL``, then it is put on its next
     reference pose), unflagged; the exact step (1) into ``new_pose``;
     ``step_index[b]`` advanced (up to ``last_step[b]``) and the reference
-    rows of ``store (F, S, T, n)`` gathered into ``rows``; and the tracking
+    rows of ``store (S, T, F, n)`` gathered into ``rows``; and the tracking
     state into ``desired``, ``observation``, ``cost`` (as ``track``).
     """
     for b in range(pose.shape[1]):
@@ -372,9 +372,9 @@ def step(
         k = min(step_index[b] + 1, last_step[b])
         step_index[b] = k
         table = table_index[b]
-        for f in range(store.shape[0]):
+        for f in range(store.shape[2]):
             for j in range(store.shape[3]):
-                rows[f, b, j] = store[f, table, k, j]
+                rows[f, b, j] = store[table, k, f, j]
         if leader_mode == LEADER_IDEAL:
             new_pose[0, b, 0] = rows[_X, b, 0]
             new_pose[1, b, 0] = rows[_Y, b, 0]

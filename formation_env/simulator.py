@@ -10,9 +10,9 @@ runs it at any ``B``.
 Each formation follows one of ``S`` reference tables (``table_index``), so
 formations that share a scenario share its table; a table can be replaced
 (``set_table``) when a formation starts a new episode of a randomized
-scenario. The tables are packed into one array ``(F, S, T, n)`` (the
-columns ``TABLE_FIELDS``) so that one gather per step fetches every
-formation's reference row, and the state is stored component-first
+scenario. The tables are packed into one array ``(S, T, F, n)`` (the
+columns ``TABLE_FIELDS``), so that a formation's reference row of a step is
+one contiguous block, and the state is stored component-first
 (``(3, B, n)`` poses) so that every component is one contiguous block.
 
 Performance notes: the ideal step is one call of the compiled kernel
@@ -169,9 +169,10 @@ class Safety(NamedTuple):
 class FormationSimulator:
     """``B`` formations of ``n`` robots, stepped together.
 
-    Arrays are stored component-first (``(3, B, n)`` for poses, ``(F, S, T,
-    n)`` for the tables), so that every numpy call works on contiguous
-    ``(B, n)`` blocks; ``poses``, ``tracking`` and ``current_rows`` are
+    The state is stored component-first (``(3, B, n)`` poses), so that every
+    component is a contiguous ``(B, n)`` block, and the tables step-first
+    (``(S, T, F, n)``), so that a formation's row of a step is one block;
+    ``poses``, ``tracking`` and ``current_rows`` are
     ``(B, n, ...)`` views of them. A step makes new arrays: the previous
     step's stay valid.
 
@@ -226,7 +227,8 @@ class FormationSimulator:
         self._low = self._limit_low[:, None, None]
         self._high = self._limit_high[:, None, None]
         length = max(t.time.shape[0] for t in tables)
-        self._store = np.zeros((len(TABLE_FIELDS), 0, length, n))
+        # (S, T, F, n): a formation's row of a step is one contiguous block.
+        self._store = np.zeros((0, length, len(TABLE_FIELDS), n))
         self._time = np.zeros((0, length))
         self.table_steps = np.zeros(0, dtype=np.intp)
         self.first = np.zeros((0, n), dtype=np.intp)
@@ -266,7 +268,7 @@ class FormationSimulator:
     @property
     def n_tables(self) -> int:
         """Number of reference tables ``S``."""
-        return int(self._store.shape[1])
+        return int(self._store.shape[0])
 
     def add_table(
         self,
@@ -285,7 +287,7 @@ class FormationSimulator:
             shape[axis] = 1
             return np.concatenate((a, np.zeros(shape, dtype=a.dtype)), axis=axis)
 
-        self._store = grow(self._store, 1)
+        self._store = grow(self._store, 0)
         self._time = grow(self._time, 0)
         self._memo_actions = grow(self._memo_actions, 1)
         self._memo_start = grow(self._memo_start, 0)
@@ -340,11 +342,11 @@ class FormationSimulator:
                 f"every table needs {self.n_robots} robots, got {graph.n_robots}"
             )
         rows = table.time.shape[0]
-        length = self._store.shape[2]
+        length = self._store.shape[1]
         if rows > length:  # grow the store: pad every table with its last row
             extra = rows - length
             self._store = np.concatenate(
-                (self._store, np.repeat(self._store[:, :, -1:], extra, axis=2)), axis=2
+                (self._store, np.repeat(self._store[:, -1:], extra, axis=1)), axis=1
             )
             self._time = np.concatenate(
                 (self._time, np.repeat(self._time[:, -1:], extra, axis=1)), axis=1
@@ -352,11 +354,11 @@ class FormationSimulator:
             self._memo_actions = np.concatenate(
                 (self._memo_actions, np.zeros((2, self.n_tables, extra))), axis=2
             )
-        store = self._store[:, index]  # (F, T, n) view
-        store[_POSE, :rows] = table.pose.transpose(2, 0, 1)
+        store = self._store[index]  # (T, F, n) view
+        store[:rows, _POSE] = table.pose.transpose(0, 2, 1)
         for column, name in enumerate(TABLE_FIELDS[3:], start=3):
-            store[column, :rows] = getattr(table, name)
-        store[:, rows:] = store[:, rows - 1 : rows]
+            store[:rows, column] = getattr(table, name)
+        store[rows:] = store[rows - 1 : rows]
         self._time[index, :rows] = table.time
         self._time[index, rows:] = table.time[-1]
         self.table_steps[index] = rows - 1
@@ -375,8 +377,8 @@ class FormationSimulator:
         p = self._store
         return ReferenceTable(
             self._time,
-            p[_POSE].transpose(1, 2, 3, 0),
-            *(p[k] for k in range(3, len(TABLE_FIELDS))),
+            p[:, :, _POSE].transpose(0, 1, 3, 2),
+            *(p[:, :, k] for k in range(3, len(TABLE_FIELDS))),
         )
 
     # -------------------------------------------------------------- state
@@ -438,7 +440,7 @@ class FormationSimulator:
         self.step_index = np.zeros(batch, dtype=np.intp)
         self._set_slots()
         if self.leader == "ideal":
-            soa[:, :, 0] = self._store[_POSE, self.table_index, 0, 0]
+            soa[:, :, 0] = self._store[self.table_index, 0, _POSE, 0].T
         self._recorder[:] = -1  # every formation starts over
         self._start_memo(np.arange(batch, dtype=np.intp))
         if self._real is None:
@@ -473,8 +475,8 @@ class FormationSimulator:
         self._set_slots()
         if self.leader == "ideal":
             self._pose_soa[:, slots, 0] = self._store[
-                _POSE, self.table_index[slots], 0, 0
-            ]
+                self.table_index[slots], 0, _POSE, 0
+            ].T
         self._start_memo(slots)
         self._rows = self._gather(self.table_index, self.step_index)
         if self._real is not None:
@@ -508,7 +510,7 @@ class FormationSimulator:
         mode, leader_act = self._leader_mode()
         recording = mode == kernels.LEADER_LAW and self._recording
         before = self.step_index.copy() if recording else self.step_index
-        fields = self._store.shape[0]
+        fields = self._store.shape[2]
         # One new block for the step's arrays: poses, actions, reference rows,
         # desired poses, observations, costs (components of (B, n) each).
         block = np.empty((3 + 2 + fields + 3 + 5 + 1,) + wanted.shape[1:])
@@ -604,9 +606,10 @@ class FormationSimulator:
         self, table_index: NDArray[np.intp], step_index: NDArray[np.intp]
     ) -> FloatArray:
         """``(F, k, n)`` reference rows of steps ``step_index`` of ``table_index``."""
-        fields, tables, length, n = self._store.shape
-        flat = self._store.reshape(fields, tables * length, n)  # a view
-        return flat.take(table_index * length + step_index, axis=1)
+        tables, length, fields, n = self._store.shape
+        flat = self._store.reshape(tables * length, fields, n)  # a view
+        rows = flat.take(table_index * length + step_index, axis=0)  # (k, F, n)
+        return np.ascontiguousarray(rows.transpose(1, 0, 2))
 
     def _check_index(self, table_index: ArrayLike | None, batch: int) -> NDArray:
         index = (
