@@ -217,8 +217,6 @@ class BatchedFormationEnv:
         self._since_collect = 0
         self._command = np.zeros((2, batch, n))  # (v, omega) components
         self._prefetch = self._prefetcher(prefetch)
-        self._never = np.zeros(batch, dtype=bool)  # no termination without realism
-        self._never.setflags(write=False)
 
     # ------------------------------------------------------------------ API
 
@@ -326,7 +324,7 @@ class BatchedFormationEnv:
         return BatchStep(
             observation=obs,
             reward=reward,
-            terminated=self._never,
+            terminated=np.zeros(self.num_formations, dtype=bool),
             truncated=done,
             final_observation=final,
             clipped=agent_clipped,
