@@ -1,16 +1,19 @@
 """The simulator's per-step loops, compiled with numba: one call per stage.
 
-``FormationSimulator`` steps ``B`` formations of ``n`` robots with four
+``FormationSimulator`` steps ``B`` formations of ``n`` robots with these
 kernels over component-first arrays (``(3, B, n)`` poses, ``(2, B, n)``
 actions, ``(F, B, n)`` reference rows in the columns of
 ``simulator.TABLE_FIELDS``):
 
-- ``clip_actions``: the input limits (22), and which actions they changed;
+- ``step``: a whole ideal step: the input limits (22), the group leader,
+  the exact step, the next reference rows and the tracking state;
 - ``advance``: the exact zero-order-hold step of the unicycle (1);
 - ``track``: the desired poses from the leaders' actual poses (SBOC (4),
   SSOC), the Kanayama errors (5) and the stage cost (13);
 - ``formation``: the actual formation parameters ``(l_ij, psi_ij, beta_ij,
-  l_kj)`` of every robot.
+  l_kj)`` of every robot;
+- ``agent_command``, ``agent_outputs``: ``BatchedFormationEnv``'s actions
+  in and observations, rewards and clip flags out, per agent.
 
 Each is a loop over the ``B n`` robots, so a step costs a few calls
 whatever ``B`` is, where the array functions of ``formation_env.unicycle``,
@@ -21,8 +24,8 @@ to 1e-12 (and both to independent computations). They may differ in the
 last bits: the kernels sum the stage cost left to right (``stage_cost``
 uses a matrix product) and always wrap angles with ``mod`` (``wrap_angle``
 switches to ``floor`` from 256 angles on), so a kernel's result does not
-depend on ``B``. Compiled code is
-cached on disk (``cache=True``), so a new process loads it in milliseconds.
+depend on ``B``. Compiled code is cached on disk (``cache=True``), so a new
+process loads it in milliseconds.
 """
 
 from __future__ import annotations
@@ -60,7 +63,11 @@ def _clip_formation(
     act: FloatArray,
     clipped: BoolArray,
 ) -> None:
-    """``clip_actions`` for formation ``b``."""
+    """Clip formation ``b``'s ``(2, B, n)`` actions to ``[low, high]`` (22).
+
+    Into ``act``; ``clipped[b, j]`` is True where either input moved by more
+    than ``tolerance`` (round-off at the limits is not clipping).
+    """
     for j in range(wanted.shape[2]):
         flag = False
         for c in range(2):
@@ -70,24 +77,6 @@ def _clip_formation(
             if abs(bounded - value) > tolerance:
                 flag = True
         clipped[b, j] = flag
-
-
-@njit(cache=True)
-def clip_actions(
-    wanted: FloatArray,
-    low: FloatArray,
-    high: FloatArray,
-    tolerance: float,
-    act: FloatArray,
-    clipped: BoolArray,
-) -> None:
-    """Clip ``(2, B, n)`` actions to ``[low, high]`` (22), into ``act``.
-
-    ``clipped[b, j]`` is True where either input moved by more than
-    ``tolerance`` (round-off at the limits is not clipping).
-    """
-    for b in range(wanted.shape[1]):
-        _clip_formation(b, wanted, low, high, tolerance, act, clipped)
 
 
 @njit(cache=True)
@@ -335,7 +324,7 @@ def step(
     observation: FloatArray,
     cost: FloatArray,
 ) -> None:
-    """One step of every formation: clip, the leader, ``advance``, ``track``.
+    """One step of every formation: clip (22), the leader, ``advance``, ``track``.
 
     Per formation ``b``: the ``(2, B, n)`` ``wanted`` actions clipped to (22)
     into ``act`` (and ``clipped``); robot 0's action replaced by

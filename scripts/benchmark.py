@@ -97,10 +97,17 @@ def ratio_text(ours: float, theirs: float | None) -> str:
 def formation_env_rate(seconds: float) -> float:
     """``FormationEnv`` on ``paper``: random actions in the Box, resets included."""
     env = formation_env.parallel_env("paper")
+    return parallel_env_rate(env, env.limits.low, env.limits.high, seconds)
+
+
+def parallel_env_rate(env: Any, low: Any, high: Any, seconds: float) -> float:
+    """Steps/s of a PettingZoo parallel env: uniform random actions in
+    ``[low, high]`` from a pool, resets included."""
     env.reset(seed=0)
     agents = list(env.possible_agents)
-    low, high = env.limits.low, env.limits.high
-    pool = np.random.default_rng(0).uniform(low, high, (4096, len(agents), 2))
+    pool = np.random.default_rng(0).uniform(
+        low, high, (4096, len(agents)) + np.shape(low)
+    )
     pool = pool.astype(np.float32)
 
     def step(i: int) -> None:
@@ -119,21 +126,8 @@ def mpe2_rate(seconds: float) -> float | None:
     except ImportError:
         return None
     env = simple_spread_v3.parallel_env(N=3, continuous_actions=True)
-    env.reset(seed=0)
-    agents = list(env.possible_agents)
-    space = env.action_space(agents[0])
-    pool = np.random.default_rng(0).uniform(
-        space.low, space.high, (4096, len(agents)) + space.shape
-    )
-    pool = pool.astype(np.float32)
-
-    def step(i: int) -> None:
-        if not env.agents:
-            env.reset()
-        a = pool[i & 4095]
-        env.step({agent: a[j] for j, agent in enumerate(agents)})
-
-    return timed_loop(step, seconds)
+    space = env.action_space(env.possible_agents[0])
+    return parallel_env_rate(env, space.low, space.high, seconds)
 
 
 # --------------------------------------------------------------------- batched

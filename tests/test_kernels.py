@@ -60,7 +60,8 @@ def test_clip_actions_bounds_and_flags_like_numpy():
     act = np.empty_like(wanted)
     clipped = np.empty(wanted.shape[1:], dtype=bool)
     low, high = PAPER_LIMITS.low, PAPER_LIMITS.high
-    kernels.clip_actions(wanted, low, high, 1e-6, act, clipped)
+    for b in range(wanted.shape[1]):
+        kernels._clip_formation(b, wanted, low, high, 1e-6, act, clipped)
     expected = np.clip(wanted, low[:, None, None], high[:, None, None])
     np.testing.assert_array_equal(act, expected)
     np.testing.assert_array_equal(
