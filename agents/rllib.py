@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from formation_env.cli import add_option_argument
+from formation_env.cli.arguments import add_option_argument
 from formation_env.files import atomic_write_text
 from formation_env.policy import check_observation
 from formation_env.unicycle import PAPER_LIMITS, FloatArray

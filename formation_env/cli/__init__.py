@@ -9,10 +9,8 @@ seeds and prints a table. See ``formation --help``.
 from __future__ import annotations
 
 import argparse
-import ast
 import importlib.util
 import json
-import math
 import shlex
 import shutil
 import sys
@@ -20,8 +18,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from .comparison import DEFAULT_POLICIES, HELD_OUT_SEED_START, compare, update_readme
-from .evaluation import (
+from ..comparison import DEFAULT_POLICIES, HELD_OUT_SEED_START, compare, update_readme
+from ..evaluation import (
     DEFAULT_SETTLE_TIME,
     DEFAULT_TOLERANCE,
     SAFETY_METRICS,
@@ -34,9 +32,15 @@ from .evaluation import (
     time_per_step,
     write_rows,
 )
-from .files import atomic_write_text
-from .policy import BUILTIN_POLICIES, POLICY_SPEC_HELP, resolve_policy
-from .scenarios import SCENARIOS, list_scenarios
+from ..files import atomic_write_text
+from ..policy import BUILTIN_POLICIES, POLICY_SPEC_HELP, resolve_policy
+from ..scenarios import SCENARIOS, list_scenarios
+from .arguments import (
+    add_option_argument,
+    integer_type,
+    number_type,
+)
+from .arguments import parse_option as parse_option
 
 
 def _default_compared() -> tuple[str, ...]:
@@ -77,61 +81,17 @@ SUMMARY_COLUMNS = (
 )
 
 
-def parse_option(text: str) -> tuple[str, Any]:
-    """``KEY=VALUE`` of ``--option``: VALUE as a Python literal, else as text."""
-    key, sep, value = text.partition("=")
-    if not sep or not key:
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
-    try:
-        return key, ast.literal_eval(value)
-    except (ValueError, SyntaxError):
-        return key, value
 
 
-def _integer(low: int) -> Any:
-    """An argparse type: an integer ``>= low``, or an error that says so."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"expected an integer >= {low}, got {text!r}"
-            ) from None
-        if value < low:
-            raise argparse.ArgumentTypeError(
-                f"expected an integer >= {low}, got {value}"
-            )
-        return value
-
-    parse.__name__ = f"integer >= {low}"
-    return parse
 
 
-def _number(positive: bool) -> Any:
-    """An argparse type: a finite number ``> 0`` (or ``>= 0``)."""
-    bound = "> 0" if positive else ">= 0"
-
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            value = math.nan
-        if not math.isfinite(value) or value < 0 or (positive and value == 0):
-            raise argparse.ArgumentTypeError(
-                f"expected a finite number {bound}, got {text!r}"
-            )
-        return value
-
-    parse.__name__ = f"number {bound}"
-    return parse
 
 
 def check_options(
     parser: argparse.ArgumentParser, scenarios: Sequence[str], options: dict[str, Any]
 ) -> None:
     """Refuse bad ``--option`` values before anything runs (or is written)."""
-    from .env import FormationEnv
+    from ..env import FormationEnv
 
     for scenario in scenarios:
         try:
@@ -145,17 +105,6 @@ def _check_out(parser: argparse.ArgumentParser, out: Path) -> None:
         parser.error(f"--out {out} is a file; give a directory (new or existing)")
 
 
-def add_option_argument(parser: Any, help_text: str) -> None:
-    """Add the repeatable ``--option KEY=VALUE`` (into ``args.options``)."""
-    parser.add_argument(
-        "--option",
-        dest="options",
-        metavar="KEY=VALUE",
-        type=parse_option,
-        action="append",
-        default=[],
-        help=help_text,
-    )
 
 
 def _common(parser: argparse.ArgumentParser) -> None:
@@ -166,7 +115,7 @@ def _common(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--settle-time",
-        type=_number(positive=False),
+        type=number_type(positive=False),
         default=DEFAULT_SETTLE_TIME,
         metavar="S",
         help="RMS and max errors are scored from this time on, in s "
@@ -174,7 +123,7 @@ def _common(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--tolerance",
-        type=_number(positive=True),
+        type=number_type(positive=True),
         default=DEFAULT_TOLERANCE,
         metavar="M",
         help="position error in m under which a follower counts as settled "
@@ -226,7 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="the scenario (default paper)",
     )
     run.add_argument(
-        "--seed", type=_integer(0), default=0, help="the env seed, >= 0 (default 0)"
+        "--seed", type=integer_type(0), default=0, help="the env seed, >= 0 (default 0)"
     )
     run.add_argument(
         "--out",
@@ -300,7 +249,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument(
         "--seed-start",
-        type=_integer(0),
+        type=integer_type(0),
         default=0,
         metavar="K",
         help="the first seed: seeds K .. K+N-1 (default 0)",
@@ -352,7 +301,7 @@ def _compare_parser(commands: Any) -> None:
     )
     cp.add_argument(
         "--seed-start",
-        type=_integer(0),
+        type=integer_type(0),
         default=HELD_OUT_SEED_START,
         metavar="K",
         help=f"the first held-out seed (default {HELD_OUT_SEED_START})",
@@ -456,7 +405,7 @@ def _train_parser(commands: Any) -> None:
         "--out", type=Path, required=True, metavar="DIR", help="output directory"
     )
     tr.add_argument(
-        "--seed", type=_integer(0), default=0, help="PPO and env seed (default 0)"
+        "--seed", type=integer_type(0), default=0, help="PPO and env seed (default 0)"
     )
     tr.add_argument(
         "--config",
@@ -565,7 +514,7 @@ def run_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
     )
     print(format_table(rows, [*RUN_COLUMNS, *_safety_columns(rows)]))
 
-    from .plotting import animate, save_figures
+    from ..plotting import animate, save_figures
 
     figures = save_figures(log, out)
     written.extend(figures.values())
