@@ -1,19 +1,27 @@
 """The policy interface shared by the baselines, trained agents and user policies.
 
-Every policy maps observations to actions in physical units (DESIGN.md
-section 7), two ways:
+Every policy maps observations to actions in physical units (the README's
+sections "Observation, action, reward" and "The policy interface"), two
+ways:
 
 * ``policy.act(obs)``: an array ``(..., 5)`` of observations ``(x_e, y_e,
-  theta_e, v_r, omega_r)`` to an array ``(..., 2)`` of actions ``(v, omega)``;
+  theta_e, v_r, omega_r)``, the Kanayama error (5) and the reference
+  velocities, to an array ``(..., 2)`` of actions ``(v, omega)``;
 * ``policy(observations)``: a PettingZoo dict ``{agent: obs}`` to
   ``{agent: action}``.
 
 A policy may have a ``reset()`` hook, called at the start of every episode;
 it must still act on the observation alone. ``ArrayPolicy`` derives the dict
 form from ``act``; ``as_policy`` wraps any object or function that has one of
-the two forms; ``resolve_policy`` turns a command-line spec (``rhlf``,
-``rhlf-rh``, ``kanayama``, the path of a trained agent, or
-``module:attribute``) into a policy.
+the two forms; ``resolve_policy`` turns a command-line spec (a name of
+``NAMED_POLICIES``, the path of a trained agent, or ``module:attribute``)
+into a policy.
+
+The resolver stays here, in the core, because it imports no policy package:
+``NAMED_POLICIES`` names each policy by a ``module:attribute`` string
+(``baselines:RHLFPolicy``, ``agents:load_policy``, ...) that is imported
+only when that policy is asked for. ``baselines`` and ``agents`` import this
+module; it never imports them.
 """
 
 from __future__ import annotations
@@ -24,6 +32,7 @@ import inspect
 import os
 import sys
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
@@ -180,17 +189,64 @@ def as_policy(obj: Any, name: str | None = None) -> ArrayPolicy | Any:
 
 # ------------------------------------------------------------------ resolver
 
-BUILTIN_POLICIES: dict[str, str] = {
-    "rhlf": "the paper's RH-LF feedback law (14)/(23) (baselines.RHLFPolicy)",
-    "rhlf-rh": "RH-LF in receding-horizon mode, the paper's Fig. 4 procedure",
-    "kanayama": "Kanayama et al. (1990) tracking law (baselines.KanayamaPolicy)",
+
+@dataclass(frozen=True)
+class NamedPolicy:
+    """A policy known by name: a ``module:attribute`` factory and its arguments.
+
+    The factory is imported on use (``importlib``), so this module, part of
+    the core, never imports the packages that hold the policies.
+    """
+
+    factory: str
+    description: str
+    args: tuple[Any, ...] = ()
+    kwargs: Mapping[str, Any] = field(default_factory=dict)
+
+
+TRAINED_AGENT_LOADER = "agents:load_policy"
+"""The factory of a trained agent: called with its directory (or shipped name)."""
+
+NAMED_POLICIES: dict[str, NamedPolicy] = {
+    "rhlf": NamedPolicy(
+        "baselines:RHLFPolicy",
+        "the paper's RH-LF feedback law (14)/(23) (baselines.RHLFPolicy)",
+    ),
+    "rhlf-rh": NamedPolicy(
+        "baselines:RHLFPolicy",
+        "RH-LF in receding-horizon mode, the paper's Fig. 4 procedure",
+        kwargs={"mode": "receding-horizon"},
+    ),
+    "kanayama": NamedPolicy(
+        "baselines:KanayamaPolicy",
+        "Kanayama et al. (1990) tracking law (baselines.KanayamaPolicy)",
+    ),
+    "ppo": NamedPolicy(
+        TRAINED_AGENT_LOADER,
+        "the shipped PPO follower (agents/models/ppo)",
+        args=("ppo",),
+    ),
+    "ppo-residual": NamedPolicy(
+        TRAINED_AGENT_LOADER,
+        "the shipped residual PPO: RH-LF plus a learned correction "
+        "(agents/models/ppo-residual)",
+        args=("ppo-residual",),
+    ),
 }
-"""The policies ``resolve_policy`` knows by name."""
+"""Every policy ``resolve_policy`` knows by name: the baselines, then the
+trained agents that ship with the package."""
+
+BUILTIN_POLICIES: dict[str, str] = {
+    name: entry.description
+    for name, entry in NAMED_POLICIES.items()
+    if entry.factory != TRAINED_AGENT_LOADER
+}
+"""The baselines ``resolve_policy`` knows by name, with their descriptions."""
 
 SHIPPED_AGENTS: dict[str, str] = {
-    "ppo": "the shipped PPO follower (agents/models/ppo)",
-    "ppo-residual": "the shipped residual PPO: RH-LF plus a learned correction "
-    "(agents/models/ppo-residual)",
+    name: entry.description
+    for name, entry in NAMED_POLICIES.items()
+    if entry.factory == TRAINED_AGENT_LOADER
 }
 """Trained agents that ship with the package, loaded by ``agents.load_policy``."""
 
@@ -205,30 +261,33 @@ POLICY_SPEC_HELP = (
 )
 
 
+def _factory(target: str) -> Any:
+    """The attribute named by ``module:attribute``, its module imported now."""
+    module_name, _, attribute = target.partition(":")
+    return getattr(importlib.import_module(module_name), attribute)
+
+
 def builtin_policy(name: str) -> ArrayPolicy:
     """A fresh baseline policy by name (see ``BUILTIN_POLICIES``)."""
-    import baselines
-
-    if name == "rhlf":
-        return baselines.RHLFPolicy()
-    if name == "rhlf-rh":
-        return baselines.RHLFPolicy(mode="receding-horizon")
-    if name == "kanayama":
-        return baselines.KanayamaPolicy()
-    raise ValueError(f"unknown policy {name!r}; allowed: {POLICY_SPEC_HELP}")
+    if name not in BUILTIN_POLICIES:
+        raise ValueError(f"unknown policy {name!r}; allowed: {POLICY_SPEC_HELP}")
+    entry = NAMED_POLICIES[name]
+    policy: ArrayPolicy = _factory(entry.factory)(*entry.args, **entry.kwargs)
+    return policy
 
 
 def load_trained_policy(path: str | os.PathLike[str]) -> Any:
-    """A trained agent from ``path``, by ``agents.load_policy``."""
+    """A trained agent from ``path`` (or a shipped name), by ``agents.load_policy``."""
+    module_name, _, attribute = TRAINED_AGENT_LOADER.partition(":")
     try:
-        agents = importlib.import_module("agents")
+        module = importlib.import_module(module_name)
     except ImportError as error:
         raise ValueError(
             f"policy {str(path)!r} is a path, i.e. a trained agent, but the agents "
             f"package does not import ({error}); install the rl extra: "
             "pip install 'formation-env[rl]'"
         ) from error
-    load = getattr(agents, "load_policy", None)
+    load = getattr(module, attribute, None)
     if not callable(load):
         raise ValueError(
             f"policy {str(path)!r} is a path, i.e. a trained agent, but this install's "
@@ -316,16 +375,20 @@ def resolve_policy(spec: str) -> Any:
     """Turn a ``--policy`` value into a policy.
 
     Args:
-        spec: A built-in name (``rhlf``, ``rhlf-rh``, ``kanayama``), the path
-            of a trained agent (loaded by ``agents.load_policy``), or
-            ``module:attribute``.
+        spec: A name of ``NAMED_POLICIES`` (``rhlf``, ``rhlf-rh``,
+            ``kanayama``, the shipped agents ``ppo`` and ``ppo-residual``),
+            the path of a trained agent (loaded by ``agents.load_policy``),
+            or ``module:attribute``.
 
     Raises:
         ValueError: for anything else, listing what is allowed.
     """
     if spec in BUILTIN_POLICIES:
         return builtin_policy(spec)
-    if spec in SHIPPED_AGENTS or os.path.exists(spec):
+    if spec in SHIPPED_AGENTS:
+        entry = NAMED_POLICIES[spec]
+        return load_trained_policy(*entry.args, **entry.kwargs)
+    if os.path.exists(spec):
         return load_trained_policy(spec)
     if ":" in spec:
         return load_attribute_policy(spec)
