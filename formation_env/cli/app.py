@@ -1,0 +1,54 @@
+"""The ``formation`` parser, and ``main``, which runs the chosen command."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from collections.abc import Sequence
+
+from ..policy import BUILTIN_POLICIES
+from ..scenarios import SCENARIOS
+from .compare import add_compare_parser, compare_command
+from .evaluate import add_evaluate_parser, evaluate_command
+from .run import add_run_parser, run_command
+from .train import add_train_parser, train_command
+
+COMMANDS = {
+    "run": run_command,
+    "evaluate": evaluate_command,
+    "train": train_command,
+    "compare": compare_command,
+}
+"""Each subcommand's function: ``(args, parser) -> exit code``."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``formation``."""
+    scenarios = ", ".join(
+        f"{n} ({s.description.rstrip('.').replace('``', '')})"
+        for n, s in SCENARIOS.items()
+    )
+    policies = "; ".join(f"{n}: {d}" for n, d in BUILTIN_POLICIES.items())
+    parser = argparse.ArgumentParser(
+        prog="formation",
+        description="Leader-follower formation control (Chen, Sun, Yang, IFAC "
+        "2008): run the RH-LF controller and other policies, draw the paper's "
+        "figures, and evaluate policies on scenarios and seeds.",
+        epilog=f"Policies -- {policies}. Scenarios -- {scenarios}.",
+    )
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    add_run_parser(commands)
+    add_evaluate_parser(commands)
+    add_train_parser(commands)
+    add_compare_parser(commands)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``formation`` console script."""
+    parser = build_parser()
+    words = list(sys.argv[1:] if argv is None else argv)
+    args = parser.parse_args(words)
+    args.command_line = "formation " + " ".join(shlex.quote(w) for w in words)
+    return COMMANDS[args.command](args, parser)

@@ -1,0 +1,79 @@
+"""What the ``formation`` commands share: checks, common options, output."""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from ..env import FormationEnv
+from ..evaluation import DEFAULT_SETTLE_TIME, DEFAULT_TOLERANCE, SAFETY_METRICS
+from ..policy import resolve_policy
+from .arguments import add_option_argument, number_type
+
+
+def check_options(
+    parser: argparse.ArgumentParser, scenarios: Sequence[str], options: dict[str, Any]
+) -> None:
+    """Refuse bad ``--option`` values before anything runs (or is written)."""
+    for scenario in scenarios:
+        try:
+            FormationEnv(scenario, **options)
+        except (ValueError, TypeError) as error:
+            parser.error(f"--option on scenario {scenario}: {error}")
+
+
+def check_out(parser: argparse.ArgumentParser, out: Path) -> None:
+    """Refuse an ``--out`` that is a file (a new or existing directory is fine)."""
+    if out.exists() and not out.is_dir():
+        parser.error(f"--out {out} is a file; give a directory (new or existing)")
+
+
+def resolve(parser: argparse.ArgumentParser, spec: str) -> Any:
+    """The policy of a ``--policy`` spec, or a usage error that says what is allowed."""
+    try:
+        return resolve_policy(spec)
+    except ValueError as error:
+        parser.error(str(error))
+
+
+def add_episode_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--option``, ``--settle-time``, ``--tolerance`` and ``--no-progress``."""
+    add_option_argument(
+        parser,
+        "an env or scenario option for every episode, e.g. n_robots=5 or "
+        "leader=ideal; VALUE is a Python literal (repeatable)",
+    )
+    parser.add_argument(
+        "--settle-time",
+        type=number_type(positive=False),
+        default=DEFAULT_SETTLE_TIME,
+        metavar="S",
+        help="RMS and max errors are scored from this time on, in s "
+        f"(default {DEFAULT_SETTLE_TIME:g})",
+    )
+    parser.add_argument(
+        "--tolerance",
+        type=number_type(positive=True),
+        default=DEFAULT_TOLERANCE,
+        metavar="M",
+        help="position error in m under which a follower counts as settled "
+        f"(default {DEFAULT_TOLERANCE:g})",
+    )
+    parser.add_argument(
+        "--no-progress",
+        dest="progress",
+        action="store_false",
+        help="do not show progress bars (they need tqdm, the plots extra)",
+    )
+
+
+def safety_columns(rows: Sequence[dict[str, Any]]) -> list[str]:
+    """The safety metrics some row has (a safety radius, or obstacles)."""
+    return [m for m in SAFETY_METRICS if any(m in row for row in rows)]
+
+
+def print_files(paths: Sequence[Path]) -> None:
+    """Print the files a command wrote."""
+    print("wrote:", ", ".join(str(p) for p in paths))

@@ -1,0 +1,146 @@
+"""``formation evaluate``: policies over scenarios and seeds, a table of means."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from ..evaluation import evaluate, format_table, save_log, time_per_step, write_rows
+from ..files import atomic_write_text
+from ..policy import POLICY_SPEC_HELP
+from ..scenarios import list_scenarios
+from .arguments import integer_type
+from .common import (
+    add_episode_arguments,
+    check_options,
+    check_out,
+    print_files,
+    resolve,
+    safety_columns,
+)
+
+SUMMARY_COLUMNS = (
+    "policy",
+    "scenario",
+    "robot",
+    "episodes",
+    "J",
+    "rms_position_error",
+    "max_position_error",
+    "settling_time",
+    "settled",
+    "saturated_fraction",
+    "min_distance",
+)
+"""The columns ``formation evaluate`` prints (then safety metrics, ms/step)."""
+
+
+def add_evaluate_parser(commands: Any) -> None:
+    """Add ``formation evaluate`` to the subcommands."""
+    ev = commands.add_parser(
+        "evaluate",
+        help="score policies over scenarios and seeds, print a table",
+        description="Run every policy on every scenario and seed. Writes to --out: "
+        "metrics.csv/json (every episode, per follower and total), "
+        "summary.csv/json (means over seeds) and timing.json (ms per control "
+        "step); with --save-logs, every episode's log under logs/. The same "
+        "seeds give the same numbers.",
+    )
+    ev.add_argument(
+        "--policy",
+        dest="policies",
+        nargs="+",
+        required=True,
+        metavar="P",
+        help=f"one or more policies: {POLICY_SPEC_HELP}",
+    )
+    ev.add_argument(
+        "--scenarios",
+        nargs="+",
+        default=["paper"],
+        choices=list_scenarios(),
+        metavar="S",
+        help=f"scenarios, from {', '.join(list_scenarios())} (default paper)",
+    )
+    ev.add_argument(
+        "--seeds",
+        type=int,
+        default=1,
+        metavar="N",
+        help="number of seeds per scenario (default 1)",
+    )
+    ev.add_argument(
+        "--seed-start",
+        type=integer_type(0),
+        default=0,
+        metavar="K",
+        help="the first seed: seeds K .. K+N-1 (default 0)",
+    )
+    ev.add_argument(
+        "--out",
+        type=Path,
+        default=Path("runs/evaluate"),
+        metavar="DIR",
+        help="output directory (default runs/evaluate)",
+    )
+    ev.add_argument(
+        "--save-logs", action="store_true", help="also write every episode's log"
+    )
+    ev.add_argument(
+        "--benchmark",
+        action="store_true",
+        help="also time one control step of each policy for a 3-robot formation "
+        "(3 observations at once, 300 steps) and print it",
+    )
+    add_episode_arguments(ev)
+
+
+def evaluate_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    """``formation evaluate``."""
+    if args.seeds < 1:
+        parser.error(f"--seeds must be >= 1, got {args.seeds}")
+    check_out(parser, args.out)
+    check_options(parser, args.scenarios, dict(args.options))
+    policies = {spec: resolve(parser, spec) for spec in dict.fromkeys(args.policies)}
+    seeds = range(args.seed_start, args.seed_start + args.seeds)
+    result = evaluate(
+        policies,
+        args.scenarios,
+        seeds,
+        dict(args.options),
+        settle_time=args.settle_time,
+        tolerance=args.tolerance,
+        keep_logs=args.save_logs,
+        progress=args.progress,
+    )
+    summary = result.summary()
+    for row in summary:
+        row["ms/step"] = result.step_ms[row["policy"]]
+    written = [
+        *write_rows(result.rows, args.out / "metrics"),
+        *write_rows(summary, args.out / "summary"),
+    ]
+    timing_path = atomic_write_text(
+        args.out / "timing.json",
+        json.dumps({"ms_per_control_step": result.step_ms}, indent=1),
+    )
+    written.append(timing_path)
+    for log in result.logs:
+        written.extend(
+            save_log(log, args.out / "logs" / f"{log.policy}_{log.scenario}_{log.seed}")
+        )
+    print(
+        f"{len(policies)} policies x {len(args.scenarios)} scenarios x "
+        f"{args.seeds} seeds; means over seeds (settling time over the settled ones):"
+    )
+    print(
+        format_table(summary, [*SUMMARY_COLUMNS, *safety_columns(summary), "ms/step"])
+    )
+    if args.benchmark:
+        print("\ntime per control step, 3 robots at once (benchmark):")
+        for spec, policy in policies.items():
+            print(f"  {spec}: {time_per_step(policy, n_agents=3):.3f} ms")
+    print_files(written if len(written) <= 8 else written[:5] + [args.out / "logs"])
+    return 0

@@ -1,0 +1,182 @@
+"""``formation run``: one episode with its log, metrics, figures and comparison."""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+from ..evaluation import (
+    EpisodeLog,
+    episode_metrics,
+    format_table,
+    run_episode,
+    save_log,
+    write_rows,
+)
+from ..files import atomic_write_text
+from ..policy import POLICY_SPEC_HELP
+from ..scenarios import list_scenarios
+from .arguments import integer_type
+from .common import (
+    add_episode_arguments,
+    check_options,
+    check_out,
+    print_files,
+    resolve,
+    safety_columns,
+)
+
+
+def _default_compared() -> tuple[str, ...]:
+    """The baselines, and the shipped PPO agents where the rl extra is installed."""
+    baselines = ("rhlf", "rhlf-rh", "kanayama")
+    if importlib.util.find_spec("stable_baselines3") is None:
+        return baselines
+    return (*baselines, "ppo", "ppo-residual")
+
+
+COMPARED = _default_compared()
+"""The policies ``formation run`` compares by default."""
+
+RUN_COLUMNS = (
+    "robot",
+    "J",
+    "rms_position_error",
+    "max_position_error",
+    "rms_heading_error",
+    "settling_time",
+    "effort",
+    "saturated_fraction",
+    "min_distance",
+)
+"""The metrics ``formation run`` prints (and the safety metrics the rows have)."""
+
+
+def add_run_parser(commands: Any) -> None:
+    """Add ``formation run`` to the subcommands."""
+    run = commands.add_parser(
+        "run",
+        help="one episode: log, metrics, Figs. 6-8, animation, comparison",
+        description="Run one episode of a policy on a scenario. Writes to --out: "
+        "log.csv/json (every step), metrics.csv/json (per follower and total), "
+        "fig6_paths.png, fig7_formation.png, fig8_formation_errors.png, an "
+        "animation, comparison.csv/json (J of the compared policies) and "
+        "timing.json; prints the metrics and the comparison.",
+    )
+    run.add_argument(
+        "--policy",
+        default="rhlf",
+        metavar="P",
+        help=f"{POLICY_SPEC_HELP} (default rhlf)",
+    )
+    run.add_argument(
+        "--scenario",
+        default="paper",
+        choices=list_scenarios(),
+        help="the scenario (default paper)",
+    )
+    run.add_argument(
+        "--seed", type=integer_type(0), default=0, help="the env seed, >= 0 (default 0)"
+    )
+    run.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="output directory (default runs/<scenario>)",
+    )
+    run.add_argument(
+        "--compare",
+        nargs="+",
+        default=list(COMPARED),
+        metavar="P",
+        help="policies to compare with --policy on the same scenario and seed, J "
+        f"per follower and total (default: {' '.join(COMPARED)})",
+    )
+    run.add_argument(
+        "--no-compare",
+        dest="compare",
+        action="store_const",
+        const=[],
+        help="skip the comparison",
+    )
+    run.add_argument(
+        "--figures-dir",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="also copy the three figures here (e.g. docs/figures)",
+    )
+    run.add_argument(
+        "--animation",
+        choices=("gif", "mp4", "none"),
+        default="gif",
+        help="animation format: gif (pillow), mp4 (needs imageio-ffmpeg), or none "
+        "(default gif)",
+    )
+    add_episode_arguments(run)
+
+
+def run_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    """``formation run``."""
+    out: Path = args.out or Path("runs") / args.scenario
+    options = dict(args.options)
+    check_out(parser, out)
+    check_options(parser, [args.scenario], options)
+    policy = resolve(parser, args.policy)
+    specs = [args.policy] + [p for p in args.compare if p != args.policy]
+    compared = {spec: resolve(parser, spec) for spec in specs[1:]}
+    logs: dict[str, EpisodeLog] = {}
+    for spec in specs:
+        logs[spec] = run_episode(
+            policy if spec == args.policy else compared[spec],
+            args.scenario,
+            args.seed,
+            options,
+            name=spec,
+            progress=args.progress,
+        )
+    log = logs[args.policy]
+    rows = episode_metrics(log, args.settle_time, args.tolerance)
+    written = [*save_log(log, out / "log"), *write_rows(rows, out / "metrics")]
+    print(
+        f"{args.policy} on {args.scenario} (seed {args.seed}): "
+        f"{log.action.shape[0]} steps of {log.dt:g} s, "
+        f"{1e3 * log.step_seconds:.3f} ms per control step"
+    )
+    print(format_table(rows, [*RUN_COLUMNS, *safety_columns(rows)]))
+
+    from ..plotting import animate, save_figures
+
+    figures = save_figures(log, out)
+    written.extend(figures.values())
+    if args.figures_dir is not None:
+        args.figures_dir.mkdir(parents=True, exist_ok=True)
+        for path in figures.values():
+            written.append(Path(shutil.copyfile(path, args.figures_dir / path.name)))
+    if args.animation != "none":
+        written.append(animate(log, out / f"animation.{args.animation}"))
+
+    timing = {spec: 1e3 * lg.step_seconds for spec, lg in logs.items()}
+    if args.compare:
+        table = []
+        for spec in specs:
+            lg = logs[spec]
+            metrics = episode_metrics(lg, args.settle_time, args.tolerance)
+            entry: dict[str, Any] = {"policy": spec}
+            entry.update({f"J {m['robot']}": m["J"] for m in metrics})
+            entry["ms/step"] = timing[spec]
+            table.append(entry)
+        written.extend(write_rows(table, out / "comparison"))
+        print(f"\ncomparison on {args.scenario} (J per follower and total):")
+        print(format_table(table, list(table[0])))
+    timing_path = atomic_write_text(
+        out / "timing.json", json.dumps({"ms_per_control_step": timing}, indent=1)
+    )
+    written.append(timing_path)
+    print_files(written)
+    return 0

@@ -1,0 +1,142 @@
+"""``formation train``: PPO followers, by stable-baselines3 or Ray RLlib.
+
+The trainers live in the ``agents`` package, which imports the core (and
+``formation_env.cli.arguments``); this module names them by ``module:attribute``
+strings and imports them only when the command is built or run, so the
+``formation`` tools never import ``agents`` at module level.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+from pathlib import Path
+from typing import Any
+
+from ..scenarios import list_scenarios
+from .arguments import integer_type
+
+RLLIB_ARGUMENTS = "agents.rllib:add_rllib_arguments"
+"""Adds the RLlib backend's options to the ``train`` parser."""
+
+RLLIB_TRAINING = "agents.rllib:run_rllib_training"
+"""Runs ``formation train --backend rllib``: ``(args, parser) -> exit code``."""
+
+SB3_TRAINING = "agents.training:train"
+"""Trains with stable-baselines3 (``--backend sb3``); returns a training result."""
+
+
+def load_attribute(target: str) -> Any:
+    """The attribute named by ``module:attribute``, its module imported now."""
+    module_name, _, attribute = target.partition(":")
+    return getattr(importlib.import_module(module_name), attribute)
+
+
+def add_train_parser(commands: Any) -> None:
+    """Add ``formation train`` (with the RLlib backend's options)."""
+    tr = commands.add_parser(
+        "train",
+        help="train PPO followers (stable-baselines3) on the batched env",
+        description="Train one PPO policy shared by every follower on the batched "
+        "vector env. Writes to --out: model.zip and policy.json (load with "
+        "--policy DIR or agents.load_policy), train.json (the command, seed and "
+        "budget), checkpoints/ (every checkpoint_every steps: model with its "
+        "optimizer, normalization statistics) and tensorboard/. --resume carries a "
+        "killed run on from its last checkpoint to the same total. Hyperparameters "
+        "come from agents/config/SCENARIO.yaml or --config.",
+    )
+    tr.add_argument(
+        "--algo", choices=("ppo",), default="ppo", help="the algorithm (default ppo)"
+    )
+    tr.add_argument(
+        "--backend",
+        choices=("sb3", "rllib"),
+        default="sb3",
+        help="sb3: stable-baselines3 on the batched env (the rl extra); rllib: Ray "
+        "RLlib's multi-agent PPO, locally or on a cluster (the rllib extra) "
+        "(default sb3)",
+    )
+    tr.add_argument(
+        "--kind",
+        choices=("ppo", "ppo-residual"),
+        default=None,
+        help="ppo: the network's output is the action; ppo-residual: a correction "
+        "added to the RH-LF law (default: the config's kind)",
+    )
+    tr.add_argument(
+        "--scenario",
+        default="random",
+        choices=list_scenarios(),
+        help="the training scenario (default random; paper is held out)",
+    )
+    tr.add_argument(
+        "--timesteps",
+        type=int,
+        default=None,
+        metavar="N",
+        help="total env steps (one per follower slot and control step); required "
+        "for sb3; for rllib, agent steps (or use --iterations)",
+    )
+    tr.add_argument(
+        "--out", type=Path, required=True, metavar="DIR", help="output directory"
+    )
+    tr.add_argument(
+        "--seed", type=integer_type(0), default=0, help="PPO and env seed (default 0)"
+    )
+    tr.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="a hyperparameter YAML file (default agents/config/SCENARIO.yaml)",
+    )
+    tr.add_argument(
+        "--resume",
+        action="store_true",
+        help="carry on from the newest checkpoint in --out",
+    )
+    tr.add_argument(
+        "--no-progress",
+        dest="progress",
+        action="store_false",
+        help="do not show the progress bar",
+    )
+    load_attribute(RLLIB_ARGUMENTS)(tr)
+
+
+def train_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    """``formation train``."""
+    if args.backend == "rllib":
+        exit_code: int = load_attribute(RLLIB_TRAINING)(args, parser)
+        return exit_code
+    if args.timesteps is None:
+        parser.error("--timesteps is required (for --backend sb3)")
+    if args.timesteps <= 0:
+        parser.error(f"--timesteps must be a positive integer, got {args.timesteps}")
+    try:
+        train = load_attribute(SB3_TRAINING)
+    except ImportError as error:
+        parser.error(
+            f"training needs the rl extra (pip install 'formation-env[rl]'): {error}"
+        )
+    command = args.command_line
+    try:
+        result = train(
+            args.scenario,
+            args.timesteps,
+            args.out,
+            seed=args.seed,
+            config=args.config,
+            resume=args.resume,
+            progress=args.progress,
+            kind=args.kind,
+            command=command,
+        )
+    except (ValueError, FileExistsError, FileNotFoundError) as error:
+        parser.error(str(error))
+    print(
+        f"trained {result.timesteps} steps in {result.seconds:.1f} s "
+        f"({result.timesteps / max(result.seconds, 1e-9):,.0f} steps/s); "
+        f"wrote {result.out} (evaluate with: formation evaluate --policy {result.out})"
+    )
+    return 0
