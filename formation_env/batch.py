@@ -1,17 +1,21 @@
 """``B`` formation episodes stepped at once, with per-formation seeds and auto-reset.
 
-``BatchedFormationEnv`` is the array form of ``FormationEnv``: actions
-``(B, m, 2)`` for the ``m`` agents of each of ``B`` formations in, and
+``BatchedFormationEnv`` is the one adapter between agents and the
+simulator: actions ``(B, m, 2)`` for the ``m`` agents of each of ``B``
+formations in (through the one action map, ``formation_env.actions``), and
 observations ``(B, m, 5)``, rewards ``(B, m)`` and end flags ``(B,)`` out,
-all from one ``FormationSimulator``. Every formation has its own scenario
-(one name for all, or one per formation), its own ``np.random.Generator``
-and its own episode clock; a formation whose episode ends starts the next
-one at once (auto-reset), drawing it from its own generator exactly as
-``FormationEnv.reset()`` would. So formation ``b`` seeded with ``s`` runs the
-same episodes as a ``FormationEnv`` reset with ``seed=s``, bit for bit.
+with the one episode end and contact penalty. ``FormationEnv`` (the
+PettingZoo env) is its view at ``B = 1``; ``agents.FormationVecEnv`` puts a
+stable-baselines3 ``VecEnv`` over it.
 
-numpy and the compiled kernels (``formation_env.kernels``), no torch;
-``agents.vec_env`` puts a stable-baselines3 ``VecEnv`` over it.
+Every formation has its own scenario (one name for all, or one per
+formation), its own ``np.random.Generator`` and its own episode clock; a
+formation whose episode ends starts the next one at once (auto-reset),
+drawing it from its own generator exactly as ``FormationEnv.reset()``
+would. So formation ``b`` seeded with ``s`` runs the same episodes as a
+``FormationEnv`` reset with ``seed=s``, bit for bit.
+
+numpy and the compiled kernels (``formation_env.kernels``), no torch.
 """
 
 from __future__ import annotations
@@ -23,17 +27,21 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import kernels
-from .control import RHLFGains
+from .actions import ActionMap, agent_name, agent_rows
+from .config import EnvConfig
+from .episodes import EpisodeSource
 from .prefetch import EpisodePrefetcher, PrefetchError
-from .realism import RealismOptions, episode_realism, realism_options, sim_realism
+from .realism import EpisodeRealism, episode_realism, sim_realism
 from .reference import ReferenceTable
 from .scenarios import Scenario
-from .simulator import EpisodeSource, FormationSimulator, check_env_options
-from .tracking import CostWeights
-from .unicycle import FloatArray, InputLimits
+from .simulator import FormationSimulator
+from .unicycle import FloatArray
 
 COLLECT_EVERY = 16
 """With ``prefetch``: steps between receiving the worker's episodes."""
+
+MAX_FORMATIONS = 1 << 20
+"""The most formations one batched env may hold."""
 
 SeedLike = int | Sequence[int | None] | None
 """A base seed (formation ``b`` gets ``seed + b``), one seed per formation, or None."""
@@ -61,6 +69,18 @@ class BatchStep(NamedTuple):
     avoiding: NDArray[np.bool_] | None = None  # (B, n) the A3 layer overrode it
 
 
+def _count(value: Any, name: str, low: int, high: int) -> int:
+    if not (
+        isinstance(value, (int, np.integer))
+        and not isinstance(value, (bool, np.bool_))
+        and low <= value <= high
+    ):
+        raise ValueError(
+            f"{name} must be an integer in [{low}, {high:,}], got {value!r}"
+        )
+    return int(value)
+
+
 class BatchedFormationEnv:
     """``B`` formations of the formation task, on arrays, with auto-reset.
 
@@ -73,23 +93,18 @@ class BatchedFormationEnv:
         scenario: A scenario name for every formation, or one per formation
             (all with the same number of robots).
         scenario_options: The scenario's options, or one mapping per formation.
-        leader: ``"rhlf"`` (default), ``"ideal"`` or ``"agent"``.
-        normalize_actions: Actions in ``[-1, 1]``, mapped affinely onto (22).
-        max_cycles: An upper bound on the episode's steps (default None).
-        dt: The control period in s.
-        weights: ``(q1, q2, q3)`` of the stage cost (13).
-        leader_gains: ``RHLFGains`` of the leader's RH-LF law.
         auto_reset: Start a formation's next episode as soon as one ends.
         prefetch: Draw the next episodes of randomized scenarios ahead, in a
             worker process (``formation_env.prefetch``): the same episodes,
             bit for bit, off the stepping process (not with pose or actuator
             noise, which also draw from the formations' generators). Call
             ``close()`` to stop the worker.
-        **realism: The realism options of ``FormationEnv`` (``pose_noise``,
-            ``actuator_noise``, ``delay``, ``robot_limits``,
-            ``safety_radius``, ``terminate_on_contact``, ``contact_penalty``,
-            ``avoidance``, ``avoidance_distance``), the same for every
-            formation; all off by default.
+        with_formation: Compute the actual formation parameters at every
+            step (``sim.formation()``; ``FormationEnv``'s infos use them).
+        **env_options: The env options of ``formation_env.config.ENV_OPTIONS``
+            (``leader``, ``normalize_actions``, ``max_cycles``, ``dt``,
+            ``weights``, ``leader_gains`` and the realism options), the same
+            for every formation.
     """
 
     def __init__(
@@ -98,24 +113,19 @@ class BatchedFormationEnv:
         scenario: str | Sequence[str] = "paper",
         scenario_options: Mapping[str, Any] | Sequence[Mapping[str, Any]] | None = None,
         *,
-        leader: str = "rhlf",
-        normalize_actions: bool = False,
-        max_cycles: int | None = None,
-        dt: float = 0.1,
-        weights: tuple[float, float, float] | CostWeights = (0.1, 0.1, 0.05),
-        leader_gains: RHLFGains | None = None,
         auto_reset: bool = True,
         prefetch: bool = False,
-        **realism: Any,
+        with_formation: bool = False,
+        **env_options: Any,
     ) -> None:
-        if not (isinstance(num_formations, (int, np.integer)) and num_formations > 0):
-            raise ValueError(
-                f"num_formations must be a positive integer, got {num_formations!r}"
-            )
-        batch = int(num_formations)
+        batch = _count(num_formations, "num_formations", 1, MAX_FORMATIONS)
         names = [scenario] * batch if isinstance(scenario, str) else list(scenario)
         if len(names) != batch:
             raise ValueError(f"need {batch} scenario names, got {len(names)}")
+        if not all(isinstance(name, str) for name in names):
+            raise ValueError(
+                f"scenario must be a name (str) or names, got {scenario!r}"
+            )
         if scenario_options is None or isinstance(scenario_options, Mapping):
             options = [dict(scenario_options or {})] * batch
         else:
@@ -124,17 +134,8 @@ class BatchedFormationEnv:
             raise ValueError(
                 f"need {batch} scenario option mappings, got {len(options)}"
             )
-        weights = check_env_options(
-            leader, dt, max_cycles, weights, leader_gains, normalize_actions
-        )
+        config = EnvConfig.from_options(**env_options)
         self.num_formations = batch
-        self.leader = leader
-        self.normalize_actions = bool(normalize_actions)
-        self.max_cycles = max_cycles
-        self.dt = float(dt)
-        self.weights = weights
-        self.leader_gains = leader_gains or RHLFGains(weights=self.weights)
-        self.limits: InputLimits = self.leader_gains.limits
         self.auto_reset = bool(auto_reset)
 
         # One source per distinct (scenario, options); formations share them.
@@ -143,7 +144,7 @@ class BatchedFormationEnv:
         for name, opts in zip(names, options, strict=True):
             key = f"{name}|{sorted(opts.items())!r}"
             if key not in sources:
-                sources[key] = EpisodeSource(name, opts, self.dt, self.limits)
+                sources[key] = EpisodeSource(name, opts, config.dt, config.limits)
             self._sources.append(sources[key])
         counts = {s.n_robots for s in self._sources}
         if len(counts) != 1:
@@ -151,17 +152,23 @@ class BatchedFormationEnv:
                 f"every formation needs the same number of robots, got {sorted(counts)}"
             )
         n = counts.pop()
+        self.config = config = config.for_robots(n)
         self.n_robots = n
-        self.agent_rows = np.arange(0 if leader == "agent" else 1, n, dtype=np.intp)
-        self.possible_agents = [f"robot_{j + 1}" for j in self.agent_rows]
+        self.agent_rows = agent_rows(n, config.leader == "agent")
+        self.possible_agents = [agent_name(j) for j in self.agent_rows]
         self.n_agents = len(self.possible_agents)
-        self.realism: RealismOptions = realism_options(n, **realism)
         distinct = list(dict.fromkeys(self._sources))
         self._sim_realism = sim_realism(
-            self.realism, [s.first for s in distinct], [s.max_delay for s in distinct]
+            config.realism,
+            [s.first for s in distinct],
+            [s.max_delay for s in distinct],
         )
-        self._report_safety = self.realism.safety_radius is not None
-        self._contact_end = self.realism.terminate_on_contact
+        self._report_safety = config.realism.safety_radius is not None
+        self._contact_end = config.realism.terminate_on_contact
+        robot_limits = config.realism.robot_limits or (config.limits,) * n
+        self.action_map = ActionMap.for_limits(
+            [robot_limits[j] for j in self.agent_rows], config.normalize_actions
+        )
 
         # Fixed scenarios share one table each; a randomized one has a table
         # per formation, replaced at every reset.
@@ -181,7 +188,7 @@ class BatchedFormationEnv:
             if source.randomized:
                 self._table_of[b] = len(tables)
                 scen = source.first
-                tables.append(scen.reference(self.dt, self.limits))
+                tables.append(scen.reference(config.dt, config.limits))
                 graphs.append(scen.graph)
                 obstacles.append(scen.obstacles)
             else:
@@ -189,26 +196,19 @@ class BatchedFormationEnv:
         self.sim = FormationSimulator(
             tables,
             graphs,
-            dt=self.dt,
-            limits=self.limits,
-            weights=self.weights,
-            leader=leader,
-            leader_gains=self.leader_gains,
+            dt=config.dt,
+            limits=config.limits,
+            weights=config.weights,
+            leader=config.leader,
+            leader_gains=config.leader_gains,
             realism=self._sim_realism,
             obstacles=obstacles,
+            with_formation=with_formation,
         )
         self.scenarios: list[Scenario] = [s.first for s in self._sources]
-        self._rngs = [np.random.default_rng() for _ in range(batch)]
-        self._scale = 0.5 * (self.limits.high - self.limits.low)
-        self._centre = 0.5 * (self.limits.high + self.limits.low)
-        if self.realism.robot_limits is not None:  # each agent onto its robot's
-            agent_limits = [self.realism.robot_limits[j] for j in self.agent_rows]
-            self._scale = np.array([0.5 * (m.high - m.low) for m in agent_limits])
-            self._centre = np.array([0.5 * (m.high + m.low) for m in agent_limits])
-        # (m, 2): agent a's action a_n is centre[a] + scale[a] * a_n.
-        self._scale = np.broadcast_to(self._scale, (self.n_agents, 2)).copy()
-        self._centre = np.broadcast_to(self._centre, (self.n_agents, 2)).copy()
-        self._episodes: list[Any] = [None] * batch
+        # Made on first use (reset), so that copies of an env draw their own.
+        self._rngs: list[np.random.Generator | None] = [None] * batch
+        self._episodes: list[EpisodeRealism | None] = [None] * batch
         self.episode_steps = np.zeros(batch, dtype=np.intp)
         self.step_count = np.zeros(batch, dtype=np.intp)
         self.episode_count = np.zeros(batch, dtype=np.intp)
@@ -216,7 +216,49 @@ class BatchedFormationEnv:
         self._waiting = True  # some formation needs reset() (_needs_reset.any())
         self._since_collect = 0
         self._command = np.zeros((2, batch, n))  # (v, omega) components
+        self._normalized_clipped = np.zeros((batch, self.n_agents), dtype=bool)
         self._prefetch = self._prefetcher(prefetch)
+
+    # The options, as attributes of the env (read them; the config is frozen).
+    @property
+    def leader(self) -> str:
+        """How ``R_1`` moves (``config.leader``)."""
+        return self.config.leader
+
+    @property
+    def normalize_actions(self) -> bool:
+        """Whether agents act in ``Box(-1, 1)``."""
+        return self.config.normalize_actions
+
+    @property
+    def max_cycles(self) -> int | None:
+        """An upper bound on the episode's steps, or None."""
+        return self.config.max_cycles
+
+    @property
+    def dt(self) -> float:
+        """The control period in s."""
+        return self.config.dt
+
+    @property
+    def weights(self) -> Any:
+        """The stage-cost weights (13)."""
+        return self.config.weights
+
+    @property
+    def leader_gains(self) -> Any:
+        """The leader's RH-LF law."""
+        return self.config.leader_gains
+
+    @property
+    def limits(self) -> Any:
+        """The input limits (22)."""
+        return self.config.limits
+
+    @property
+    def realism(self) -> Any:
+        """The realism options."""
+        return self.config.realism
 
     # ------------------------------------------------------------------ API
 
@@ -230,6 +272,13 @@ class BatchedFormationEnv:
         self._rngs = [np.random.default_rng(s) for s in seeds]
         return seeds
 
+    def rng(self, formation: int) -> np.random.Generator:
+        """Formation ``formation``'s generator (made on first use)."""
+        rng = self._rngs[formation]
+        if rng is None:
+            rng = self._rngs[formation] = np.random.default_rng()
+        return rng
+
     def reset(
         self, seed: SeedLike = None, slots: ArrayLike | None = None
     ) -> NDArray[np.float32]:
@@ -241,32 +290,24 @@ class BatchedFormationEnv:
                 generator ``default_rng(seed + b)``; a sequence gives one seed
                 per formation (None entries keep theirs). Only the formations
                 reset are reseeded.
-            slots: Formations to reset (default all).
+            slots: Formations to reset (default all): integer indices in
+                ``[0, B)`` or a boolean mask of length ``B``.
 
         Returns:
             ``(B, m, 5)`` float32 observations.
         """
-        index = (
-            np.arange(self.num_formations)
-            if slots is None
-            else np.unique(np.asarray(slots, dtype=np.intp))
-        )
-        if seed is not None:
-            seeds = self._seeds(seed)
+        index = self._slots(slots)
+        seeds = self._seeds(seed) if seed is not None else None
+        if seeds is not None:
             for b in index.tolist():
                 if seeds[b] is not None:
                     self._rngs[b] = np.random.default_rng(seeds[b])
         if slots is None:
             poses = self._start(index)
-            if self._sim_realism is None:
-                self.sim.reset(poses, self._table_of)
-            else:
-                self.sim.reset(
-                    poses,
-                    self._table_of,
-                    episodes=self._episodes,
-                    rngs=self._rngs,
-                )
+            episodes = self._episodes if self._sim_realism is not None else None
+            rngs = [self.rng(b) for b in range(self.num_formations)]
+            self.sim.reset(poses, self._table_of, episodes=episodes, rngs=rngs)  # type: ignore[arg-type]
+            self._normalized_clipped[:] = False
         else:
             self._restart(index)
         return self.observation()
@@ -294,71 +335,26 @@ class BatchedFormationEnv:
         tracking, _, clipped = self.sim.step(command)
         self.step_count += 1
         done = self.step_count >= self.episode_steps
-        rows = self.agent_rows
-        obs = np.empty((self.num_formations, self.n_agents, 5), dtype=np.float32)
-        reward = np.empty((self.num_formations, self.n_agents))
-        agent_clipped = np.empty((self.num_formations, self.n_agents), dtype=bool)
+        batch, agents = self.num_formations, self.n_agents
+        obs = np.empty((batch, agents, 5), dtype=np.float32)
+        reward = np.empty((batch, agents))
+        agent_clipped = np.empty((batch, agents), dtype=bool)
         kernels.agent_outputs(
             self.sim.observation_soa,
             tracking.cost,
             clipped,
             self._normalized_clipped,
-            rows,
+            self.agent_rows,
             self.dt,
             obs,
             reward,
             agent_clipped,
         )
-        if self._sim_realism is not None:
-            return self._finish_real(obs, reward, done, agent_clipped)
-        final = obs
-        if done.any():
-            ended = np.flatnonzero(done)
-            if self.auto_reset:
-                final = obs.copy()
-                self._restart(ended)
-                obs[ended] = self.sim.tracking.observation[ended][:, rows]
-            else:
-                self._needs_reset[ended] = True
-                self._waiting = True
-        return BatchStep(
-            observation=obs,
-            reward=reward,
-            terminated=np.zeros(self.num_formations, dtype=bool),
-            truncated=done,
-            final_observation=final,
-            clipped=agent_clipped,
-        )
-
-    def _finish_real(
-        self,
-        obs: NDArray[np.float32],
-        reward: FloatArray,
-        done: NDArray[np.bool_],
-        clipped: NDArray[np.bool_],
-    ) -> BatchStep:
-        """The end of ``step`` with realism: contacts, penalty, then auto-reset."""
-        sim = self.sim
-        safety = sim.safety
-        terminated = np.zeros(self.num_formations, dtype=bool)
+        terminated = np.zeros(batch, dtype=bool)
         extras: dict[str, Any] = {}
-        if safety is not None:
-            extras = {
-                "robot_distance": safety.robot_distance.copy(),
-                "obstacle_distance": safety.obstacle_distance.copy(),
-                "contact": safety.contact.copy(),
-            }
-            if self._contact_end:
-                terminated = np.asarray(safety.contact.any(axis=1))
-                if terminated.any():
-                    # The cost to the end at the current error, plus a constant.
-                    left = (self.episode_steps - self.step_count) * self.dt
-                    cost = sim.tracking.cost[:, self.agent_rows]
-                    penalty = cost * left[:, None] + self.realism.contact_penalty
-                    reward = np.where(terminated[:, None], reward - penalty, reward)
-        if sim.avoiding is not None:
-            extras["avoiding"] = sim.avoiding.copy()
-        ended = done | terminated
+        if self._sim_realism is not None:
+            reward, terminated, extras = self._realism_outputs(reward)
+        ended = done | terminated if self._contact_end else done
         final = obs
         if ended.any():
             index = np.flatnonzero(ended)
@@ -375,7 +371,7 @@ class BatchedFormationEnv:
             terminated=terminated,
             truncated=done & ~terminated,
             final_observation=final,
-            clipped=clipped,
+            clipped=agent_clipped,
             **extras,
         )
 
@@ -398,6 +394,38 @@ class BatchedFormationEnv:
 
     # ------------------------------------------------------------- helpers
 
+    def _realism_outputs(
+        self, reward: FloatArray
+    ) -> tuple[FloatArray, NDArray[np.bool_], dict[str, Any]]:
+        """Contacts and their penalty; the realism entries of ``BatchStep``.
+
+        On a contact with ``terminate_on_contact`` the episode ends for every
+        agent (termination), and each agent's reward also pays ``L(e) dt
+        K_left + contact_penalty``: the cost to the end of the episode at its
+        current (true) error (``K_left`` steps left), plus a constant, so
+        ending early never pays.
+        """
+        sim = self.sim
+        safety = sim.safety
+        terminated = np.zeros(self.num_formations, dtype=bool)
+        extras: dict[str, Any] = {}
+        if safety is not None:
+            extras = {
+                "robot_distance": safety.robot_distance.copy(),
+                "obstacle_distance": safety.obstacle_distance.copy(),
+                "contact": safety.contact.copy(),
+            }
+            if self._contact_end:
+                terminated = np.asarray(safety.contact.any(axis=1))
+                if terminated.any():
+                    left = (self.episode_steps - self.step_count) * self.dt
+                    cost = sim.tracking.cost[:, self.agent_rows]
+                    penalty = cost * left[:, None] + self.realism.contact_penalty
+                    reward = np.where(terminated[:, None], reward - penalty, reward)
+        if sim.avoiding is not None:
+            extras["avoiding"] = sim.avoiding.copy()
+        return reward, terminated, extras
+
     def _prefetcher(self, prefetch: Any) -> EpisodePrefetcher | None:
         """The worker that draws randomized episodes ahead, if asked for and useful."""
         if not isinstance(prefetch, (bool, np.bool_)):
@@ -412,9 +440,34 @@ class BatchedFormationEnv:
             )
         return EpisodePrefetcher(self._sources)
 
+    def _slots(self, slots: ArrayLike | None) -> NDArray[np.intp]:
+        """Formations to reset: all, integer indices in ``[0, B)``, or a mask."""
+        batch = self.num_formations
+        if slots is None:
+            return np.arange(batch, dtype=np.intp)
+        allowed = (
+            f"slots must be None, integer indices in [0, {batch}) or a boolean "
+            f"mask of length {batch}"
+        )
+        array = np.asarray(slots)
+        if array.dtype == np.bool_:
+            if array.shape != (batch,):
+                raise ValueError(f"{allowed}; got a mask of shape {array.shape}")
+            return np.flatnonzero(array).astype(np.intp)
+        if array.ndim > 1 or not np.issubdtype(array.dtype, np.integer):
+            raise ValueError(f"{allowed}; got {slots!r}")
+        index = array.reshape(-1).astype(np.intp)
+        if np.any((index < 0) | (index >= batch)):
+            raise ValueError(f"{allowed}; got {index.tolist()}")
+        return np.unique(index)
+
     def _seeds(self, seed: SeedLike) -> list[int | None]:
         if seed is None:
             return [None] * self.num_formations
+        if isinstance(seed, (bool, np.bool_)):
+            raise ValueError(
+                f"seed must be an integer, a sequence or None, got {seed!r}"
+            )
         if isinstance(seed, (int, np.integer)):
             return [int(seed) + b for b in range(self.num_formations)]
         seeds = [None if s is None else int(s) for s in seed]
@@ -428,22 +481,26 @@ class BatchedFormationEnv:
     def _start(self, slots: NDArray[np.intp]) -> FloatArray:
         """Draw the next episode of ``slots``; returns their ``(k, n, 3)`` poses."""
         poses = np.empty((slots.size, self.n_robots, 3))
+        config = self.config
         for i, b in enumerate(slots.tolist()):
             source = self._sources[b]
+            rng = self.rng(b)
             if self._prefetch is not None and source.randomized:
-                scenario, table, poses[i] = self._prefetch.take(b, self._rngs[b])
+                episode = self._prefetch.take(b, rng)
             else:
-                scenario, table, poses[i] = source.draw(self._rngs[b])
+                episode = source.draw(rng)
+            scenario, table = episode.scenario, episode.table
+            poses[i] = episode.poses
             if source.randomized:
                 self.sim.set_table(int(self._table_of[b]), table, scenario.graph)
             if self._sim_realism is not None:
                 self._episodes[b] = episode_realism(
-                    self.realism, scenario, self.limits, self.n_robots
+                    config.realism, episode.realism, config.limits, self.n_robots
                 )
             self.scenarios[b] = scenario
             steps = table.time.shape[0] - 1
-            if self.max_cycles is not None:
-                steps = min(steps, int(self.max_cycles))
+            if config.max_cycles is not None:
+                steps = min(steps, config.max_cycles)
             self.episode_steps[b] = steps
         self.step_count[slots] = 0
         self.episode_count[slots] += 1
@@ -453,6 +510,7 @@ class BatchedFormationEnv:
 
     def _restart(self, slots: NDArray[np.intp]) -> None:
         poses = self._start(slots)
+        self._normalized_clipped[slots] = False
         if self._sim_realism is None:
             self.sim.reset_slots(slots, poses, self._table_of[slots])
         else:
@@ -460,8 +518,8 @@ class BatchedFormationEnv:
                 slots,
                 poses,
                 self._table_of[slots],
-                episodes=[self._episodes[b] for b in slots.tolist()],
-                rngs=[self._rngs[b] for b in slots.tolist()],
+                episodes=[self._episodes[b] for b in slots.tolist()],  # type: ignore[misc]
+                rngs=[self.rng(b) for b in slots.tolist()],
             )
 
     def _validate(self, actions: ArrayLike) -> FloatArray:
@@ -478,12 +536,13 @@ class BatchedFormationEnv:
                 f"actions must have shape (B, m, 2) = {shape}, got {value.shape}"
             )
         normalized_clipped = np.empty(shape[:2], dtype=bool)
+        action_map = self.action_map
         bad = kernels.agent_command(
             value,
             self.agent_rows,
-            self.normalize_actions,
-            self._centre,
-            self._scale,
+            action_map.normalized,
+            action_map.centre,
+            action_map.half_range,
             self._command,
             normalized_clipped,
         )

@@ -2,35 +2,35 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import gymnasium
 import numpy as np
 from pettingzoo import ParallelEnv
 
-from .control import RHLFGains
-from .realism import (
-    REALISM_OPTIONS,
-    RealismOptions,
-    episode_realism,
-    realism_options,
-    sim_realism,
-)
+from .batch import BatchedFormationEnv
+from .config import ENV_OPTION_NAMES, EnvConfig, split_options
+from .kernels import STATE_ACTION, STATE_DESIRED, STATE_FORMATION, STATE_ROWS
+from .realism import RealismOptions
+from .reference_store import FORMATION, POSE
 from .scenarios import Scenario, get_scenario
-from .simulator import EpisodeSource, FormationSimulator, check_env_options
+from .simulator import FormationSimulator
 from .tracking import CostWeights
 from .unicycle import FloatArray, InputLimits
 
-ENV_OPTIONS = (
-    "leader",
-    "normalize_actions",
-    "max_cycles",
-    "dt",
-    "weights",
-    "leader_gains",
-    *REALISM_OPTIONS,
-)
+ENV_OPTIONS = ENV_OPTION_NAMES
 """The env's own options (any other keyword is a scenario option)."""
+
+# The rows of the state block that the infos show, per robot, in order:
+# desired pose, reference pose, actual and desired formation, applied action.
+_INFO_ROWS = np.r_[
+    np.arange(STATE_DESIRED.start, STATE_DESIRED.stop),
+    np.arange(STATE_ROWS.start + POSE.start, STATE_ROWS.start + POSE.stop),
+    np.arange(STATE_FORMATION.start, STATE_FORMATION.stop),
+    np.arange(STATE_ROWS.start + FORMATION.start, STATE_ROWS.start + FORMATION.stop),
+    np.arange(STATE_ACTION.start, STATE_ACTION.stop),
+]
 
 
 class FormationEnv(ParallelEnv):
@@ -115,27 +115,15 @@ class FormationEnv(ParallelEnv):
 
     * ``scenario``: a name from ``formation_env.SCENARIOS`` (default ``"paper"``).
     * ``render_mode``: ``None``, ``"rgb_array"`` or ``"human"``.
-    * ``leader``: ``"rhlf"`` (default), ``"ideal"`` or ``"agent"``.
-    * ``normalize_actions``: actions in ``Box(-1, 1)`` (default False).
-    * ``max_cycles``: an upper bound on the episode's steps (default None).
-    * ``dt``: the control period in s (default 0.1).
-    * ``weights``: ``(q1, q2, q3)`` of the stage cost (default the paper's).
-    * ``leader_gains``: ``RHLFGains`` of the leader's RH-LF law.
-    * ``pose_noise``: pose-measurement noise stds ``(x, y, theta)``, m, m,
-      rad (one number: all three; default 0).
-    * ``actuator_noise``: actuator noise stds ``(v, omega)``, m/s, rad/s
-      (default 0).
-    * ``delay``: measurement delay in control steps (default 0).
-    * ``robot_limits``: one ``InputLimits`` (or ``((v_min, v_max),
-      (omega_min, omega_max))``) per robot (default: (22) for all).
-    * ``safety_radius``: robots are discs of this radius in m; distances and
-      contacts in the infos (default None: off).
-    * ``terminate_on_contact``: end the episode at a contact (default False).
-    * ``contact_penalty``: constant part of the contact penalty (default 1).
-    * ``avoidance``: the A3 avoidance layer (default False);
-      ``avoidance_distance``: the gap in m within which it acts (0.25).
+    * the env options (``leader``, ``normalize_actions``, ``max_cycles``,
+      ``dt``, ``weights``, ``leader_gains`` and the realism options): the
+      table ``formation_env.config.ENV_OPTIONS`` (and the README's option
+      table) lists them with their defaults and meaning.
     * any other keyword: an option of the scenario
       (``formation_env.scenario_options(name)``).
+
+    ``FormationEnv`` is the PettingZoo face of ``BatchedFormationEnv`` at
+    ``B = 1``: one action map, one episode end and contact penalty.
 
     ## Version history
 
@@ -150,98 +138,51 @@ class FormationEnv(ParallelEnv):
     }
 
     def __init__(
-        self,
-        scenario: str = "paper",
-        render_mode: str | None = None,
-        *,
-        leader: str = "rhlf",
-        normalize_actions: bool = False,
-        max_cycles: int | None = None,
-        dt: float = 0.1,
-        weights: tuple[float, float, float] | CostWeights = (0.1, 0.1, 0.05),
-        leader_gains: RHLFGains | None = None,
-        pose_noise: Any = (0.0, 0.0, 0.0),
-        actuator_noise: Any = (0.0, 0.0),
-        delay: int = 0,
-        robot_limits: Any = None,
-        safety_radius: float | None = None,
-        terminate_on_contact: bool = False,
-        contact_penalty: float = 1.0,
-        avoidance: bool = False,
-        avoidance_distance: float = 0.25,
-        **scenario_options: Any,
+        self, scenario: str = "paper", render_mode: str | None = None, **options: Any
     ) -> None:
         if not isinstance(scenario, str):
             raise ValueError(f"scenario must be a name (str), got {scenario!r}")
-        self._spec = get_scenario(scenario)
+        spec = get_scenario(scenario)
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(
                 f"render_mode must be None or one of {self.metadata['render_modes']}, "
                 f"got {render_mode!r}"
             )
-        weights = check_env_options(
-            leader, dt, max_cycles, weights, leader_gains, normalize_actions
-        )
-        unknown = sorted(set(scenario_options) - set(self._spec.options))
+        env_options, scenario_options = split_options(options)
+        unknown = sorted(set(scenario_options) - set(spec.options))
         if unknown:
             raise ValueError(
                 f"unknown option(s) {unknown} for scenario {scenario!r}; the env's "
                 f"options are {list(ENV_OPTIONS)} and the scenario's are "
-                f"{sorted(self._spec.options)}"
+                f"{sorted(spec.options)}"
             )
+        self.batch = BatchedFormationEnv(
+            1,
+            scenario,
+            scenario_options,
+            auto_reset=False,
+            with_formation=True,
+            **env_options,
+        )
+        batch = self.batch
         self.scenario_name = scenario
         self.render_mode = render_mode
-        self.leader = leader
-        self.normalize_actions = bool(normalize_actions)
-        self.max_cycles = max_cycles
-        self.dt = float(dt)
-        self.weights = weights
-        self.leader_gains = leader_gains or RHLFGains(weights=self.weights)
-        self.limits: InputLimits = self.leader_gains.limits
-        self._scenario_options = dict(scenario_options)
-
-        # Builds once: checks the options and, for fixed scenarios, the limits (22).
-        self._rng = np.random.default_rng()
-        self._source = EpisodeSource(scenario, self._scenario_options, dt, self.limits)
-        first = self._source.first
-        n = first.n_robots
-        self.n_robots = n
-        self.realism: RealismOptions = realism_options(
-            n,
-            pose_noise=pose_noise,
-            actuator_noise=actuator_noise,
-            delay=delay,
-            robot_limits=robot_limits,
-            safety_radius=safety_radius,
-            terminate_on_contact=terminate_on_contact,
-            contact_penalty=contact_penalty,
-            avoidance=avoidance,
-            avoidance_distance=avoidance_distance,
-        )
-        self._sim_realism = sim_realism(self.realism, [first], [self._source.max_delay])
+        self.n_robots = n = batch.n_robots
+        self.possible_agents = list(batch.possible_agents)
+        self.agents: list[str] = []
+        rows = batch.agent_rows
+        # Rows of the agents in the (n, ...) arrays: a slice (they are contiguous).
+        self._sel = slice(int(rows[0]), int(rows[-1]) + 1)
         real = self.realism
         self._report_safety = real.safety_radius is not None
-        self._report_obstacles = self._report_safety and bool(first.obstacles)
-        self._report_avoidance = real.avoidance
-        self._contact_end = real.terminate_on_contact
-        self._extras = self._report_safety or self._report_avoidance
-        self.possible_agents = [
-            f"robot_{j}" for j in range(1 if leader == "agent" else 2, n + 1)
-        ]
-        self.agents: list[str] = []
-        self._robot_of = {a: int(a.split("_")[1]) - 1 for a in self.possible_agents}
-        self._rows = np.array([self._robot_of[a] for a in self.possible_agents])
-        # Rows of the agents in the (n, ...) arrays: a slice (they are contiguous).
-        self._sel = slice(int(self._rows[0]), int(self._rows[-1]) + 1)
-        self._command_buffer = np.zeros((2, 1, n))  # (v, omega) components
-
-        low, high = (
-            self.limits.low.astype(np.float32),
-            self.limits.high.astype(np.float32),
+        self._report_obstacles = self._report_safety and bool(
+            batch.scenarios[0].obstacles
         )
-        # Each agent's action space: its robot's limits (the same for all by default).
-        robot_limits = real.robot_limits or (self.limits,) * n
-        agent_limits = [robot_limits[self._robot_of[a]] for a in self.possible_agents]
+        self._report_avoidance = real.avoidance
+        self._extras = self._report_safety or self._report_avoidance
+
+        limits = self.limits
+        low, high = limits.low.astype(np.float32), limits.high.astype(np.float32)
         if self.normalize_actions:
             action_space = gymnasium.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
             self.action_spaces = {a: action_space for a in self.possible_agents}
@@ -250,10 +191,11 @@ class FormationEnv(ParallelEnv):
             self.action_spaces = {a: action_space for a in self.possible_agents}
         else:
             self.action_spaces = {
-                a: gymnasium.spaces.Box(
-                    lim.low.astype(np.float32), lim.high.astype(np.float32)
+                agent: gymnasium.spaces.Box(
+                    real.robot_limits[j].low.astype(np.float32),
+                    real.robot_limits[j].high.astype(np.float32),
                 )
-                for a, lim in zip(self.possible_agents, agent_limits, strict=True)
+                for agent, j in zip(self.possible_agents, rows.tolist(), strict=True)
             }
         obs_low = np.array([-np.inf, -np.inf, -np.pi, 0.0, low[1]], dtype=np.float32)
         obs_high = np.array([np.inf, np.inf, np.pi, high[0], high[1]], dtype=np.float32)
@@ -264,18 +206,80 @@ class FormationEnv(ParallelEnv):
         self.state_space = gymnasium.spaces.Box(
             -np.inf, np.inf, shape=(8 * n,), dtype=np.float32
         )
-        self._scale = 0.5 * (self.limits.high - self.limits.low)
-        self._centre = 0.5 * (self.limits.high + self.limits.low)
-        if real.robot_limits is not None:  # (m, 2): each agent onto its robot's
-            self._scale = np.array([0.5 * (m.high - m.low) for m in agent_limits])
-            self._centre = np.array([0.5 * (m.high + m.low) for m in agent_limits])
-        self.scenario: Scenario = first
-        self.sim: FormationSimulator | None = None
-        self._applied = np.zeros((1, n, 2))
-        self._clipped = np.zeros((1, n), dtype=bool)
-        self._normalized_clipped = np.zeros((1, n), dtype=bool)
+        self._clipped = np.zeros(len(self.possible_agents), dtype=bool)
         self._history: list[FloatArray] = []
         self._renderer: Any = None
+        self._step_count = 0
+
+    # The options, as the batched env holds them.
+    @property
+    def config(self) -> EnvConfig:
+        """The checked env options."""
+        return self.batch.config
+
+    @property
+    def leader(self) -> str:
+        """How ``R_1`` moves."""
+        return self.config.leader
+
+    @property
+    def normalize_actions(self) -> bool:
+        """Whether agents act in ``Box(-1, 1)``."""
+        return self.config.normalize_actions
+
+    @property
+    def dt(self) -> float:
+        """The control period in s."""
+        return self.config.dt
+
+    @property
+    def weights(self) -> CostWeights:
+        """The stage-cost weights (13)."""
+        return self.config.weights
+
+    @property
+    def leader_gains(self) -> Any:
+        """The leader's RH-LF law."""
+        return self.config.leader_gains
+
+    @property
+    def limits(self) -> InputLimits:
+        """The input limits (22)."""
+        return self.config.limits
+
+    @property
+    def realism(self) -> RealismOptions:
+        """The realism options."""
+        return self.config.realism
+
+    @property
+    def max_cycles(self) -> int | None:
+        """An upper bound on the episode's steps (None: the scenario's end).
+
+        Settable (``pettingzoo.test.parallel_api_test`` sets it); it applies
+        from the next ``reset``.
+        """
+        return self.config.max_cycles
+
+    @max_cycles.setter
+    def max_cycles(self, value: int | None) -> None:
+        checked = EnvConfig.from_options(max_cycles=value).max_cycles
+        self.batch.config = replace(self.batch.config, max_cycles=checked)
+
+    @property
+    def sim(self) -> FormationSimulator | None:
+        """The simulator (None before the first ``reset``)."""
+        return self.batch.sim if self.batch.sim.batch_size else None
+
+    @property
+    def scenario(self) -> Scenario:
+        """The current episode's scenario."""
+        return self.batch.scenarios[0]
+
+    @property
+    def np_random(self) -> np.random.Generator:
+        """The env's generator (made on first use; ``reset(seed=...)`` reseeds it)."""
+        return self.batch.rng(0)
 
     # ------------------------------------------------------------------ API
 
@@ -291,42 +295,13 @@ class FormationEnv(ParallelEnv):
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
         """Start an episode; ``seed`` makes it reproducible bit for bit."""
-        if seed is not None:
-            self._rng = np.random.default_rng(seed)
-        scenario, table, poses = self._source.draw(self._rng)
-        self.scenario = scenario
-        if self.sim is None:
-            self.sim = FormationSimulator(
-                [table],
-                [scenario.graph],
-                dt=self.dt,
-                limits=self.limits,
-                weights=self.weights,
-                leader=self.leader,
-                leader_gains=self.leader_gains,
-                realism=self._sim_realism,
-                obstacles=[scenario.obstacles],
-            )
-        elif self._source.randomized:
-            self.sim.set_table(0, table, scenario.graph)
-        if self._sim_realism is None:
-            self.sim.reset(poses[None])
-        else:
-            episode = episode_realism(
-                self.realism, scenario, self.limits, self.n_robots
-            )
-            self.sim.reset(poses[None], episodes=[episode], rngs=[self._rng])
-        steps = int(self.sim.num_steps[0])
-        self._episode_steps = (
-            steps if self.max_cycles is None else min(steps, int(self.max_cycles))
-        )
+        self.batch.reset(seed=seed)
         self._step_count = 0
         self.agents = list(self.possible_agents)
-        self._applied = np.zeros((1, self.n_robots, 2))
-        self._clipped = np.zeros((1, self.n_robots), dtype=bool)
-        self._normalized_clipped = np.zeros((1, self.n_robots), dtype=bool)
-        self._history = [self.sim.poses[0].copy()] if self.render_mode else []
-        return self._observations(), self._infos()
+        self._clipped = np.zeros(len(self.agents), dtype=bool)
+        sim = self.batch.sim
+        self._history = [sim.poses[0].copy()] if self.render_mode else []
+        return self._observations(sim), self._infos(sim, None)
 
     def step(
         self, actions: dict[str, Any]
@@ -338,27 +313,22 @@ class FormationEnv(ParallelEnv):
         dict[str, dict[str, Any]],
     ]:
         """Apply every live agent's action for one control period ``dt``."""
-        if not self.agents or self.sim is None:
+        if not self.agents:
             raise RuntimeError("the episode is over (or not started): call reset()")
-        command = self._command(actions)
-        tracking, applied, clipped = self.sim.step(command)
-        if self.normalize_actions:
-            clipped |= self._normalized_clipped
-        self._applied, self._clipped = applied, clipped
+        out = self.batch.step(self._actions(actions)[None])
         self._step_count += 1
+        self._clipped = out.clipped[0]
+        sim = self.batch.sim
         if self.render_mode:
-            self._history.append(self.sim.poses[0].copy())
+            self._history.append(sim.poses[0].copy())
         agents = self.agents
-        reward = tracking.cost[0, self._sel] * -self.dt
-        done = self._step_count >= self._episode_steps
-        ended = False
-        if self._contact_end:
-            reward, ended = self._contact_penalty(reward)
-        rewards = dict(zip(agents, reward.tolist(), strict=True))
-        observations, infos = self._observations(), self._infos()
+        rewards = dict(zip(agents, out.reward[0].tolist(), strict=True))
+        ended = bool(out.terminated[0])
+        done = ended or bool(out.truncated[0])
+        observations, infos = self._observations(sim), self._infos(sim, out)
         terminations = dict.fromkeys(agents, ended)
         truncations = dict.fromkeys(agents, done and not ended)
-        if done or ended:
+        if done:
             self.agents = []
         if self.render_mode == "human":
             self.render()
@@ -423,55 +393,25 @@ class FormationEnv(ParallelEnv):
 
     # ------------------------------------------------------------- helpers
 
-    def _contact_penalty(self, reward: FloatArray) -> tuple[FloatArray, bool]:
-        """On a contact: the rewards with the penalty, and True (the episode ends).
-
-        The penalty of each agent is ``L(e) dt K_left + contact_penalty``: the
-        cost it would pay to the end of the episode at its current (true)
-        error, plus a constant, so ending early never pays.
-        """
-        sim = self._require_sim()
-        assert sim.safety is not None
-        if not sim.safety.contact[0].any():
-            return reward, False
-        left = self._episode_steps - self._step_count
-        cost = sim.tracking.cost[0, self._sel]
-        penalty = cost * (self.dt * left) + self.realism.contact_penalty
-        return reward - penalty, True
-
     def _require_sim(self) -> FormationSimulator:
-        if self.sim is None:
+        sim = self.sim
+        if sim is None:
             raise RuntimeError("call reset() first")
-        return self.sim
+        return sim
 
-    def _command(self, actions: dict[str, Any]) -> FloatArray:
-        """Validate every action, then build the ``(1, n, 2)`` physical command."""
+    def _actions(self, actions: dict[str, Any]) -> FloatArray:
+        """The live agents' actions as ``(m, 2)``, or a ``ValueError`` naming one."""
         agents = self.agents
-        value = None
         if type(actions) is dict and len(actions) == len(agents):
             # The common case in few numpy calls; anything odd takes the
             # checked path below, which names the agent and the value.
             try:
                 value = np.array([actions[a] for a in agents], dtype=np.float64)
             except (KeyError, TypeError, ValueError):
-                value = None
-            if value is not None and not (
-                value.shape == (len(agents), 2) and np.isfinite(value).all()
-            ):
-                value = None
-        if value is None:
-            value = self._checked_actions(actions)
-        if self.normalize_actions:
-            bounded = np.minimum(value, 1.0)
-            np.maximum(bounded, -1.0, out=bounded)
-            differs = bounded != value
-            self._normalized_clipped[0, self._sel] = differs[:, 0] | differs[:, 1]
-            value = bounded
-            value *= self._scale
-            value += self._centre
-        command = self._command_buffer
-        command[:, 0, self._sel] = value.T
-        return command.transpose(1, 2, 0)
+                return self._checked_actions(actions)
+            if value.shape == (len(agents), 2) and np.isfinite(value).all():
+                return value
+        return self._checked_actions(actions)
 
     def _checked_actions(self, actions: Any) -> FloatArray:
         """``(m, 2)`` actions of the live agents, or a ``ValueError`` naming one."""
@@ -506,31 +446,20 @@ class FormationEnv(ParallelEnv):
             command[i] = value
         return command
 
-    def _observations(self) -> dict[str, np.ndarray]:
-        obs = self._require_sim().tracking.observation[0, self._sel]
+    def _observations(self, sim: FormationSimulator) -> dict[str, np.ndarray]:
+        obs = sim.tracking.observation[0, self._sel]
         return dict(zip(self.agents, obs.astype(np.float32), strict=True))
 
-    def _infos(self) -> dict[str, dict[str, Any]]:
-        sim = self._require_sim()
-        tracking = sim.tracking
-        actual, desired = sim.formation()
+    def _infos(self, sim: FormationSimulator, out: Any) -> dict[str, dict[str, Any]]:
+        """Every agent's info: one block of the step's state, views per agent."""
         sel = self._sel
+        state = sim.state
         # One fresh block per step: the info arrays are views of it.
-        block = np.concatenate(
-            (
-                tracking.desired[0],
-                sim.current_rows[0, :, :3],
-                actual[0],
-                desired[0],
-                self._applied[0],
-            ),
-            axis=1,
-        )[sel]
-        velocities = tracking.observation[0, sel, 3:].tolist()
-        costs = tracking.cost[0, sel].tolist()
-        clipped = self._clipped[0, sel].tolist()
-        if self._extras:
-            return self._infos_with_extras(block, velocities, costs, clipped)
+        block = state[:, 0].take(_INFO_ROWS, axis=0).T[sel]  # (m, 16)
+        velocities = sim.tracking.observation[0, sel, 3:].tolist()
+        costs = sim.cost[0, sel].tolist()
+        clipped = self._clipped.tolist()
+        extra = self._extra_infos(sim, out) if self._extras else {}
         return {
             agent: {
                 "desired_pose": row[0:3],
@@ -542,21 +471,15 @@ class FormationEnv(ParallelEnv):
                 "cost": cost,
                 "action_applied": row[14:16],
                 "clipped": flag,
+                **{key: values[i] for key, values in extra.items()},
             }
-            for agent, row, (v_r, omega_r), cost, flag in zip(
-                self.agents, block, velocities, costs, clipped, strict=True
+            for i, (agent, row, (v_r, omega_r), cost, flag) in enumerate(
+                zip(self.agents, block, velocities, costs, clipped, strict=True)
             )
         }
 
-    def _infos_with_extras(
-        self,
-        block: FloatArray,
-        velocities: list[list[float]],
-        costs: list[float],
-        clipped: list[bool],
-    ) -> dict[str, dict[str, Any]]:
-        """The infos with the realism entries (distances, contacts, avoidance)."""
-        sim = self._require_sim()
+    def _extra_infos(self, sim: FormationSimulator, out: Any) -> dict[str, list[Any]]:
+        """The realism entries of the infos (distances, contacts, avoidance)."""
         sel = self._sel
         extra: dict[str, list[Any]] = {}
         if self._report_safety:
@@ -570,22 +493,7 @@ class FormationEnv(ParallelEnv):
             avoiding = sim.avoiding
             extra["avoiding"] = (
                 [False] * len(self.agents)
-                if avoiding is None or self._step_count == 0
+                if avoiding is None or out is None
                 else avoiding[0, sel].tolist()
             )
-        infos = {}
-        for i, agent in enumerate(self.agents):
-            row = block[i]
-            infos[agent] = {
-                "desired_pose": row[0:3],
-                "reference_pose": row[3:6],
-                "v_r": velocities[i][0],
-                "omega_r": velocities[i][1],
-                "formation": row[6:10],
-                "formation_desired": row[10:14],
-                "cost": costs[i],
-                "action_applied": row[14:16],
-                "clipped": clipped[i],
-                **{key: values[i] for key, values in extra.items()},
-            }
-        return infos
+        return extra

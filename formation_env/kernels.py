@@ -3,7 +3,7 @@
 ``FormationSimulator`` steps ``B`` formations of ``n`` robots with these
 kernels over component-first arrays (``(3, B, n)`` poses, ``(2, B, n)``
 actions, ``(F, B, n)`` reference rows in the columns of
-``simulator.TABLE_FIELDS``):
+``reference_store.TABLE_FIELDS``):
 
 - ``step``: a whole ideal step: the input limits (22), the group leader,
   the exact step, the next reference rows and the tracking state;
@@ -43,7 +43,7 @@ from .unicycle import BELOW_PI, TWO_PI, FloatArray
 BoolArray = NDArray[np.bool_]
 IndexArray = NDArray[np.intp]
 
-# Columns of the reference rows (simulator.TABLE_FIELDS).
+# Columns of the reference rows (reference_store.TABLE_FIELDS).
 _X, _Y, _THETA, _V_R, _OMEGA_R, _SEP, _BEAR, _DEV, _SEP2, _SIDE = range(10)
 
 
@@ -260,6 +260,58 @@ def _track_formation(
         cost[b, j] = q1 * (x_e * x_e) + q2 * (y_e * y_e) + q3 * (theta_e * theta_e)
 
 
+LEADER_AGENT, LEADER_LAW, LEADER_IDEAL = 0, 2, 3
+"""How ``step`` moves robot 0: as commanded, by the RH-LF law on its
+observation, or exactly on its reference."""
+
+# The step's state block (K, B, n), component first: named rows.
+STATE_POSE = slice(0, 3)  # x, y, theta (true)
+STATE_ACTION = slice(3, 5)  # v, omega applied in the step that led here
+STATE_ROWS = slice(5, 15)  # the reference rows (TABLE_FIELDS) of this step
+STATE_DESIRED = slice(15, 18)  # desired poses
+STATE_OBSERVATION = slice(18, 23)  # x_e, y_e, theta_e, v_r, omega_r
+STATE_COST = 23  # stage cost L (13)
+STATE_FORMATION = slice(24, 28)  # actual l_ij, psi_ij, beta_ij, l_kj
+STATE_SIZE = 28
+
+# The step's parameters (P,): named entries.
+PARAM_LOW = slice(0, 2)  # v_min, omega_min (22)
+PARAM_HIGH = slice(2, 4)  # v_max, omega_max (22)
+PARAM_TOLERANCE = 4  # actions beyond the limits by at most this are not flagged
+PARAM_DT = 5  # control period, s
+PARAM_WEIGHTS = slice(6, 9)  # q1, q2, q3 (13)
+PARAM_LAW = slice(9, 20)  # control.law_parameters of the leader's law
+PARAM_SIZE = 20
+
+# Per-formation integers: the graph block (3, B, n) and the clock (3, B).
+GRAPH_FIRST, GRAPH_SECOND, GRAPH_SSOC = 0, 1, 2
+CLOCK_TABLE, CLOCK_STEP, CLOCK_LAST = 0, 1, 2
+
+
+@njit(cache=True)
+def _formation_of(
+    b: int, pose: FloatArray, first: IndexArray, second: IndexArray, out: FloatArray
+) -> None:
+    """``formation`` for formation ``b``."""
+    for j in range(pose.shape[2]):
+        i = first[b, j]
+        k = second[b, j]
+        xj = pose[0, b, j]
+        yj = pose[1, b, j]
+        dx = xj - pose[0, b, i]
+        dy = yj - pose[1, b, i]
+        cos_t = math.cos(pose[2, b, i])
+        sin_t = math.sin(pose[2, b, i])
+        fwd = cos_t * dx
+        fwd += sin_t * dy
+        left = cos_t * dy
+        left -= sin_t * dx
+        out[0, b, j] = math.hypot(fwd, left)
+        out[1, b, j] = math.atan2(left, fwd)
+        out[2, b, j] = _wrap(-(pose[2, b, j] - pose[2, b, i]))
+        out[3, b, j] = math.hypot(xj - pose[0, b, k], yj - pose[1, b, k])
+
+
 @njit(cache=True)
 def formation(
     pose: FloatArray, first: IndexArray, second: IndexArray, out: FloatArray
@@ -270,80 +322,74 @@ def formation(
     atan2(d_y, d_x)``, ``beta_ij = wrap(theta_i - theta_j)``
     (``geometry.formation_parameters``), and ``l_kj = |p_j - p_k|``.
     """
-    _, batch, n = pose.shape
-    for b in range(batch):
-        for j in range(n):
-            i = first[b, j]
-            k = second[b, j]
-            xj = pose[0, b, j]
-            yj = pose[1, b, j]
-            dx = xj - pose[0, b, i]
-            dy = yj - pose[1, b, i]
-            cos_t = math.cos(pose[2, b, i])
-            sin_t = math.sin(pose[2, b, i])
-            fwd = cos_t * dx
-            fwd += sin_t * dy
-            left = cos_t * dy
-            left -= sin_t * dx
-            out[0, b, j] = math.hypot(fwd, left)
-            out[1, b, j] = math.atan2(left, fwd)
-            out[2, b, j] = _wrap(-(pose[2, b, j] - pose[2, b, i]))
-            out[3, b, j] = math.hypot(xj - pose[0, b, k], yj - pose[1, b, k])
-
-
-LEADER_AGENT, LEADER_GIVEN, LEADER_LAW, LEADER_IDEAL = 0, 1, 2, 3
-"""How ``step`` moves robot 0: as commanded, by ``leader_act``, by the RH-LF
-law on its observation, or exactly on its reference."""
+    for b in range(pose.shape[1]):
+        _formation_of(b, pose, first, second, out)
 
 
 @njit(cache=True)
 def step(
-    pose: FloatArray,
+    state: FloatArray,
     wanted: FloatArray,
-    low: FloatArray,
-    high: FloatArray,
-    tolerance: float,
-    dt: float,
+    params: FloatArray,
     leader_mode: int,
-    leader_act: FloatArray,
-    law: FloatArray,
-    previous: FloatArray,
+    with_formation: bool,
     store: FloatArray,
-    table_index: IndexArray,
-    step_index: IndexArray,
-    last_step: IndexArray,
-    first: IndexArray,
-    second: IndexArray,
-    ssoc: BoolArray,
-    weights: FloatArray,
-    new_pose: FloatArray,
-    act: FloatArray,
+    graph: IndexArray,
+    clock: IndexArray,
+    out: FloatArray,
     clipped: BoolArray,
-    rows: FloatArray,
-    desired: FloatArray,
-    observation: FloatArray,
-    cost: FloatArray,
 ) -> None:
-    """One step of every formation: clip (22), the leader, ``advance``, ``track``.
+    """One step of every formation, every realism stage off (the fused pipeline).
 
-    Per formation ``b``: the ``(2, B, n)`` ``wanted`` actions clipped to (22)
-    into ``act`` (and ``clipped``); robot 0's action replaced by
-    ``leader_act[:, b]`` (``LEADER_GIVEN``), by the RH-LF law (14) with the
-    constants ``law`` on its ``previous`` observation (``LEADER_LAW``), or by
-    its reference velocities (``LEADER_IDEAL``, then it is put on its next
-    reference pose), unflagged; the exact step (1) into ``new_pose``;
-    ``step_index[b]`` advanced (up to ``last_step[b]``) and the reference
-    rows of ``store (S, T, F, n)`` gathered into ``rows``; and the tracking
-    state into ``desired``, ``observation``, ``cost`` (as ``track``).
+    The stages of ``FormationSimulator``'s pipeline, per formation ``b``:
+    *limits*: the ``(2, B, n)`` ``wanted`` actions clipped to (22) into the
+    action rows of ``out`` (``clipped`` where either input moved by more than
+    the tolerance); *command* of the group leader, unflagged: the RH-LF law
+    (14) on its observation in ``state`` (``LEADER_LAW``), or its reference
+    velocities (``LEADER_IDEAL``, then it is put on its next reference pose);
+    *advance*: the exact step (1); *reference rows*: the clock's step
+    advanced (up to its last step) and the rows of ``store (S, T, F, n)``
+    gathered; *tracking*: desired poses, observations and costs (as
+    ``track``), and with ``with_formation`` the actual formation parameters
+    (as ``formation``).
+
+    Args:
+        state: ``(STATE_SIZE, B, n)`` the current state block (read only).
+        wanted: ``(2, B, n)`` the commanded actions.
+        params: ``(PARAM_SIZE,)`` limits, tolerance, ``dt``, weights, law.
+        leader_mode: ``LEADER_AGENT``, ``LEADER_LAW`` or ``LEADER_IDEAL``.
+        with_formation: Also compute the actual formation parameters.
+        store: ``(S, T, F, n)`` the reference tables.
+        graph: ``(3, B, n)`` first leader, second leader, SSOC flag.
+        clock: ``(3, B)`` table, step (advanced here) and last step.
+        out: ``(STATE_SIZE, B, n)`` the new state block.
+        clipped: ``(B, n)`` out.
     """
+    low = params[PARAM_LOW]
+    high = params[PARAM_HIGH]
+    tolerance = params[PARAM_TOLERANCE]
+    dt = params[PARAM_DT]
+    weights = params[PARAM_WEIGHTS]
+    law = params[PARAM_LAW]
+    pose = state[STATE_POSE]
+    previous = state[STATE_OBSERVATION]
+    new_pose = out[STATE_POSE]
+    act = out[STATE_ACTION]
+    rows = out[STATE_ROWS]
+    desired = out[STATE_DESIRED]
+    observation = out[STATE_OBSERVATION]
+    cost = out[STATE_COST]
+    actual = out[STATE_FORMATION]
+    first = graph[GRAPH_FIRST]
+    second = graph[GRAPH_SECOND]
+    ssoc = graph[GRAPH_SSOC]
+    fields = store.shape[2]
+    n = store.shape[3]
     for b in range(pose.shape[1]):
         _clip_formation(b, wanted, low, high, tolerance, act, clipped)
         if leader_mode != LEADER_AGENT:
             clipped[b, 0] = False
-            if leader_mode == LEADER_GIVEN:
-                act[0, b, 0] = leader_act[0, b]
-                act[1, b, 0] = leader_act[1, b]
-            elif leader_mode == LEADER_LAW:
+            if leader_mode == LEADER_LAW:
                 v, omega, _, _, _, _, _ = law_row(
                     previous[0, b, 0],
                     previous[1, b, 0],
@@ -358,11 +404,11 @@ def step(
                 act[0, b, 0] = previous[3, b, 0]
                 act[1, b, 0] = previous[4, b, 0]
         _advance_formation(b, pose, act, dt, new_pose)
-        k = min(step_index[b] + 1, last_step[b])
-        step_index[b] = k
-        table = table_index[b]
-        for f in range(store.shape[2]):
-            for j in range(store.shape[3]):
+        k = min(clock[CLOCK_STEP, b] + 1, clock[CLOCK_LAST, b])
+        clock[CLOCK_STEP, b] = k
+        table = clock[CLOCK_TABLE, b]
+        for f in range(fields):
+            for j in range(n):
                 rows[f, b, j] = store[table, k, f, j]
         if leader_mode == LEADER_IDEAL:
             new_pose[0, b, 0] = rows[_X, b, 0]
@@ -371,6 +417,8 @@ def step(
         _track_formation(
             b, new_pose, rows, first, second, ssoc, weights, desired, observation, cost
         )
+        if with_formation:
+            _formation_of(b, new_pose, first, second, actual)
 
 
 @njit(cache=True)

@@ -38,18 +38,13 @@ from typing import Any
 
 import numpy as np
 
+from .episodes import Episode, EpisodeSource
 from .reference import ReferenceTable
-from .scenarios import Scenario
-from .simulator import EpisodeSource
-from .unicycle import FloatArray
 
 
 class PrefetchError(ValueError):
     """Prefetching cannot give the episodes drawn in place (noise is on)."""
 
-
-Episode = tuple[Scenario, ReferenceTable, FloatArray]
-"""What ``EpisodeSource.draw`` returns: scenario, table, ``(n, 3)`` start poses."""
 
 DEPTH = 2
 """Episodes the worker keeps drawn ahead per formation."""
@@ -127,7 +122,7 @@ class EpisodePrefetcher:
         ready = self._prefetched(formation, state)
         if ready is not None:
             after, slot, rows, payload = ready
-            scenario, poses, table = pickle.loads(payload)
+            scenario, poses, table, drawn = pickle.loads(payload)
             if slot >= 0:  # in the shared slot: copied out before "took"
                 table = self._slots.read(formation, slot, rows)
                 scenario._tables[self._sources[formation].dt] = table
@@ -138,14 +133,14 @@ class EpisodePrefetcher:
             rng.bit_generator.state = after
             self._expected[formation] = after
             self.prefetched += 1
-            return scenario, table, poses
-        drawn = self._sources[formation].draw(rng)
+            return Episode(scenario, table, poses, drawn)
+        episode = self._sources[formation].draw(rng)
         after = rng.bit_generator.state
         if self._streaming[formation] and _same_state(self._expected[formation], state):
             self._expected[formation] = after  # the worker's stream goes on
         else:
             self._restart(formation, after)
-        return drawn
+        return episode
 
     def collect(self) -> None:
         """Receive the episodes the worker has sent so far, without waiting.
@@ -305,7 +300,7 @@ def _serve(
         assert stream is not None
         before = stream.bit_generator.state
         try:
-            scenario, table, poses = sources[b].draw(stream)
+            scenario, table, poses, drawn = sources[b].draw(stream)
         except Exception:  # drawing in place will raise it for the caller
             rngs[b] = None
             episodes.put(("stopped", b, generation[b]))
@@ -322,7 +317,9 @@ def _serve(
         if not slots.write(b, slot, table):  # too long for a slot
             slot, rows = -1, _write_overflow(table) if cached else None
         inline = None if cached else table
-        payload = pickle.dumps((scenario, poses, inline), pickle.HIGHEST_PROTOCOL)
+        payload = pickle.dumps(
+            (scenario, poses, inline, drawn), pickle.HIGHEST_PROTOCOL
+        )
         if cached:
             scenario._tables[key] = table
         written[b] += 1

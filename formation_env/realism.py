@@ -292,8 +292,20 @@ class SimRealism:
     avoidance_distance: float | None = None
 
 
+class RealismDraw(NamedTuple):
+    """One episode's draws of a randomized scenario's realism ranges.
+
+    Each is None where the scenario draws nothing (the env's option holds).
+    """
+
+    pose_noise: tuple[float, float, float] | None = None  # m, m, rad
+    actuator_noise: tuple[float, float] | None = None  # m/s, rad/s
+    delay: int | None = None  # control steps
+    limit_scale: tuple[float, ...] | None = None  # (n,) factors on (22)
+
+
 class EpisodeRealism(NamedTuple):
-    """One episode's realism values (fixed, or drawn by a randomized scenario)."""
+    """One episode's realism values (the env's options, or a scenario's draws)."""
 
     pose_std: FloatArray  # (3,) m, m, rad
     actuator_std: FloatArray  # (2,) m/s, rad/s
@@ -303,30 +315,32 @@ class EpisodeRealism(NamedTuple):
 
 
 def episode_realism(
-    options: RealismOptions, scenario: Any, limits: InputLimits, n_robots: int
+    options: RealismOptions,
+    drawn: RealismDraw | None,
+    limits: InputLimits,
+    n_robots: int,
 ) -> EpisodeRealism:
-    """The episode's values: the env's options, or the scenario's draws.
+    """The episode's values: the env's options, or the episode's draws.
 
-    A randomized scenario (``random`` with ``noise_range`` and the like) sets
-    ``scenario.pose_noise``, ``actuator_noise``, ``delay`` and
-    ``limit_scale`` (each robot's limits (22) are multiplied by its factor).
+    A randomized scenario (``random`` with ``noise_range`` and the like)
+    draws ``pose_noise``, ``actuator_noise``, ``delay`` and ``limit_scale``
+    (each robot's limits (22) are multiplied by its factor) every episode.
     """
-    pose = getattr(scenario, "pose_noise", None)
-    actuator = getattr(scenario, "actuator_noise", None)
-    delay = getattr(scenario, "delay", None)
-    scale = getattr(scenario, "limit_scale", None)
+    drawn = drawn or RealismDraw()
     per_robot = options.robot_limits or (limits,) * n_robots
     low = np.array([lim.low for lim in per_robot])
     high = np.array([lim.high for lim in per_robot])
-    if scale is not None:
-        factor = np.asarray(scale, dtype=np.float64)[:, None]
+    if drawn.limit_scale is not None:
+        factor = np.asarray(drawn.limit_scale, dtype=np.float64)[:, None]
         low, high = low * factor, high * factor
+    pose = options.pose_noise if drawn.pose_noise is None else drawn.pose_noise
+    actuator = (
+        options.actuator_noise if drawn.actuator_noise is None else drawn.actuator_noise
+    )
     return EpisodeRealism(
-        pose_std=np.array(options.pose_noise if pose is None else pose, dtype=float),
-        actuator_std=np.array(
-            options.actuator_noise if actuator is None else actuator, dtype=float
-        ),
-        delay=int(options.delay if delay is None else delay),
+        pose_std=np.array(pose, dtype=float),
+        actuator_std=np.array(actuator, dtype=float),
+        delay=int(options.delay if drawn.delay is None else drawn.delay),
         low=low,
         high=high,
     )

@@ -11,14 +11,14 @@ from __future__ import annotations
 import functools
 import inspect
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from .obstacles import as_polygons
 from .path import LeaderPath, PiecewiseLinear, ramped_turn_rate
-from .realism import MAX_DELAY, check_range
+from .realism import MAX_DELAY, RealismDraw, check_range
 from .reference import (
     InteractionGraph,
     ReferenceTable,
@@ -59,25 +59,20 @@ class RealismRanges:
         """The longest delay drawn, in steps."""
         return 0 if self.delay is None else int(self.delay[1])
 
-    def draw(self, rng: np.random.Generator, scenario: Scenario) -> Scenario:
-        """``scenario`` with this episode's values drawn from ``rng``."""
-        drawn: dict[str, Any] = {}
+    def draw(self, rng: np.random.Generator, n_robots: int) -> RealismDraw:
+        """This episode's values, drawn from ``rng``."""
+        pose_noise = actuator_noise = delay = limit_scale = None
         if self.noise is not None:
-            drawn["pose_noise"] = (float(rng.uniform(*self.noise)),) * 3
+            pose_noise = (float(rng.uniform(*self.noise)),) * 3
         if self.actuator_noise is not None:
-            drawn["actuator_noise"] = (float(rng.uniform(*self.actuator_noise)),) * 2
+            actuator_noise = (float(rng.uniform(*self.actuator_noise)),) * 2
         if self.delay is not None:
             lo, hi = int(self.delay[0]), int(self.delay[1])
-            drawn["delay"] = int(rng.integers(lo, hi + 1))
+            delay = int(rng.integers(lo, hi + 1))
         if self.limit_scale is not None:
-            factors = rng.uniform(*self.limit_scale, size=scenario.n_robots)
-            drawn["limit_scale"] = tuple(float(f) for f in factors)
-        if not drawn:
-            return scenario
-        randomized = replace(scenario, **drawn)
-        randomized._tables.update(scenario._tables)  # the same reference tables
-        randomized._checked.update(scenario._checked)
-        return randomized
+            factors = rng.uniform(*self.limit_scale, size=n_robots)
+            limit_scale = tuple(float(f) for f in factors)
+        return RealismDraw(pose_noise, actuator_noise, delay, limit_scale)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)
@@ -95,13 +90,9 @@ class Scenario:
             the start poses at every reset, drawn from the env's generator.
         obstacles: Static obstacles, each an ``(m, 2)`` polygon in m.
         realism_ranges: Ranges of noise, delay and limit factors drawn for
-            every episode (domain randomization), or None.
-        pose_noise: This episode's pose-measurement noise stds (m, m, rad),
-            drawn from ``realism_ranges``; None: the env's option.
-        actuator_noise: This episode's actuator noise stds (m/s, rad/s), or None.
-        delay: This episode's measurement delay in steps, or None.
-        limit_scale: This episode's factor on each robot's input limits
-            ``(n,)``, or None.
+            every episode (domain randomization), or None: the episode's
+            draws are a ``RealismDraw`` of ``formation_env.episodes.Episode``,
+            not part of the (static) scenario.
     """
 
     name: str
@@ -113,10 +104,6 @@ class Scenario:
     initial_noise: tuple[float, float] = (0.0, 0.0)
     obstacles: tuple[FloatArray, ...] = ()
     realism_ranges: RealismRanges | None = None
-    pose_noise: tuple[float, float, float] | None = None
-    actuator_noise: tuple[float, float] | None = None
-    delay: int | None = None
-    limit_scale: tuple[float, ...] | None = None
     _tables: dict[float, ReferenceTable] = field(
         default_factory=dict, init=False, repr=False, compare=False
     )
@@ -156,27 +143,6 @@ class Scenario:
         object.__setattr__(
             self, "obstacles", as_polygons(self.obstacles, f"{self.name}: obstacles")
         )
-        for name, count in (("pose_noise", 3), ("actuator_noise", 2)):
-            value = getattr(self, name)
-            if value is not None and (
-                len(value) != count or not all(np.isfinite(value)) or min(value) < 0
-            ):
-                raise ValueError(
-                    f"{self.name}: {name} must be {count} finite stds >= 0, got {value}"
-                )
-        if self.delay is not None and not 0 <= self.delay <= MAX_DELAY:
-            raise ValueError(
-                f"{self.name}: delay must be 0..{MAX_DELAY} steps, got {self.delay}"
-            )
-        if self.limit_scale is not None and (
-            len(self.limit_scale) != n
-            or not all(np.isfinite(self.limit_scale))
-            or min(self.limit_scale) <= 0
-        ):
-            raise ValueError(
-                f"{self.name}: limit_scale must be {n} factors > 0, got "
-                f"{self.limit_scale}"
-            )
 
     @property
     def n_robots(self) -> int:
@@ -571,6 +537,9 @@ def random(
     actuator_noise_range: tuple[float, float] | None = None,
     delay_range: tuple[int, int] | None = None,
     limit_scale_range: tuple[float, float] | None = None,
+    *,
+    dt: float = 0.1,
+    limits: InputLimits = PAPER_LIMITS,
 ) -> Scenario:
     """The training distribution: a random smooth path, shapes, switches, graph, start.
 
@@ -611,6 +580,8 @@ def random(
         actuator_noise_range: Range of the actuator noise std, m/s (and rad/s).
         delay_range: Range of the measurement delay, steps (inclusive).
         limit_scale_range: Range of the per-robot factor on the limits (22).
+        dt: The env's control period in s (the grid the draw is checked on).
+        limits: The env's input limits (22) (those the draw must respect).
     """
     n = _check_n(n_robots)
     duration = _positive(duration, "duration", "s")
@@ -700,7 +671,7 @@ def random(
             realism_ranges=ranges,
         )
         try:
-            scenario.reference(0.1)
+            scenario.reference(dt, limits)
         except ValueError as error:
             last_error = error
             continue
@@ -715,7 +686,11 @@ def random(
 def _builder_options(builder: Callable[..., Scenario]) -> tuple[tuple[str, Any], ...]:
     """A builder's keyword options and defaults (its signature, read once)."""
     params = inspect.signature(builder).parameters
-    return tuple((k, p.default) for k, p in params.items() if k != "rng")
+    return tuple((k, p.default) for k, p in params.items() if k not in _CONTEXT)
+
+
+_CONTEXT = ("rng", "dt", "limits")
+"""Builder arguments that come from the env, not from the scenario's options."""
 
 
 @dataclass(frozen=True)
@@ -736,8 +711,20 @@ class ScenarioSpec:
         """First line of the builder's docstring."""
         return (inspect.getdoc(self.builder) or "").splitlines()[0]
 
-    def build(self, rng: np.random.Generator, options: Mapping[str, Any]) -> Scenario:
-        """Build the scenario; unknown options are refused with the valid ones."""
+    def build(
+        self,
+        rng: np.random.Generator,
+        options: Mapping[str, Any],
+        dt: float = 0.1,
+        limits: InputLimits = PAPER_LIMITS,
+    ) -> Scenario:
+        """Build the scenario; unknown options are refused with the valid ones.
+
+        A randomized builder draws from ``rng`` and checks its draws against
+        the env's control period ``dt`` and input limits (22) ``limits``
+        (drawing again where they break them); a fixed scenario is checked
+        when its reference is built.
+        """
         unknown = sorted(set(options) - set(self.options))
         if unknown:
             raise ValueError(
@@ -745,7 +732,7 @@ class ScenarioSpec:
                 f"{sorted(self.options)}"
             )
         if self.randomized:
-            return self.builder(rng, **options)
+            return self.builder(rng, **options, dt=dt, limits=limits)
         return self.builder(**options)
 
 

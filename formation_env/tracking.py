@@ -91,9 +91,10 @@ class CostWeights:
 
     def __post_init__(self) -> None:
         values = (self.q1, self.q2, self.q3)
-        if not all(np.isfinite(values)) or min(values) <= 0:
+        if not all(np.isfinite(values)) or min(values) < 0:
             raise ValueError(
-                f"cost weights q1, q2, q3 must be finite and > 0 (eq. 13), got {values}"
+                "weights must be three finite numbers (q1, q2, q3) >= 0 of the cost "
+                f"(13), got {values}"
             )
 
     def as_array(self) -> FloatArray:

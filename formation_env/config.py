@@ -1,0 +1,207 @@
+"""The env's options: one table, one frozen config, validated once.
+
+``FormationEnv``, ``BatchedFormationEnv`` and ``agents.FormationVecEnv``
+take the same keyword options; ``ENV_OPTIONS`` lists them with their
+defaults and meaning (the README's option table and the env docstrings
+point here), and ``EnvConfig.from_options`` checks them all at once, with
+errors that name the option, the value and what is allowed. Any other
+keyword is an option of the scenario (``formation_env.scenario_options``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from .control import RHLFGains
+from .realism import REALISM_DEFAULTS, RealismOptions, check_limits, realism_options
+from .tracking import PAPER_WEIGHTS, CostWeights
+from .unicycle import InputLimits
+
+LEADER_MODES = ("rhlf", "ideal", "agent")
+"""How ``R_1`` moves: the RH-LF law on its reference, exactly on it, or by an agent."""
+
+MAX_EPISODE_STEPS = 1_000_000
+"""The most control steps an episode may have (``duration / dt``, ``max_cycles``)."""
+
+
+class EnvOption(NamedTuple):
+    """One env option: its default and what it means."""
+
+    name: str
+    default: Any
+    help: str
+
+
+ENV_OPTIONS: tuple[EnvOption, ...] = (
+    EnvOption("leader", "rhlf", '``"rhlf"``, ``"ideal"`` or ``"agent"``: how R1 moves'),
+    EnvOption(
+        "normalize_actions", False, "actions in ``Box(-1, 1)``, mapped onto (22)"
+    ),
+    EnvOption("max_cycles", None, "an upper bound on the episode's steps"),
+    EnvOption("dt", 0.1, "the control period in s, in (0, 1]"),
+    EnvOption("weights", (0.1, 0.1, 0.05), "``(q1, q2, q3) >= 0`` of the cost (13)"),
+    EnvOption(
+        "leader_gains", None, "``RHLFGains`` of the leader's law; its limits are (22)"
+    ),
+    EnvOption(
+        "pose_noise", REALISM_DEFAULTS["pose_noise"], "pose noise stds, m, m, rad"
+    ),
+    EnvOption(
+        "actuator_noise",
+        REALISM_DEFAULTS["actuator_noise"],
+        "actuator noise stds, m/s, rad/s",
+    ),
+    EnvOption("delay", REALISM_DEFAULTS["delay"], "measurement delay, control steps"),
+    EnvOption("robot_limits", None, "one ``InputLimits`` per robot instead of (22)"),
+    EnvOption("safety_radius", None, "robots are discs of this radius, m"),
+    EnvOption("terminate_on_contact", False, "a contact ends the episode"),
+    EnvOption("contact_penalty", 1.0, "constant part of the contact penalty"),
+    EnvOption("avoidance", False, "the A3 avoidance layer"),
+    EnvOption("avoidance_distance", 0.25, "the gap in m within which A3 acts"),
+)
+"""Every env option, in the order of the docs."""
+
+ENV_OPTION_NAMES = tuple(option.name for option in ENV_OPTIONS)
+"""The env's option names (any other keyword is a scenario option)."""
+
+_REALISM_NAMES = tuple(REALISM_DEFAULTS)
+
+
+def options_table() -> str:
+    """``ENV_OPTIONS`` as a Markdown table (option, default, meaning)."""
+    lines = ["| option | default | meaning |", "|---|---|---|"]
+    lines += [f"| ``{o.name}`` | ``{o.default!r}`` | {o.help} |" for o in ENV_OPTIONS]
+    return "\n".join(lines)
+
+
+def split_options(options: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``options`` as (env options, scenario options)."""
+    env = {k: v for k, v in options.items() if k in ENV_OPTION_NAMES}
+    scenario = {k: v for k, v in options.items() if k not in ENV_OPTION_NAMES}
+    return env, scenario
+
+
+def _check_weights(weights: Any) -> CostWeights:
+    if isinstance(weights, CostWeights):
+        return weights
+    allowed = "weights must be three finite numbers (q1, q2, q3) >= 0 of the cost (13)"
+    if isinstance(weights, (str, bytes, Mapping)):
+        raise ValueError(f"{allowed}, got {weights!r}")
+    try:
+        values = [float(q) for q in weights]
+    except (TypeError, ValueError):
+        raise ValueError(f"{allowed}, got {weights!r}") from None
+    if len(values) != 3:
+        raise ValueError(f"{allowed}, got {weights!r}")
+    return CostWeights(*values)
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The env's options, checked (see ``ENV_OPTIONS``).
+
+    Attributes:
+        leader: One of ``LEADER_MODES``.
+        normalize_actions: Agents act in ``Box(-1, 1)``.
+        max_cycles: An upper bound on the episode's steps, or None.
+        dt: The control period in s.
+        weights: The stage-cost weights (13).
+        leader_gains: The leader's RH-LF law; its ``limits`` are the input
+            limits (22) of every robot (unless ``realism.robot_limits``).
+        realism: The realism options (all off by default).
+    """
+
+    leader: str = "rhlf"
+    normalize_actions: bool = False
+    max_cycles: int | None = None
+    dt: float = 0.1
+    weights: CostWeights = PAPER_WEIGHTS
+    leader_gains: RHLFGains = RHLFGains()
+    realism: RealismOptions = RealismOptions()
+
+    @property
+    def limits(self) -> InputLimits:
+        """The input limits (22)."""
+        return self.leader_gains.limits
+
+    @classmethod
+    def from_options(cls, **options: Any) -> EnvConfig:
+        """Check the env options (``ENV_OPTION_NAMES``; defaults for the others).
+
+        ``robot_limits`` is checked entry by entry here, and against the
+        number of robots by ``for_robots``.
+
+        Raises:
+            ValueError: for an unknown option or a bad value, naming the
+                option, the value and what is allowed.
+        """
+        unknown = sorted(set(options) - set(ENV_OPTION_NAMES))
+        if unknown:
+            raise ValueError(
+                f"unknown env option(s) {unknown}; the env's options are "
+                f"{list(ENV_OPTION_NAMES)}"
+            )
+        values = {o.name: o.default for o in ENV_OPTIONS} | options
+        leader = values["leader"]
+        if not isinstance(leader, str) or leader not in LEADER_MODES:
+            raise ValueError(f"leader must be one of {LEADER_MODES}, got {leader!r}")
+        dt = values["dt"]
+        if not (
+            isinstance(dt, (int, float, np.integer, np.floating))
+            and not isinstance(dt, (bool, np.bool_))
+            and math.isfinite(dt)
+            and 0 < dt <= 1.0
+        ):
+            raise ValueError(f"dt must be a number of seconds in (0, 1], got {dt!r}")
+        max_cycles = values["max_cycles"]
+        if max_cycles is not None and not (
+            isinstance(max_cycles, (int, np.integer))
+            and not isinstance(max_cycles, (bool, np.bool_))
+            and 0 < max_cycles <= MAX_EPISODE_STEPS
+        ):
+            raise ValueError(
+                "max_cycles must be None or an integer in "
+                f"[1, {MAX_EPISODE_STEPS:,}], got {max_cycles!r}"
+            )
+        normalize = values["normalize_actions"]
+        if not isinstance(normalize, (bool, np.bool_)):
+            raise ValueError(
+                f"normalize_actions must be True or False, got {normalize!r}"
+            )
+        gains = values["leader_gains"]
+        if gains is not None and not isinstance(gains, RHLFGains):
+            raise ValueError(
+                f"leader_gains must be a formation_env.RHLFGains or None, got {gains!r}"
+            )
+        weights = _check_weights(values["weights"])
+        realism = {k: values[k] for k in _REALISM_NAMES}
+        limits = realism["robot_limits"]
+        if limits is not None:  # entries now, their number in for_robots
+            realism["robot_limits"] = check_limits(limits, len(limits))
+        return cls(
+            leader=leader,
+            normalize_actions=bool(normalize),
+            max_cycles=None if max_cycles is None else int(max_cycles),
+            dt=float(dt),
+            weights=weights,
+            leader_gains=gains or RHLFGains(weights=weights),
+            realism=realism_options(
+                len(limits) if limits is not None else 0, **realism
+            ),
+        )
+
+    def for_robots(self, n_robots: int) -> EnvConfig:
+        """This config for ``n_robots`` robots (checks ``robot_limits``' length).
+
+        Raises:
+            ValueError: ``robot_limits`` does not have one entry per robot.
+        """
+        limits = self.realism.robot_limits
+        if limits is not None and len(limits) != n_robots:
+            check_limits(limits, n_robots)  # raises, naming what is allowed
+        return self
