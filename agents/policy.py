@@ -1,4 +1,4 @@
-"""Trained agents behind the common policy interface (DESIGN.md section 7).
+"""Trained agents behind the common policy interface (README, "The policy interface").
 
 A trained agent is a directory with ``model.zip`` (a stable-baselines3 PPO
 model), ``policy.json`` (what the network's output means and the observation
@@ -12,15 +12,17 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from formation_env.actions import ActionMap
 from formation_env.control import PAPER_GAINS, RHLFGains, rhlf_feedback
 from formation_env.files import atomic_write_text
 from formation_env.unicycle import PAPER_LIMITS, FloatArray, InputLimits
 
-from .rllib import RLlibPolicy, is_rllib_checkpoint, load_rllib_policy
+if TYPE_CHECKING:
+    from .rllib.loading import RLlibPolicy
 
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 """Where the shipped models live (``agents/models/NAME``)."""
@@ -94,19 +96,27 @@ class PolicyHead:
         limits: InputLimits = PAPER_LIMITS,
         gains: RHLFGains = PAPER_GAINS,
     ) -> FloatArray:
-        """Map network outputs ``(..., 2)`` to physical actions clipped to (22)."""
-        output = np.clip(output, -1.0, 1.0)
-        half = 0.5 * (limits.high - limits.low)
+        """Map network outputs ``(..., 2)`` to physical actions clipped to (22).
+
+        ``"ppo"``: the env's map of normalized actions (``ActionMap`` of
+        ``formation_env.actions``, one agent with ``limits``);
+        ``"ppo-residual"``: the RH-LF action plus ``residual_scale`` half-ranges
+        times the output bounded to ``[-1, 1]``.
+        """
+        action_map = ActionMap.for_limits([limits], normalized=True)
         if self.kind == "ppo":
-            action = 0.5 * (limits.high + limits.low) + half * output
+            # The map's agent axis is added, then dropped.
+            command, _ = action_map.to_physical(np.asarray(output)[..., None, :])
+            action = command[..., 0, :]
         else:
+            bounded = np.clip(output, -1.0, 1.0)
             base = rhlf_feedback(obs, gains).action
-            action = base + self.residual_scale * half * output
+            action = base + self.residual_scale * action_map.half_range[0] * bounded
         return np.clip(action, limits.low, limits.high)
 
 
 class TrainedPolicy:
-    """A trained SB3 actor with the section 7 policy interface.
+    """A trained SB3 actor with the common policy interface.
 
     Args:
         model: A stable-baselines3 model (its ``policy`` is used, deterministic).
@@ -182,8 +192,12 @@ def load_policy(path: str | Path) -> TrainedPolicy | RLlibPolicy:
         ValueError: a file is there but not a valid agent, or an RLlib agent
             without Ray RLlib installed.
     """
+    from .rllib.record import is_rllib_checkpoint
+
     directory = resolve_model_dir(path)
     if is_rllib_checkpoint(directory):
+        from .rllib.loading import load_rllib_policy
+
         try:
             return load_rllib_policy(directory)
         except ImportError as error:

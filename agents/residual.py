@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
+from formation_env.actions import ActionMap
 from formation_env.unicycle import PAPER_LIMITS
 
 from .policy import PolicyHead
@@ -18,15 +19,15 @@ class ResidualActions(VecEnvWrapper):
     The wrapped env takes normalized actions in ``Box(-1, 1)``. An action
     ``r`` here becomes ``rhlf(obs) + residual_scale * half_range * r`` on the
     raw observation the slot last returned (``PolicyHead.to_action``),
-    clipped to (22) and normalized back for the wrapped env.
+    clipped to (22) and normalized back for the wrapped env (the inverse of
+    the env's map, ``ActionMap.to_normalized`` of ``formation_env.actions``).
     """
 
     def __init__(self, venv: Any, head: PolicyHead) -> None:
         super().__init__(venv)
         self.head = head
         self._obs: np.ndarray | None = None
-        self._half = 0.5 * (PAPER_LIMITS.high - PAPER_LIMITS.low)
-        self._centre = 0.5 * (PAPER_LIMITS.high + PAPER_LIMITS.low)
+        self._action_map = ActionMap.for_limits([PAPER_LIMITS], normalized=True)
 
     def reset(self) -> Any:
         """Reset and remember the raw observations."""
@@ -38,9 +39,9 @@ class ResidualActions(VecEnvWrapper):
         if self._obs is None:
             raise RuntimeError("call reset() first")
         physical = self.head.to_action(np.asarray(actions, dtype=np.float64), self._obs)
-        self.venv.step_async(
-            ((physical - self._centre) / self._half).astype(np.float32)
-        )
+        # One agent's map over every slot: its agent axis added, then dropped.
+        normalized = self._action_map.to_normalized(physical[..., None, :])
+        self.venv.step_async(normalized[..., 0, :].astype(np.float32))
 
     def step_wait(self) -> Any:
         """Step and remember the raw observations (after any auto-reset)."""
