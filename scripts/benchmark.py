@@ -2,7 +2,8 @@
 
 One command (``make bench``)::
 
-    .venv/bin/python scripts/benchmark.py [--quick] [--seconds S] [--no-peers]
+    .venv/bin/python scripts/benchmark.py [--quick] [--repeats K] [--seconds S]
+        [--sections single,batched,rhlf,ppo,memory,soak] [--no-peers] [--no-ppo]
 
 prints, on this machine, in one process (numpy and the numba kernels are
 single-threaded; torch is set to one thread, also for the peers):
@@ -18,7 +19,8 @@ single-threaded; torch is set to one thread, also for the peers):
   from the first reset (whose share is printed too), and the worker's CPU
   time;
 - the peak memory;
-- MPE2 ``simple_spread`` (parallel, continuous, N=3) and VMAS ``navigation``
+- MPE2 ``simple_spread`` (parallel, continuous, N=3; the newest
+  ``simple_spread_vN`` that the installed mpe2 ships) and VMAS ``navigation``
   (3 agents, CPU) on the same settings, with the ratio ours/theirs;
 - a soak (``--soak N``, 1,000,000 formation-steps by default, 20,000 with
   ``--quick``, 0 to skip): random, extreme and alternating-saturation actions
@@ -27,24 +29,42 @@ single-threaded; torch is set to one thread, also for the peers):
   failures (an exception, a NaN or inf anywhere, a robot beyond
   ``SOAK_BOUND`` m);
 
-and a table of the targets with the measured values. The peers come from the
-``bench`` extra (``pip install -e '.[bench]'``); a peer that does not import
-is reported as such.
+and a table of the targets with the measured values.
+
+Every rate is measured ``--repeats`` times (3 by default), our figure and its
+peer's taken in turns, and printed as the median with the min-max over the
+repeats; a ratio ours/theirs is taken per repeat (the two measured one after
+the other) and printed the same way. The targets are judged on the medians.
+
+Nothing is ever substituted for a measurement: the peers come from the
+``bench`` extra (``pip install -e '.[bench]'``), and a peer that does not
+import or run, or a figure of ours that fails, is printed as not measured,
+with the reason; every target that depends on it is NOT MEASURED, and the
+script exits with status 1 (0 when every figure and target was measured,
+whether the targets are met or not).
 """
 
 from __future__ import annotations
 
 import argparse
 import cProfile
+import importlib
+import importlib.util
 import os
 import platform
 import pstats
+import re
 import resource
+import statistics
+import subprocess
 import sys
 import time
 import tracemalloc
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from dataclasses import field as dataclass_field
+from importlib import metadata
 from typing import Any
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -52,15 +72,9 @@ os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-import formation_env  # noqa: E402
-from formation_env.batch import BatchedFormationEnv  # noqa: E402
-from formation_env.control import rhlf_feedback  # noqa: E402
-
 BATCH_SIZES = (1, 64, 1024, 4096)
-MPE2_SPREAD_REFERENCE = 3_800.0  # steps/s, from the issue (this kind of machine)
-
-results: dict[str, float] = {}
-
+RHLF_BATCHES = (8192, 65536, 1048576)
+SECTIONS = ("single", "batched", "rhlf", "ppo", "memory", "soak")
 
 CLOCK = time.process_time
 """Rates are per second of this process's CPU time (one thread): what one idle
@@ -68,6 +82,78 @@ core gives, even when other work shares the machine; the wall-clock share is
 printed with each section."""
 
 cpu_share: list[float] = []
+
+
+class NotMeasured(Exception):
+    """A figure that could not be measured; the message says why."""
+
+
+def reason_of(error: BaseException) -> str:
+    """One line: the exception's type and message."""
+    if isinstance(error, NotMeasured):
+        return str(error)
+    text = str(error).strip().splitlines()
+    return f"{type(error).__name__}: {text[0] if text else ''}".rstrip(": ")
+
+
+@dataclass
+class Figure:
+    """One figure's values over the repeats (the median is the figure)."""
+
+    values: list[float] = dataclass_field(default_factory=list)
+
+    @property
+    def median(self) -> float:
+        return float(statistics.median(self.values))
+
+    @property
+    def low(self) -> float:
+        return float(min(self.values))
+
+    @property
+    def high(self) -> float:
+        return float(max(self.values))
+
+    def spread(self, fmt: str = ",.0f", suffix: str = "") -> str:
+        """``[min - max over k]`` of the repeats."""
+        k = len(self.values)
+        if k == 1:
+            return "[1 run]"
+        return (
+            f"[{self.low:{fmt}}{suffix} - {self.high:{fmt}}{suffix}, "
+            f"{k} run{'s' if k != 1 else ''}]"
+        )
+
+
+Result = Figure | NotMeasured
+
+
+def paired_ratio(ours: Result | None, theirs: Result | None) -> Result:
+    """Ours/theirs per repeat (measured in turns), or why it is not measured."""
+    for name, result in (("ours", ours), ("the peer", theirs)):
+        if result is None:
+            return NotMeasured(f"{name}: not run")
+        if isinstance(result, NotMeasured):
+            return NotMeasured(f"{name}: {result}")
+    assert isinstance(ours, Figure) and isinstance(theirs, Figure)
+    pairs = list(zip(ours.values, theirs.values, strict=False))
+    if not pairs:
+        return NotMeasured("no repeat measured both")
+    return Figure([a / b for a, b in pairs])
+
+
+def package() -> Any:
+    """``formation_env``, imported on first use (a failure is a reason, not a crash).
+
+    Raises:
+        NotMeasured: it does not import.
+    """
+    try:
+        return importlib.import_module("formation_env")
+    except Exception as error:
+        raise NotMeasured(
+            f"formation_env does not import: {reason_of(error)}"
+        ) from error
 
 
 def timed_loop(step: Callable[[int], Any], seconds: float, min_iters: int = 3) -> float:
@@ -83,25 +169,135 @@ def timed_loop(step: Callable[[int], Any], seconds: float, min_iters: int = 3) -
     return iters / used
 
 
-def line(label: str, value: float, unit: str, extra: str = "") -> None:
-    print(f"  {label:<44s} {value:>14,.0f} {unit:<22s}{extra}")
+Setup = Callable[[], tuple[Callable[[int], Any], float]]
+"""Builds a figure's loop: ``(step, scale)``; the figure is ``scale`` x its rate."""
 
 
-def ratio_text(ours: float, theirs: float | None) -> str:
-    return "" if not theirs else f"  ours/theirs = {ours / theirs:,.1f}x"
+def measure(
+    setups: Sequence[tuple[str, Setup]], repeats: int, seconds: float
+) -> dict[str, Result]:
+    """Each figure ``repeats`` times, in turns (a, b, a, b, ...)."""
+    out: dict[str, Result] = {}
+    loops: dict[str, tuple[Callable[[int], Any], float]] = {}
+    for key, setup in setups:
+        try:
+            loops[key] = setup()
+            out[key] = Figure()
+        except Exception as error:  # reported, never substituted
+            out[key] = NotMeasured(reason_of(error))
+    for _ in range(repeats):
+        for key, (step, scale) in loops.items():
+            figure = out[key]
+            if not isinstance(figure, Figure):
+                continue
+            try:
+                figure.values.append(scale * timed_loop(step, seconds))
+            except Exception as error:
+                out[key] = NotMeasured(reason_of(error))
+    return out
+
+
+def say(text: str = "") -> None:
+    print(text, flush=True)
+
+
+def line(label: str, result: Result, unit: str, extra: str = "") -> None:
+    """A figure: its median, unit and spread; or why it is not measured."""
+    if isinstance(result, NotMeasured):
+        say(f"  {label:<44s} not measured: {result}")
+    else:
+        say(
+            f"  {label:<44s} {result.median:>14,.0f} {unit:<20s}"
+            f"{result.spread()}{extra}"
+        )
+
+
+def ratio_text(ratio: Result) -> str:
+    if isinstance(ratio, NotMeasured):
+        return ""
+    return f"  ours/theirs = {ratio.median:,.1f}x {ratio.spread('.1f', 'x')}"
+
+
+# ----------------------------------------------------------------------- peers
+
+
+def version_of(distribution: str, module: Any = None) -> str:
+    try:
+        return metadata.version(distribution)
+    except metadata.PackageNotFoundError:
+        return str(getattr(module, "__version__", "?"))
+
+
+SPREAD_NAME = re.compile(r"^simple_spread_v(\d+)$")
+
+
+def load_mpe2() -> tuple[Any, str]:
+    """The newest ``mpe2.simple_spread_vN`` that imports, and what it is.
+
+    Raises:
+        NotMeasured: mpe2 does not import, or none of its ``simple_spread_vN``.
+    """
+    try:
+        mpe2 = importlib.import_module("mpe2")
+    except Exception as error:
+        raise NotMeasured(
+            f"mpe2 does not import ({reason_of(error)}); "
+            "install the bench extra: pip install -e '.[bench]'"
+        ) from error
+    version = version_of("mpe2", mpe2)
+    names = {str(name) for name in dir(mpe2)}
+    try:
+        import pkgutil
+
+        names.update(info.name for info in pkgutil.iter_modules(mpe2.__path__))
+    except Exception:  # a namespace or a stand-in without __path__
+        pass
+    found = sorted(
+        (int(match.group(1)) for name in names if (match := SPREAD_NAME.match(name))),
+        reverse=True,
+    )
+    if not found:
+        raise NotMeasured(f"mpe2 {version} has no simple_spread_vN module")
+    failed: list[str] = []
+    for n in found:
+        try:
+            module = importlib.import_module(f"mpe2.simple_spread_v{n}")
+        except Exception as error:
+            failed.append(f"simple_spread_v{n}: {reason_of(error)}")
+            continue
+        newest = "the newest" if not failed else "; newer failed: " + "; ".join(failed)
+        return module, f"mpe2 {version}, simple_spread_v{n} ({newest})"
+    raise NotMeasured(
+        f"no simple_spread_vN of mpe2 {version} imports: " + "; ".join(failed)
+    )
+
+
+def load_vmas() -> tuple[Any, Any, str]:
+    """``(torch, vmas, what it is)``.
+
+    Raises:
+        NotMeasured: torch or vmas does not import.
+    """
+    try:
+        torch = importlib.import_module("torch")
+        vmas = importlib.import_module("vmas")
+    except Exception as error:
+        raise NotMeasured(
+            f"vmas does not import ({reason_of(error)}); "
+            "install the bench extra: pip install -e '.[bench]'"
+        ) from error
+    return (
+        torch,
+        vmas,
+        f"vmas {version_of('vmas', vmas)}, torch {version_of('torch', torch)}",
+    )
 
 
 # ------------------------------------------------------------------ single env
 
 
-def formation_env_rate(seconds: float) -> float:
-    """``FormationEnv`` on ``paper``: random actions in the Box, resets included."""
-    env = formation_env.parallel_env("paper")
-    return parallel_env_rate(env, env.limits.low, env.limits.high, seconds)
-
-
-def parallel_env_rate(env: Any, low: Any, high: Any, seconds: float) -> float:
-    """Steps/s of a PettingZoo parallel env: uniform random actions in
+def parallel_env_loop(env: Any, low: Any, high: Any) -> Callable[[int], Any]:
+    """Steps of a PettingZoo parallel env: uniform random actions in
     ``[low, high]`` from a pool, resets included."""
     env.reset(seed=0)
     agents = list(env.possible_agents)
@@ -116,123 +312,151 @@ def parallel_env_rate(env: Any, low: Any, high: Any, seconds: float) -> float:
         a = pool[i & 4095]
         env.step({agent: a[j] for j, agent in enumerate(agents)})
 
-    return timed_loop(step, seconds)
+    return step
 
 
-def mpe2_rate(seconds: float) -> float | None:
-    """MPE2 ``simple_spread`` (N=3, continuous), same loop."""
-    try:
-        from mpe2 import simple_spread_v3
-    except ImportError:
-        return None
-    env = simple_spread_v3.parallel_env(N=3, continuous_actions=True)
-    space = env.action_space(env.possible_agents[0])
-    return parallel_env_rate(env, space.low, space.high, seconds)
+def formation_env_setup() -> tuple[Callable[[int], Any], float]:
+    """``FormationEnv`` on ``paper``: random actions in the Box, resets included."""
+    env = package().parallel_env("paper")
+    return parallel_env_loop(env, env.limits.low, env.limits.high), 1.0
+
+
+def mpe2_setup(module: Any) -> Setup:
+    """MPE2 ``simple_spread`` (N=3, continuous), the same loop."""
+
+    def setup() -> tuple[Callable[[int], Any], float]:
+        env = module.parallel_env(N=3, continuous_actions=True)
+        space = env.action_space(env.possible_agents[0])
+        return parallel_env_loop(env, space.low, space.high), 1.0
+
+    return setup
 
 
 # --------------------------------------------------------------------- batched
 
 
-def batched_rate(batch: int, seconds: float) -> float:
+def batched_setup(batch: int) -> Setup:
     """``BatchedFormationEnv`` formation-steps/s on ``paper`` (auto-reset on)."""
-    env = BatchedFormationEnv(batch, "paper")
-    env.reset(seed=0)
-    low, high = env.limits.low, env.limits.high
-    pool = np.random.default_rng(0).uniform(low, high, (8, batch, env.n_agents, 2))
 
-    def step(i: int) -> None:
-        env.step(pool[i & 7])
+    def setup() -> tuple[Callable[[int], Any], float]:
+        from formation_env.batch import BatchedFormationEnv
 
-    return batch * timed_loop(step, seconds)
+        env = BatchedFormationEnv(batch, "paper")
+        env.reset(seed=0)
+        low, high = env.limits.low, env.limits.high
+        pool = np.random.default_rng(0).uniform(low, high, (8, batch, env.n_agents, 2))
+
+        def step(i: int) -> None:
+            env.step(pool[i & 7])
+
+        return step, float(batch)
+
+    return setup
 
 
-def vmas_rate(batch: int, seconds: float, max_steps: int) -> float | None:
+def vmas_setup(torch: Any, vmas: Any, batch: int, max_steps: int) -> Setup:
     """VMAS ``navigation`` (3 agents, CPU) env-steps/s, resets included."""
-    try:
-        import torch
-        import vmas
-    except ImportError:
-        return None
-    torch.set_num_threads(1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        env = vmas.make_env(
-            "navigation",
-            num_envs=batch,
-            device="cpu",
-            continuous_actions=True,
-            n_agents=3,
-            max_steps=max_steps,
-            seed=0,
-        )
-    env.reset()
-    gen = torch.Generator().manual_seed(0)
-    pool = torch.rand((8, 3, batch, 2), generator=gen) * 2.0 - 1.0
 
-    def step(i: int) -> None:
-        _, _, dones, _ = env.step(list(pool[i & 7]))
-        if bool(dones.any()):
-            for index in torch.nonzero(dones).flatten().tolist():
-                env.reset_at(index)
+    def setup() -> tuple[Callable[[int], Any], float]:
+        torch.set_num_threads(1)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            env = vmas.make_env(
+                "navigation",
+                num_envs=batch,
+                device="cpu",
+                continuous_actions=True,
+                n_agents=3,
+                max_steps=max_steps,
+                seed=0,
+            )
+        env.reset()
+        gen = torch.Generator().manual_seed(0)
+        pool = torch.rand((8, 3, batch, 2), generator=gen) * 2.0 - 1.0
 
-    return batch * timed_loop(step, seconds)
+        def step(i: int) -> None:
+            _, _, dones, _ = env.step(list(pool[i & 7]))
+            if bool(dones.any()):
+                for index in torch.nonzero(dones).flatten().tolist():
+                    env.reset_at(index)
+
+        return step, float(batch)
+
+    return setup
 
 
 # ----------------------------------------------------------------------- RH-LF
 
 
-def rhlf_rate(batch: int, seconds: float) -> float:
+def observations(batch: int) -> Any:
+    rng = np.random.default_rng(0)
+    obs = np.empty((batch, 5))
+    obs[:, :2] = rng.normal(0.0, 0.5, (batch, 2))
+    obs[:, 2] = rng.uniform(-np.pi, np.pi, batch)
+    obs[:, 3] = rng.uniform(0.1, 0.5, batch)
+    obs[:, 4] = rng.uniform(-0.3, 0.3, batch)
+    return obs
+
+
+def rhlf_setup(batch: int) -> Setup:
     """RH-LF feedback law (eq. 14, gains 23, switch, clipping) actions/s."""
-    rng = np.random.default_rng(0)
-    obs = np.empty((batch, 5))
-    obs[:, :2] = rng.normal(0.0, 0.5, (batch, 2))
-    obs[:, 2] = rng.uniform(-np.pi, np.pi, batch)
-    obs[:, 3] = rng.uniform(0.1, 0.5, batch)
-    obs[:, 4] = rng.uniform(-0.3, 0.3, batch)
-    return batch * timed_loop(lambda _: rhlf_feedback(obs), seconds)
+
+    def setup() -> tuple[Callable[[int], Any], float]:
+        from formation_env.control import rhlf_feedback
+
+        obs = observations(batch)
+        return (lambda _: rhlf_feedback(obs)), float(batch)
+
+    return setup
 
 
-def rhlf_policy_rate(batch: int, seconds: float) -> float | None:
+def rhlf_policy_setup(batch: int) -> Setup:
     """``baselines.RHLFPolicy("feedback").act`` (with its input checks)."""
-    try:
+
+    def setup() -> tuple[Callable[[int], Any], float]:
         from baselines import RHLFPolicy
-    except ImportError:
-        return None
-    policy = RHLFPolicy("feedback")
-    rng = np.random.default_rng(0)
-    obs = np.empty((batch, 5))
-    obs[:, :2] = rng.normal(0.0, 0.5, (batch, 2))
-    obs[:, 2] = rng.uniform(-np.pi, np.pi, batch)
-    obs[:, 3] = rng.uniform(0.1, 0.5, batch)
-    obs[:, 4] = rng.uniform(-0.3, 0.3, batch)
-    return batch * timed_loop(lambda _: policy.act(obs), seconds)
+
+        policy = RHLFPolicy("feedback")
+        obs = observations(batch)
+        return (lambda _: policy.act(obs)), float(batch)
+
+    return setup
 
 
 # ------------------------------------------------------------------------- PPO
 
 
-def ppo_figures(formations: int, timesteps: int) -> dict[str, float] | None:
-    """PPO on ``FormationVecEnv``: env-steps/s, and the env's share of wall time."""
+def ppo_figures(formations: int, timesteps: int, repeats: int) -> dict[str, Any]:
+    """PPO on ``FormationVecEnv``: env-steps/s, and the env's share of wall time.
+
+    One run from the first reset, then ``repeats`` times a timed run and a
+    profiled run, as a long training run goes on.
+
+    Raises:
+        NotMeasured: stable-baselines3 / torch / ``agents.vec_env`` missing.
+    """
     try:
         import torch
         from stable_baselines3 import PPO
         from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
         from agents.vec_env import FormationVecEnv
-    except ImportError:
-        return None
+    except ImportError as error:
+        raise NotMeasured(
+            f"{reason_of(error)} (the rl extra: stable-baselines3, torch)"
+        ) from error
     torch.set_num_threads(1)
 
     class TimedVecEnv(FormationVecEnv):
         env_seconds = 0.0
 
-        def step_wait(self):  # type: ignore[no-untyped-def]
+        def step_wait(self):
             start = time.perf_counter()
             out = super().step_wait()
             TimedVecEnv.env_seconds += time.perf_counter() - start
             return out
 
-        def reset(self):  # type: ignore[no-untyped-def]
+        def reset(self):
             start = time.perf_counter()
             out = super().reset()
             TimedVecEnv.env_seconds += time.perf_counter() - start
@@ -268,39 +492,43 @@ def ppo_figures(formations: int, timesteps: int) -> dict[str, float] | None:
     start = time.perf_counter()
     ppo.learn(timesteps)
     start_share = TimedVecEnv.env_seconds / (time.perf_counter() - start)
-    # Then the same run goes on, as a long training run does: timed, then
-    # profiled.
-    TimedVecEnv.env_seconds = 0.0
-    start = time.perf_counter()
-    ppo.learn(timesteps, reset_num_timesteps=False)
-    wall = time.perf_counter() - start
-    timer_share = TimedVecEnv.env_seconds / wall
-    profiler = cProfile.Profile()
-    profiler.enable()
-    ppo.learn(timesteps, reset_num_timesteps=False)
-    profiler.disable()
+    rates, timer_shares, profile_shares = Figure(), Figure(), Figure()
+    for _ in range(repeats):
+        # Then the same run goes on, as a long training run does: timed, then
+        # profiled.
+        TimedVecEnv.env_seconds = 0.0
+        start = time.perf_counter()
+        ppo.learn(timesteps, reset_num_timesteps=False)
+        wall = time.perf_counter() - start
+        rates.values.append(timesteps / wall)
+        timer_shares.values.append(TimedVecEnv.env_seconds / wall)
+        profiler = cProfile.Profile()
+        profiler.enable()
+        ppo.learn(timesteps, reset_num_timesteps=False)
+        profiler.disable()
+        stats = pstats.Stats(profiler)
+        raw = stats.stats  # type: ignore[attr-defined]
+        total = max(v[3] for v in raw.values())
+        # FormationVecEnv.step_wait and .reset (agents/vec_env.py), cumulative.
+        env_time = sum(
+            v[3]
+            for (filename, _, name), v in raw.items()
+            if filename.endswith(os.path.join("agents", "vec_env.py"))
+            and name in ("step_wait", "reset")
+        )
+        profile_shares.values.append(env_time / total)
     venv.close()  # joins the worker, so its CPU time is counted below
     children = resource.getrusage(resource.RUSAGE_CHILDREN)
     worker = (children.ru_utime + children.ru_stime) - (
         children_before.ru_utime + children_before.ru_stime
     )
-    stats = pstats.Stats(profiler)
-    total = max(v[3] for v in stats.stats.values())  # type: ignore[attr-defined]
-    # FormationVecEnv.step_wait and .reset (agents/vec_env.py), cumulative.
-    env_time = sum(
-        v[3]
-        for (filename, _, name), v in stats.stats.items()  # type: ignore[attr-defined]
-        if filename.endswith(os.path.join("agents", "vec_env.py"))
-        and name in ("step_wait", "reset")
-    )
     return {
-        "rate": timesteps / wall,
-        "timer_share": timer_share,
-        "profile_share": env_time / total,
+        "rate": rates,
+        "timer_share": timer_shares,
+        "profile_share": profile_shares,
         "start_share": start_share,
         "worker_seconds": worker,
-        "steps": float(3 * timesteps),
-        "num_envs": float(venv.num_envs),
+        "runs": 1 + 2 * repeats,
     }
 
 
@@ -309,14 +537,18 @@ def ppo_figures(formations: int, timesteps: int) -> dict[str, float] | None:
 
 def batched_memory(batch: int, steps: int) -> float:
     """Peak traced allocation (MB) of a ``B``-formation env over ``steps``."""
+    from formation_env.batch import BatchedFormationEnv
+
     tracemalloc.start()
-    env = BatchedFormationEnv(batch, "paper")
-    env.reset(seed=0)
-    actions = np.zeros((batch, env.n_agents, 2))
-    for _ in range(steps):
-        env.step(actions)
-    peak = tracemalloc.get_traced_memory()[1]
-    tracemalloc.stop()
+    try:
+        env = BatchedFormationEnv(batch, "paper")
+        env.reset(seed=0)
+        actions = np.zeros((batch, env.n_agents, 2))
+        for _ in range(steps):
+            env.step(actions)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
     return peak / 1e6
 
 
@@ -395,13 +627,15 @@ def soak_batched(
     seed: int,
 ) -> tuple[int, int, list[str]]:
     """Formation-steps run and failures of one configuration (batched)."""
+    from formation_env.batch import BatchedFormationEnv
+
     failures: list[str] = []
     done = 0
     opts = dict(options)
     leader = opts.pop("leader", "rhlf")
     normalize = opts.pop("normalize_actions", False)
 
-    def build() -> BatchedFormationEnv:
+    def build() -> Any:
         env = BatchedFormationEnv(
             batch,
             scenario,
@@ -443,7 +677,7 @@ def soak_single(steps: int, seed: int) -> tuple[int, int, list[str]]:
     rng = np.random.default_rng(seed)
     k = 0
     for name, scenario, scenario_options, options in SOAK_CONFIGS:
-        env = formation_env.parallel_env(scenario, **scenario_options, **options)
+        env = package().parallel_env(scenario, **scenario_options, **options)
         env.reset(seed=seed)
         for _ in range(steps // len(SOAK_CONFIGS)):
             try:
@@ -479,29 +713,26 @@ def soak(total: int, seed: int = 0, batch: int = 64) -> dict[str, float]:
             name, scenario, scenario_options, options, share, batch, seed + index
         )
         used = CLOCK() - began
-        line(
-            f"{name}",
-            done,
-            "formation-steps",
-            f"  {failed} failures, {done / max(used, 1e-9):,.0f}/s",
+        say(
+            f"  {name:<44s} {done:>14,d} formation-steps     {failed} failures, "
+            f"{done / max(used, 1e-9):,.0f}/s"
         )
         steps += done
         failures += failed
         messages.extend(first)
     done, failed, first = soak_single(single, seed)
-    line(
-        "FormationEnv, every configuration above", done, "steps", f"  {failed} failures"
-    )
+    label = "FormationEnv, every configuration above"
+    say(f"  {label:<44s} {done:>14,d} steps               {failed} failures")
     steps += done
     failures += failed
     messages.extend(first)
     used = CLOCK() - start
-    print(
+    say(
         f"  soak: {steps:,} steps in {used:.1f} CPU-s ({steps / max(used, 1e-9):,.0f} "
         f"steps/s; {time.perf_counter() - wall:.1f} s wall), {failures} failures"
     )
     for message in messages:
-        print(f"    {message}")
+        say(f"    {message}")
     return {
         "steps": float(steps),
         "rate": steps / max(used, 1e-9),
@@ -512,10 +743,96 @@ def soak(total: int, seed: int = 0, batch: int = 64) -> dict[str, float]:
 # ------------------------------------------------------------------------ main
 
 
+def tree_of_package() -> str:
+    """Where ``formation_env`` is imported from, and that tree's commit."""
+    spec = importlib.util.find_spec("formation_env")
+    if spec is None or not spec.origin:
+        return "formation_env: not found"
+    path = os.path.abspath(spec.origin)
+    root = os.path.dirname(os.path.dirname(path))
+    text = f"formation_env from {path}"
+    try:
+        commit = subprocess.run(
+            ["git", "-C", root, "log", "-1", "--format=%h %s"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
+        changed = subprocess.run(
+            ["git", "-C", root, "status", "--porcelain", "--", "formation_env"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.splitlines()
+    except Exception:
+        return text + " (not a git tree)"
+    text += f"\n  tree at commit {commit[:72]}"
+    if changed:
+        text += f" (+ {len(changed)} uncommitted changes under formation_env/)"
+    return text
+
+
+@dataclass
+class Target:
+    """A target: the figure it is judged on (its median), the bound, the test."""
+
+    label: str
+    result: Result
+    bound: float
+    at_most: bool = False
+    scale: float = 1.0
+    fmt: str = ",.0f"
+    suffix: str = ""
+
+    def row(self, width: int) -> tuple[str, bool]:
+        """The table's row, and whether it was measured."""
+        head = f"  {self.label:<{width}s}"
+        result = self.result
+        if isinstance(result, NotMeasured):
+            return f"{head} NOT MEASURED ({result})", False
+        median = result.median
+        met = median <= self.bound if self.at_most else median >= self.bound
+        shown = Figure([self.scale * v for v in result.values])
+        value = f"{shown.median:{self.fmt}}{self.suffix}"
+        spread = shown.spread(self.fmt, self.suffix)
+        return f"{head} {value:>14s} {spread:<34s} {'met' if met else 'NOT met'}", True
+
+
+def parse_sections(text: str) -> list[str]:
+    names = [name.strip() for name in text.split(",") if name.strip()]
+    unknown = sorted(set(names) - set(SECTIONS))
+    if unknown:
+        raise argparse.ArgumentTypeError(
+            f"unknown section(s) {', '.join(unknown)}; "
+            f"choose from {', '.join(SECTIONS)}"
+        )
+    return names
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="short runs (~1 min)")
-    parser.add_argument("--seconds", type=float, default=None, help="per figure")
+    parser.add_argument(
+        "--quick", action="store_true", help="short runs (0.5 CPU-s per figure)"
+    )
+    parser.add_argument(
+        "--seconds", type=float, default=None, help="CPU-s per figure and repeat"
+    )
+    parser.add_argument(
+        "--repeats",
+        type=int,
+        default=3,
+        metavar="K",
+        help="measure every figure K times; print the median and min-max (3)",
+    )
+    parser.add_argument(
+        "--sections",
+        type=parse_sections,
+        default=list(SECTIONS),
+        metavar="LIST",
+        help=f"comma-separated, from {','.join(SECTIONS)} (all)",
+    )
     parser.add_argument("--no-peers", action="store_true", help="skip MPE2, VMAS")
     parser.add_argument("--no-ppo", action="store_true", help="skip the PPO run")
     parser.add_argument(
@@ -528,157 +845,259 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.soak is not None and args.soak < 0:
         parser.error(f"--soak must be >= 0, got {args.soak}")
-    seconds = args.seconds or (0.5 if args.quick else 2.0)
-    peers = not args.no_peers
-
-    import numpy
-
-    print("formation_env benchmark")
-    print(
-        f"  python {platform.python_version()}, numpy {numpy.__version__}, "
-        f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
-        f"one process, {seconds:g} CPU-s per figure; rates per CPU second"
+    if args.repeats < 1:
+        parser.error(f"--repeats must be >= 1, got {args.repeats}")
+    if args.seconds is not None and args.seconds < 0:
+        parser.error(f"--seconds must be >= 0, got {args.seconds}")
+    seconds = args.seconds if args.seconds is not None else 0.5 if args.quick else 1.5
+    repeats = args.repeats
+    soak_steps = (
+        args.soak if args.soak is not None else (20_000 if args.quick else 1_000_000)
     )
+    skipped: dict[str, str] = {
+        name: "not run (--sections)" for name in SECTIONS if name not in args.sections
+    }
+    if args.no_ppo:
+        skipped.setdefault("ppo", "not run (--no-ppo)")
+    if soak_steps == 0:
+        skipped.setdefault("soak", "not run (--soak 0)")
+    run = [name for name in SECTIONS if name not in skipped]
+    cpu_share.clear()
+    results: dict[str, Result] = {}
+    missing: list[str] = []  # what was to be measured and was not
 
-    print("\nSingle env (PettingZoo parallel API, random actions, resets included)")
-    ours = formation_env_rate(seconds)
-    results["env"] = ours
-    theirs = mpe2_rate(seconds) if peers else None
-    results["mpe2"] = theirs or 0.0
-    line("FormationEnv 'paper' (3 robots, 2 agents)", ours, "steps/s")
-    if theirs is None:
-        print("  MPE2 simple_spread: not measured (pip install -e '.[bench]')")
-    else:
+    def record(key: str, label: str, result: Result) -> Result:
+        results[key] = result
+        if isinstance(result, NotMeasured):
+            missing.append(f"{label}: {result}")
+        return result
+
+    say("formation_env benchmark")
+    say(
+        f"  python {platform.python_version()}, numpy {np.__version__}, "
+        f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
+        f"one process; {repeats} repeat{'s' if repeats != 1 else ''} of "
+        f"{seconds:g} CPU-s per figure; rates per CPU second, median "
+        "[min - max over the repeats]"
+    )
+    say(f"  {tree_of_package()}")
+    say(f"  sections: {', '.join(run) or 'none'}")
+
+    # The peers: loaded (never substituted) for the sections that use them.
+    mpe2: tuple[Any, str] | NotMeasured = NotMeasured("not run (--sections)")
+    vmas: tuple[Any, Any, str] | NotMeasured = NotMeasured("not run (--sections)")
+    say("\nPeers")
+    for key, section, name, loader in (
+        ("mpe2", "single", "MPE2", load_mpe2),
+        ("vmas", "batched", "VMAS", load_vmas),
+    ):
+        if section not in run:
+            continue
+        peer: Any
+        if args.no_peers:
+            peer = NotMeasured("skipped (--no-peers)")
+        else:
+            try:
+                peer = loader()
+            except Exception as error:
+                peer = NotMeasured(reason_of(error))
+        if isinstance(peer, NotMeasured):
+            say(f"  {name}: not measured: {peer}")
+            missing.append(f"{name}: {peer}")
+        else:
+            say(f"  {name}: {peer[-1]}")
+        if key == "mpe2":
+            mpe2 = peer
+        else:
+            vmas = peer
+
+    if "single" in run:
+        say("\nSingle env (PettingZoo parallel API, random actions, resets included)")
+        setups: list[tuple[str, Setup]] = [("env", formation_env_setup)]
+        if not isinstance(mpe2, NotMeasured):
+            setups.append(("mpe2", mpe2_setup(mpe2[0])))
+        out = measure(setups, repeats, seconds)
+        ours = record("env", "FormationEnv 'paper'", out["env"])
+        if isinstance(mpe2, NotMeasured):
+            theirs: Result = mpe2
+            results["mpe2"] = mpe2
+        else:
+            theirs = record("mpe2", "MPE2 simple_spread", out["mpe2"])
+        results["env/mpe2"] = paired_ratio(ours, theirs)
+        line("FormationEnv 'paper' (3 robots, 2 agents)", ours, "steps/s")
+        name = "simple_spread"
+        if not isinstance(mpe2, NotMeasured):
+            name = mpe2[0].__name__.rpartition(".")[2]
         line(
-            "MPE2 simple_spread (N=3, continuous)",
+            f"MPE2 {name} (N=3, continuous)",
             theirs,
             "steps/s",
-            ratio_text(ours, theirs),
+            ratio_text(results["env/mpe2"]),
         )
 
-    print(
-        "\nBatched (BatchedFormationEnv 'paper', 3 robots, auto-reset; "
-        "numba kernels, one thread)"
-    )
-    print("  vs VMAS navigation (3 agents, CPU, torch 1 thread, max_steps 705)")
-    for batch in BATCH_SIZES:
-        rate = batched_rate(batch, seconds)
-        results[f"batch{batch}"] = rate
-        vmas = vmas_rate(batch, seconds, 705) if peers else None
-        line(f"B = {batch:>4d} formation-steps/s", rate, "formation-steps/s")
-        line("         robot-steps/s", 3 * rate, "robot-steps/s")
-        if vmas is not None:
-            results[f"vmas{batch}"] = vmas
+    if "batched" in run:
+        say(
+            "\nBatched (BatchedFormationEnv 'paper', 3 robots, auto-reset; "
+            "numba kernels, one thread)"
+        )
+        say("  vs VMAS navigation (3 agents, CPU, torch 1 thread, max_steps 705)")
+        for batch in BATCH_SIZES:
+            setups = [("ours", batched_setup(batch))]
+            if not isinstance(vmas, NotMeasured):
+                setups.append(("vmas", vmas_setup(vmas[0], vmas[1], batch, 705)))
+            out = measure(setups, repeats, seconds)
+            rate = record(f"batch{batch}", f"batched B={batch}", out["ours"])
+            line(f"B = {batch:>4d} formation-steps/s", rate, "formation-steps/s")
+            if isinstance(rate, Figure):
+                robots = Figure([3 * v for v in rate.values])
+                line("         robot-steps/s", robots, "robot-steps/s")
+            if isinstance(vmas, NotMeasured):
+                peer_rate: Result = vmas
+            else:
+                peer_rate = record(f"vmas{batch}", f"VMAS B={batch}", out["vmas"])
             line(
                 f"  VMAS num_envs = {batch:>4d}",
-                vmas,
+                peer_rate,
                 "env-steps/s",
-                ratio_text(rate, vmas),
+                ratio_text(paired_ratio(rate, peer_rate)),
             )
-    if peers and "vmas1" not in results:
-        print("  VMAS: not measured (pip install -e '.[bench]')")
 
-    print("\nRH-LF feedback law (eq. 14, gains 23, switch, clipping), batched")
-    for batch in (8192, 65536, 1048576):
-        rate = rhlf_rate(batch, seconds)
-        results[f"rhlf{batch}"] = rate
-        line(f"rhlf_feedback, {batch:>7d} observations/call", rate, "actions/s")
-    policy_rate = rhlf_policy_rate(8192, seconds)
-    if policy_rate is not None:
-        line("RHLFPolicy('feedback').act, 8192/call", policy_rate, "actions/s")
+    if "rhlf" in run:
+        say("\nRH-LF feedback law (eq. 14, gains 23, switch, clipping), batched")
+        setups = [(f"rhlf{batch}", rhlf_setup(batch)) for batch in RHLF_BATCHES]
+        setups.append(("policy8192", rhlf_policy_setup(8192)))
+        out = measure(setups, repeats, seconds)
+        for batch in RHLF_BATCHES:
+            label = f"rhlf_feedback, {batch:>7d} observations/call"
+            line(label, record(f"rhlf{batch}", label, out[f"rhlf{batch}"]), "actions/s")
+        label = "RHLFPolicy('feedback').act, 8192/call"
+        line(label, record("policy8192", label, out["policy8192"]), "actions/s")
 
-    if not args.no_ppo:
+    if "ppo" in run:
         formations = 32
         # One rollout is 128 steps of 64 slots; an episode of 'random' is 400
         # steps: 16 rollouts hold 5 episodes of every formation (8 in --quick:
-        # 2.5). Three runs: from the first reset, then on: timed, profiled.
+        # 2.5). A run from the first reset, then K times a timed and a
+        # profiled run.
         timesteps = 8 * 8192 if args.quick else 16 * 8192
-        print(
+        say(
             f"\nSB3 PPO on FormationVecEnv ({formations} formations 'random' = "
             f"{2 * formations} slots; the training config agents/config/random.yaml:"
             " n_steps 128, batch 2048, 5 epochs, 64x64; torch 1 thread; wall time)"
         )
-        ppo = ppo_figures(formations, timesteps)
-        if ppo is None:
-            print("  not measured: stable-baselines3 / torch missing (the rl extra)")
+        try:
+            ppo: dict[str, Any] | NotMeasured = ppo_figures(
+                formations, timesteps, repeats
+            )
+        except Exception as error:
+            ppo = NotMeasured(reason_of(error))
+        if isinstance(ppo, NotMeasured):
+            record("ppo_share", "PPO", ppo)
+            say(f"  not measured: {ppo}")
         else:
             results["ppo_rate"] = ppo["rate"]
             results["ppo_share"] = ppo["profile_share"]
             line("training env-steps/s", ppo["rate"], "env-steps/s")
-            print(
+            profiled, timer = ppo["profile_share"], ppo["timer_share"]
+            say(
                 f"  {'env share of training wall time':<44s} "
-                f"{100 * ppo['profile_share']:>13.1f}% (cProfile), "
-                f"{100 * ppo['timer_share']:.1f}% (timer)"
+                f"{100 * profiled.median:>13.1f}% (cProfile) "
+                f"{Figure([100 * v for v in profiled.values]).spread('.1f', '%')}, "
+                f"{100 * timer.median:.1f}% (timer) "
+                f"{Figure([100 * v for v in timer.values]).spread('.1f', '%')}"
             )
-            print(
+            say(
                 f"  {'  the first run, from the first reset':<44s} "
-                f"{100 * ppo['start_share']:>13.1f}% (timer)"
+                f"{100 * ppo['start_share']:>13.1f}% (timer, once)"
             )
-            print(
+            say(
                 f"  {'  episode-draw worker (other core), CPU':<44s} "
-                f"{ppo['worker_seconds']:>13.2f} s over the three runs"
+                f"{ppo['worker_seconds']:>13.2f} s over the {ppo['runs']} runs"
             )
 
     if cpu_share:
-        print(
+        say(
             f"\n  (this process had {100 * min(cpu_share):.0f}-"
             f"{100 * max(cpu_share):.0f}% of a core during the timed loops)"
         )
 
-    print("\nMemory")
-    traced = batched_memory(4096, 50)
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    line("BatchedFormationEnv B=4096, peak allocation", traced, "MB (tracemalloc)")
-    line("peak resident memory of this process", peak, "MB (ru_maxrss)")
+    if "memory" in run:
+        say("\nMemory")
+        try:
+            traced = f"{batched_memory(4096, 50):>14,.0f} MB (tracemalloc)"
+        except Exception as error:
+            traced = f"not measured: {reason_of(error)}"
+            missing.append(f"memory: {reason_of(error)}")
+        say(f"  {'BatchedFormationEnv B=4096, peak allocation':<44s} {traced}")
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        label = "peak resident memory of this process"
+        say(f"  {label:<44s} {peak:>14,.0f} MB (ru_maxrss)")
 
-    soak_steps = (
-        args.soak if args.soak is not None else (20_000 if args.quick else 1_000_000)
-    )
-    if soak_steps:
-        print(
+    soak_label = "soak: zero failures"
+    if "soak" in run:
+        say(
             f"\nSoak ({soak_steps:,} steps: random, extreme, far-out and alternating "
             "actions; every scenario, realism off and on; batched B=64, 2% single env)"
         )
-        figures = soak(soak_steps)
-        results["soak_failures"] = figures["failures"]
-        results["soak_steps"] = figures["steps"]
+        try:
+            figures = soak(soak_steps)
+            results["soak_failures"] = Figure([float(figures["failures"])])
+            soak_label += f" in {int(figures['steps']):,} steps (once)"
+        except Exception as error:
+            record("soak_failures", "soak", NotMeasured(reason_of(error)))
+            say(f"  not measured: {results['soak_failures']}")
 
-    print("\nTargets")
-    mpe2 = results["mpe2"] or MPE2_SPREAD_REFERENCE
-    source = "measured" if results["mpe2"] else "the issue's figure"
-    rows = [
-        (
-            f"FormationEnv >= 5x MPE2 ({source})",
-            results["env"] / mpe2,
-            5.0,
-            "x",
+    def result(key: str, section: str) -> Result:
+        if key in results:
+            return results[key]
+        return NotMeasured(skipped.get(section, "not run"))
+
+    say("\nTargets (judged on the median)")
+    targets = [
+        Target(
+            "FormationEnv 'paper' >= 15x MPE2 simple_spread steps/s "
+            "(measured in the same run)",
+            result("env/mpe2", "single"),
+            15.0,
+            fmt=",.1f",
+            suffix="x",
         ),
-        (
+        Target(
             "batched B=4096 >= 1,000,000 formation-steps/s",
-            results["batch4096"],
+            result("batch4096", "batched"),
             1e6,
-            "",
         ),
-        (
+        Target(
             "RH-LF feedback >= 10,000,000 actions/s (8192/call)",
-            results["rhlf8192"],
+            result("rhlf8192", "rhlf"),
             1e7,
-            "",
+        ),
+        Target(soak_label, result("soak_failures", "soak"), 0.0, at_most=True),
+        Target(
+            "PPO: env <= 10% of training wall time (cProfile)",
+            result("ppo_share", "ppo"),
+            0.10,
+            at_most=True,
+            scale=100.0,
+            fmt=".1f",
+            suffix="%",
         ),
     ]
-    for label, value, target, unit in rows:
-        status = "met" if value >= target else "NOT met"
-        print(f"  {label:<52s} {value:>14,.1f}{unit}  {status}")
-    if "soak_failures" in results:
-        failed = int(results["soak_failures"])
-        label = f"soak: zero failures in {int(results['soak_steps']):,} steps"
-        status = "met" if failed == 0 else "NOT met"
-        print(f"  {label:<52s} {failed:>14d}   {status}")
-    if "ppo_share" in results:
-        share = results["ppo_share"]
-        status = "met" if share <= 0.10 else "NOT met"
-        label = "PPO: env <= 10% of training wall time (cProfile)"
-        print(f"  {label:<52s} {100 * share:>13.1f}%  {status}")
+    width = max(len(target.label) for target in targets)
+    unmeasured = 0
+    for target in targets:
+        text, measured = target.row(width)
+        say(text)
+        unmeasured += not measured
+    if missing or unmeasured:
+        say(
+            f"\nNOT MEASURED: {unmeasured} of {len(targets)} targets; "
+            f"{len(missing)} figures or peers:"
+        )
+        for text in missing:
+            say(f"  {text}")
+        say("exit status 1: the benchmark is incomplete")
+        return 1
     return 0
 
 
