@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 import subprocess
 import sys
@@ -13,7 +14,14 @@ import pytest
 
 from baselines import KanayamaPolicy, RHLFPolicy
 from formation_env.cli import COMPARED, main
-from formation_env.policy import Policy, as_policy, resolve_policy
+from formation_env.policy import (
+    BUILTIN_POLICIES,
+    NAMED_POLICIES,
+    SHIPPED_AGENTS,
+    Policy,
+    as_policy,
+    resolve_policy,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 SHORT = ["--option", "max_cycles=40"]
@@ -119,6 +127,15 @@ def test_a_path_is_a_trained_agent(tmp_path, monkeypatch):
     fake.load_policy = broken  # type: ignore[attr-defined]
     with pytest.raises(ValueError, match="cannot load the trained agent"):
         resolve_policy(str(tmp_path))
+
+
+def test_every_named_policy_names_an_importable_factory():
+    # The table is module:attribute strings: no import statement checks them.
+    for name, entry in NAMED_POLICIES.items():
+        module, _, attribute = entry.factory.partition(":")
+        factory = getattr(importlib.import_module(module), attribute, None)
+        assert callable(factory), f"{name}: {entry.factory} is not importable"
+    assert set(BUILTIN_POLICIES) | set(SHIPPED_AGENTS) == set(NAMED_POLICIES)
 
 
 # --------------------------------------------------------------------- CLI
@@ -261,3 +278,22 @@ def test_console_script_is_installed():
         [str(script), "--help"], capture_output=True, text=True, check=True
     )
     assert "evaluate" in result.stdout
+
+
+def test_python_m_runs_the_command():
+    result = subprocess.run(
+        [sys.executable, "-m", "formation_env.cli", "evaluate", "--help"],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=ROOT,
+    )
+    assert "--save-logs" in result.stdout
+
+
+def test_train_names_its_trainers_by_module_attribute():
+    pytest.importorskip("yaml")  # agents.training
+    from formation_env.cli import train
+
+    for target in (train.RLLIB_ARGUMENTS, train.RLLIB_TRAINING, train.SB3_TRAINING):
+        assert callable(train.load_attribute(target)), target
