@@ -1,8 +1,10 @@
 """Baseline policies: the paper's RH-LF controller and Kanayama's tracking law.
 
-Both have the policy interface of DESIGN.md section 7
-(``formation_env.policy``): ``policy(observations)`` on PettingZoo dicts and
-``policy.act(obs)`` on arrays ``(..., 5) -> (..., 2)`` in physical units.
+Both have the policy interface of the README, section "The policy interface:
+plug in your own" (``formation_env.policy``): ``policy(observations)`` on
+PettingZoo dicts and ``policy.act(obs)`` on arrays ``(..., 5) -> (..., 2)``
+in physical units: the observation is the Kanayama error (5) and the
+reference velocities, the action the inputs ``(v, omega)`` inside (22).
 """
 
 from __future__ import annotations

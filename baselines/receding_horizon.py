@@ -1,4 +1,4 @@
-"""The receding-horizon step of RH-LF: the paper's Fig. 4 procedure, vectorized.
+"""The receding-horizon step of RH-LF: the paper's Fig. 4 procedure, compiled.
 
 At each control instant ``t_i`` (Fig. 4, steps 1-4):
 
@@ -20,22 +20,34 @@ predicted ``J`` than the feedback law's own.
 The prediction holds ``v_r, omega_r`` at their observed values (a policy sees
 the observation only) and integrates (6) exactly under a zero-order hold: over
 one ``dt`` both the robot and its desired pose move along circular arcs, and
-the new error is the desired pose seen from the robot's new body frame. All
-candidates and all robots roll out at once, a fixed handful of numpy calls per
-prediction step.
+the new error is the desired pose seen from the robot's new body frame
+(``error_step``). The search is one compiled loop over robots, candidates
+and prediction steps that calls the one law,
+``formation_env.control.margin_law_row`` (also the env's and the feedback
+mode's), and the one exact step, ``formation_env.unicycle.step_row`` (also
+the simulator's).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
-from formation_env.control import BRANCH_GUARD, BRANCH_RHLF, BRANCH_SWITCH, RHLFGains
-from formation_env.unicycle import FloatArray
+from formation_env.control import (
+    BRANCH_GUARD,
+    BRANCH_RHLF,
+    BRANCH_SWITCH,
+    RHLFGains,
+    law_parameters,
+    margin_law_row,
+)
+from formation_env.unicycle import FloatArray, step_row, wrap_row
 
 PAPER_MARGINS = (0.1, 0.1, 0.1)
 """The margins of the gains (23) over the bounds (16)."""
@@ -55,9 +67,9 @@ class RecedingHorizonConfig:
 
     The candidates are every combination of the three margin grids, plus the
     paper's ``(0.1, 0.1, 0.1)`` if the grids miss it. The defaults (27
-    candidates over 3 s in steps of 0.1 s, about 2 ms per control step of a
-    3-robot formation) were picked on ``paper`` and ``random`` seeds 0-5:
-    longer horizons or finer grids change ``J`` by a few percent.
+    candidates over 3 s in steps of 0.1 s, about 0.15 ms per control step
+    of a 3-robot formation) were picked on ``paper`` and ``random`` seeds
+    0-5: longer horizons or finer grids change ``J`` by a few percent.
     """
 
     horizon: float = 3.0
@@ -114,93 +126,120 @@ class Plan(NamedTuple):
     gains: FloatArray  # (N, 3) k1, k2, k3 of the first input
 
 
-class LawOutput(NamedTuple):
-    """The law (14) on error components: inputs, gains and branch masks."""
-
-    v: FloatArray  # clipped to (17)
-    omega: FloatArray  # clipped to (17)
-    saturated: NDArray[np.bool_]  # the unclipped input left (17)
-    gains: tuple[FloatArray, FloatArray, FloatArray]  # k1, k2, k3
-    switch: NDArray[np.bool_]  # the switch of section 3.2 ran
-
-
-def feedback_law(
-    error: tuple[FloatArray, FloatArray, FloatArray],
-    v_r: FloatArray,
-    omega_r: FloatArray,
-    margins: FloatArray,
-    gains: RHLFGains,
-) -> LawOutput:
-    """The law (14) with margins ``(..., 3)`` over (16), on error components.
-
-    The same law as ``formation_env.control.rhlf_feedback`` (the switch of
-    section 3.2, ``k1`` capped at ``k1_max``, inputs clipped to (17)), with
-    one margin per gain, broadcast, so that all candidates run at once:
-    ``k1 = m1 + q1 + q2 y_e^2 / x_e^2``, ``k2 = m2 + v_r sin(theta_e) /
-    theta_e``, ``k3 = m3 + q3``.
-    """
-    x_e, y_e, theta_e = error
-    q, lim = gains.weights, gains.limits
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        ratio = np.where(x_e != 0.0, (y_e / x_e) ** 2, np.inf)
-        sin_ratio = np.where(theta_e == 0.0, 1.0, np.sin(theta_e) / theta_e)
-    k1 = np.minimum(margins[..., 0] + q.q1 + q.q2 * ratio, gains.k1_max)
-    k2 = margins[..., 1] + v_r * sin_ratio
-    k3 = margins[..., 2] + q.q3
-    omega_raw = omega_r + k2 * y_e + k3 * theta_e
-    omega = np.minimum(np.maximum(omega_raw, lim.omega_min), lim.omega_max)
-    switch = (np.abs(x_e) <= gains.x_eps) & (np.abs(y_e) >= gains.y_eps)
-    v_raw = v_r * np.cos(theta_e) + np.where(switch, y_e * omega, k1 * x_e)
-    v = np.minimum(np.maximum(v_raw, lim.v_min), lim.v_max)
-    saturated = (v != v_raw) | (omega != omega_raw)
-    return LawOutput(v, omega, saturated, (k1, k2, k3), switch)
-
-
-def arc(v: ArrayLike, omega: ArrayLike, dt: float) -> tuple[FloatArray, FloatArray]:
-    """The arc of a unicycle (1) under constant inputs for ``dt``.
-
-    Returns:
-        The chord ``c = v dt sin(h) / h`` and the half turn ``h = omega dt / 2``:
-        the unicycle moves by ``c`` along its heading plus ``h`` and turns by
-        ``2 h``.
-    """
-    half = 0.5 * dt * np.asarray(omega, dtype=np.float64)
-    return dt * np.asarray(v, dtype=np.float64) * np.sinc(half / np.pi), half
-
-
+@njit(cache=True)
 def error_step(
-    error: tuple[FloatArray, FloatArray, FloatArray],
-    robot: tuple[FloatArray, FloatArray],
-    reference: tuple[FloatArray, FloatArray],
+    x_e: float,
+    y_e: float,
+    theta_e: float,
+    v: float,
+    omega: float,
+    v_r: float,
+    omega_r: float,
     dt: float,
-) -> tuple[FloatArray, FloatArray, FloatArray]:
+) -> tuple[float, float, float]:
     """The error (6) after ``dt`` under constant inputs: the exact ZOH solution.
 
-    In the robot's body frame the robot moves along its ``arc`` to
-    ``c (cos h, sin h)`` and turns by ``2 h``; its desired pose moves from
-    ``(x_e, y_e, theta_e)`` along the arc of ``v_r, omega_r``. The new error
-    is the difference seen from the robot's new heading, and ``theta_e``
-    gains ``(omega_r - omega) dt``.
+    In the robot's body frame at the start of the step the robot sits at the
+    origin, heading 0, and its desired pose at the error ``(x_e, y_e,
+    theta_e)``. Both move by the exact step of (1) (``step_row``), the robot
+    under ``(v, omega)``, the desired pose under ``(v_r, omega_r)``; the new
+    error is the Kanayama error (5) between them: the desired pose seen from
+    the robot's new body frame (compiled).
 
     Args:
-        error: ``(x_e, y_e, theta_e)``, broadcastable arrays.
-        robot: ``arc(v, omega, dt)`` of the robot's inputs.
-        reference: ``arc(v_r, omega_r, dt)`` of the reference velocities.
+        x_e: Error along the robot's heading (5), m.
+        y_e: Error across it, m.
+        theta_e: Heading error in rad.
+        v: The robot's linear velocity in m/s, held for ``dt``.
+        omega: Its angular velocity in rad/s, held for ``dt``.
+        v_r: The reference linear velocity in m/s, held for ``dt``.
+        omega_r: The reference angular velocity in rad/s, held for ``dt``.
         dt: The step in s.
+
+    Returns:
+        ``(x_e, y_e, theta_e)`` after ``dt``, ``theta_e`` in ``[-pi, pi)``.
     """
-    x_e, y_e, theta_e = error
-    chord, half = robot
-    chord_r, half_r = reference
-    dx = x_e + chord_r * np.cos(theta_e + half_r) - chord * np.cos(half)
-    dy = y_e + chord_r * np.sin(theta_e + half_r) - chord * np.sin(half)
-    turn = 2.0 * half
-    cos_t, sin_t = np.cos(turn), np.sin(turn)
-    theta = theta_e + 2.0 * (half_r - half)
-    return (
-        cos_t * dx + sin_t * dy,
-        -sin_t * dx + cos_t * dy,
-        np.mod(theta + np.pi, 2.0 * np.pi) - np.pi,
-    )
+    robot_x, robot_y, turn = step_row(0.0, 0.0, 0.0, v, omega, dt)
+    goal_x, goal_y, goal_theta = step_row(x_e, y_e, theta_e, v_r, omega_r, dt)
+    dx = goal_x - robot_x
+    dy = goal_y - robot_y
+    cos_t, sin_t = math.cos(turn), math.sin(turn)
+    return cos_t * dx + sin_t * dy, cos_t * dy - sin_t * dx, wrap_row(goal_theta - turn)
+
+
+@njit(cache=True)
+def _search(
+    obs: FloatArray,
+    candidates: FloatArray,
+    params: FloatArray,
+    dt: float,
+    steps: int,
+    action: FloatArray,
+    margins: FloatArray,
+    cost: FloatArray,
+    feedback_cost: FloatArray,
+    branch: NDArray[np.int8],
+    saturated: NDArray[np.bool_],
+    gains: FloatArray,
+) -> None:
+    """``plan`` on ``(N, 5)`` observations and ``(C, 3)`` candidate margins.
+
+    For each robot and candidate, ``steps`` steps of the law
+    (``margin_law_row``) and the exact error step (``error_step``), priced
+    with the stage cost (13) after each step and the terminal cost (12);
+    the first candidate of least ``J`` (so row 0 on ties) gives the action,
+    and the diagnostics, at the observation.
+    """
+    q1, q2, q3, k1_max = params[0], params[1], params[2], params[6]
+    theta_weight = dt * q3
+    for r in range(obs.shape[0]):
+        x0, y0, theta0, v_r, omega_r = (
+            obs[r, 0],
+            obs[r, 1],
+            obs[r, 2],
+            obs[r, 3],
+            obs[r, 4],
+        )
+        best, best_cost = 0, 0.0
+        for c in range(candidates.shape[0]):
+            m1, m2, m3 = candidates[c, 0], candidates[c, 1], candidates[c, 2]
+            x_e, y_e, theta_e = x0, y0, theta0
+            j = 0.0
+            for _ in range(steps):
+                v, omega, _, _, _, _, _, _ = margin_law_row(
+                    x_e, y_e, theta_e, v_r, omega_r, m1, m2, m3, params
+                )
+                x_e, y_e, theta_e = error_step(
+                    x_e, y_e, theta_e, v, omega, v_r, omega_r, dt
+                )
+                j += dt * (q1 * (x_e * x_e) + q2 * (y_e * y_e))  # stage cost (13)
+                j += theta_weight * (theta_e * theta_e)
+            j += 0.5 * ((x_e * x_e + y_e * y_e) + theta_e * theta_e)  # terminal (12)
+            if c == 0:
+                feedback_cost[r] = j
+                best_cost = j
+            elif j < best_cost:
+                best, best_cost = c, j
+        m1, m2, m3 = candidates[best, 0], candidates[best, 1], candidates[best, 2]
+        v, omega, v_raw, omega_raw, switch, k1, k2, k3 = margin_law_row(
+            x0, y0, theta0, v_r, omega_r, m1, m2, m3, params
+        )
+        action[r, 0] = v
+        action[r, 1] = omega
+        margins[r, 0] = m1
+        margins[r, 1] = m2
+        margins[r, 2] = m3
+        cost[r] = best_cost
+        if switch:
+            branch[r] = BRANCH_SWITCH
+        elif k1 >= k1_max:
+            branch[r] = BRANCH_GUARD
+        else:
+            branch[r] = BRANCH_RHLF
+        saturated[r] = v != v_raw or omega != omega_raw
+        gains[r, 0] = k1
+        gains[r, 1] = k2
+        gains[r, 2] = k3
 
 
 def plan(
@@ -210,7 +249,9 @@ def plan(
 
     Every candidate's closed loop is predicted over ``T`` with (6) and priced
     with ``J = g(e(t + T)) + sum_k L(e(t_k)) dt``, eqs. (9), (12), (13) (the
-    integral as the env's reward sums it: ``L`` after each step).
+    integral as the env's reward sums it: ``L`` after each step). One
+    compiled loop over robots and candidates; the first of least ``J`` wins,
+    so ties go to row 0, the gains (23).
 
     Args:
         observation: ``(N, 5)`` observations ``(x_e, y_e, theta_e, v_r, omega_r)``.
@@ -221,36 +262,27 @@ def plan(
         The cheapest candidate's first input and diagnostics, per robot.
     """
     obs = np.asarray(observation, dtype=np.float64)
-    margins = config.candidates[:, None, :]  # (C, 1, 3)
-    v_r, omega_r = obs[:, 3], obs[:, 4]  # (N,)
-    q = gains.weights
-    dt = config.dt
-    reference = arc(v_r, omega_r, dt)  # the desired pose's motion, held over T
-    now = (obs[:, 0], obs[:, 1], obs[:, 2])
-    error = now
-    cost = np.zeros((margins.shape[0], obs.shape[0]))  # (C, N)
-    for _ in range(config.steps):
-        law = feedback_law(error, v_r, omega_r, margins, gains)
-        error = error_step(error, arc(law.v, law.omega, dt), reference, dt)
-        # stage cost (13), summed on the error after each step
-        cost += dt * (q.q1 * error[0] ** 2 + q.q2 * error[1] ** 2)
-        cost += (dt * q.q3) * error[2] ** 2
-    cost += 0.5 * (error[0] ** 2 + error[1] ** 2 + error[2] ** 2)  # terminal (12)
-    best = np.argmin(cost, axis=0)  # (N,); ties go to row 0, the gains (23)
-    robots = np.arange(obs.shape[0])
-    chosen = margins[best, 0]  # (N, 3)
-    law = feedback_law(now, v_r, omega_r, chosen, gains)
-    k1 = law.gains[0]
-    guard = ~law.switch & (k1 >= gains.k1_max)
-    branch = np.where(
-        law.switch, BRANCH_SWITCH, np.where(guard, BRANCH_GUARD, BRANCH_RHLF)
+    if obs.ndim != 2 or obs.shape[1] != 5:
+        raise ValueError(
+            "observations must have shape (N, 5) = (x_e, y_e, theta_e, v_r, "
+            f"omega_r), got {obs.shape}"
+        )
+    n = obs.shape[0]
+    out = Plan(
+        action=np.empty((n, 2)),
+        margins=np.empty((n, 3)),
+        cost=np.empty(n),
+        feedback_cost=np.empty(n),
+        branch=np.empty(n, dtype=np.int8),
+        saturated=np.empty(n, dtype=np.bool_),
+        gains=np.empty((n, 3)),
     )
-    return Plan(
-        action=np.stack((law.v, law.omega), axis=-1),
-        margins=chosen,
-        cost=cost[best, robots],
-        feedback_cost=cost[0],
-        branch=branch.astype(np.int8),
-        saturated=law.saturated,
-        gains=np.stack(law.gains, axis=-1),
+    _search(
+        obs,
+        config.candidates,
+        law_parameters(gains),
+        float(config.dt),
+        config.steps,
+        *out,
     )
+    return out

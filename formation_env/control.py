@@ -1,10 +1,15 @@
 """The RH-LF feedback law, eq. (14) with the gains (23), on observations.
 
-Pure functions over ``(..., 5)`` observations ``(x_e, y_e, theta_e, v_r,
-omega_r)``; used by the env's leader and by ``baselines.RHLFPolicy``. The
-law is one compiled loop over the observations (numba), so it costs a few
-microseconds for one robot and tens of millions of actions per second in a
-batch.
+The law exists once, as the compiled scalar function ``margin_law_row``:
+eq. (14) with any margins over the bounds (16), the switch of section 3.2,
+the guard on ``k1`` and the clipping to (17)/(22). ``law_row`` is it at the
+gains (23) (the env's fused step kernel calls it for the leader);
+``rhlf_action``, ``rhlf_feedback`` and ``rhlf_gains`` run it in one compiled
+loop over ``(..., 5)`` observations ``(x_e, y_e, theta_e, v_r, omega_r)``
+(``baselines.RHLFPolicy``, feedback mode), a few microseconds for one robot
+and tens of millions of actions per second in a batch; the receding-horizon
+search of ``baselines.receding_horizon`` calls it over its candidate
+margins.
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from .tracking import PAPER_WEIGHTS, CostWeights
-from .unicycle import PAPER_LIMITS, FloatArray, InputLimits
+from .unicycle import PAPER_LIMITS, FloatArray, InputLimits, sin_ratio
 
 BRANCH_RHLF = 0
 """The law (14) with the gains (23)."""
@@ -115,6 +120,66 @@ _PARAMETERS: dict[int, tuple[RHLFGains, FloatArray]] = {}
 
 
 @njit(cache=True)
+def margin_law_row(
+    x_e: float,
+    y_e: float,
+    theta_e: float,
+    v_r: float,
+    omega_r: float,
+    m1: float,
+    m2: float,
+    m3: float,
+    params: FloatArray,
+) -> tuple[float, float, float, float, bool, float, float, float]:
+    """The law (14) with margins ``m1, m2, m3`` over the bounds (16) (compiled).
+
+    The one RH-LF law: ``v = v_r cos(theta_e) + k1 x_e``, ``omega = omega_r +
+    k2 y_e + k3 theta_e`` with ``k1 = min(m1 + q1 + q2 y_e^2 / x_e^2,
+    k1_max)`` (the guard), ``k2 = m2 + v_r sin(theta_e) / theta_e``, ``k3 =
+    m3 + q3``; where ``|x_e| <= x_eps`` and ``|y_e| >= y_eps`` the switch of
+    section 3.2 replaces ``k1 x_e`` by ``y_e omega`` (the clipped ``omega``),
+    holding ``x_e`` in (6). Both inputs are clipped to (17)/(22). The gains
+    (23) are the margins ``(0.1, 0.1, 0.1)`` (``law_row``); the
+    receding-horizon search of ``baselines.receding_horizon`` runs it over a
+    grid of margins.
+
+    Args:
+        x_e: Error along the robot's heading (5), m.
+        y_e: Error across it, m.
+        theta_e: Heading error in rad.
+        v_r: Reference linear velocity in m/s.
+        omega_r: Reference angular velocity in rad/s.
+        m1: Margin of ``k1`` over its bound (16).
+        m2: Margin of ``k2`` over its bound (16).
+        m3: Margin of ``k3`` over its bound (16).
+        params: ``law_parameters(gains)`` (its ``margin`` is not used here).
+
+    Returns:
+        The clipped ``v, omega``, the raw ``v, omega``, whether the switch
+        ran, and ``k1, k2, k3``.
+    """
+    q1, q2, q3 = params[0], params[1], params[2]
+    x_eps, y_eps, k1_max = params[4], params[5], params[6]
+    v_min, v_max, omega_min, omega_max = params[7], params[8], params[9], params[10]
+    # k1 -> k1_max as x_e -> 0: y_e^2 / x_e^2 is inf where x_e^2 = 0.
+    x_sq = x_e * x_e
+    ratio = (y_e * y_e) / x_sq if x_sq != 0.0 else np.inf
+    k1 = min(ratio * q2 + (m1 + q1), k1_max)
+    k2 = v_r * sin_ratio(theta_e)
+    k2 += m2
+    k3 = m3 + q3
+    omega_raw = k2 * y_e
+    omega_raw += omega_r
+    omega_raw += k3 * theta_e
+    omega = max(min(omega_raw, omega_max), omega_min)
+    switch = abs(x_e) <= x_eps and abs(y_e) >= y_eps
+    v_raw = y_e * omega if switch else k1 * x_e
+    v_raw += v_r * math.cos(theta_e)
+    v = max(min(v_raw, v_max), v_min)
+    return v, omega, v_raw, omega_raw, switch, k1, k2, k3
+
+
+@njit(cache=True)
 def law_row(
     x_e: float,
     y_e: float,
@@ -125,26 +190,14 @@ def law_row(
 ) -> tuple[float, float, float, float, bool, float, float]:
     """Eq. (14) with the gains (23) and the switch for one observation (compiled).
 
-    ``params`` is ``law_parameters(gains)``. Returns the clipped ``v, omega``,
-    the raw ``v, omega``, whether the switch ran, and ``k1, k2``.
+    ``margin_law_row`` with every margin ``gains.margin``. ``params`` is
+    ``law_parameters(gains)``. Returns the clipped ``v, omega``, the raw
+    ``v, omega``, whether the switch ran, and ``k1, k2``.
     """
-    q1, q2, q3, margin, x_eps, y_eps, k1_max = params[:7]
-    v_min, v_max, omega_min, omega_max = params[7:11]
-    # k1 -> k1_max as x_e -> 0: y_e^2 / x_e^2 is inf where x_e^2 = 0.
-    x_sq = x_e * x_e
-    ratio = (y_e * y_e) / x_sq if x_sq != 0.0 else np.inf
-    k1 = min(ratio * q2 + (margin + q1), k1_max)
-    safe = max(abs(theta_e), 1e-20)  # sin(theta_e) / theta_e, 1 at 0
-    k2 = v_r * (math.sin(safe) / safe)
-    k2 += margin
-    omega_raw = k2 * y_e
-    omega_raw += omega_r
-    omega_raw += (margin + q3) * theta_e
-    omega = max(min(omega_raw, omega_max), omega_min)
-    switch = abs(x_e) <= x_eps and abs(y_e) >= y_eps
-    v_raw = y_e * omega if switch else k1 * x_e
-    v_raw += v_r * math.cos(theta_e)
-    v = max(min(v_raw, v_max), v_min)
+    margin = params[3]
+    v, omega, v_raw, omega_raw, switch, k1, k2, _ = margin_law_row(
+        x_e, y_e, theta_e, v_r, omega_r, margin, margin, margin, params
+    )
     return v, omega, v_raw, omega_raw, switch, k1, k2
 
 
@@ -159,15 +212,23 @@ def _law_kernel(
     switch_out: NDArray[np.bool_],
     gains_out: FloatArray,
 ) -> None:
-    """``law_row`` on ``(N, 5)`` observations, into ``(N, 2)`` actions.
+    """The law (14)/(23) (``law_row``) on ``(N, 5)`` observations, into ``(N, 2)``.
 
     With ``diagnostics`` also the raw ``v``, ``omega``, whether the switch
     ran, and ``k1, k2, k3``.
     """
-    k3 = params[3] + params[2]
+    margin = params[3]
     for r in range(obs.shape[0]):
-        v, omega, v_raw, omega_raw, switch, k1, k2 = law_row(
-            obs[r, 0], obs[r, 1], obs[r, 2], obs[r, 3], obs[r, 4], params
+        v, omega, v_raw, omega_raw, switch, k1, k2, k3 = margin_law_row(
+            obs[r, 0],
+            obs[r, 1],
+            obs[r, 2],
+            obs[r, 3],
+            obs[r, 4],
+            margin,
+            margin,
+            margin,
+            params,
         )
         action[r, 0] = v
         action[r, 1] = omega

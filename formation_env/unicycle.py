@@ -1,14 +1,20 @@
 """Unicycle kinematics, eq. (1), integrated exactly under a zero-order hold.
 
 Poses have shape ``(..., 3)`` as ``(x, y, theta)``; actions ``(..., 2)`` as
-``(v, omega)``. Every function broadcasts over leading dimensions.
+``(v, omega)``. The array functions broadcast over leading dimensions. The
+exact step itself is one compiled function of scalars, ``step_row``;
+``unicycle_step`` runs it over arrays, and compiled callers (the
+simulator's kernels, the receding-horizon search of ``baselines``) call it
+directly.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
@@ -122,13 +128,76 @@ def unicycle_derivative(pose: ArrayLike, action: ArrayLike) -> FloatArray:
     )
 
 
-def sin_ratio(angle: FloatArray) -> FloatArray:
-    """``sin(a) / a``, 1 at ``a = 0``: ``np.sinc(a / pi)`` in fewer numpy calls."""
-    # sin(a) / a is even: take |a|, and 1e-20 for |a| < 1e-20 (where it is 1).
-    safe = np.maximum(np.abs(angle), 1e-20)
-    ratio = np.sin(safe)
-    ratio /= safe
-    return ratio
+@njit(cache=True, inline="always")
+def wrap_row(angle: float) -> float:
+    """One angle wrapped to ``[-pi, pi)``: ``wrap_angle`` below 256 angles, compiled.
+
+    ``(angle + pi) mod 2 pi - pi``, capped at the float below ``pi`` (see
+    ``wrap_angle``).
+    """
+    return min((angle + math.pi) % TWO_PI - math.pi, BELOW_PI)
+
+
+@njit(cache=True, inline="always")
+def sin_ratio(angle: float) -> float:
+    """``sin(a) / a``, 1 at ``a = 0``, for one angle (compiled).
+
+    Evaluated as ``sin(|a|) / |a|`` with ``|a|`` at least 1e-20, where it is
+    1 to the last bit: no branch, and smooth through 0. The chord of the
+    exact step (``step_row``) and the gain ``k2`` of (23)
+    (``formation_env.control.law_row``) use it.
+    """
+    safe = max(abs(angle), 1e-20)
+    return math.sin(safe) / safe
+
+
+@njit(cache=True)
+def step_row(
+    x: float, y: float, theta: float, v: float, omega: float, dt: float
+) -> tuple[float, float, float]:
+    """The exact zero-order-hold step of eq. (1) for one unicycle (compiled).
+
+    With the half turn ``h = omega dt / 2`` the unicycle moves along a
+    circular arc whose chord has length ``c = v dt sin(h) / h`` and direction
+    ``theta + h``, and turns by ``2 h``: ``x + c cos(theta + h)``, ``y + c
+    sin(theta + h)``, ``theta + 2 h`` wrapped to ``[-pi, pi)``. The straight
+    line ``omega -> 0`` is the exact, smooth limit (``sin_ratio``).
+
+    This is the one exact step: ``unicycle_step``, the simulator's kernels and
+    the receding-horizon prediction (``baselines.receding_horizon``) call it.
+
+    Args:
+        x: Position in m.
+        y: Position in m.
+        theta: Heading in rad.
+        v: Linear velocity in m/s, held for ``dt``.
+        omega: Angular velocity in rad/s, held for ``dt``.
+        dt: The control period (the paper's delta) in s.
+
+    Returns:
+        ``(x, y, theta)`` after ``dt``.
+    """
+    half_turn = omega * (0.5 * dt)
+    chord = sin_ratio(half_turn)
+    chord *= v
+    chord *= dt
+    mid_heading = theta + half_turn
+    return (
+        x + math.cos(mid_heading) * chord,
+        y + math.sin(mid_heading) * chord,
+        wrap_row(mid_heading + half_turn),
+    )
+
+
+@njit(cache=True)
+def _step_rows(
+    pose: FloatArray, action: FloatArray, dt: float, out: FloatArray
+) -> None:
+    """``step_row`` on ``(M, 3)`` poses and ``(M, 2)`` actions, into ``out``."""
+    for r in range(pose.shape[0]):
+        out[r, 0], out[r, 1], out[r, 2] = step_row(
+            pose[r, 0], pose[r, 1], pose[r, 2], action[r, 0], action[r, 1], dt
+        )
 
 
 def unicycle_step(
@@ -136,11 +205,9 @@ def unicycle_step(
 ) -> FloatArray:
     """Advance unicycles by ``dt`` under constant inputs: exact solution of eq. (1).
 
-    With ``h = omega dt / 2`` the robot moves along a circular arc whose chord
-    has length ``v dt sin(h) / h`` and direction ``theta + h``; ``sin(h) / h``
-    is evaluated as ``sin(|h|) / |h|`` with ``|h|`` at least 1e-20 (where it
-    is 1 to the last bit), so the straight-line limit ``omega -> 0`` is exact
-    and smooth, with no branch.
+    ``step_row`` on every pose of the broadcast: the chord ``v dt sin(h) / h``
+    along ``theta + h`` with ``h = omega dt / 2``, then ``theta + 2 h``
+    wrapped to ``[-pi, pi)``.
 
     Args:
         pose: ``(..., 3)`` poses ``(x, y, theta)``.
@@ -154,20 +221,12 @@ def unicycle_step(
     """
     pose = np.asarray(pose, dtype=np.float64)
     action = np.asarray(action, dtype=np.float64)
+    lead = np.broadcast_shapes(pose.shape[:-1], action.shape[:-1])
+    rows = np.broadcast_to(pose, lead + (3,)).reshape(-1, 3)
+    inputs = np.broadcast_to(action, lead + (2,)).reshape(-1, 2)
+    stepped = np.empty((rows.shape[0], 3))
+    _step_rows(rows, inputs, float(dt), stepped)
     if out is None:
-        out = np.empty(np.broadcast(pose[..., 0], action[..., 0]).shape + (3,))
-    half_turn = action[..., 1] * (0.5 * dt)
-    chord = sin_ratio(half_turn)
-    chord *= action[..., 0]
-    chord *= dt
-    mid_heading = pose[..., 2] + half_turn
-    step = np.cos(mid_heading)
-    step *= chord
-    np.add(pose[..., 0], step, out=out[..., 0])
-    step = np.sin(mid_heading)
-    step *= chord
-    np.add(pose[..., 1], step, out=out[..., 1])
-    heading = out[..., 2]
-    np.add(mid_heading, half_turn, out=heading)
-    wrap_angle(heading, out=heading)
+        return stepped.reshape(lead + (3,))
+    out[...] = stepped.reshape(lead + (3,))
     return out

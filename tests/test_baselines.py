@@ -22,8 +22,15 @@ from baselines import (
     in_terminal_region,
     plan,
 )
-from baselines.receding_horizon import arc, error_step
-from formation_env.control import PAPER_GAINS
+from baselines.receding_horizon import PAPER_MARGINS, error_step
+from formation_env.control import (
+    PAPER_GAINS,
+    law_parameters,
+    law_row,
+    margin_law_row,
+    rhlf_action,
+    rhlf_feedback,
+)
 
 V_LOW, V_HIGH, W_LOW, W_HIGH = -0.5, 0.6, -0.5, 0.5
 
@@ -87,7 +94,7 @@ def test_bad_parameters_are_refused():
     with pytest.raises(ValueError, match="x_eps < y_eps"):
         RHLFPolicy(x_eps=0.2, y_eps=0.1)
     with pytest.raises(ValueError, match="q1, q2, q3"):
-        RHLFPolicy(q2=0.0)
+        RHLFPolicy(q2=-0.1)
     with pytest.raises(ValueError, match="horizon"):
         RecedingHorizonConfig(horizon=0.01)
     with pytest.raises(ValueError, match="margins"):
@@ -194,8 +201,8 @@ def test_kanayama_hand_worked():
     reference=st.tuples(st.floats(0.0, 0.6), st.floats(-0.5, 0.5)),
 )
 def test_error_step_is_the_exact_motion_of_both_poses(error, action, reference):
-    # Independent: move the robot and its desired pose with the exact
-    # unicycle step (1) and take the Kanayama error (5) again.
+    # Independent: move the robot and its desired pose in the world frame
+    # with the exact unicycle step (1) and take the Kanayama error (5) again.
     dt = 0.1
     robot = np.array([0.3, -0.2, 0.7])
     desired = robot.copy()
@@ -205,14 +212,107 @@ def test_error_step_is_the_exact_motion_of_both_poses(error, action, reference):
     expected = fe.kanayama_error(
         fe.unicycle_step(robot, action, dt), fe.unicycle_step(desired, reference, dt)
     )
-    got = error_step(
-        tuple(np.array(e) for e in error),  # type: ignore[arg-type]
-        arc(*action, dt),
-        arc(*reference, dt),
-        dt,
-    )
+    got = error_step(*error, *action, *reference, dt)
     np.testing.assert_allclose(got[:2], expected[:2], atol=1e-12)
     assert abs(fe.wrap_angle(got[2] - expected[2])) < 1e-12
+    assert -math.pi <= got[2] < math.pi
+
+
+# ------------------------------------------- the one law, with margins (16)
+
+
+def numpy_law(obs, margins, gains=PAPER_GAINS):
+    """The law (14) with margins over (16), restated with numpy (the old form).
+
+    ``k1 = min(m1 + q1 + q2 (y_e / x_e)^2, k1_max)``, ``k2 = m2 + v_r
+    sin(theta_e) / theta_e``, ``k3 = m3 + q3``; the switch of section 3.2;
+    inputs clipped to (17). Returns ``(v, omega, switch, k1, k2, k3)``.
+    """
+    obs, margins = np.asarray(obs, float), np.asarray(margins, float)
+    x_e, y_e, theta_e, v_r, omega_r = np.moveaxis(obs, -1, 0)
+    q, lim = gains.weights, gains.limits
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        ratio = np.where(x_e != 0.0, (y_e / x_e) ** 2, np.inf)
+        sinc = np.where(theta_e == 0.0, 1.0, np.sin(theta_e) / theta_e)
+    k1 = np.minimum(margins[..., 0] + q.q1 + q.q2 * ratio, gains.k1_max)
+    k2 = margins[..., 1] + v_r * sinc
+    k3 = margins[..., 2] + q.q3
+    omega = np.clip(omega_r + k2 * y_e + k3 * theta_e, lim.omega_min, lim.omega_max)
+    switch = (np.abs(x_e) <= gains.x_eps) & (np.abs(y_e) >= gains.y_eps)
+    v = np.clip(
+        v_r * np.cos(theta_e) + np.where(switch, y_e * omega, k1 * x_e),
+        lim.v_min,
+        lim.v_max,
+    )
+    return v, omega, switch, k1, k2, k3
+
+
+errors_and_references = st.tuples(
+    st.floats(-3, 3),
+    st.floats(-3, 3),
+    st.floats(-math.pi, math.pi),
+    st.floats(-0.6, 0.6),
+    st.floats(-0.6, 0.6),
+)
+margin_values = st.tuples(st.floats(1e-3, 10), st.floats(1e-3, 10), st.floats(1e-3, 10))
+
+
+@given(obs=errors_and_references, margins=margin_values)
+def test_margin_law_matches_the_numpy_formulas(obs, margins):
+    params = law_parameters(PAPER_GAINS)
+    v, omega, v_raw, omega_raw, switch, k1, k2, k3 = margin_law_row(
+        *obs, *margins, params
+    )
+    ev, eomega, eswitch, ek1, ek2, ek3 = numpy_law(obs, margins)
+    # (y/x)^2 and y^2/x^2 may differ in the last bit: hence the tolerance
+    np.testing.assert_allclose([k2, k3], [ek2, ek3], rtol=1e-14)
+    if obs[0] * obs[0] == 0.0:
+        # x_e^2 is 0 (also where it underflows, |x_e| < 1.5e-162): the guard
+        assert k1 == PAPER_GAINS.k1_max
+    else:
+        np.testing.assert_allclose(k1, ek1, rtol=1e-14)
+    np.testing.assert_allclose([v, omega], [ev, eomega], rtol=0, atol=1e-14)
+    assert switch == bool(eswitch)
+    assert V_LOW <= v <= V_HIGH and W_LOW <= omega <= W_HIGH
+    assert (v == v_raw) == (V_LOW <= v_raw <= V_HIGH)
+    assert (omega == omega_raw) == (W_LOW <= omega_raw <= W_HIGH)
+
+
+def test_margin_law_hand_worked():
+    # margins (0.5, 1.0, 0.2) at (0.2, 0.1, 0.3, 0.3, 0.05):
+    # k1 = 0.5 + 0.1 + 0.1 (0.1 / 0.2)^2 = 0.625, k2 = 1 + 0.3 sin(0.3) / 0.3,
+    # k3 = 0.25: v = 0.3 cos(0.3) + 0.625 * 0.2, w = 0.05 + 0.1 k2 + 0.25 * 0.3
+    out = margin_law_row(
+        0.2, 0.1, 0.3, 0.3, 0.05, 0.5, 1.0, 0.2, law_parameters(PAPER_GAINS)
+    )
+    v, omega, _, _, switch, k1, k2, k3 = out
+    np.testing.assert_allclose([k1, k2, k3], [0.625, 1.295520207, 0.25], atol=1e-9)
+    np.testing.assert_allclose([v, omega], [0.411600947, 0.2545520207], atol=1e-9)
+    assert not switch
+
+
+@given(obs=errors_and_references)
+def test_the_law_at_the_paper_margins_is_law_row_and_rhlf_action(obs):
+    params = law_parameters(PAPER_GAINS)
+    assert PAPER_MARGINS == (PAPER_GAINS.margin,) * 3
+    with_margins = margin_law_row(*obs, *PAPER_MARGINS, params)
+    assert law_row(*obs, params) == with_margins[:7]
+    assert tuple(rhlf_action(np.array(obs))) == with_margins[:2]
+    assert with_margins[7] == PAPER_GAINS.margin + PAPER_GAINS.weights.q3
+
+
+@given(obs=errors_and_references, margins=margin_values)
+def test_the_switch_holds_x_e_in_the_error_dynamics(obs, margins):
+    # Where the switch runs and v is not clipped, x_e' = 0 in (6).
+    x_e, y_e = 0.004, 0.2 + abs(obs[1])
+    row = (x_e, y_e, *obs[2:])
+    v, omega, v_raw, _, switch, _, _, _ = margin_law_row(
+        *row, *margins, law_parameters(PAPER_GAINS)
+    )
+    assert switch
+    if v == v_raw:
+        rate = fe.error_dynamics(row[:3], row[3], row[4], [v, omega])
+        assert abs(rate[0]) < 1e-14
 
 
 def test_candidates_start_with_the_paper_gains():
@@ -248,6 +348,72 @@ def test_plan_with_only_the_paper_gains_is_the_feedback_law():
     )
     assert chosen.branch.tolist() == [row[2] for row in HAND_WORKED]
     assert chosen.saturated.tolist() == [row[3] for row in HAND_WORKED]
+    # the one law: bit for bit the feedback mode's
+    feedback = rhlf_feedback(obs)
+    np.testing.assert_array_equal(chosen.action, feedback.action)
+    np.testing.assert_array_equal(chosen.gains, feedback.gains)
+    np.testing.assert_array_equal(chosen.branch, feedback.branch)
+    np.testing.assert_array_equal(chosen.saturated, feedback.saturated)
+    np.testing.assert_array_equal(chosen.cost, chosen.feedback_cost)
+
+
+def brute_force_costs(obs, config, gains=PAPER_GAINS):
+    """``J`` (9) of every candidate, predicted in the world frame.
+
+    Independent of ``error_step``: the robot starts at the origin and its
+    desired pose at the error; both move by ``unicycle_step`` (1) and the
+    error is ``kanayama_error`` (5) again; the law is ``numpy_law``.
+    """
+    margins = config.candidates  # (C, 3)
+    count = margins.shape[0]
+    robot = np.zeros((count, 3))
+    desired = np.tile(obs[:3], (count, 1))
+    reference = np.tile(obs[3:], (count, 1))
+    q = gains.weights
+    error = desired.copy()
+    cost = np.zeros(count)
+    for _ in range(config.steps):
+        rows = np.concatenate((error, reference), axis=-1)
+        v, omega, *_ = numpy_law(rows, margins, gains)
+        robot = fe.unicycle_step(robot, np.stack((v, omega), -1), config.dt)
+        desired = fe.unicycle_step(desired, reference, config.dt)
+        error = fe.kanayama_error(robot, desired)
+        cost += config.dt * (error**2 @ np.array([q.q1, q.q2, q.q3]))
+    return cost + 0.5 * np.sum(error**2, axis=-1)
+
+
+@settings(max_examples=40)
+@given(obs=st.lists(errors_and_references, min_size=1, max_size=3))
+def test_plan_is_the_least_j_of_a_brute_force_search(obs):
+    array = np.array(obs)
+    config = RecedingHorizonConfig()
+    chosen = plan(array, PAPER_GAINS, config)
+    for r, row in enumerate(array):
+        costs = brute_force_costs(row, config)
+        np.testing.assert_allclose(chosen.feedback_cost[r], costs[0], rtol=1e-9)
+        np.testing.assert_allclose(chosen.cost[r], costs.min(), rtol=1e-9, atol=1e-15)
+        # the chosen candidate is (to round-off) a cheapest one
+        index = np.flatnonzero(np.all(config.candidates == chosen.margins[r], -1))
+        assert index.size == 1
+        assert costs[index[0]] <= costs.min() * (1 + 1e-9) + 1e-15
+        expected = numpy_law(row, chosen.margins[r])
+        np.testing.assert_allclose(chosen.action[r], expected[:2], atol=1e-14)
+
+
+def test_plan_ties_go_to_the_paper_gains():
+    # v and omega saturate for every candidate over the whole horizon: all
+    # candidates predict the same J, and row 0 (the gains (23)) is chosen
+    obs = np.array([[3.0, 3.0, 0.0, 0.6, 0.5]])
+    chosen = plan(obs, PAPER_GAINS, RecedingHorizonConfig(horizon=0.3))
+    costs = brute_force_costs(obs[0], RecedingHorizonConfig(horizon=0.3))
+    assert np.ptp(costs) == 0.0
+    np.testing.assert_array_equal(chosen.margins, [PAPER_MARGINS])
+    assert chosen.cost[0] == chosen.feedback_cost[0]
+
+
+def test_plan_refuses_bad_shapes():
+    with pytest.raises(ValueError, match="shape"):
+        plan(np.zeros(5), PAPER_GAINS, RecedingHorizonConfig())
 
 
 def test_plan_cost_of_a_settled_robot_is_zero():

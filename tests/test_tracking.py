@@ -9,6 +9,7 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
+from baselines.receding_horizon import error_step
 from formation_env import (
     PAPER_WEIGHTS,
     CostWeights,
@@ -152,6 +153,78 @@ def test_error_dynamics_broadcast():
     np.testing.assert_allclose(got[..., 0], 0.3)
 
 
+def rk4_error(error, v, omega, v_r, omega_r, dt, n=400):
+    """Integrate (6) with classic RK4 (pure Python, independent of the code)."""
+
+    def rate(e):
+        x, y, th = e
+        return (
+            v_r * math.cos(th) - v + y * omega,
+            v_r * math.sin(th) - x * omega,
+            omega_r - omega,
+        )
+
+    e = tuple(error)
+    h = dt / n
+    for _ in range(n):
+        k1 = rate(e)
+        k2 = rate(tuple(a + 0.5 * h * b for a, b in zip(e, k1, strict=True)))
+        k3 = rate(tuple(a + 0.5 * h * b for a, b in zip(e, k2, strict=True)))
+        k4 = rate(tuple(a + h * b for a, b in zip(e, k3, strict=True)))
+        e = tuple(
+            a + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+            for a, b1, b2, b3, b4 in zip(e, k1, k2, k3, k4, strict=True)
+        )
+    return e
+
+
+@given(
+    st.tuples(st.floats(-3, 3), st.floats(-3, 3), st.floats(-3.0, 3.0)),
+    st.floats(-0.5, 0.6),
+    st.floats(-0.5, 0.5),
+    st.floats(0.0, 0.6),
+    st.floats(-0.5, 0.5),
+)
+def test_error_step_solves_the_error_dynamics(error, v, omega, v_r, omega_r):
+    """The exact step of the error under constant inputs integrates (6)."""
+    dt = 0.1
+    got = error_step(*error, v, omega, v_r, omega_r, dt)
+    expected = rk4_error(error, v, omega, v_r, omega_r, dt)
+    np.testing.assert_allclose(got[:2], expected[:2], atol=1e-11)
+    assert abs(angle_diff(got[2], expected[2])) < 1e-11
+
+
+@given(
+    st.tuples(st.floats(-3, 3), st.floats(-3, 3), st.floats(-3.0, 3.0)),
+    st.floats(-0.5, 0.6),
+    st.floats(-0.5, 0.5),
+    st.floats(0.0, 0.6),
+    st.floats(-0.5, 0.5),
+)
+def test_error_step_rate_is_the_error_dynamics(error, v, omega, v_r, omega_r):
+    """(e(h) - e(-h)) / 2h -> e' of (6): a central finite difference."""
+    h = 1e-5
+    plus = np.array(error_step(*error, v, omega, v_r, omega_r, h))
+    minus = np.array(error_step(*error, v, omega, v_r, omega_r, -h))
+    numeric = (plus - minus) / (2.0 * h)
+    numeric[2] = angle_diff(plus[2], minus[2]) / (2.0 * h)
+    got = error_dynamics(error, v_r, omega_r, np.array([v, omega]))
+    np.testing.assert_allclose(numeric, got, atol=1e-8)
+
+
+def test_error_step_hand_values():
+    # 1 m ahead on a straight reference at 0.3 m/s, the robot at 0.5 m/s:
+    # x_e = 1 + 0.1 (0.3 - 0.5) = 0.98
+    got = error_step(1.0, 0.0, 0.0, 0.5, 0.0, 0.3, 0.0, 0.1)
+    np.testing.assert_allclose(got, [0.98, 0.0, 0.0], atol=1e-15)
+    # the robot turns in place by 0.5 rad: the error turns by -0.5
+    got = error_step(1.0, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 1.0)
+    np.testing.assert_allclose(got, [math.cos(0.5), -math.sin(0.5), -0.5], atol=1e-15)
+    # both follow the same arc: the error is unchanged
+    got = error_step(0.0, 0.0, 0.0, 0.3, 0.2, 0.3, 0.2, 0.7)
+    np.testing.assert_allclose(got, [0.0, 0.0, 0.0], atol=1e-15)
+
+
 # --------------------------------------------------------------- costs
 
 
@@ -188,7 +261,7 @@ def test_costs_broadcast():
 
 
 @pytest.mark.parametrize(
-    "q", [(0.0, 0.1, 0.05), (0.1, -1.0, 0.05), (0.1, 0.1, float("nan"))]
+    "q", [(-0.1, 0.1, 0.05), (0.1, -1.0, 0.05), (0.1, 0.1, float("nan"))]
 )
 def test_invalid_weights_are_refused(q):
     with pytest.raises(ValueError, match="q1, q2, q3"):

@@ -16,6 +16,7 @@ from formation_env import (
     unicycle_step,
     wrap_angle,
 )
+from formation_env.unicycle import FLOOR_WRAP_SIZE, sin_ratio, step_row, wrap_row
 
 
 def rk4_unicycle(
@@ -205,6 +206,78 @@ def test_inputs_are_not_modified():
     unicycle_step(pose, action, 0.1)
     np.testing.assert_array_equal(pose, [1.0, 2.0, 3.0])
     np.testing.assert_array_equal(action, [0.3, 0.2])
+
+
+# ------------------------------------------------ the one compiled step
+
+
+@given(coords, coords, headings, speeds, turn_rates, periods)
+def test_step_row_is_unicycle_step_and_rk4(x, y, th, v, omega, dt):
+    got = step_row(x, y, th, v, omega, dt)
+    assert got == tuple(unicycle_step([x, y, th], [v, omega], dt))
+    ex, ey, eth = rk4_unicycle((x, y, th), v, omega, dt, n=500)
+    scale = 1e-9 * (1.0 + abs(x) + abs(y))
+    assert got[0] == pytest.approx(ex, abs=scale)
+    assert got[1] == pytest.approx(ey, abs=scale)
+    assert abs(angle_diff(got[2], eth)) < 1e-9
+
+
+def test_step_row_hand_worked():
+    # a quarter circle of radius 1 from the origin heading +x: chord sqrt(2)
+    # along pi/4 -> (1, 1), heading pi/2
+    got = step_row(0.0, 0.0, 0.0, 0.5 * math.pi, 0.5 * math.pi, 1.0)
+    np.testing.assert_allclose(got, [1.0, 1.0, 0.5 * math.pi], atol=1e-15)
+    # straight: exactly x + v dt cos(theta) (the chord's sin(h)/h is 1.0)
+    assert step_row(1.0, 2.0, 0.0, 0.5, 0.0, 2.0) == (2.0, 2.0, 0.0)
+
+
+def test_unicycle_step_is_step_row_on_every_row_whatever_the_size():
+    # from FLOOR_WRAP_SIZE poses on too (wrap_angle would switch to floor)
+    rng = np.random.default_rng(11)
+    n = 2 * FLOOR_WRAP_SIZE
+    poses = rng.uniform(-4.0, 4.0, (n, 3))
+    actions = rng.uniform(-0.6, 0.6, (n, 2))
+    got = unicycle_step(poses, actions, 0.1)
+    expected = [step_row(*p, *a, 0.1) for p, a in zip(poses, actions, strict=True)]
+    np.testing.assert_array_equal(got, expected)
+    # out= may be the pose array itself
+    same = poses.copy()
+    assert unicycle_step(same, actions, 0.1, out=same) is same
+    np.testing.assert_array_equal(same, got)
+
+
+@given(st.floats(-1e3, 1e3))
+def test_sin_ratio_is_even_and_sin_a_over_a(a):
+    assert sin_ratio(a) == sin_ratio(-a)
+    if abs(a) >= 1e-20:
+        assert sin_ratio(a) == math.sin(abs(a)) / abs(a)
+    else:
+        assert sin_ratio(a) == 1.0
+
+
+def test_sin_ratio_hand_values():
+    assert sin_ratio(0.0) == 1.0
+    assert sin_ratio(-0.0) == 1.0
+    assert sin_ratio(1e-300) == 1.0
+    assert sin_ratio(0.5 * math.pi) == pytest.approx(2.0 / math.pi, rel=1e-15)
+    assert abs(sin_ratio(math.pi)) < 1e-16
+    # 1 - a^2 / 6 near 0 (no cancellation)
+    assert sin_ratio(1e-4) == pytest.approx(1.0 - 1e-8 / 6.0, rel=1e-16)
+
+
+@given(st.floats(-1e4, 1e4))
+def test_wrap_row_is_wrap_angle(angle):
+    assert wrap_row(angle) == float(wrap_angle(angle))
+    assert -math.pi <= wrap_row(angle) < math.pi
+
+
+def test_wrap_row_hand_values():
+    below_pi = math.nextafter(math.pi, 0.0)
+    assert wrap_row(math.pi) == -math.pi
+    assert wrap_row(-math.pi) == -math.pi
+    assert wrap_row(3.0 * math.pi) == -math.pi
+    assert wrap_row(math.nextafter(-math.pi, -4.0)) == below_pi
+    assert wrap_row(0.25) == pytest.approx(0.25, abs=1e-15)
 
 
 # ------------------------------------------------------------- limits (22)
