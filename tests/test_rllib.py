@@ -221,6 +221,30 @@ def test_a_bare_rllib_checkpoint_loads_too(shared_agent, tmp_path):
     )
 
 
+def test_a_bare_checkpoint_with_a_module_per_follower(per_follower_agent, tmp_path):
+    """Modules named like the agents drive them; other names are refused."""
+    out, _ = per_follower_agent
+    bare = tmp_path / "bare"
+    shutil.copytree(out, bare)
+    (bare / RLLIB_POLICY_FILE).unlink()
+    policy = load_rllib_policy(bare)
+    assert policy.mapping == {"robot_2": "robot_2", "robot_3": "robot_3"}
+    assert policy.default_module == "robot_2"
+    obs = obs_batch(2, seed=6)
+    np.testing.assert_allclose(
+        policy.act(obs), load_rllib_policy(out).act(obs), rtol=1e-6
+    )
+    modules = bare / "learner_group" / "learner" / "rl_module"
+    (modules / "robot_3").rename(modules / "follower_b")
+    with pytest.raises(ValueError, match="which agent uses which is unknown"):
+        load_rllib_policy(bare)
+
+
+def test_env_order_sorts_by_robot_row():
+    names = ["robot_10", "shared", "robot_3", "robot_2"]
+    assert rllib.env_order(names) == ["robot_2", "robot_3", "robot_10", "shared"]
+
+
 def test_load_errors(tmp_path, shared_agent):
     with pytest.raises(FileNotFoundError, match="no RLlib agent"):
         load_rllib_policy(tmp_path)
@@ -256,6 +280,14 @@ def test_action_map_matches_rllib_and_the_env():
         np.testing.assert_allclose(
             infos["robot_2"]["action_applied"], mapping(out), rtol=1e-6, atol=1e-7
         )
+    # Given RLlib's unsquashed action in float64, the env's map bit for bit.
+    normalized.reset(seed=0)
+    for out in outputs[5:10]:
+        env_action = unsquash_action(out, space).astype(np.float64)
+        _, _, _, _, infos = normalized.step(
+            {"robot_2": env_action, "robot_3": env_action}
+        )
+        np.testing.assert_array_equal(infos["robot_2"]["action_applied"], mapping(out))
 
 
 def test_import_without_ray_names_the_extra(monkeypatch):

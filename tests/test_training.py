@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -133,6 +135,59 @@ def test_residual_head_is_rhlf_at_zero_output():
     obs = np.array([[0.2, 0.1, -0.1, 0.3, 0.05]])
     action = head.to_action(np.zeros((1, 2)), obs)
     np.testing.assert_allclose(action, formation_env.rhlf_feedback(obs).action)
+
+
+def test_ppo_head_maps_outputs_as_the_env_does():
+    """Bit for bit the env's normalized action, after the clip to (22)."""
+    head = PolicyHead(kind="ppo")
+    env = formation_env.parallel_env("paper", normalize_actions=True)
+    env.reset(seed=0)
+    rng = np.random.default_rng(1)
+    for output in rng.normal(scale=1.5, size=(8, 2, 2)):  # also outside [-1, 1]
+        _, _, _, _, infos = env.step(dict(zip(env.agents, output, strict=True)))
+        applied = np.stack([infos[a]["action_applied"] for a in env.agents])
+        np.testing.assert_array_equal(head.to_action(output, np.zeros((2, 5))), applied)
+    single = head.to_action(np.array([0.5, -2.0]), np.zeros(5))
+    assert single.shape == (2,)
+
+
+def test_residual_actions_hand_the_wrapped_env_normalized_actions():
+    """``ResidualActions`` inverts the env's map of normalized actions."""
+    from agents.residual import ResidualActions
+    from agents.vec_env import FormationVecEnv
+
+    head = PolicyHead(kind="ppo-residual", residual_scale=0.3)
+    inner = FormationVecEnv(2, "paper", seed=0)
+    venv = ResidualActions(inner, head)
+    obs = venv.reset()
+    handed: list[np.ndarray] = []
+    inner.step_async = handed.append  # what the wrapped env is given
+    residual = np.random.default_rng(2).uniform(-1, 1, size=(venv.num_envs, 2))
+    venv.step_async(residual)
+    physical = head.to_action(residual, obs.astype(np.float64))
+    low, high = formation_env.PAPER_LIMITS.low, formation_env.PAPER_LIMITS.high
+    centre, half = 0.5 * (high + low), 0.5 * (high - low)
+    assert handed[0].dtype == np.float32
+    np.testing.assert_array_equal(
+        handed[0], ((physical - centre) / half).astype(np.float32)
+    )
+    venv.close()
+
+
+def test_import_agents_loads_neither_ray_nor_the_cli():
+    """``agents`` loads RLlib and the CLI on first use only."""
+    code = (
+        "import sys, agents, agents.rllib\n"
+        "heavy = ('ray', 'formation_env.cli', 'formation_env.evaluation',\n"
+        "         'formation_env.comparison')\n"
+        "print(sorted(m for m in sys.modules if m.startswith(heavy)))\n"
+        "assert callable(agents.rllib.add_rllib_arguments)\n"
+        "print('formation_env.cli' in sys.modules)\n"
+    )
+    run = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    )
+    assert run.stdout.split("\n")[:2] == ["[]", "True"], run.stdout + run.stderr
 
 
 def test_load_policy_errors(tmp_path):

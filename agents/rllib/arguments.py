@@ -8,14 +8,17 @@ parser and calls ``run_rllib_training``. This is the one module of
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import Any
 
 from formation_env.cli.arguments import add_option_argument
 
-from ..training import CONFIG_DIR
 from .config import RLlibPPOConfig
 from .env import POLICY_LAYOUTS
 from .training import train_rllib
+
+SCENARIO_CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
+"""``agents/config``, the SB3 backend's files (``agents.training.CONFIG_DIR``)."""
 
 
 def add_rllib_arguments(parser: argparse.ArgumentParser) -> None:
@@ -93,7 +96,7 @@ def default_env_options(scenario: str) -> dict[str, Any]:
 
     The same training set-up as the SB3 backend, so agents of both compare.
     """
-    path = CONFIG_DIR / f"{scenario}.yaml"
+    path = SCENARIO_CONFIG_DIR / f"{scenario}.yaml"
     if not path.is_file():
         return {}
     import yaml
