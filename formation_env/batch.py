@@ -31,7 +31,7 @@ from .actions import ActionMap, agent_name, agent_rows
 from .config import EnvConfig
 from .episodes import EpisodeSource
 from .prefetch import EpisodePrefetcher, PrefetchError
-from .realism import EpisodeRealism, episode_realism, sim_realism
+from .realism import EpisodeRealism, RealismDraw, episode_realism, sim_realism
 from .reference import ReferenceTable
 from .scenarios import Scenario
 from .simulator import FormationSimulator
@@ -209,6 +209,9 @@ class BatchedFormationEnv:
         # Made on first use (reset), so that copies of an env draw their own.
         self._rngs: list[np.random.Generator | None] = [None] * batch
         self._episodes: list[EpisodeRealism | None] = [None] * batch
+        self.realism_draws: list[RealismDraw | None] = [None] * batch
+        """Each formation's realism draws of its current episode (domain
+        randomization of a randomized scenario), or None."""
         self.episode_steps = np.zeros(batch, dtype=np.intp)
         self.step_count = np.zeros(batch, dtype=np.intp)
         self.episode_count = np.zeros(batch, dtype=np.intp)
@@ -493,6 +496,7 @@ class BatchedFormationEnv:
             poses[i] = episode.poses
             if source.randomized:
                 self.sim.set_table(int(self._table_of[b]), table, scenario.graph)
+            self.realism_draws[b] = episode.realism
             if self._sim_realism is not None:
                 self._episodes[b] = episode_realism(
                     config.realism, episode.realism, config.limits, self.n_robots

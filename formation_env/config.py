@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -133,8 +133,8 @@ class EnvConfig:
     def from_options(cls, **options: Any) -> EnvConfig:
         """Check the env options (``ENV_OPTION_NAMES``; defaults for the others).
 
-        ``robot_limits`` is checked entry by entry here, and against the
-        number of robots by ``for_robots``.
+        ``robot_limits`` is checked by ``for_robots``, once the number of
+        robots is known (the scenario's).
 
         Raises:
             ValueError: for an unknown option or a bad value, naming the
@@ -180,9 +180,7 @@ class EnvConfig:
             )
         weights = _check_weights(values["weights"])
         realism = {k: values[k] for k in _REALISM_NAMES}
-        limits = realism["robot_limits"]
-        if limits is not None:  # entries now, their number in for_robots
-            realism["robot_limits"] = check_limits(limits, len(limits))
+        limits = realism.pop("robot_limits")  # checked by for_robots(n)
         return cls(
             leader=leader,
             normalize_actions=bool(normalize),
@@ -190,18 +188,18 @@ class EnvConfig:
             dt=float(dt),
             weights=weights,
             leader_gains=gains or RHLFGains(weights=weights),
-            realism=realism_options(
-                len(limits) if limits is not None else 0, **realism
-            ),
+            realism=replace(realism_options(0, **realism), robot_limits=limits),
         )
 
     def for_robots(self, n_robots: int) -> EnvConfig:
-        """This config for ``n_robots`` robots (checks ``robot_limits``' length).
+        """This config for ``n_robots`` robots: ``robot_limits`` checked.
 
         Raises:
-            ValueError: ``robot_limits`` does not have one entry per robot.
+            ValueError: ``robot_limits`` is not one entry per robot, each an
+                ``InputLimits`` or ``((v_min, v_max), (omega_min, omega_max))``.
         """
         limits = self.realism.robot_limits
-        if limits is not None and len(limits) != n_robots:
-            check_limits(limits, n_robots)  # raises, naming what is allowed
-        return self
+        if limits is None:
+            return self
+        checked = check_limits(limits, n_robots)
+        return replace(self, realism=replace(self.realism, robot_limits=checked))

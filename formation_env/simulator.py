@@ -276,6 +276,11 @@ class FormationSimulator:
             return self.time
         return rows[COLUMN[name]]
 
+    @property
+    def input_limits(self) -> tuple[FloatArray, FloatArray]:
+        """``(B, n, 2)`` each robot's lower and upper input limits this episode."""
+        return self._low.transpose(1, 2, 0), self._high.transpose(1, 2, 0)
+
     def applied(self) -> FloatArray:
         """``(B, n, 2)`` the actions applied in the last step (zeros after reset)."""
         return self._state[STATE_ACTION].transpose(1, 2, 0)

@@ -23,11 +23,11 @@ ENV_CASES = [
     ({"leader": "boss"}, r"leader must be one of \('rhlf', 'ideal', 'agent'\)"),
     ({"dt": 0}, r"dt must be a number of seconds in \(0, 1\]"),
     ({"dt": "0.1"}, r"dt must be a number of seconds in \(0, 1\]"),
-    ({"max_cycles": 2.5}, "max_cycles must be a positive integer or None"),
-    ({"max_cycles": True}, "max_cycles must be a positive integer or None"),
+    ({"max_cycles": 2.5}, "max_cycles must be None or an integer"),
+    ({"max_cycles": True}, "max_cycles must be None or an integer"),
     ({"normalize_actions": "yes"}, "normalize_actions must be True or False"),
-    ({"weights": (1, 2)}, r"weights must be three numbers \(q1, q2, q3\) >= 0"),
-    ({"weights": (0.1, 0.1, -1)}, "weights must be three numbers"),
+    ({"weights": (1, 2)}, r"weights must be three finite numbers \(q1, q2, q3\) >= 0"),
+    ({"weights": (0.1, 0.1, -1)}, "weights must be three finite numbers"),
     ({"leader_gains": 3}, "leader_gains must be a formation_env.RHLFGains"),
     ({"pose_noise": -0.1}, r"pose_noise must be one number or 3 numbers >= 0 \(m, m"),
     ({"pose_noise": (0.1, 0.1)}, "pose_noise must be one number or 3 numbers"),
@@ -66,7 +66,7 @@ def test_bad_env_options_are_refused_with_what_is_allowed(options, message):
 def test_bad_options_of_the_batched_env(options, message):
     with pytest.raises(ValueError, match=message):
         BatchedFormationEnv(2, "paper", **options)
-    with pytest.raises(ValueError, match="unknown realism option"):
+    with pytest.raises(ValueError, match="unknown env option"):
         BatchedFormationEnv(2, "paper", bogus=1)
 
 

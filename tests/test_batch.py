@@ -236,12 +236,10 @@ def rollout(env, episodes, rng):
     return np.stack(rows)
 
 
-def test_replayed_leader_is_bit_for_bit_the_live_one():
-    """Later episodes from the same start replay the leader's recorded actions."""
+def test_the_leader_does_not_depend_on_the_followers():
+    """Every episode from the same start moves the leader alike, bit for bit."""
     env = formation_env.parallel_env("paper", max_cycles=40)
     again = rollout(env, 3, np.random.default_rng(0))
-    env.reset(seed=3)
-    assert env.sim is not None and env.sim._replay_steps == 40  # replays next
     fresh = [
         rollout(formation_env.parallel_env("paper", max_cycles=40), 1, rng)
         for rng in [np.random.default_rng(0)]
@@ -252,21 +250,6 @@ def test_replayed_leader_is_bit_for_bit_the_live_one():
     leader = again.reshape(3, 40, -1)[:, :, 0:3]
     np.testing.assert_array_equal(leader[0], leader[1])
     np.testing.assert_array_equal(leader[0], leader[2])
-
-
-def test_replay_does_not_outlive_a_new_table():
-    batch = BatchedFormationEnv(2, "random", max_cycles=30)
-    batch.reset(seed=0)
-    for _ in range(70):
-        batch.step(np.zeros((2, 2, 2)))
-    # every episode of `random` has a new table and start: never replayed
-    assert batch.sim._replay_steps == 0
-    single = formation_env.parallel_env("random", max_cycles=30)
-    single.reset(seed=0)
-    assert single.sim is not None
-    for _ in range(29):
-        single.step({a: np.zeros(2) for a in single.agents})
-    assert single.sim._replay_steps == 0
 
 
 def test_partial_reset_reseeds_only_its_slots():

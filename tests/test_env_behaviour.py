@@ -444,7 +444,7 @@ def test_unknown_option_lists_the_valid_ones(scenario):
         ({"dt": float("nan")}, "dt"),
         ({"max_cycles": 0}, "max_cycles"),
         ({"max_cycles": 2.5}, "max_cycles"),
-        ({"weights": (0.1, 0.0, 0.05)}, "q1, q2, q3"),
+        ({"weights": (0.1, -0.1, 0.05)}, "q1, q2, q3"),
     ],
 )
 def test_bad_env_options_are_refused(options, shown):

@@ -9,7 +9,7 @@ import pytest
 
 from formation_env.batch import BatchedFormationEnv
 from formation_env.prefetch import EpisodePrefetcher
-from formation_env.simulator import EpisodeSource
+from formation_env.episodes import EpisodeSource
 from formation_env.unicycle import PAPER_LIMITS
 
 # Short episodes: many auto-resets in few steps.
@@ -83,8 +83,8 @@ def test_take_follows_the_callers_generator():
                     mine[b].random()
                     theirs[b].random()
                 settle(prefetcher, [b])
-                _, table, poses = prefetcher.take(b, mine[b])
-                _, want_table, want_poses = source.draw(theirs[b])
+                _, table, poses, _ = prefetcher.take(b, mine[b])
+                _, want_table, want_poses, _ = source.draw(theirs[b])
                 np.testing.assert_array_equal(poses, want_poses)
                 np.testing.assert_array_equal(table.pose, want_table.pose)
                 assert mine[b].bit_generator.state == theirs[b].bit_generator.state
@@ -128,8 +128,8 @@ def test_tables_too_long_for_a_slot_travel_in_a_file(monkeypatch):
         mine, theirs = np.random.default_rng(4), np.random.default_rng(4)
         for _ in range(4):
             settle(prefetcher, [0])
-            scenario, table, poses = prefetcher.take(0, mine)
-            _, want, want_poses = source.draw(theirs)
+            scenario, table, poses, _ = prefetcher.take(0, mine)
+            _, want, want_poses, _ = source.draw(theirs)
             for got, expected in zip(table, want, strict=True):
                 np.testing.assert_array_equal(got, expected)
                 assert not got.flags.writeable
@@ -169,7 +169,7 @@ def test_other_bit_generators_are_drawn_in_place_and_others_still_prefetch():
         pcg = np.random.default_rng(2)
         for _ in range(3):
             settle(prefetcher, [0, 1])
-            _, _, poses = prefetcher.take(0, philox)
+            _, _, poses, _ = prefetcher.take(0, philox)
             np.testing.assert_array_equal(poses, source.draw(twin)[2])
             prefetcher.take(1, pcg)
         assert prefetcher._process.is_alive()

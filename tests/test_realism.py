@@ -319,7 +319,8 @@ def test_random_draws_noise_delay_and_limits_per_episode():
     for seed in range(6):
         env.reset(seed=seed)
         plain.reset(seed=seed)
-        s = env.scenario
+        s = env.batch.realism_draws[0]
+        assert s is not None and plain.batch.realism_draws[0] is None
         assert 0.01 <= s.pose_noise[0] <= 0.05 and len(set(s.pose_noise)) == 1
         assert 0.0 <= s.actuator_noise[0] <= 0.02
         assert s.delay in (1, 2, 3)
@@ -329,7 +330,7 @@ def test_random_draws_noise_delay_and_limits_per_episode():
         np.testing.assert_array_equal(env.sim.poses, plain.sim.poses)
         np.testing.assert_array_equal(env.sim.row("pose"), plain.sim.row("pose"))
         np.testing.assert_allclose(
-            env.sim._high_b[:, 0].T,
+            env.sim.input_limits[1][0],
             np.array(s.limit_scale)[:, None] * fe.PAPER_LIMITS.high,
         )
     assert len(seen) > 1

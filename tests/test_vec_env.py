@@ -131,7 +131,8 @@ def test_attribute_methods():
     venv.reset()
     assert venv.get_attr("dt") == [0.1] * 4
     assert venv.get_attr("num_formations", indices=[0, 3]) == [2, 2]
-    venv.set_attr("dt", 0.1)
+    venv.set_attr("auto_reset", True)
+    assert venv.get_attr("auto_reset") == [True] * 4
     assert venv.env_is_wrapped(VecMonitor) == [False] * 4
     assert venv.has_attr("max_cycles")
     assert not venv.has_attr("no_such_attribute")
