@@ -522,7 +522,7 @@ class BatchedFormationEnv:
                 slots,
                 poses,
                 self._table_of[slots],
-                episodes=[self._episodes[b] for b in slots.tolist()],  # type: ignore[misc]
+                episodes=[self._episodes[b] for b in slots.tolist()],
                 rngs=[self.rng(b) for b in slots.tolist()],
             )
 

@@ -455,7 +455,7 @@ class FormationEnv(ParallelEnv):
         sel = self._sel
         state = sim.state
         # One fresh block per step: the info arrays are views of it.
-        block = state[:, 0].take(_INFO_ROWS, axis=0).T[sel]  # (m, 16)
+        block: FloatArray = np.take(state[:, 0], _INFO_ROWS, axis=0).T[sel]  # (m, 16)
         velocities = sim.tracking.observation[0, sel, 3:].tolist()
         costs = sim.cost[0, sel].tolist()
         clipped = self._clipped.tolist()

@@ -1,8 +1,9 @@
 """Leader-follower formation geometry: SBOC (4), SSOC, formation parameters.
 
 Positions are ``(..., 2)``, poses ``(..., 3)``; all functions broadcast.
-Conventions (DESIGN.md section 2): the bearing ``psi_ij`` is measured in the
-leader's body frame, and ``beta_ij = theta_i - theta_j``.
+Conventions (the README's, after the paper's section 2): the bearing
+``psi_ij`` is measured in the leader's body frame, and ``beta_ij = theta_i -
+theta_j``.
 """
 
 from __future__ import annotations

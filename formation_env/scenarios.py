@@ -72,7 +72,7 @@ class RealismRanges:
         if self.limit_scale is not None:
             factors = rng.uniform(*self.limit_scale, size=n_robots)
             limit_scale = tuple(float(f) for f in factors)
-        return RealismDraw(pose_noise, actuator_noise, delay, limit_scale)  # type: ignore[arg-type]
+        return RealismDraw(pose_noise, actuator_noise, delay, limit_scale)
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 
 import pytest
-
 from golden.episodes import CHUNK, GOLDEN_FILE, cases
 
 GOLDEN = json.loads(GOLDEN_FILE.read_text())
@@ -32,8 +31,13 @@ def test_golden_episode(name):
         mine = got["fields"][key]
         if mine["sha256"] != digest["sha256"]:
             chunk = next(
-                (i for i, (a, b) in enumerate(zip(mine["chunks"], digest["chunks"]))
-                 if a != b),
+                (
+                    i
+                    for i, (a, b) in enumerate(
+                        zip(mine["chunks"], digest["chunks"], strict=False)
+                    )
+                    if a != b
+                ),
                 min(len(mine["chunks"]), len(digest["chunks"])),
             )
             pytest.fail(

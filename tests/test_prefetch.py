@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from formation_env.batch import BatchedFormationEnv
-from formation_env.prefetch import EpisodePrefetcher
 from formation_env.episodes import EpisodeSource
+from formation_env.prefetch import EpisodePrefetcher
 from formation_env.unicycle import PAPER_LIMITS
 
 # Short episodes: many auto-resets in few steps.

@@ -258,7 +258,10 @@ def cases() -> Iterator[tuple[str, Callable[[], dict[str, Any]]]]:
         "circle/random-actions/robot-limits",
         lambda: parallel_case(
             "circle",
-            {"robot_limits": [((-0.5, 0.6), (-0.5, 0.5))] * 2 + [((-0.4, 0.5), (-0.4, 0.4))]},
+            {
+                "robot_limits": [((-0.5, 0.6), (-0.5, 0.5))] * 2
+                + [((-0.4, 0.5), (-0.4, 0.4))]
+            },
             None,
             2,
             9,
