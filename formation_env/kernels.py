@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 
 from .control import law_row
 from .geometry import COINCIDENT_TOLERANCE
-from .unicycle import BELOW_PI, TWO_PI, FloatArray
+from .unicycle import FloatArray, step_row, wrap_row
 
 BoolArray = NDArray[np.bool_]
 IndexArray = NDArray[np.intp]
@@ -47,10 +47,8 @@ IndexArray = NDArray[np.intp]
 _X, _Y, _THETA, _V_R, _OMEGA_R, _SEP, _BEAR, _DEV, _SEP2, _SIDE = range(10)
 
 
-@njit(cache=True, inline="always")
-def _wrap(angle: float) -> float:
-    """``angle`` wrapped to ``[-pi, pi)``, as ``unicycle.wrap_angle``."""
-    return min((angle + math.pi) % TWO_PI - math.pi, BELOW_PI)
+_wrap = wrap_row
+"""``angle`` wrapped to ``[-pi, pi)``, as ``unicycle.wrap_angle`` (compiled)."""
 
 
 @njit(cache=True)
@@ -83,17 +81,14 @@ def _clip_formation(
 def _advance_formation(
     b: int, pose: FloatArray, act: FloatArray, dt: float, out: FloatArray
 ) -> None:
-    """``advance`` for formation ``b``."""
+    """``advance`` for formation ``b``: the one exact step ``unicycle.step_row``."""
     for j in range(pose.shape[2]):
-        half_turn = act[1, b, j] * (0.5 * dt)
-        safe = max(abs(half_turn), 1e-20)
-        chord = math.sin(safe) / safe
-        chord *= act[0, b, j]
-        chord *= dt
-        mid_heading = pose[2, b, j] + half_turn
-        out[0, b, j] = pose[0, b, j] + math.cos(mid_heading) * chord
-        out[1, b, j] = pose[1, b, j] + math.sin(mid_heading) * chord
-        out[2, b, j] = _wrap(mid_heading + half_turn)
+        x, y, theta = step_row(
+            pose[0, b, j], pose[1, b, j], pose[2, b, j], act[0, b, j], act[1, b, j], dt
+        )
+        out[0, b, j] = x
+        out[1, b, j] = y
+        out[2, b, j] = theta
 
 
 @njit(cache=True)
