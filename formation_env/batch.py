@@ -220,6 +220,7 @@ class BatchedFormationEnv:
         self._since_collect = 0
         self._command = np.zeros((2, batch, n))  # (v, omega) components
         self._normalized_clipped = np.zeros((batch, self.n_agents), dtype=bool)
+        self._no_info = np.zeros((0, 0, 0))
         self._prefetch = self._prefetcher(prefetch)
 
     # The options, as attributes of the env (read them; the config is frozen).
@@ -329,38 +330,61 @@ class BatchedFormationEnv:
                 "formations "
                 f"{np.flatnonzero(self._needs_reset).tolist()} need reset() first"
             )
-        command = self._validate(actions)
+        return self._step(self._validate(actions), None)
+
+    def step_finite(self, actions: FloatArray, info: FloatArray | None) -> BatchStep:
+        """``step`` for float64 actions ``(B, m, 2)`` of the right shape.
+
+        The checks of a wrong shape are skipped (``FormationEnv`` made the
+        array); a non-finite action still raises, with the state unchanged.
+        With ``info`` ``(B, m, len(kernels.INFO_ROWS))``, each agent's info
+        rows of the step are written into it.
+        """
+        if self._waiting and self._needs_reset.any():
+            raise RuntimeError(
+                "formations "
+                f"{np.flatnonzero(self._needs_reset).tolist()} need reset() first"
+            )
+        return self._step(self._command_of(actions), info)
+
+    def _step(self, command: FloatArray, info: FloatArray | None) -> BatchStep:
+        """The step from the ``(2, B, n)`` physical command: outputs, ends, resets."""
         if self._prefetch is not None:
             self._since_collect += 1
             if self._since_collect >= COLLECT_EVERY:
                 self._since_collect = 0
                 self._prefetch.collect()
-        tracking, _, clipped = self.sim.step(command)
-        self.step_count += 1
-        done = self.step_count >= self.episode_steps
+        sim = self.sim
+        clipped = sim.advance(command)
         batch, agents = self.num_formations, self.n_agents
         obs = np.empty((batch, agents, 5), dtype=np.float32)
         reward = np.empty((batch, agents))
         agent_clipped = np.empty((batch, agents), dtype=bool)
-        kernels.agent_outputs(
-            self.sim.observation_soa,
-            tracking.cost,
+        done = np.empty(batch, dtype=bool)
+        ended = kernels.agent_outputs(
+            sim.state,
             clipped,
             self._normalized_clipped,
             self.agent_rows,
-            self.dt,
+            self.config.dt,
+            self.step_count,
+            self.episode_steps,
             obs,
             reward,
             agent_clipped,
+            done,
+            self._no_info if info is None else info,
         )
         terminated = np.zeros(batch, dtype=bool)
         extras: dict[str, Any] = {}
         if self._sim_realism is not None:
             reward, terminated, extras = self._realism_outputs(reward)
-        ended = done | terminated if self._contact_end else done
+            if self._contact_end:
+                done &= ~terminated
+                ended = int(np.count_nonzero(done | terminated))
         final = obs
-        if ended.any():
-            index = np.flatnonzero(ended)
+        if ended:
+            index = np.flatnonzero(done | terminated)
             if self.auto_reset:
                 final = obs.copy()
                 self._restart(index)
@@ -368,15 +392,7 @@ class BatchedFormationEnv:
             else:
                 self._needs_reset[index] = True
                 self._waiting = True
-        return BatchStep(
-            observation=obs,
-            reward=reward,
-            terminated=terminated,
-            truncated=done & ~terminated,
-            final_observation=final,
-            clipped=agent_clipped,
-            **extras,
-        )
+        return BatchStep(obs, reward, terminated, done, final, agent_clipped, **extras)
 
     def observation(self) -> NDArray[np.float32]:
         """``(B, m, 5)`` float32 observations of the current step."""
@@ -422,7 +438,7 @@ class BatchedFormationEnv:
                 terminated = np.asarray(safety.contact.any(axis=1))
                 if terminated.any():
                     left = (self.episode_steps - self.step_count) * self.dt
-                    cost = sim.tracking.cost[:, self.agent_rows]
+                    cost = sim.cost[:, self.agent_rows]
                     penalty = cost * left[:, None] + self.realism.contact_penalty
                     reward = np.where(terminated[:, None], reward - penalty, reward)
         if sim.avoiding is not None:
@@ -527,7 +543,7 @@ class BatchedFormationEnv:
             )
 
     def _validate(self, actions: ArrayLike) -> FloatArray:
-        """Check ``(B, m, 2)`` actions and build the ``(B, n, 2)`` physical command."""
+        """Check ``(B, m, 2)`` actions and build the ``(2, B, n)`` physical command."""
         shape = (self.num_formations, self.n_agents, 2)
         try:
             value = np.asarray(actions)
@@ -539,7 +555,11 @@ class BatchedFormationEnv:
             raise ValueError(
                 f"actions must have shape (B, m, 2) = {shape}, got {value.shape}"
             )
-        normalized_clipped = np.empty(shape[:2], dtype=bool)
+        return self._command_of(value)
+
+    def _command_of(self, value: Any) -> FloatArray:
+        """The ``(2, B, n)`` physical command of ``(B, m, 2)`` actions (finite)."""
+        normalized_clipped: NDArray[np.bool_] = np.empty(value.shape[:2], dtype=bool)
         action_map = self.action_map
         bad = kernels.agent_command(
             value,
@@ -557,4 +577,4 @@ class BatchedFormationEnv:
                 f"finite, got {value[b, j]}"
             )
         self._normalized_clipped = normalized_clipped
-        return self._command.transpose(1, 2, 0)
+        return self._command

@@ -11,9 +11,8 @@ from pettingzoo import ParallelEnv
 
 from .batch import BatchedFormationEnv
 from .config import ENV_OPTION_NAMES, EnvConfig, split_options
-from .kernels import STATE_ACTION, STATE_DESIRED, STATE_FORMATION, STATE_ROWS
+from .kernels import INFO_ROWS
 from .realism import RealismOptions
-from .reference_store import FORMATION, POSE
 from .scenarios import Scenario, get_scenario
 from .simulator import FormationSimulator
 from .tracking import CostWeights
@@ -21,16 +20,6 @@ from .unicycle import FloatArray, InputLimits
 
 ENV_OPTIONS = ENV_OPTION_NAMES
 """The env's own options (any other keyword is a scenario option)."""
-
-# The rows of the state block that the infos show, per robot, in order:
-# desired pose, reference pose, actual and desired formation, applied action.
-_INFO_ROWS = np.r_[
-    np.arange(STATE_DESIRED.start, STATE_DESIRED.stop),
-    np.arange(STATE_ROWS.start + POSE.start, STATE_ROWS.start + POSE.stop),
-    np.arange(STATE_FORMATION.start, STATE_FORMATION.stop),
-    np.arange(STATE_ROWS.start + FORMATION.start, STATE_ROWS.start + FORMATION.stop),
-    np.arange(STATE_ACTION.start, STATE_ACTION.stop),
-]
 
 
 class FormationEnv(ParallelEnv):
@@ -301,7 +290,8 @@ class FormationEnv(ParallelEnv):
         self._clipped = np.zeros(len(self.agents), dtype=bool)
         sim = self.batch.sim
         self._history = [sim.poses[0].copy()] if self.render_mode else []
-        return self._observations(sim), self._infos(sim, None)
+        info = np.take(sim.state[:, 0, self._sel], INFO_ROWS, axis=0).T
+        return self._observations(sim), self._infos(sim, info, None)
 
     def step(
         self, actions: dict[str, Any]
@@ -315,7 +305,12 @@ class FormationEnv(ParallelEnv):
         """Apply every live agent's action for one control period ``dt``."""
         if not self.agents:
             raise RuntimeError("the episode is over (or not started): call reset()")
-        out = self.batch.step(self._actions(actions)[None])
+        info = np.empty((1, len(self.agents), len(INFO_ROWS)))
+        try:
+            out = self.batch.step_finite(self._actions(actions)[None], info)
+        except ValueError:  # a non-finite action: name the agent as the env does
+            self._checked_actions(actions)
+            raise
         self._step_count += 1
         self._clipped = out.clipped[0]
         sim = self.batch.sim
@@ -325,7 +320,8 @@ class FormationEnv(ParallelEnv):
         rewards = dict(zip(agents, out.reward[0].tolist(), strict=True))
         ended = bool(out.terminated[0])
         done = ended or bool(out.truncated[0])
-        observations, infos = self._observations(sim), self._infos(sim, out)
+        observations = dict(zip(agents, out.observation[0], strict=True))
+        infos = self._infos(sim, info[0], out)
         terminations = dict.fromkeys(agents, ended)
         truncations = dict.fromkeys(agents, done and not ended)
         if done:
@@ -400,16 +396,18 @@ class FormationEnv(ParallelEnv):
         return sim
 
     def _actions(self, actions: dict[str, Any]) -> FloatArray:
-        """The live agents' actions as ``(m, 2)``, or a ``ValueError`` naming one."""
+        """The live agents' actions as ``(m, 2)`` float64 (finite: checked later).
+
+        The common case in one numpy call; anything odd takes the checked
+        path, which names the agent and the value.
+        """
         agents = self.agents
         if type(actions) is dict and len(actions) == len(agents):
-            # The common case in few numpy calls; anything odd takes the
-            # checked path below, which names the agent and the value.
             try:
                 value = np.array([actions[a] for a in agents], dtype=np.float64)
             except (KeyError, TypeError, ValueError):
                 return self._checked_actions(actions)
-            if value.shape == (len(agents), 2) and np.isfinite(value).all():
+            if value.shape == (len(agents), 2):
                 return value
         return self._checked_actions(actions)
 
@@ -450,14 +448,14 @@ class FormationEnv(ParallelEnv):
         obs = sim.tracking.observation[0, self._sel]
         return dict(zip(self.agents, obs.astype(np.float32), strict=True))
 
-    def _infos(self, sim: FormationSimulator, out: Any) -> dict[str, dict[str, Any]]:
-        """Every agent's info: one block of the step's state, views per agent."""
-        sel = self._sel
-        state = sim.state
-        # One fresh block per step: the info arrays are views of it.
-        block: FloatArray = np.take(state[:, 0], _INFO_ROWS, axis=0).T[sel]  # (m, 16)
-        velocities = sim.tracking.observation[0, sel, 3:].tolist()
-        costs = sim.cost[0, sel].tolist()
+    def _infos(
+        self, sim: FormationSimulator, info: FloatArray, out: Any
+    ) -> dict[str, dict[str, Any]]:
+        """Every agent's info, from its rows ``info (m, len(INFO_ROWS))``.
+
+        The arrays are views of ``info``, a fresh block per step.
+        """
+        scalars = info[:, 16:19].tolist()  # v_r, omega_r, cost
         clipped = self._clipped.tolist()
         extra = self._extra_infos(sim, out) if self._extras else {}
         return {
@@ -473,8 +471,8 @@ class FormationEnv(ParallelEnv):
                 "clipped": flag,
                 **{key: values[i] for key, values in extra.items()},
             }
-            for i, (agent, row, (v_r, omega_r), cost, flag) in enumerate(
-                zip(self.agents, block, velocities, costs, clipped, strict=True)
+            for i, (agent, row, (v_r, omega_r, cost), flag) in enumerate(
+                zip(self.agents, info, scalars, clipped, strict=True)
             )
         }
 

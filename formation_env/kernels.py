@@ -458,24 +458,72 @@ def agent_command(
     return -1
 
 
+INFO_ROWS = np.array(
+    [*range(15, 18), *range(5, 8), *range(24, 28), *range(10, 14), *range(3, 5)]
+    + [21, 22, 23],
+    dtype=np.intp,
+)
+"""State rows of an agent's info block, in order: desired pose (3), reference
+pose (3), actual formation (4), desired formation (4), applied action (2),
+``v_r``, ``omega_r`` (as observed), stage cost."""
+
+
 @njit(cache=True)
 def agent_outputs(
-    observation: FloatArray,
-    cost: FloatArray,
+    state: FloatArray,
     clipped: BoolArray,
     normalized_clipped: BoolArray,
     agent_rows: IndexArray,
     dt: float,
+    step_count: IndexArray,
+    episode_steps: IndexArray,
     agent_observation: NDArray[np.float32],
     reward: FloatArray,
     agent_clipped: BoolArray,
-) -> None:
-    """Per agent: float32 observation ``(B, m, 5)``, reward ``-L dt``, clipped."""
-    batch = observation.shape[1]
+    done: BoolArray,
+    info: FloatArray,
+) -> int:
+    """Per agent: float32 observation, reward ``-L dt``, clipped; the episode clock.
+
+    Every formation's ``step_count`` advances by one, and ``done`` says where
+    it reached ``episode_steps``. With a non-empty ``info`` ``(B, m, I)``, the
+    state rows ``INFO_ROWS`` of each agent's robot are copied into it.
+
+    Args:
+        state: ``(STATE_SIZE, B, n)`` the state block after the step.
+        clipped: ``(B, n)`` the robots' actions were clipped (22).
+        normalized_clipped: ``(B, m)`` bounding to ``[-1, 1]`` changed them.
+        agent_rows: ``(m,)`` the robot of each agent.
+        dt: The control period in s.
+        step_count: ``(B,)`` steps taken in the episode (advanced here).
+        episode_steps: ``(B,)`` the episode's length in steps.
+        agent_observation: ``(B, m, 5)`` out.
+        reward: ``(B, m)`` out.
+        agent_clipped: ``(B, m)`` out.
+        done: ``(B,)`` out.
+        info: ``(B, m, len(INFO_ROWS))`` out, or ``(0, 0, 0)``: no infos.
+
+    Returns:
+        The number of formations whose episode reached its end.
+    """
+    batch = state.shape[1]
+    ended = 0
+    infos = info.shape[0] > 0
+    rows = INFO_ROWS
     for b in range(batch):
+        count = step_count[b] + 1
+        step_count[b] = count
+        end = count >= episode_steps[b]
+        done[b] = end
+        if end:
+            ended += 1
         for a in range(agent_rows.shape[0]):
             j = agent_rows[a]
             for c in range(5):
-                agent_observation[b, a, c] = np.float32(observation[c, b, j])
-            reward[b, a] = cost[b, j] * -dt
+                agent_observation[b, a, c] = np.float32(state[18 + c, b, j])
+            reward[b, a] = state[STATE_COST, b, j] * -dt
             agent_clipped[b, a] = clipped[b, j] or normalized_clipped[b, a]
+            if infos:
+                for k in range(rows.shape[0]):
+                    info[b, a, k] = state[rows[k], b, j]
+    return ended

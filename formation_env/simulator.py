@@ -175,7 +175,7 @@ class FormationSimulator:
             else None
         )
         self._error = self._state[STATE_OBSERVATION][:3]
-        self._publish()
+        self._tracking: Tracking | None = None
 
     # ------------------------------------------------------------- tables
 
@@ -403,8 +403,16 @@ class FormationSimulator:
             ``(B, n)`` flags of the actions that were clipped.
         """
         wanted = np.asarray(actions, dtype=np.float64).transpose(2, 0, 1)
+        clipped = self.advance(wanted)
+        return self.tracking, self._state[STATE_ACTION].transpose(1, 2, 0), clipped
+
+    def advance(self, wanted: FloatArray) -> NDArray[np.bool_]:
+        """``step`` on ``(2, B, n)`` component-first actions; the clip flags.
+
+        The state block (``state``, ``tracking``) holds the result.
+        """
         if self._real is not None:
-            return self._step_stages(wanted)
+            return self._step_stages(wanted)[2]
         state = np.empty(self._state.shape)
         clipped = np.empty(wanted.shape[1:], dtype=bool)
         kernels.step(
@@ -420,7 +428,8 @@ class FormationSimulator:
             clipped,
         )
         self._state = state
-        return self._publish(), state[STATE_ACTION].transpose(1, 2, 0), clipped
+        self._tracking = None
+        return clipped
 
     def step_pipeline(
         self, actions: ArrayLike
@@ -578,6 +587,14 @@ class FormationSimulator:
 
     def _publish(self) -> Tracking:
         """Stage 9: the ``Tracking`` view of the state."""
+        self._tracking = None
+        return self.tracking
+
+    @property
+    def tracking(self) -> Tracking:
+        """The tracking state of the current step (``(B, n, ...)`` views)."""
+        if self._tracking is not None:
+            return self._tracking
         state = self._state
         observation = state[STATE_OBSERVATION].transpose(1, 2, 0)
         error = (
@@ -585,13 +602,13 @@ class FormationSimulator:
             if self._real is None
             else self._error.transpose(1, 2, 0)
         )
-        self.tracking = Tracking(
+        self._tracking = Tracking(
             state[STATE_DESIRED].transpose(1, 2, 0),
             error,
             observation,
             state[STATE_COST],
         )
-        return self.tracking
+        return self._tracking
 
     # ------------------------------------------------------------ helpers
 
