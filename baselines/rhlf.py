@@ -21,7 +21,7 @@ from typing import Literal, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from formation_env.control import RHLFGains, rhlf_feedback
+from formation_env.control import RHLFGains, rhlf_action, rhlf_feedback
 from formation_env.policy import ArrayPolicy, check_observation
 from formation_env.tracking import CostWeights
 from formation_env.unicycle import PAPER_LIMITS, FloatArray, InputLimits
@@ -169,7 +169,12 @@ class RHLFPolicy(ArrayPolicy):
         return RHLFStep(action, branch, region, saturated, k)
 
     def act(self, obs: ArrayLike) -> FloatArray:
-        """Actions ``(..., 2)`` inside (22) for observations ``(..., 5)``."""
+        """Actions ``(..., 2)`` inside (22) for observations ``(..., 5)``.
+
+        The action of ``step`` without its diagnostics (the same numbers).
+        """
+        if self.mode == "feedback":
+            return rhlf_action(check_observation(obs), self.gains)
         return self.step(obs).action
 
     def act_with_diagnostics(

@@ -14,6 +14,7 @@ margins.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -64,6 +65,32 @@ class RHLFGains:
                 f"need 0 <= x_eps < y_eps (section 3.2), got {self.x_eps}, {self.y_eps}"
             )
 
+    @functools.cached_property
+    def parameters(self) -> FloatArray:
+        """The law's constants as one read-only array (for the compiled law).
+
+        ``q1, q2, q3, margin, x_eps, y_eps, k1_max, v_min, v_max, omega_min,
+        omega_max``; made on first use and kept on the (frozen) gains.
+        """
+        q, lim = self.weights, self.limits
+        params = np.array(
+            [
+                q.q1,
+                q.q2,
+                q.q3,
+                self.margin,
+                self.x_eps,
+                self.y_eps,
+                self.k1_max,
+                lim.v_min,
+                lim.v_max,
+                lim.omega_min,
+                lim.omega_max,
+            ]
+        )
+        params.flags.writeable = False
+        return params
+
 
 PAPER_GAINS = RHLFGains()
 
@@ -88,35 +115,8 @@ def rhlf_gains(observation: ArrayLike, gains: RHLFGains = PAPER_GAINS) -> FloatA
 
 
 def law_parameters(gains: RHLFGains) -> FloatArray:
-    """The law's constants as one array, made once per ``RHLFGains`` object."""
-    known = _PARAMETERS.get(id(gains))
-    if known is not None and known[0] is gains:
-        return known[1]
-    q, lim = gains.weights, gains.limits
-    params = np.array(
-        [
-            q.q1,
-            q.q2,
-            q.q3,
-            gains.margin,
-            gains.x_eps,
-            gains.y_eps,
-            gains.k1_max,
-            lim.v_min,
-            lim.v_max,
-            lim.omega_min,
-            lim.omega_max,
-        ]
-    )
-    if len(_PARAMETERS) >= 64:
-        _PARAMETERS.clear()
-    _PARAMETERS[id(gains)] = (gains, params)
-    return params
-
-
-# By id (hashing the nested frozen dataclasses costs microseconds); each
-# entry holds its gains, so an id is not reused while it is cached.
-_PARAMETERS: dict[int, tuple[RHLFGains, FloatArray]] = {}
+    """The law's constants as one read-only array (``RHLFGains.parameters``)."""
+    return gains.parameters
 
 
 @njit(cache=True)
