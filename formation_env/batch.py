@@ -33,7 +33,7 @@ from .episodes import EpisodeSource
 from .prefetch import EpisodePrefetcher, PrefetchError
 from .realism import EpisodeRealism, RealismDraw, episode_realism, sim_realism
 from .reference import ReferenceTable
-from .scenarios import Scenario
+from .scenario import Scenario
 from .simulator import FormationSimulator
 from .unicycle import FloatArray
 

@@ -13,7 +13,8 @@ from .batch import BatchedFormationEnv
 from .config import ENV_OPTION_NAMES, EnvConfig, split_options
 from .kernels import INFO_ROWS
 from .realism import RealismOptions
-from .scenarios import Scenario, get_scenario
+from .scenario import Scenario
+from .scenarios import get_scenario
 from .simulator import FormationSimulator
 from .tracking import CostWeights
 from .unicycle import FloatArray, InputLimits

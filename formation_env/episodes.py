@@ -18,7 +18,8 @@ import numpy as np
 
 from .realism import RealismDraw
 from .reference import ReferenceTable
-from .scenarios import Scenario, get_scenario
+from .scenario import Scenario
+from .scenarios import get_scenario
 from .unicycle import FloatArray, InputLimits
 
 

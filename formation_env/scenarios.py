@@ -1,4 +1,4 @@
-"""Scenarios: a leader path, a formation schedule, an interaction graph, a start.
+"""The built-in scenarios: named builders of ``Scenario``, and their registry.
 
 Every scenario is a named builder with keyword options; ``SCENARIOS`` lists
 them and ``scenario_options(name)`` their options and defaults. A scenario is
@@ -10,273 +10,28 @@ from __future__ import annotations
 
 import functools
 import inspect
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from .obstacles import as_polygons
 from .path import LeaderPath, PiecewiseLinear, ramped_turn_rate
-from .realism import MAX_DELAY, RealismDraw, check_range
-from .reference import (
-    InteractionGraph,
-    ReferenceTable,
-    check_reference_limits,
-    path_reference_table,
+from .realism import MAX_DELAY, check_range
+from .reference import InteractionGraph
+from .scenario import (
+    GraphSpec,
+    RealismRanges,
+    Scenario,
+    check_n_robots,
+    graph_of,
+    initial_poses_of,
+    positive_number,
+    std_pair,
 )
 from .shapes import SHAPES, FormationSchedule, ShapeSwitch, make_shape
 from .unicycle import PAPER_LIMITS, FloatArray, InputLimits, wrap_angle
-
-GraphSpec = Sequence[Sequence[int]] | None
-"""Leaders of ``R_2 .. R_n``, numbered from 1 as in the paper: ``[[1], [1, 2]]``."""
-
-
-@dataclass(frozen=True)
-class RealismRanges:
-    """Domain randomization: ranges drawn from the env's generator every episode.
-
-    Each is ``(lo, hi)`` or None (not drawn). The draws come after the
-    scenario and its start poses, so a seed gives the same path and start
-    with or without them.
-
-    Attributes:
-        noise: Pose-measurement noise std ``s ~ U(lo, hi)``: ``(s, s, s)`` in
-            m, m, rad.
-        actuator_noise: Actuator noise std ``a ~ U(lo, hi)``: ``(a, a)`` in
-            m/s, rad/s.
-        delay: Measurement delay, an integer in ``[lo, hi]`` steps.
-        limit_scale: A factor ``~ U(lo, hi)`` per robot on its input limits.
-    """
-
-    noise: tuple[float, float] | None = None
-    actuator_noise: tuple[float, float] | None = None
-    delay: tuple[float, float] | None = None
-    limit_scale: tuple[float, float] | None = None
-
-    @property
-    def max_delay(self) -> int:
-        """The longest delay drawn, in steps."""
-        return 0 if self.delay is None else int(self.delay[1])
-
-    def draw(self, rng: np.random.Generator, n_robots: int) -> RealismDraw:
-        """This episode's values, drawn from ``rng``."""
-        pose_noise = actuator_noise = delay = limit_scale = None
-        if self.noise is not None:
-            pose_noise = (float(rng.uniform(*self.noise)),) * 3
-        if self.actuator_noise is not None:
-            actuator_noise = (float(rng.uniform(*self.actuator_noise)),) * 2
-        if self.delay is not None:
-            lo, hi = int(self.delay[0]), int(self.delay[1])
-            delay = int(rng.integers(lo, hi + 1))
-        if self.limit_scale is not None:
-            factors = rng.uniform(*self.limit_scale, size=n_robots)
-            limit_scale = tuple(float(f) for f in factors)
-        return RealismDraw(pose_noise, actuator_noise, delay, limit_scale)
-
-
-@dataclass(frozen=True)
-class Scenario:
-    """A formation task (the paper's ``FT(t)`` and ``F(t)``).
-
-    Attributes:
-        name: Scenario name.
-        path: The group leader's reference path.
-        schedule: Formation shapes over time.
-        graph: The interaction graph ``G_LF``.
-        duration: Episode length in seconds.
-        initial_poses: ``(n, 3)`` start poses, or None for the references at 0.
-        initial_noise: Standard deviations (m, rad) of Gaussian noise added to
-            the start poses at every reset, drawn from the env's generator.
-        obstacles: Static obstacles, each an ``(m, 2)`` polygon in m.
-        realism_ranges: Ranges of noise, delay and limit factors drawn for
-            every episode (domain randomization), or None: the episode's
-            draws are a ``RealismDraw`` of ``formation_env.episodes.Episode``,
-            not part of the (static) scenario.
-    """
-
-    name: str
-    path: LeaderPath
-    schedule: FormationSchedule
-    graph: InteractionGraph
-    duration: float
-    initial_poses: FloatArray | None = None
-    initial_noise: tuple[float, float] = (0.0, 0.0)
-    obstacles: tuple[FloatArray, ...] = ()
-    realism_ranges: RealismRanges | None = None
-    _tables: dict[float, ReferenceTable] = field(
-        default_factory=dict, init=False, repr=False, compare=False
-    )
-    _checked: set[tuple[float, InputLimits]] = field(
-        default_factory=set, init=False, repr=False, compare=False
-    )
-
-    def __post_init__(self) -> None:
-        n = self.graph.n_robots
-        if self.schedule.n_robots != n:
-            raise ValueError(
-                f"{self.name}: the shapes have {self.schedule.n_robots} robots, "
-                f"the graph {n}"
-            )
-        if not (np.isfinite(self.duration) and self.duration > 0):
-            raise ValueError(
-                f"{self.name}: duration must be > 0 s, got {self.duration}"
-            )
-        if self.initial_poses is not None:
-            poses = np.asarray(self.initial_poses, dtype=np.float64)
-            if poses.shape != (n, 3) or not np.all(np.isfinite(poses)):
-                raise ValueError(
-                    f"{self.name}: initial_poses must be finite, of shape ({n}, 3), "
-                    f"got shape {poses.shape}"
-                )
-        noise = np.asarray(self.initial_noise, dtype=object)
-        if (
-            noise.shape != (2,)
-            or not all(isinstance(v, (int, float, np.number)) for v in noise)
-            or not np.isfinite(noise.astype(float)).all()
-            or min(noise) < 0
-        ):
-            raise ValueError(
-                f"{self.name}: initial_noise must be two finite stds >= 0 (m, rad), "
-                f"got {self.initial_noise}"
-            )
-        object.__setattr__(
-            self, "obstacles", as_polygons(self.obstacles, f"{self.name}: obstacles")
-        )
-
-    @property
-    def n_robots(self) -> int:
-        """Number of robots."""
-        return self.graph.n_robots
-
-    def num_steps(self, dt: float) -> int:
-        """Control steps in an episode: ``ceil(duration / dt)``."""
-        return int(np.ceil(self.duration / dt - 1e-9))
-
-    def reference(
-        self, dt: float, limits: InputLimits = PAPER_LIMITS, check: bool = True
-    ) -> ReferenceTable:
-        """The reference table on the grid ``t_k = k dt``, checked against (22).
-
-        The table is built once per ``dt`` and kept (read-only) on the
-        scenario, so a builder that checked it does not pay for it twice;
-        nor is it checked twice against the same limits.
-        """
-        key = float(dt)
-        table = self._tables.get(key)
-        if table is not None:
-            if check and (key, limits) not in self._checked:
-                check_reference_limits(table, limits, self.name)
-                self._checked.add((key, limits))
-            return table
-        time = np.arange(self.num_steps(dt) + 1, dtype=np.float64) * dt
-        # Checked while it is built: a refused path is not integrated.
-        table = path_reference_table(
-            self.path,
-            self.schedule,
-            self.graph,
-            time,
-            limits if check else None,
-            self.name,
-        )
-        for array in table:
-            array.setflags(write=False)
-        self._tables[key] = table
-        if check:
-            self._checked.add((key, limits))
-        return table
-
-    def start_poses(
-        self, table: ReferenceTable, rng: np.random.Generator
-    ) -> FloatArray:
-        """Start poses: the given or reference ones, plus noise from ``rng``."""
-        base = table.pose[0] if self.initial_poses is None else self.initial_poses
-        poses = np.array(base, dtype=np.float64)
-        pos_std, heading_std = self.initial_noise
-        if pos_std > 0 or heading_std > 0:
-            noise = rng.standard_normal(poses.shape) * (pos_std, pos_std, heading_std)
-            poses = poses + noise
-        poses[:, 2] = wrap_angle(poses[:, 2])
-        return poses
-
-
-def _graph(graph: GraphSpec, n: int) -> InteractionGraph:
-    if graph is None:
-        return InteractionGraph.chain(n)
-    allowed = (
-        f"graph must list the leaders of R2..R{n}, numbered from 1: one (SBOC) or "
-        f"two (SSOC) each, e.g. {[[1]] + [[j - 1, j] for j in range(2, n)]}"
-    )
-    try:
-        leaders = [
-            tuple(_robot_number(i) - 1 for i in lead)
-            for lead in graph
-            if not isinstance(lead, (str, bytes))
-        ]
-    except TypeError:
-        raise ValueError(f"{allowed}; got {graph!r}") from None
-    if isinstance(graph, (str, bytes)) or len(leaders) != len(graph):
-        raise ValueError(f"{allowed}; got {graph!r}")
-    if len(leaders) != n - 1:
-        raise ValueError(
-            f"graph must list the leaders of R2..R{n} ({n - 1} entries), got "
-            f"{len(leaders)}"
-        )
-    return InteractionGraph(((),) + tuple(leaders))
-
-
-def _robot_number(value: Any) -> int:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-        raise TypeError(value)
-    return int(value)
-
-
-def _positive(value: Any, name: str, units: str, zero: bool = False) -> float:
-    """A finite number > 0 (>= 0 with ``zero``), or an error saying so."""
-    ok = (
-        isinstance(value, (int, float, np.integer, np.floating))
-        and not isinstance(value, (bool, np.bool_))
-        and np.isfinite(value)
-        and (value >= 0 if zero else value > 0)
-    )
-    if not ok:
-        bound = ">= 0" if zero else "> 0"
-        raise ValueError(f"{name} must be a number {bound} ({units}), got {value!r}")
-    return float(value)
-
-
-def _check_n(n_robots: int) -> int:
-    if not isinstance(n_robots, (int, np.integer)) or not 2 <= n_robots <= 12:
-        raise ValueError(f"n_robots must be an integer from 2 to 12, got {n_robots!r}")
-    return int(n_robots)
-
-
-def _poses(initial_poses: Any) -> FloatArray | None:
-    if initial_poses is None:
-        return None
-    try:
-        return np.asarray(initial_poses, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(
-            "initial_poses must be an (n, 3) array of (x, y, theta) in m, m, rad, "
-            f"got {initial_poses!r}"
-        ) from None
-
-
-def _pair(value: Any, name: str = "initial_noise") -> tuple[float, float]:
-    """Two stds (m, rad) from a pair (or one number for both)."""
-    if isinstance(value, (int, float, np.number)) and not isinstance(value, bool):
-        return (float(value), float(value))
-    try:
-        pair: tuple[Any, ...] = tuple(value)
-    except TypeError:
-        pair = ()
-    if len(pair) != 2:
-        raise ValueError(
-            f"{name} must be two stds >= 0 (m, rad), e.g. (0.3, 0.3), got {value!r}"
-        )
-    return (pair[0], pair[1])
-
 
 PAPER_GARDEN = ((2.5, 2.5), (10.5, 2.5), (10.5, 12.0), (2.5, 12.0))
 """The garden of the paper scenario: the rectangle inside the corner the path
@@ -329,7 +84,7 @@ def paper(initial_poses: Any = None, obstacles: Any = (PAPER_GARDEN,)) -> Scenar
         [[1.0, 1.0, 0.0], [0.0, 3.0, 1.5 * np.pi], [1.0, 0.0, 0.5 * np.pi]]
     )
     default[:, 2] = wrap_angle(default[:, 2])
-    poses = default if initial_poses is None else _poses(initial_poses)
+    poses = default if initial_poses is None else initial_poses_of(initial_poses)
     return Scenario(
         name="paper",
         path=path,
@@ -363,10 +118,10 @@ def _one_shape(
         name=name,
         path=path,
         schedule=FormationSchedule({shape: make_shape(shape, n, spacing)}, shape),
-        graph=_graph(graph, n),
+        graph=graph_of(graph, n),
         duration=duration,
-        initial_poses=_poses(initial_poses),
-        initial_noise=_pair(initial_noise),
+        initial_poses=initial_poses_of(initial_poses),
+        initial_noise=std_pair(initial_noise),
         obstacles=obstacles,
     )
 
@@ -395,10 +150,10 @@ def straight(
         initial_noise: Start-pose noise stds (m, rad) drawn at each reset.
         obstacles: Static obstacles: polygons, lists of ``(x, y)`` in m.
     """
-    n = _check_n(n_robots)
-    spacing = _positive(spacing, "spacing", "m")
-    speed = _positive(speed, "speed", "m/s", zero=True)
-    duration = _positive(duration, "duration", "s")
+    n = check_n_robots(n_robots)
+    spacing = positive_number(spacing, "spacing", "m")
+    speed = positive_number(speed, "speed", "m/s", zero=True)
+    duration = positive_number(duration, "duration", "s")
     path = LeaderPath(
         (0.0, 0.0, 0.0),
         PiecewiseLinear.constant(speed),
@@ -444,11 +199,11 @@ def circle(
         initial_noise: Start-pose noise stds (m, rad) drawn at each reset.
         obstacles: Static obstacles: polygons, lists of ``(x, y)`` in m.
     """
-    n = _check_n(n_robots)
-    spacing = _positive(spacing, "spacing", "m")
-    speed = _positive(speed, "speed", "m/s")
-    radius = _positive(radius, "radius", "m")
-    laps = _positive(laps, "laps", "turns")
+    n = check_n_robots(n_robots)
+    spacing = positive_number(spacing, "spacing", "m")
+    speed = positive_number(speed, "speed", "m/s")
+    radius = positive_number(radius, "radius", "m")
+    laps = positive_number(laps, "laps", "turns")
     omega = speed / radius
     lead_in = 5.0
     path = LeaderPath(
@@ -494,10 +249,10 @@ def s_curve(
         initial_noise: Start-pose noise stds (m, rad) drawn at each reset.
         obstacles: Static obstacles: polygons, lists of ``(x, y)`` in m.
     """
-    n = _check_n(n_robots)
-    spacing = _positive(spacing, "spacing", "m")
-    speed = _positive(speed, "speed", "m/s")
-    radius = _positive(radius, "radius", "m")
+    n = check_n_robots(n_robots)
+    spacing = positive_number(spacing, "spacing", "m")
+    speed = positive_number(speed, "speed", "m/s")
+    radius = positive_number(radius, "radius", "m")
     omega = speed / radius
     arc = 0.5 * np.pi / omega
     t1, t2, t3 = 5.0, 5.0 + arc, 5.0 + 2 * arc
@@ -583,9 +338,9 @@ def random(
         dt: The env's control period in s (the grid the draw is checked on).
         limits: The env's input limits (22) (those the draw must respect).
     """
-    n = _check_n(n_robots)
-    duration = _positive(duration, "duration", "s")
-    max_curvature = _positive(max_curvature, "max_curvature", "1/m", zero=True)
+    n = check_n_robots(n_robots)
+    duration = positive_number(duration, "duration", "s")
+    max_curvature = positive_number(max_curvature, "max_curvature", "1/m", zero=True)
     for name, count in (("max_tries", max_tries), ("max_switches", max_switches)):
         if not (
             isinstance(count, (int, np.integer))
@@ -659,14 +414,14 @@ def random(
                     leaders.append((int(pair[0]), int(pair[1])))
             interaction = InteractionGraph(tuple(leaders))
         else:
-            interaction = _graph(graph, n)
+            interaction = graph_of(graph, n)
         scenario = Scenario(
             name="random",
             path=path,
             schedule=schedule,
             graph=interaction,
             duration=duration,
-            initial_noise=_pair(initial_noise),
+            initial_noise=std_pair(initial_noise),
             obstacles=polygons,
             realism_ranges=ranges,
         )
