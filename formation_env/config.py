@@ -38,31 +38,74 @@ class EnvOption(NamedTuple):
 
 
 ENV_OPTIONS: tuple[EnvOption, ...] = (
-    EnvOption("leader", "rhlf", '``"rhlf"``, ``"ideal"`` or ``"agent"``: how R1 moves'),
     EnvOption(
-        "normalize_actions", False, "actions in ``Box(-1, 1)``, mapped onto (22)"
-    ),
-    EnvOption("max_cycles", None, "an upper bound on the episode's steps"),
-    EnvOption("dt", 0.1, "the control period in s, in (0, 1]"),
-    EnvOption("weights", (0.1, 0.1, 0.05), "``(q1, q2, q3) >= 0`` of the cost (13)"),
-    EnvOption(
-        "leader_gains", None, "``RHLFGains`` of the leader's law; its limits are (22)"
+        "leader",
+        "rhlf",
+        "how `R1` moves: the RH-LF law on its reference (`rhlf`), exactly on it "
+        "(`ideal`), or as the agent `robot_1` (`agent`)",
     ),
     EnvOption(
-        "pose_noise", REALISM_DEFAULTS["pose_noise"], "pose noise stds, m, m, rad"
+        "normalize_actions",
+        False,
+        "actions in `Box(-1, 1)`, mapped affinely onto each robot's limits (22)",
+    ),
+    EnvOption("max_cycles", None, "cap on the episode's steps (None: the scenario's)"),
+    EnvOption("dt", 0.1, "control period (the paper's delta), s, in (0, 1]"),
+    EnvOption("weights", (0.1, 0.1, 0.05), "`q1, q2, q3 >= 0` of the stage cost (13)"),
+    EnvOption(
+        "leader_gains",
+        None,
+        "`RHLFGains` of the leader's law (None: the paper's); its `limits` are "
+        "every robot's input limits (22)",
+    ),
+    EnvOption(
+        "pose_noise",
+        REALISM_DEFAULTS["pose_noise"],
+        "std of Gaussian noise on each measured pose `(x, y, theta)`, m, m, rad, "
+        "every step (one number: all three)",
     ),
     EnvOption(
         "actuator_noise",
         REALISM_DEFAULTS["actuator_noise"],
-        "actuator noise stds, m/s, rad/s",
+        "std of Gaussian noise on each applied `(v, omega)`, m/s, rad/s, then "
+        "clipped to the robot's limits",
     ),
-    EnvOption("delay", REALISM_DEFAULTS["delay"], "measurement delay, control steps"),
-    EnvOption("robot_limits", None, "one ``InputLimits`` per robot instead of (22)"),
-    EnvOption("safety_radius", None, "robots are discs of this radius, m"),
-    EnvOption("terminate_on_contact", False, "a contact ends the episode"),
-    EnvOption("contact_penalty", 1.0, "constant part of the contact penalty"),
-    EnvOption("avoidance", False, "the A3 avoidance layer"),
-    EnvOption("avoidance_distance", 0.25, "the gap in m within which A3 acts"),
+    EnvOption(
+        "delay",
+        REALISM_DEFAULTS["delay"],
+        "measurement delay `k`, control steps: robots act on the observation "
+        "measured `k` steps ago",
+    ),
+    EnvOption(
+        "robot_limits",
+        None,
+        "one `InputLimits` or `((v_min, v_max), (omega_min, omega_max))` per "
+        "robot `R1..Rn` instead of (22) for all",
+    ),
+    EnvOption(
+        "safety_radius",
+        None,
+        "robots are discs of this radius, m; the infos get `robot_distance`, "
+        "`contact` (and `obstacle_distance`)",
+    ),
+    EnvOption(
+        "terminate_on_contact",
+        False,
+        "a contact ends the episode (a termination, with the contact penalty); "
+        "needs `safety_radius`",
+    ),
+    EnvOption("contact_penalty", 1.0, "the constant part of the contact penalty, cost"),
+    EnvOption(
+        "avoidance",
+        False,
+        "the A3 avoidance layer overrides commands near robots and obstacles; "
+        "the infos get `avoiding`",
+    ),
+    EnvOption(
+        "avoidance_distance",
+        0.25,
+        "the gap (distance minus contact distance) within which A3 acts, m",
+    ),
 )
 """Every env option, in the order of the docs."""
 
@@ -75,7 +118,7 @@ _REALISM_NAMES = tuple(REALISM_DEFAULTS)
 def options_table() -> str:
     """``ENV_OPTIONS`` as a Markdown table (option, default, meaning)."""
     lines = ["| option | default | meaning |", "|---|---|---|"]
-    lines += [f"| ``{o.name}`` | ``{o.default!r}`` | {o.help} |" for o in ENV_OPTIONS]
+    lines += [f"| `{o.name}` | `{o.default!r}` | {o.help} |" for o in ENV_OPTIONS]
     return "\n".join(lines)
 
 

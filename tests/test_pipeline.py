@@ -91,7 +91,7 @@ def test_zero_weights_are_allowed_by_the_one_validator():
 
 
 def test_one_table_of_options():
-    names = [line.split("``")[1] for line in options_table().splitlines()[2:]]
+    names = [line.split("`")[1] for line in options_table().splitlines()[2:]]
     assert names == list(ENV_OPTION_NAMES)
     config = EnvConfig.from_options()
     assert config.limits == fe.PAPER_LIMITS and config.dt == 0.1

@@ -36,3 +36,14 @@ def test_snippet_runs(index, tmp_path, monkeypatch):
         assert "n_steps=16" in code and "learn(2_000)" in code
     monkeypatch.chdir(tmp_path)
     exec(compile(code, f"README block {index}", "exec"), {"__name__": "__readme__"})
+
+
+def test_the_option_table_is_the_codes():
+    from formation_env.config import options_table
+
+    text = README.read_text()
+    start = text.index("<!-- env-options:start -->\n") + len(
+        "<!-- env-options:start -->\n"
+    )
+    end = text.index("\n<!-- env-options:end -->")
+    assert text[start:end] == options_table()
