@@ -398,7 +398,9 @@ class BatchedFormationEnv:
         """``(B, m, 5)`` float32 observations of the current step."""
         if self.sim.batch_size == 0:
             raise RuntimeError("call reset() first")
-        return self.sim.tracking.observation[:, self.agent_rows].astype(np.float32)
+        rows = self.agent_rows  # contiguous: a view, then one cast
+        observation = self.sim.tracking.observation[:, rows[0] : rows[-1] + 1]
+        return observation.astype(np.float32)
 
     @property
     def poses(self) -> FloatArray:

@@ -266,8 +266,9 @@ STATE_ROWS = slice(5, 15)  # the reference rows (TABLE_FIELDS) of this step
 STATE_DESIRED = slice(15, 18)  # desired poses
 STATE_OBSERVATION = slice(18, 23)  # x_e, y_e, theta_e, v_r, omega_r
 STATE_COST = 23  # stage cost L (13)
-STATE_FORMATION = slice(24, 28)  # actual l_ij, psi_ij, beta_ij, l_kj
+STATE_FORMATION = slice(24, 28)  # actual l_ij, psi_ij, beta_ij, l_kj (if kept)
 STATE_SIZE = 28
+STATE_SIZE_NO_FORMATION = 24  # the block of a simulator that keeps no formation
 
 # The step's parameters (P,): named entries.
 PARAM_LOW = slice(0, 2)  # v_min, omega_min (22)
@@ -349,7 +350,9 @@ def step(
     (as ``formation``).
 
     Args:
-        state: ``(STATE_SIZE, B, n)`` the current state block (read only).
+        state: ``(K, B, n)`` the current state block (read only): ``K`` is
+            ``STATE_SIZE``, or ``STATE_SIZE_NO_FORMATION`` without
+            ``with_formation``.
         wanted: ``(2, B, n)`` the commanded actions.
         params: ``(PARAM_SIZE,)`` limits, tolerance, ``dt``, weights, law.
         leader_mode: ``LEADER_AGENT``, ``LEADER_LAW`` or ``LEADER_IDEAL``.
@@ -357,7 +360,7 @@ def step(
         store: ``(S, T, F, n)`` the reference tables.
         graph: ``(3, B, n)`` first leader, second leader, SSOC flag.
         clock: ``(3, B)`` table, step (advanced here) and last step.
-        out: ``(STATE_SIZE, B, n)`` the new state block.
+        out: ``(K, B, n)`` the new state block.
         clipped: ``(B, n)`` out.
     """
     low = params[PARAM_LOW]

@@ -25,7 +25,8 @@ A stage whose option is off does nothing. With every realism stage off
 ``kernels.step``, its fast implementation; ``step_pipeline`` runs the
 stages one by one, and the tests hold the two equal bit for bit.
 
-The state is one block ``(kernels.STATE_SIZE, B, n)``, component first
+The state is one block ``(kernels.STATE_SIZE, B, n)`` (without the last
+four rows, the actual formation, unless ``with_formation``), component first
 (``kernels.STATE_*`` name its rows): poses, applied actions, reference
 rows, desired poses, observations, costs and the actual formation
 parameters. Each step makes a new block, so the previous step's arrays stay
@@ -59,6 +60,7 @@ from .kernels import (
     STATE_POSE,
     STATE_ROWS,
     STATE_SIZE,
+    STATE_SIZE_NO_FORMATION,
 )
 from .obstacles import FAR, contacts, nearest_obstacle, nearest_robot
 from .realism import DelayLine, EpisodeRealism, NoiseStream, SimRealism, measured_poses
@@ -160,7 +162,8 @@ class FormationSimulator:
         self._real = realism
         self.safety: Safety | None = None
         self.avoiding: NDArray[np.bool_] | None = None
-        self._state = np.zeros((STATE_SIZE, 0, n))
+        self._size = STATE_SIZE if self.with_formation else STATE_SIZE_NO_FORMATION
+        self._state = np.zeros((self._size, 0, n))
         self._graph = np.zeros((3, 0, n), dtype=np.intp)
         self._clock = np.zeros((3, 0), dtype=np.intp)
         self._low = np.zeros((2, 0, n))  # each robot's limits (22), per episode
@@ -224,7 +227,7 @@ class FormationSimulator:
 
     @property
     def state(self) -> FloatArray:
-        """``(kernels.STATE_SIZE, B, n)`` the state block (read it, do not write)."""
+        """``(K, B, n)`` the state block, rows ``kernels.STATE_*`` (read only)."""
         return self._state
 
     @property
@@ -287,15 +290,18 @@ class FormationSimulator:
 
     def formation(self) -> tuple[FloatArray, FloatArray]:
         """Actual and desired ``(B, n, 4)`` ``(l_ij, psi_ij, beta_ij, l_kj)``."""
-        if not self.with_formation:
+        if self.with_formation:
+            actual = self._state[STATE_FORMATION]
+        else:
+            actual = np.empty((4,) + self._state.shape[1:])
             kernels.formation(
                 self._state[STATE_POSE],
                 self._graph[GRAPH_FIRST],
                 self._graph[GRAPH_SECOND],
-                self._state[STATE_FORMATION],
+                actual,
             )
         return (
-            self._state[STATE_FORMATION].transpose(1, 2, 0),
+            actual.transpose(1, 2, 0),
             self._state[STATE_ROWS][FORMATION].transpose(1, 2, 0),
         )
 
@@ -320,15 +326,20 @@ class FormationSimulator:
         if self._real is not None:
             self._check_episodes(everyone, episodes, rngs)
         n = self.n_robots
-        self._state = np.zeros((STATE_SIZE, batch, n))
+        # The old state goes first (unless a caller holds it), then the new.
+        self._tracking = None
+        self._state = self._error = np.zeros((self._size, 0, n))
+        self._state = np.zeros((self._size, batch, n))
         self._graph = np.zeros((3, batch, n), dtype=np.intp)
         self._clock = np.zeros((3, batch), dtype=np.intp)
+        # Each robot's limits: (22) for all (read-only views), or per episode.
         self._low = np.broadcast_to(self.limits.low[:, None, None], (2, batch, n))
         self._high = np.broadcast_to(self.limits.high[:, None, None], (2, batch, n))
-        self._low, self._high = self._low.copy(), self._high.copy()
-        self._pose_std = np.zeros((3, batch, 1))
-        self._act_std = np.zeros((2, batch, 1))
-        self._delay = np.zeros(batch, dtype=np.intp)
+        if self._real is not None:
+            self._low, self._high = self._low.copy(), self._high.copy()
+            self._pose_std = np.zeros((3, batch, 1))
+            self._act_std = np.zeros((2, batch, 1))
+            self._delay = np.zeros(batch, dtype=np.intp)
         self._start(everyone, soa, index, episodes, rngs)
         return self.tracking
 
@@ -370,19 +381,24 @@ class FormationSimulator:
     ) -> None:
         """Put ``slots`` at step 0 of ``table_index`` from poses ``soa (3, k, n)``."""
         store = self.store
-        self._clock[CLOCK_TABLE, slots] = table_index
-        self._clock[CLOCK_STEP, slots] = 0
-        self._clock[CLOCK_LAST, slots] = store.last_step[table_index]
-        self._graph[:, slots] = store.graph[table_index].transpose(1, 0, 2)
+        # All formations: by a slice, so that nothing is gathered twice.
+        where: NDArray[np.intp] | slice = (
+            slice(None) if slots.size == self.batch_size else slots
+        )
+        self._clock[CLOCK_TABLE, where] = table_index
+        self._clock[CLOCK_STEP, where] = 0
+        self._clock[CLOCK_LAST, where] = store.last_step[table_index]
+        self._graph[:, where] = store.graph[table_index].transpose(1, 0, 2)
         state = self._state
         rows = store.rows(table_index, np.zeros(slots.size, dtype=np.intp))
         if self.leader == "ideal":
             soa[:, :, 0] = rows[POSE, :, 0]
-        state[STATE_POSE, slots] = soa
-        state[STATE_ACTION, slots] = 0.0
-        state[STATE_ROWS, slots] = rows
+        state[STATE_POSE, where] = soa
+        state[STATE_ACTION, where] = 0.0
+        state[STATE_ROWS, where] = rows
+        del rows
         if self._real is None:
-            self._track(slots)
+            self._track(None if isinstance(where, slice) else slots)
         else:  # every formation's measurement again: the same numbers
             self._set_episodes(slots, episodes, rngs)
             self._track(None)
@@ -529,33 +545,37 @@ class FormationSimulator:
     def _track(self, slots: NDArray[np.intp] | None) -> None:
         """Stage 7: desired poses, true observations, costs (of ``slots``)."""
         state = self._state
-        graph = self._graph if slots is None else self._graph[:, slots]
-        pose = state[STATE_POSE] if slots is None else state[STATE_POSE][:, slots]
-        rows = state[STATE_ROWS] if slots is None else state[STATE_ROWS][:, slots]
-        shape = pose.shape[1:]
-        desired = np.empty((3,) + shape)
-        observation = np.empty((5,) + shape)
-        cost = np.empty(shape)
-        ssoc = graph[GRAPH_SSOC].astype(bool)
+        if slots is None:  # straight into the state's rows
+            graph, pose, rows = self._graph, state[STATE_POSE], state[STATE_ROWS]
+            desired, observation = state[STATE_DESIRED], state[STATE_OBSERVATION]
+            cost = state[STATE_COST]
+            actual = state[STATE_FORMATION] if self.with_formation else None
+        else:
+            graph = self._graph[:, slots]
+            pose, rows = state[STATE_POSE][:, slots], state[STATE_ROWS][:, slots]
+            shape = pose.shape[1:]
+            desired, observation = np.empty((3,) + shape), np.empty((5,) + shape)
+            cost = np.empty(shape)
+            actual = np.empty((4,) + shape) if self.with_formation else None
         kernels.track(
             pose,
             rows,
             graph[GRAPH_FIRST],
             graph[GRAPH_SECOND],
-            ssoc,
+            graph[GRAPH_SSOC].astype(bool),
             self._params[kernels.PARAM_WEIGHTS],
             desired,
             observation,
             cost,
         )
-        where = slice(None) if slots is None else slots
-        state[STATE_DESIRED, where] = desired
-        state[STATE_OBSERVATION, where] = observation
-        state[STATE_COST, where] = cost
-        if self.with_formation:
-            actual = np.empty((4,) + shape)
+        if actual is not None:
             kernels.formation(pose, graph[GRAPH_FIRST], graph[GRAPH_SECOND], actual)
-            state[STATE_FORMATION, where] = actual
+        if slots is not None:
+            state[STATE_DESIRED, slots] = desired
+            state[STATE_OBSERVATION, slots] = observation
+            state[STATE_COST, slots] = cost
+            if actual is not None:
+                state[STATE_FORMATION, slots] = actual
         if self._real is not None:
             self._error = state[STATE_OBSERVATION][:3].copy()
 
