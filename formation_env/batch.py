@@ -28,7 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import kernels
 from .actions import ActionMap, agent_name, agent_rows
-from .config import EnvConfig
+from .config import EnvConfig, OptionsView
 from .episodes import EpisodeSource
 from .prefetch import EpisodePrefetcher, PrefetchError
 from .realism import EpisodeRealism, RealismDraw, episode_realism, sim_realism
@@ -81,7 +81,7 @@ def _count(value: Any, name: str, low: int, high: int) -> int:
     return int(value)
 
 
-class BatchedFormationEnv:
+class BatchedFormationEnv(OptionsView):
     """``B`` formations of the formation task, on arrays, with auto-reset.
 
     Agents, observations, actions and rewards are those of ``FormationEnv``
@@ -152,7 +152,7 @@ class BatchedFormationEnv:
                 f"every formation needs the same number of robots, got {sorted(counts)}"
             )
         n = counts.pop()
-        self.config = config = config.for_robots(n)
+        self._config = config = config.for_robots(n)
         self.n_robots = n
         self.agent_rows = agent_rows(n, config.leader == "agent")
         self.possible_agents = [agent_name(j) for j in self.agent_rows]
@@ -222,47 +222,6 @@ class BatchedFormationEnv:
         self._normalized_clipped = np.zeros((batch, self.n_agents), dtype=bool)
         self._no_info = np.zeros((0, 0, 0))
         self._prefetch = self._prefetcher(prefetch)
-
-    # The options, as attributes of the env (read them; the config is frozen).
-    @property
-    def leader(self) -> str:
-        """How ``R_1`` moves (``config.leader``)."""
-        return self.config.leader
-
-    @property
-    def normalize_actions(self) -> bool:
-        """Whether agents act in ``Box(-1, 1)``."""
-        return self.config.normalize_actions
-
-    @property
-    def max_cycles(self) -> int | None:
-        """An upper bound on the episode's steps, or None."""
-        return self.config.max_cycles
-
-    @property
-    def dt(self) -> float:
-        """The control period in s."""
-        return self.config.dt
-
-    @property
-    def weights(self) -> Any:
-        """The stage-cost weights (13)."""
-        return self.config.weights
-
-    @property
-    def leader_gains(self) -> Any:
-        """The leader's RH-LF law."""
-        return self.config.leader_gains
-
-    @property
-    def limits(self) -> Any:
-        """The input limits (22)."""
-        return self.config.limits
-
-    @property
-    def realism(self) -> Any:
-        """The realism options."""
-        return self.config.realism
 
     # ------------------------------------------------------------------ API
 

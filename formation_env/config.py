@@ -246,3 +246,54 @@ class EnvConfig:
             return self
         checked = check_limits(limits, n_robots)
         return replace(self, realism=replace(self.realism, robot_limits=checked))
+
+
+class OptionsView:
+    """The env options as read-only attributes of an env (from its ``_config``)."""
+
+    _config: EnvConfig
+
+    @property
+    def config(self) -> EnvConfig:
+        """The checked env options (frozen)."""
+        return self._config
+
+    @property
+    def leader(self) -> str:
+        """How ``R_1`` moves (one of ``LEADER_MODES``)."""
+        return self.config.leader
+
+    @property
+    def normalize_actions(self) -> bool:
+        """Whether agents act in ``Box(-1, 1)``."""
+        return self.config.normalize_actions
+
+    @property
+    def max_cycles(self) -> int | None:
+        """An upper bound on the episode's steps, or None."""
+        return self.config.max_cycles
+
+    @property
+    def dt(self) -> float:
+        """The control period in s."""
+        return self.config.dt
+
+    @property
+    def weights(self) -> CostWeights:
+        """The stage-cost weights (13)."""
+        return self.config.weights
+
+    @property
+    def leader_gains(self) -> RHLFGains:
+        """The leader's RH-LF law."""
+        return self.config.leader_gains
+
+    @property
+    def limits(self) -> InputLimits:
+        """The input limits (22)."""
+        return self.config.limits
+
+    @property
+    def realism(self) -> RealismOptions:
+        """The realism options."""
+        return self.config.realism

@@ -10,20 +10,18 @@ import numpy as np
 from pettingzoo import ParallelEnv
 
 from .batch import BatchedFormationEnv
-from .config import ENV_OPTION_NAMES, EnvConfig, split_options
+from .config import ENV_OPTION_NAMES, EnvConfig, OptionsView, split_options
 from .kernels import INFO_ROWS
-from .realism import RealismOptions
 from .scenario import Scenario
 from .scenarios import get_scenario
 from .simulator import FormationSimulator
-from .tracking import CostWeights
-from .unicycle import FloatArray, InputLimits
+from .unicycle import FloatArray
 
 ENV_OPTIONS = ENV_OPTION_NAMES
 """The env's own options (any other keyword is a scenario option)."""
 
 
-class FormationEnv(ParallelEnv):
+class FormationEnv(OptionsView, ParallelEnv):
     """Leader-follower formation tracking of unicycle robots (Chen, Sun, Yang, 2008).
 
     ## Description
@@ -201,46 +199,10 @@ class FormationEnv(ParallelEnv):
         self._renderer: Any = None
         self._step_count = 0
 
-    # The options, as the batched env holds them.
     @property
     def config(self) -> EnvConfig:
         """The checked env options."""
         return self.batch.config
-
-    @property
-    def leader(self) -> str:
-        """How ``R_1`` moves."""
-        return self.config.leader
-
-    @property
-    def normalize_actions(self) -> bool:
-        """Whether agents act in ``Box(-1, 1)``."""
-        return self.config.normalize_actions
-
-    @property
-    def dt(self) -> float:
-        """The control period in s."""
-        return self.config.dt
-
-    @property
-    def weights(self) -> CostWeights:
-        """The stage-cost weights (13)."""
-        return self.config.weights
-
-    @property
-    def leader_gains(self) -> Any:
-        """The leader's RH-LF law."""
-        return self.config.leader_gains
-
-    @property
-    def limits(self) -> InputLimits:
-        """The input limits (22)."""
-        return self.config.limits
-
-    @property
-    def realism(self) -> RealismOptions:
-        """The realism options."""
-        return self.config.realism
 
     @property
     def max_cycles(self) -> int | None:
@@ -254,7 +216,7 @@ class FormationEnv(ParallelEnv):
     @max_cycles.setter
     def max_cycles(self, value: int | None) -> None:
         checked = EnvConfig.from_options(max_cycles=value).max_cycles
-        self.batch.config = replace(self.batch.config, max_cycles=checked)
+        self.batch._config = replace(self.batch.config, max_cycles=checked)
 
     @property
     def sim(self) -> FormationSimulator | None:

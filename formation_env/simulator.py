@@ -557,17 +557,7 @@ class FormationSimulator:
             desired, observation = np.empty((3,) + shape), np.empty((5,) + shape)
             cost = np.empty(shape)
             actual = np.empty((4,) + shape) if self.with_formation else None
-        kernels.track(
-            pose,
-            rows,
-            graph[GRAPH_FIRST],
-            graph[GRAPH_SECOND],
-            graph[GRAPH_SSOC].astype(bool),
-            self._params[kernels.PARAM_WEIGHTS],
-            desired,
-            observation,
-            cost,
-        )
+        self._track_into(pose, rows, graph, (desired, observation, cost))
         if actual is not None:
             kernels.formation(pose, graph[GRAPH_FIRST], graph[GRAPH_SECOND], actual)
         if slots is not None:
@@ -639,22 +629,32 @@ class FormationSimulator:
     def _observe_from(self, measured: FloatArray) -> FloatArray:
         """The observations ``(5, B, n)`` seen from measured poses ``(3, B, n)``."""
         shape = measured.shape[1:]
-        graph = self._graph
-        desired = np.empty((3,) + shape)
         observation = np.empty((5,) + shape)
-        cost = np.empty(shape)
-        kernels.track(
+        self._track_into(
             measured,
             self._state[STATE_ROWS],
+            self._graph,
+            (np.empty((3,) + shape), observation, np.empty(shape)),
+        )
+        return observation
+
+    def _track_into(
+        self,
+        pose: FloatArray,
+        rows: FloatArray,
+        graph: NDArray[np.intp],
+        out: tuple[FloatArray, FloatArray, FloatArray],
+    ) -> None:
+        """``kernels.track`` of ``pose`` on ``rows``: desired, observation, cost."""
+        kernels.track(
+            pose,
+            rows,
             graph[GRAPH_FIRST],
             graph[GRAPH_SECOND],
             graph[GRAPH_SSOC].astype(bool),
             self._params[kernels.PARAM_WEIGHTS],
-            desired,
-            observation,
-            cost,
+            *out,
         )
-        return observation
 
     def _safety(self, radius: float) -> Safety:
         """Distances and contacts of the true poses."""
