@@ -274,3 +274,27 @@ def test_simulator_reset_to_another_batch_size():
     for _ in range(3):
         sim.step(np.zeros((2, 3, 2)))
     assert sim.poses.shape == (2, 3, 3)
+
+
+def test_reset_slots_takes_indices_or_a_mask_and_nothing_else():
+    env = BatchedFormationEnv(4, "random", auto_reset=False)
+    env.reset(seed=0)
+    for _ in range(5):
+        env.step(np.zeros((4, env.n_agents, 2)))
+    before = env.step_count.copy()
+    env.reset(slots=np.array([True, False, True, False]))
+    assert env.step_count.tolist() == [0, before[1], 0, before[3]]
+    env.reset(slots=[3])
+    assert env.step_count.tolist() == [0, before[1], 0, 0]
+    for bad in ([2.7], ["0"], [7], [-1], np.array([True, False]), [[0, 1]]):
+        with pytest.raises(ValueError, match="slots must be"):
+            env.reset(slots=bad)
+    assert env.step_count.tolist() == [0, before[1], 0, 0]  # nothing was reset
+
+
+def test_a_bool_seed_is_refused():
+    env = BatchedFormationEnv(2, "paper")
+    with pytest.raises(ValueError, match="seed must be an integer"):
+        env.reset(seed=True)
+    with pytest.raises(ValueError, match="seed must be an integer"):
+        formation_env.parallel_env("paper").reset(seed=True)
