@@ -18,14 +18,14 @@ $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q "torch==2.13.0"
-	$(PY) -m pip install -q -e ".[render,plots,rl,torchrl,test]"
+	$(PY) -m pip install -q -e ".[render,plots,rl,torchrl,mpc,test]"
 	touch $(STAMP)
 
 $(RLLIB_STAMP): pyproject.toml
 	python3 -m venv $(RLLIB_VENV)
 	$(RLLIB_PY) -m pip install -q --upgrade pip
 	$(RLLIB_PY) -m pip install -q "torch==2.13.0"
-	$(RLLIB_PY) -m pip install -q -e ".[render,plots,rl,torchrl,rllib,test]"
+	$(RLLIB_PY) -m pip install -q -e ".[render,plots,rl,torchrl,rllib,mpc,test]"
 	touch $(RLLIB_STAMP)
 
 paper: $(STAMP)
