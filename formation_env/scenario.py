@@ -94,6 +94,8 @@ class Scenario:
             every episode (domain randomization), or None: the episode's
             draws are a ``RealismDraw`` of ``formation_env.episodes.Episode``,
             not part of the (static) scenario.
+        fitted: The factors ``(space, time)`` by which the path was stretched
+            to respect (22) (``formation_env.fitting``); ``(1, 1)``: as built.
     """
 
     name: str
@@ -105,6 +107,7 @@ class Scenario:
     initial_noise: tuple[float, float] = (0.0, 0.0)
     obstacles: tuple[FloatArray, ...] = ()
     realism_ranges: RealismRanges | None = None
+    fitted: tuple[float, float] = (1.0, 1.0)
     _tables: dict[float, ReferenceTable] = field(
         default_factory=dict, init=False, repr=False, compare=False
     )

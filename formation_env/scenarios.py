@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from .fitting import fit_to_limits
 from .obstacles import as_polygons
 from .path import LeaderPath, PiecewiseLinear, ramped_turn_rate
 from .realism import MAX_DELAY, check_range
@@ -102,6 +103,8 @@ def collateral_shape(n: int) -> FloatArray:
 
 
 def _one_shape(
+    dt: float,
+    limits: InputLimits,
     name: str,
     path: LeaderPath,
     duration: float,
@@ -113,8 +116,12 @@ def _one_shape(
     initial_noise: Any,
     obstacles: Any,
 ) -> Scenario:
-    """A scenario that keeps one shape the whole way (straight, circle, S-curve)."""
-    return Scenario(
+    """A scenario that keeps one shape the whole way (straight, circle, S-curve).
+
+    Fitted to the limits (22) on ``dt`` (``formation_env.fitting``): as
+    built if it respects them, else stretched in space, then in time.
+    """
+    scenario = Scenario(
         name=name,
         path=path,
         schedule=FormationSchedule({shape: make_shape(shape, n, spacing)}, shape),
@@ -124,6 +131,7 @@ def _one_shape(
         initial_noise=std_pair(initial_noise),
         obstacles=obstacles,
     )
+    return fit_to_limits(scenario, dt, limits)
 
 
 def straight(
@@ -136,6 +144,9 @@ def straight(
     initial_poses: Any = None,
     initial_noise: tuple[float, float] = (0.3, 0.3),
     obstacles: Any = (),
+    *,
+    dt: float = 0.1,
+    limits: InputLimits = PAPER_LIMITS,
 ) -> Scenario:
     """One formation driving a straight line along +x from the origin.
 
@@ -149,6 +160,8 @@ def straight(
         initial_poses: ``(n, 3)`` start poses (default: the references).
         initial_noise: Start-pose noise stds (m, rad) drawn at each reset.
         obstacles: Static obstacles: polygons, lists of ``(x, y)`` in m.
+        dt: The env's control period in s (the grid the fit is checked on).
+        limits: The env's input limits (22) (those the fit must respect).
     """
     n = check_n_robots(n_robots)
     spacing = positive_number(spacing, "spacing", "m")
@@ -160,6 +173,8 @@ def straight(
         PiecewiseLinear.constant(0.0),
     )
     return _one_shape(
+        dt,
+        limits,
         "straight",
         path,
         duration,
@@ -184,6 +199,9 @@ def circle(
     initial_poses: Any = None,
     initial_noise: tuple[float, float] = (0.3, 0.3),
     obstacles: Any = (),
+    *,
+    dt: float = 0.1,
+    limits: InputLimits = PAPER_LIMITS,
 ) -> Scenario:
     """A 5 s straight lead-in, then ``laps`` turns of a left circle.
 
@@ -198,6 +216,8 @@ def circle(
         initial_poses: ``(n, 3)`` start poses (default: the references).
         initial_noise: Start-pose noise stds (m, rad) drawn at each reset.
         obstacles: Static obstacles: polygons, lists of ``(x, y)`` in m.
+        dt: The env's control period in s (the grid the fit is checked on).
+        limits: The env's input limits (22) (those the fit must respect).
     """
     n = check_n_robots(n_robots)
     spacing = positive_number(spacing, "spacing", "m")
@@ -212,6 +232,8 @@ def circle(
         ramped_turn_rate([(0.0, 0.0), (lead_in, omega)], 3.0),
     )
     return _one_shape(
+        dt,
+        limits,
         "circle",
         path,
         lead_in + laps * 2.0 * np.pi / omega,
@@ -235,6 +257,9 @@ def s_curve(
     initial_poses: Any = None,
     initial_noise: tuple[float, float] = (0.3, 0.3),
     obstacles: Any = (),
+    *,
+    dt: float = 0.1,
+    limits: InputLimits = PAPER_LIMITS,
 ) -> Scenario:
     """An S: 5 s straight, a 90-degree left arc, a 90-degree right arc, 5 s straight.
 
@@ -248,6 +273,8 @@ def s_curve(
         initial_poses: ``(n, 3)`` start poses (default: the references).
         initial_noise: Start-pose noise stds (m, rad) drawn at each reset.
         obstacles: Static obstacles: polygons, lists of ``(x, y)`` in m.
+        dt: The env's control period in s (the grid the fit is checked on).
+        limits: The env's input limits (22) (those the fit must respect).
     """
     n = check_n_robots(n_robots)
     spacing = positive_number(spacing, "spacing", "m")
@@ -262,6 +289,8 @@ def s_curve(
         ramped_turn_rate([(0.0, 0.0), (t1, omega), (t2, -omega), (t3, 0.0)], 3.0),
     )
     return _one_shape(
+        dt,
+        limits,
         "s_curve",
         path,
         t3 + 5.0,
@@ -488,7 +517,14 @@ class ScenarioSpec:
             )
         if self.randomized:
             return self.builder(rng, **options, dt=dt, limits=limits)
+        if self.fitted:
+            return self.builder(**options, dt=dt, limits=limits)
         return self.builder(**options)
+
+    @property
+    def fitted(self) -> bool:
+        """Whether the builder fits its scenario to the env's ``dt`` and limits."""
+        return "dt" in inspect.signature(self.builder).parameters
 
 
 SCENARIOS: Mapping[str, ScenarioSpec] = {
