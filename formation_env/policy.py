@@ -221,6 +221,11 @@ NAMED_POLICIES: dict[str, NamedPolicy] = {
         "baselines:KanayamaPolicy",
         "Kanayama et al. (1990) tracking law (baselines.KanayamaPolicy)",
     ),
+    "nmpc": NamedPolicy(
+        "baselines:NMPCPolicy",
+        "nonlinear MPC of (9), (12), (13) under (6) and (22), by IPOPT "
+        "(baselines.NMPCPolicy; the mpc extra)",
+    ),
     "ppo": NamedPolicy(
         TRAINED_AGENT_LOADER,
         "the shipped PPO follower (agents/models/ppo)",

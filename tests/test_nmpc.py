@@ -1,0 +1,130 @@
+"""NMPC (baselines.NMPCPolicy): its prediction, its optimality, its interface."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+
+import formation_env
+from baselines import NMPCConfig, NMPCPolicy, RecedingHorizonConfig, plan
+from baselines.symbolic import require_casadi
+from formation_env.control import RHLFGains
+from formation_env.policy import resolve_policy
+from formation_env.tracking import PAPER_WEIGHTS, error_dynamics
+
+ca = pytest.importorskip("casadi")
+
+from baselines.nmpc import horizon_cost  # noqa: E402
+
+
+def rk4_horizon_cost(obs, inputs, step, substeps=400):
+    """``J`` (9) of an input sequence by a fine RK4 of the error dynamics (6)."""
+    error = np.array(obs[:3], dtype=float)
+    v_r, omega_r = obs[3], obs[4]
+    q = PAPER_WEIGHTS.as_array()
+    h = step / substeps
+    cost = 0.0
+    for action in inputs:
+        for _ in range(substeps):
+            k1 = error_dynamics(error, v_r, omega_r, action)
+            k2 = error_dynamics(error + h / 2 * k1, v_r, omega_r, action)
+            k3 = error_dynamics(error + h / 2 * k2, v_r, omega_r, action)
+            k4 = error_dynamics(error + h * k3, v_r, omega_r, action)
+            error = error + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        cost += step * float(q @ error**2)
+    return cost + 0.5 * float(error @ error)
+
+
+def test_the_prediction_is_the_exact_solution_of_the_error_dynamics():
+    rng = np.random.default_rng(3)
+    steps, step = 6, 0.2
+    for _ in range(3):
+        obs = np.array([*rng.uniform(-1, 1, 2), rng.uniform(-2, 2), 0.3, 0.2])
+        inputs = np.column_stack(
+            [rng.uniform(-0.5, 0.6, steps), rng.uniform(-0.5, 0.5, steps)]
+        )
+        u = ca.SX.sym("u", 2 * steps)
+        o = ca.SX.sym("o", 5)
+        f = ca.Function("J", [u, o], [horizon_cost(u, o, steps, step, PAPER_WEIGHTS)])
+        predicted = float(f(inputs.reshape(-1), obs))
+        assert predicted == pytest.approx(rk4_horizon_cost(obs, inputs, step), rel=1e-9)
+
+
+def test_on_the_reference_it_applies_the_reference_velocities():
+    # Zero error, feasible (v_r, omega_r): J = 0 exactly there, and only there.
+    policy = NMPCPolicy(NMPCConfig(tolerance=1e-10))
+    action = policy.act([0.0, 0.0, 0.0, 0.3, 0.1])
+    np.testing.assert_allclose(action, [0.3, 0.1], atol=1e-5)
+    assert policy.last_cost < 1e-9
+
+
+def test_its_plan_is_no_worse_than_the_rhlf_candidates():
+    # The closed loop of every RH-LF candidate is one input sequence of the
+    # same horizon: the optimum over all sequences cannot predict more.
+    config = RecedingHorizonConfig(horizon=1.0)
+    observations = np.array(
+        [[0.5, -0.4, 0.3, 0.3, 0.05], [-0.2, 0.8, -1.0, 0.25, -0.1]]
+    )
+    chosen = plan(observations, RHLFGains(), config)
+    policy = NMPCPolicy(NMPCConfig(horizon=1.0, tolerance=1e-10))
+    for obs, rh_cost in zip(observations, chosen.cost, strict=True):
+        policy.reset()
+        action = policy.act(obs)
+        assert policy.last_status == "Solve_Succeeded"
+        assert policy.last_cost <= rh_cost + 1e-9
+        assert policy.last_cost < 0.999 * rh_cost  # and strictly better here
+        assert np.all(action >= [-0.5, -0.5]) and np.all(action <= [0.6, 0.5])
+
+
+def test_it_runs_in_the_env_by_name_inside_the_limits_and_warm_starts():
+    env = formation_env.parallel_env(scenario="paper", max_cycles=8)
+    policy = resolve_policy("nmpc")
+    assert isinstance(policy, NMPCPolicy)
+    observations, _ = env.reset(seed=0)
+    policy.reset()
+    iterations = []
+    while env.agents:
+        actions = policy(observations)
+        iterations.append(policy.last_iterations)
+        for action in actions.values():
+            assert action.dtype == np.float32
+            assert -0.5 <= action[0] <= 0.6 and -0.5 <= action[1] <= 0.5
+        observations, *_ = env.step(actions)
+    # the shifted previous plan is a good start: later solves take few steps
+    assert max(iterations[3:]) < iterations[0]
+    policy.reset()
+    assert not policy._guess
+
+
+def test_batch_shapes_and_bad_input():
+    policy = NMPCPolicy(NMPCConfig(horizon=0.5))
+    obs = np.zeros((2, 3, 5))
+    obs[..., 3] = 0.3
+    assert policy.act(obs).shape == (2, 3, 2)
+    assert policy.act(np.zeros((0, 5))).shape == (0, 2)
+    with pytest.raises(ValueError, match="shape"):
+        policy.act(np.zeros(4))
+    with pytest.raises(ValueError, match="finite"):
+        policy.act([np.nan, 0, 0, 0.3, 0])
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"step": 0.0}, "step"),
+        ({"horizon": 0.05}, "horizon"),
+        ({"tolerance": -1.0}, "tolerance"),
+        ({"max_iterations": 0}, "max_iterations"),
+    ],
+)
+def test_bad_config_is_refused(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        NMPCConfig(**kwargs)
+
+
+def test_without_casadi_the_error_names_the_extra(monkeypatch):
+    monkeypatch.setitem(sys.modules, "casadi", None)
+    with pytest.raises(ImportError, match=r"\.\[mpc\]"):
+        require_casadi()
