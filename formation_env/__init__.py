@@ -73,6 +73,16 @@ def env(scenario: str = "paper", render_mode: str | None = None, **options: Any)
 
 
 def _register() -> None:
+    import gymnasium
+
+    from .follower import ENV_ID
+
+    if ENV_ID not in gymnasium.registry:
+        gymnasium.register(
+            id=ENV_ID,
+            entry_point="formation_env.follower:FollowerEnv",
+            vector_entry_point="formation_env.follower:FollowerVectorEnv",
+        )
     try:
         from pettingzoo.env_registry.registration import parallel_registry, register
     except ImportError:  # pragma: no cover - pettingzoo < 1.27 has no registry

@@ -3,7 +3,8 @@
 One command (``make bench``)::
 
     .venv/bin/python scripts/benchmark.py [--quick] [--repeats K] [--seconds S]
-        [--sections single,batched,rhlf,ppo,memory,soak] [--no-peers] [--no-ppo]
+        [--sections single,batched,gymnasium,rhlf,ppo,memory,soak]
+        [--no-peers] [--no-ppo]
 
 prints, on this machine, in one process (numpy and the numba kernels are
 single-threaded; torch is set to one thread, also for the peers):
@@ -74,7 +75,7 @@ import numpy as np  # noqa: E402
 
 BATCH_SIZES = (1, 64, 1024, 4096)
 RHLF_BATCHES = (8192, 65536, 1048576)
-SECTIONS = ("single", "batched", "rhlf", "ppo", "memory", "soak")
+SECTIONS = ("single", "batched", "gymnasium", "rhlf", "ppo", "memory", "soak")
 
 CLOCK = time.process_time
 """Rates are per second of this process's CPU time (one thread): what one idle
@@ -350,6 +351,38 @@ def batched_setup(batch: int) -> Setup:
             env.step(pool[i & 7])
 
         return step, float(batch)
+
+    return setup
+
+
+GYMNASIUM_COPIES = 1024
+"""Copies of ``formation_env/Follower-v0`` in the vector-env figures."""
+
+
+def follower_vector_setup(copies: int, sync: bool) -> Setup:
+    """``Follower-v0`` env-steps/s: its vector form, or ``SyncVectorEnv`` of it."""
+
+    def setup() -> tuple[Callable[[int], Any], float]:
+        from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+        from formation_env.follower import FollowerEnv, FollowerVectorEnv
+
+        if sync:
+            env: Any = SyncVectorEnv(
+                [lambda: FollowerEnv("paper") for _ in range(copies)],
+                autoreset_mode=AutoresetMode.SAME_STEP,
+            )
+        else:
+            env = FollowerVectorEnv(copies, "paper")
+        env.reset(seed=0)
+        low, high = env.single_action_space.low, env.single_action_space.high
+        pool = np.random.default_rng(0).uniform(low, high, (8, copies, 2))
+        pool = pool.astype(np.float32)
+
+        def step(i: int) -> None:
+            env.step(pool[i & 7])
+
+        return step, float(copies)
 
     return setup
 
@@ -962,6 +995,31 @@ def main(argv: list[str] | None = None) -> int:
                 ratio_text(paired_ratio(rate, peer_rate)),
             )
 
+    if "gymnasium" in run:
+        copies = GYMNASIUM_COPIES
+        say(
+            f"\nGymnasium face (formation_env/Follower-v0 'paper', {copies} copies, "
+            "the other robots on RH-LF; same-step autoreset)"
+        )
+        out = measure(
+            [
+                ("vector", follower_vector_setup(copies, sync=False)),
+                ("sync", follower_vector_setup(copies, sync=True)),
+            ],
+            repeats,
+            seconds,
+        )
+        vector_rate = record("gym_vector", "FollowerVectorEnv", out["vector"])
+        sync_rate = record("gym_sync", "SyncVectorEnv(FollowerEnv)", out["sync"])
+        results["gym/sync"] = paired_ratio(vector_rate, sync_rate)
+        line("FollowerVectorEnv (batched simulator)", vector_rate, "env-steps/s")
+        line(
+            "SyncVectorEnv of FollowerEnv",
+            sync_rate,
+            "env-steps/s",
+            ratio_text(results["gym/sync"]),
+        )
+
     if "rhlf" in run:
         say("\nRH-LF feedback law (eq. 14, gains 23, switch, clipping), batched")
         setups = [(f"rhlf{batch}", rhlf_setup(batch)) for batch in RHLF_BATCHES]
@@ -1066,6 +1124,14 @@ def main(argv: list[str] | None = None) -> int:
             "batched B=4096 >= 1,000,000 formation-steps/s",
             result("batch4096", "batched"),
             1e6,
+        ),
+        Target(
+            f"Follower-v0 vector env >= 10x SyncVectorEnv at {GYMNASIUM_COPIES} "
+            "copies",
+            result("gym/sync", "gymnasium"),
+            10.0,
+            fmt=",.1f",
+            suffix="x",
         ),
         Target(
             "RH-LF feedback >= 10,000,000 actions/s (8192/call)",

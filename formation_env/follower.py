@@ -1,0 +1,403 @@
+"""The formation task as a single-agent Gymnasium env: one follower learns.
+
+``FollowerEnv`` is ``formation_env/Follower-v0``: the formation of
+``FormationEnv`` where one follower (the *learner*) is driven by the caller
+and every other robot by a policy (the RH-LF law (14)/(23) by default, or
+any ``--policy`` spec). Observation, action, reward, episode end and options
+are those of the learner in ``FormationEnv``; its info is the learner's
+info dict there.
+
+``FollowerVectorEnv`` is its vector form on the batched simulator (the
+``vector_entry_point`` of ``formation_env/Follower-v0``): ``N`` formations
+stepped at once, with Gymnasium's same-step autoreset. Copy ``i`` seeded
+with ``s + i`` runs exactly the episodes of ``FollowerEnv`` reset with
+``seed = s + i``, and the same observations, rewards, ends and infos as
+``SyncVectorEnv`` of ``FollowerEnv`` with ``autoreset_mode=SAME_STEP``
+(``tests/test_follower.py`` holds them equal).
+
+```python
+>>> import gymnasium
+>>> import formation_env
+>>> env = gymnasium.make("formation_env/Follower-v0", scenario="paper")
+>>> observation, info = env.reset(seed=0)
+>>> observation.shape
+(5,)
+
+```
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+from numpy.typing import NDArray
+
+from .actions import agent_name
+from .batch import BatchedFormationEnv
+from .config import split_options
+from .control import rhlf_action
+from .env import FormationEnv
+from .kernels import INFO_ROWS
+from .policy import resolve_policy
+from .unicycle import FloatArray
+
+ENV_ID = "formation_env/Follower-v0"
+"""The Gymnasium id of ``FollowerEnv`` (and of ``FollowerVectorEnv``)."""
+
+DEFAULT_OTHERS = "rhlf"
+"""The policy of the other robots by default: the RH-LF feedback law."""
+
+
+class OtherRobots:
+    """The policy that drives every robot but the learner, on arrays.
+
+    ``"rhlf"`` is the RH-LF feedback law (14) with the gains (23) and the
+    env's own law parameters (``formation_env.control``); any other spec is
+    resolved as ``--policy`` is (``formation_env.policy.resolve_policy``).
+    """
+
+    def __init__(self, spec: Any, gains: Any) -> None:
+        self.spec = spec
+        self._gains = gains
+        self._policy = None if spec == DEFAULT_OTHERS else _policy_of(spec)
+
+    def reset(self) -> None:
+        """Start of an episode (the policy's ``reset``, if it has one)."""
+        reset = getattr(self._policy, "reset", None)
+        if callable(reset):
+            reset()
+
+    def act(self, observation: FloatArray) -> FloatArray:
+        """Actions ``(..., 2)`` for observations ``(..., 5)``."""
+        if self._policy is None:
+            return rhlf_action(observation, self._gains)
+        actions = np.asarray(self._policy.act(observation), dtype=np.float64)
+        if actions.shape != observation.shape[:-1] + (2,):
+            raise ValueError(
+                f"the other robots' policy {self.spec!r} returned actions of "
+                f"shape {actions.shape} for observations of shape "
+                f"{observation.shape}; it must return (..., 2)"
+            )
+        return actions
+
+
+def _policy_of(spec: Any) -> Any:
+    """A policy object from a spec (a ``--policy`` string, or an object)."""
+    if isinstance(spec, str):
+        return resolve_policy(spec)
+    if callable(getattr(spec, "act", None)):
+        return spec
+    raise ValueError(
+        f"others must be a policy spec (a --policy string such as 'rhlf', "
+        f"'kanayama', 'module:attribute') or an object with act(), got {spec!r}"
+    )
+
+
+def _learner_index(possible_agents: Sequence[str], learner: Any) -> int:
+    if learner is None:
+        return 0 if possible_agents[0] != agent_name(0) else 1
+    if learner not in possible_agents:
+        raise ValueError(
+            f"learner must be one of the agents {list(possible_agents)}, got "
+            f"{learner!r}"
+        )
+    return list(possible_agents).index(learner)
+
+
+class FollowerEnv(gymnasium.Env[NDArray[np.float32], NDArray[np.float32]]):
+    """One follower of the formation task, as a Gymnasium env.
+
+    ## Description
+
+    The formation of ``FormationEnv`` (the paper's leader-follower
+    formation tracking, SBOC (4) and SSOC), where the caller drives one
+    follower, ``learner``, and ``others`` drives every other robot.
+
+    ## Spaces, reward, episode end
+
+    Those of the learner in ``FormationEnv``: observation ``Box(5,)``
+    float32 ``[x_e, y_e, theta_e, v_r, omega_r]``; action ``Box([-0.5,
+    -0.5], [0.6, 0.5])`` float32 ``[v, omega]`` (``Box(-1, 1)`` with
+    ``normalize_actions=True``), clipped to (22); reward ``-L(e) dt`` (13),
+    so an episode's return is ``-J`` of the learner; truncation at the
+    scenario's end. The info is the learner's info dict of ``FormationEnv``.
+
+    ## Arguments
+
+    * ``scenario``: a name from ``formation_env.SCENARIOS`` (default ``"paper"``).
+    * ``render_mode``: ``None``, ``"rgb_array"`` or ``"human"``.
+    * ``learner``: the agent the caller drives (default the first follower,
+      ``"robot_2"``).
+    * ``others``: the policy of every other robot: ``"rhlf"`` (default, the
+      RH-LF feedback law), any ``--policy`` spec, or an object with ``act``.
+    * the env options of ``formation_env.config.ENV_OPTIONS`` and the
+      scenario's options, as for ``FormationEnv``.
+
+    ## Version history
+
+    * v0: initial version.
+    """
+
+    metadata: dict[str, Any] = {
+        "render_modes": ["human", "rgb_array"],
+        "render_fps": FormationEnv.metadata["render_fps"],
+    }
+
+    def __init__(
+        self,
+        scenario: str = "paper",
+        render_mode: str | None = None,
+        *,
+        learner: str | None = None,
+        others: Any = DEFAULT_OTHERS,
+        **options: Any,
+    ) -> None:
+        self.formation = FormationEnv(scenario, render_mode, **options)
+        agents = self.formation.possible_agents
+        self.learner = agents[_learner_index(agents, learner)]
+        self.others = OtherRobots(others, self.formation.leader_gains)
+        self.render_mode = render_mode
+        self.observation_space = self.formation.observation_space(self.learner)
+        self.action_space = self.formation.action_space(self.learner)
+        self._others = [a for a in agents if a != self.learner]
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        """Start an episode; ``seed`` makes it reproducible bit for bit."""
+        super().reset(seed=seed)
+        observations, infos = self.formation.reset(seed=seed, options=options)
+        self.others.reset()
+        self._observations = observations
+        return observations[self.learner], infos[self.learner]
+
+    def step(
+        self, action: Any
+    ) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
+        """Apply the learner's action (and the others') for one ``dt``."""
+        actions = {self.learner: action}
+        if self._others:
+            own = np.stack([self._observations[a] for a in self._others])
+            others = self.others.act(own.astype(np.float64))
+            actions.update(zip(self._others, others, strict=True))
+        observations, rewards, terms, truncs, infos = self.formation.step(actions)
+        self._observations = observations
+        learner = self.learner
+        return (
+            observations[learner],
+            rewards[learner],
+            terms[learner],
+            truncs[learner],
+            infos[learner],
+        )
+
+    def render(self) -> NDArray[np.uint8] | None:
+        """The formation's frame (see ``FormationEnv.render``)."""
+        return self.formation.render()
+
+    def close(self) -> None:
+        """Close the render window, if any."""
+        self.formation.close()
+
+
+class FollowerVectorEnv(VectorEnv):
+    """``num_envs`` copies of ``FollowerEnv`` on the batched simulator.
+
+    Same-step autoreset (``metadata["autoreset_mode"]``): where an episode
+    ends, the returned observation is the first of the next episode, and
+    ``info["final_obs"]`` / ``info["final_info"]`` hold the last ones (masks
+    ``info["_final_obs"]``, ``info["_final_info"]``), as ``SyncVectorEnv``
+    gives them. Infos are dicts of arrays with a mask ``"_" + key`` per key.
+
+    Args:
+        num_envs: The number of copies ``N``.
+        scenario, learner, others, **options: As ``FollowerEnv``.
+        render_mode: Only ``None`` (render the single env instead).
+    """
+
+    metadata: dict[str, Any] = {"autoreset_mode": AutoresetMode.SAME_STEP}
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        scenario: str = "paper",
+        render_mode: str | None = None,
+        *,
+        learner: str | None = None,
+        others: Any = DEFAULT_OTHERS,
+        **options: Any,
+    ) -> None:
+        if render_mode is not None:
+            raise ValueError(
+                f"FollowerVectorEnv does not render (render_mode={render_mode!r}); "
+                "render a FollowerEnv instead"
+            )
+        env_options, scenario_options = split_options(options)
+        self.batch = BatchedFormationEnv(
+            num_envs,
+            scenario,
+            scenario_options,
+            auto_reset=True,
+            with_formation=True,
+            **env_options,
+        )
+        batch = self.batch
+        single = FollowerEnv(scenario, None, learner=learner, **options)
+        self.learner = single.learner
+        self._index = batch.possible_agents.index(self.learner)
+        self._other = np.array(
+            [i for i in range(batch.n_agents) if i != self._index], dtype=np.intp
+        )
+        self.others = OtherRobots(others, batch.leader_gains)
+        self.num_envs = batch.num_formations
+        self.single_observation_space = single.observation_space
+        self.single_action_space = single.action_space
+        self.observation_space = batch_space(single.observation_space, self.num_envs)
+        self.action_space = batch_space(single.action_space, self.num_envs)
+        self._extra_keys = single.formation._extras
+        self._single = single.formation
+        self._obs: NDArray[np.float32] | None = None
+
+    def reset(
+        self,
+        *,
+        seed: int | Sequence[int | None] | None = None,
+        options: dict[str, Any] | None = None,
+    ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        """Start new episodes in every copy (copy ``i`` from ``seed + i``)."""
+        obs = self.batch.reset(seed=seed)
+        self.others.reset()
+        self._obs = obs
+        return obs[:, self._index].copy(), self._infos(self._reset_rows(None), None)
+
+    def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
+        """Step every copy with the learners' actions ``(N, 2)``."""
+        if self._obs is None:
+            raise RuntimeError("call reset() first")
+        batch = self.batch
+        value = np.asarray(actions, dtype=np.float64)
+        if value.shape != (self.num_envs, 2):
+            raise ValueError(
+                f"actions must have shape (num_envs, 2) = ({self.num_envs}, 2), "
+                f"got {value.shape}"
+            )
+        full = np.empty((self.num_envs, batch.n_agents, 2))
+        full[:, self._index] = value
+        if self._other.size:
+            own = self._obs[:, self._other].astype(np.float64)
+            full[:, self._other] = self.others.act(own)
+        rows = np.empty((self.num_envs, batch.n_agents, len(INFO_ROWS)))
+        out = batch.step_finite(full, rows) if np.isfinite(value).all() else None
+        if out is None:
+            bad = int(np.flatnonzero(~np.isfinite(value).all(axis=1))[0])
+            raise ValueError(
+                f"action of copy {bad} must be finite, got {value[bad]}; nothing "
+                "was stepped"
+            )
+        self._obs = out.observation
+        i = self._index
+        infos = self._infos(rows[:, i], out)
+        ended = out.terminated | out.truncated
+        if ended.any():
+            where = np.flatnonzero(ended)
+            final = self._infos(rows[:, i], out, final=True)
+            infos["final_obs"] = np.full(self.num_envs, None, dtype=object)
+            for b in where.tolist():
+                infos["final_obs"][b] = out.final_observation[b, i]
+            infos["_final_obs"] = ended.copy()
+            infos["final_info"] = _masked(final, ended)
+            infos["_final_info"] = ended.copy()
+            restarted = self._reset_rows(where)
+            for key, value_ in self._infos(restarted, None, where=where).items():
+                if not key.startswith("_"):
+                    infos[key][where] = value_[where]
+        return (
+            out.observation[:, i].copy(),
+            out.reward[:, i].copy(),
+            out.terminated.copy(),
+            out.truncated.copy(),
+            infos,
+        )
+
+    # ------------------------------------------------------------- helpers
+
+    def _reset_rows(self, where: NDArray[np.intp] | None) -> FloatArray:
+        """``(N, len(INFO_ROWS))`` the learner's info rows of the current state."""
+        robot = int(self.batch.agent_rows[self._index])
+        return np.take(self.batch.sim.state[:, :, robot], INFO_ROWS, axis=0).T
+
+    def _infos(
+        self,
+        rows: FloatArray,
+        out: Any,
+        final: bool = False,
+        where: NDArray[np.intp] | None = None,
+    ) -> dict[str, Any]:
+        """The learner's infos as arrays ``(N, ...)`` with their masks."""
+        n = self.num_envs
+        clipped = (
+            np.zeros(n, dtype=bool)
+            if out is None or where is not None
+            else out.clipped[:, self._index].copy()
+        )
+        infos: dict[str, Any] = {
+            "desired_pose": rows[:, 0:3].copy(),
+            "reference_pose": rows[:, 3:6].copy(),
+            "v_r": rows[:, 16].copy(),
+            "omega_r": rows[:, 17].copy(),
+            "formation": rows[:, 6:10].copy(),
+            "formation_desired": rows[:, 10:14].copy(),
+            "cost": rows[:, 18].copy(),
+            "action_applied": rows[:, 14:16].copy(),
+            "clipped": clipped,
+        }
+        if self._extra_keys:
+            infos.update(self._extra_infos(out, final, where))
+        for key in list(infos):
+            infos[f"_{key}"] = np.ones(n, dtype=bool)
+        return infos
+
+    def _extra_infos(
+        self, out: Any, final: bool, where: NDArray[np.intp] | None
+    ) -> dict[str, Any]:
+        """The realism entries (distances, contacts, avoidance) of the learner."""
+        robot = int(self.batch.agent_rows[self._index])
+        sim, single, n = self.batch.sim, self._single, self.num_envs
+        extra: dict[str, Any] = {}
+        if single._report_safety:
+            safety = sim.safety
+            if out is not None and out.robot_distance is not None and where is None:
+                distance, contact = out.robot_distance, out.contact
+                obstacle = out.obstacle_distance
+            else:
+                assert safety is not None
+                distance, contact = safety.robot_distance, safety.contact
+                obstacle = safety.obstacle_distance
+            extra["robot_distance"] = distance[:, robot].copy()
+            extra["contact"] = contact[:, robot].copy()
+            if single._report_obstacles:
+                extra["obstacle_distance"] = obstacle[:, robot].copy()
+        if single._report_avoidance:
+            if out is None or out.avoiding is None or where is not None:
+                extra["avoiding"] = np.zeros(n, dtype=bool)
+            else:
+                extra["avoiding"] = out.avoiding[:, robot].copy()
+        return extra
+
+
+def _masked(infos: dict[str, Any], mask: NDArray[np.bool_]) -> dict[str, Any]:
+    """``infos`` with every mask ``"_" + key`` set to ``mask`` (final infos)."""
+    result: dict[str, Any] = {}
+    for key, value in infos.items():
+        if key.startswith("_"):
+            result[key] = mask.copy()
+        else:
+            result[key] = np.where(
+                mask.reshape((-1,) + (1,) * (np.ndim(value) - 1)), value, 0
+            ).astype(value.dtype)
+    return result
