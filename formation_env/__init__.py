@@ -17,6 +17,7 @@ from .geometry import (
     sboc_desired_pose,
     ssoc_desired_position,
 )
+from .scenario_file import load_scenario
 from .scenarios import SCENARIOS, Scenario, list_scenarios, scenario_options
 from .simulator import FormationSimulator
 from .tracking import (
@@ -46,6 +47,7 @@ __all__ = [
     "formation_parameters",
     "kanayama_error",
     "list_scenarios",
+    "load_scenario",
     "parallel_env",
     "rhlf_feedback",
     "sboc_desired_pose",

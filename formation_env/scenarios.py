@@ -8,10 +8,12 @@ input limits (22), or it is refused with the robot, the time and the excess.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import inspect
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -31,8 +33,9 @@ from .scenario import (
     positive_number,
     std_pair,
 )
+from .scenario_file import SCENARIO_FILES, load_scenario
 from .shapes import SHAPES, FormationSchedule, ShapeSwitch, make_shape
-from .unicycle import PAPER_LIMITS, FloatArray, InputLimits, wrap_angle
+from .unicycle import PAPER_LIMITS, FloatArray, InputLimits
 
 PAPER_GARDEN = ((2.5, 2.5), (10.5, 2.5), (10.5, 12.0), (2.5, 12.0))
 """The garden of the paper scenario: the rectangle inside the corner the path
@@ -47,7 +50,8 @@ and after the corner)."""
 def paper(initial_poses: Any = None, obstacles: Any = (PAPER_GARDEN,)) -> Scenario:
     """The paper's task (section 4, Fig. 5): collateral, sequential, collateral.
 
-    Three robots start at ``(1, 1, 0)``, ``(0, 3, 1.5 pi)``, ``(1, 0, 0.5 pi)``.
+    Written as the scenario file ``scenario_files/paper.yaml``. Three
+    robots start at ``(1, 1, 0)``, ``(0, 3, 1.5 pi)``, ``(1, 0, 0.5 pi)``.
     The leader's reference runs at 0.3 m/s: 9 m straight, a 90-degree left
     turn of radius 2 m, 9 m straight (about 70.5 s), its turn rate ramped
     linearly over 3 s centred on each end of the arc. R2 follows R1 by SBOC,
@@ -61,40 +65,40 @@ def paper(initial_poses: Any = None, obstacles: Any = (PAPER_GARDEN,)) -> Scenar
         initial_poses: ``(3, 3)`` start poses instead of the paper's.
         obstacles: Polygons (lists of ``(x, y)`` in m); default the garden.
     """
-    speed, radius, straight, ramp = 0.3, 2.0, 9.0, 3.0
-    omega = speed / radius
-    turn_start = straight / speed
-    turn_end = turn_start + 0.5 * np.pi / omega
-    path = LeaderPath(
-        start=(1.0, 1.0, 0.0),
-        speed=PiecewiseLinear.constant(speed),
-        turn_rate=ramped_turn_rate(
-            [(0.0, 0.0), (turn_start, omega), (turn_end, 0.0)], ramp
-        ),
-    )
-    shapes = {
-        "collateral": collateral_shape(3),
-        "sequential": make_shape("sequential", 3),
-    }
-    schedule = FormationSchedule(
-        shapes,
-        "collateral",
-        (ShapeSwitch(10.0, 24.0, "sequential"), ShapeSwitch(44.0, 60.0, "collateral")),
-    )
-    default = np.array(
-        [[1.0, 1.0, 0.0], [0.0, 3.0, 1.5 * np.pi], [1.0, 0.0, 0.5 * np.pi]]
-    )
-    default[:, 2] = wrap_angle(default[:, 2])
-    poses = default if initial_poses is None else initial_poses_of(initial_poses)
-    return Scenario(
-        name="paper",
-        path=path,
-        schedule=schedule,
-        graph=InteractionGraph.chain(3),
-        duration=turn_end + straight / speed,
-        initial_poses=poses,
-        obstacles=obstacles,
-    )
+    scenario = _shipped("paper")
+    poses = scenario.initial_poses
+    if initial_poses is not None:
+        poses = initial_poses_of(initial_poses)
+    return dataclasses.replace(scenario, initial_poses=poses, obstacles=obstacles)
+
+
+def fig1(initial_poses: Any = None, obstacles: Any = ()) -> Scenario:
+    """The six robots of the paper's Fig. 1: SBOC and SSOC, triangle to column and back.
+
+    Written as the scenario file ``scenario_files/fig1.yaml`` (our
+    reconstruction: the paper's text gives six robots, SBOC and SSOC
+    followers and leaders that are one robot or two consecutive ones). R2,
+    R4 and R6 follow R1, R2 and R3 by SBOC; R3 follows R1 and R2, R5
+    follows R2 and R3 by SSOC. The leader drives 5 m, a left and a right
+    90-degree arc of radius 5 m with 4 m between them, and 5 m, at 0.25 m/s
+    (about 119 s); the formation blends from a triangle to a double column
+    over 15-27 s and back over 75-87 s.
+
+    Args:
+        initial_poses: ``(6, 3)`` start poses instead of the file's.
+        obstacles: Polygons (lists of ``(x, y)`` in m); default none.
+    """
+    scenario = _shipped("fig1")
+    poses = scenario.initial_poses
+    if initial_poses is not None:
+        poses = initial_poses_of(initial_poses)
+    return dataclasses.replace(scenario, initial_poses=poses, obstacles=obstacles)
+
+
+@functools.cache
+def _shipped(name: str) -> Scenario:
+    """The scenario file ``name.yaml`` shipped with the package, read once."""
+    return load_scenario(SCENARIO_FILES / f"{name}.yaml", check=False)
 
 
 def collateral_shape(n: int) -> FloatArray:
@@ -531,6 +535,7 @@ SCENARIOS: Mapping[str, ScenarioSpec] = {
     spec.name: spec
     for spec in (
         ScenarioSpec("paper", paper),
+        ScenarioSpec("fig1", fig1),
         ScenarioSpec("straight", straight),
         ScenarioSpec("circle", circle),
         ScenarioSpec("s_curve", s_curve),
@@ -550,10 +555,35 @@ def scenario_options(name: str) -> dict[str, Any]:
     return dict(get_scenario(name).options)
 
 
-def get_scenario(name: str) -> ScenarioSpec:
-    """The spec of scenario ``name``, or an error listing the valid names."""
-    if name not in SCENARIOS:
-        raise ValueError(
-            f"unknown scenario {name!r}; the scenarios are {list(SCENARIOS)}"
-        )
-    return SCENARIOS[name]
+def get_scenario(name: str | Path) -> ScenarioSpec:
+    """The spec of scenario ``name`` (or of a scenario file), or an error.
+
+    A name that is not registered but ends in ``.yaml`` / ``.yml``, or is
+    an existing file, is a scenario file (``load_scenario``).
+    """
+    if isinstance(name, str) and name in SCENARIOS:
+        return SCENARIOS[name]
+    if is_scenario_file(name):
+        return _file_spec(Path(name))
+    raise ValueError(
+        f"unknown scenario {name!r}; the scenarios are {list(SCENARIOS)}, or a "
+        "path to a scenario file (.yaml)"
+    )
+
+
+def is_scenario_file(name: str | Path) -> bool:
+    """Whether ``name`` names a scenario file rather than a registered scenario."""
+    if isinstance(name, str) and name in SCENARIOS:
+        return False
+    path = Path(name)
+    return path.suffix in (".yaml", ".yml") or path.is_file()
+
+
+def _file_spec(path: Path) -> ScenarioSpec:
+    """The spec of a scenario file: no options, read and checked at every build."""
+
+    def build(*, dt: float = 0.1, limits: InputLimits = PAPER_LIMITS) -> Scenario:
+        return load_scenario(path, dt, limits)
+
+    build.__doc__ = f"The scenario of the file {path}."
+    return ScenarioSpec(str(path), build)
