@@ -10,7 +10,6 @@ from typing import Any
 from ..evaluation import evaluate, format_table, save_log, time_per_step, write_rows
 from ..files import atomic_write_text
 from ..policy import POLICY_SPEC_HELP
-from ..scenarios import list_scenarios
 from .arguments import integer_type
 from .common import (
     add_episode_arguments,
@@ -20,6 +19,7 @@ from .common import (
     resolve,
     safety_columns,
 )
+from .scenario import SCENARIO_HELP, scenario_type
 
 SUMMARY_COLUMNS = (
     "policy",
@@ -60,9 +60,9 @@ def add_evaluate_parser(commands: Any) -> None:
         "--scenarios",
         nargs="+",
         default=["paper"],
-        choices=list_scenarios(),
+        type=scenario_type,
         metavar="S",
-        help=f"scenarios, from {', '.join(list_scenarios())} (default paper)",
+        help=f"scenarios, each {SCENARIO_HELP} (default paper)",
     )
     ev.add_argument(
         "--seeds",

@@ -19,7 +19,6 @@ from ..evaluation import (
 )
 from ..files import atomic_write_text
 from ..policy import POLICY_SPEC_HELP
-from ..scenarios import list_scenarios
 from .arguments import integer_type
 from .common import (
     add_episode_arguments,
@@ -29,6 +28,7 @@ from .common import (
     resolve,
     safety_columns,
 )
+from .scenario import SCENARIO_HELP, scenario_label, scenario_type
 
 
 def _default_compared() -> tuple[str, ...]:
@@ -76,8 +76,9 @@ def add_run_parser(commands: Any) -> None:
     run.add_argument(
         "--scenario",
         default="paper",
-        choices=list_scenarios(),
-        help="the scenario (default paper)",
+        type=scenario_type,
+        metavar="S",
+        help=f"{SCENARIO_HELP} (default paper)",
     )
     run.add_argument(
         "--seed", type=integer_type(0), default=0, help="the env seed, >= 0 (default 0)"
@@ -123,7 +124,7 @@ def add_run_parser(commands: Any) -> None:
 
 def run_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """``formation run``."""
-    out: Path = args.out or Path("runs") / args.scenario
+    out: Path = args.out or Path("runs") / scenario_label(args.scenario)
     options = dict(args.options)
     check_out(parser, out)
     check_options(parser, [args.scenario], options)

@@ -13,8 +13,8 @@ import importlib
 from pathlib import Path
 from typing import Any
 
-from ..scenarios import list_scenarios
 from .arguments import integer_type
+from .scenario import SCENARIO_HELP, scenario_type
 
 RLLIB_ARGUMENTS = "agents.rllib:add_rllib_arguments"
 """Adds the RLlib backend's options to the ``train`` parser."""
@@ -66,8 +66,10 @@ def add_train_parser(commands: Any) -> None:
     tr.add_argument(
         "--scenario",
         default="random",
-        choices=list_scenarios(),
-        help="the training scenario (default random; paper is held out)",
+        type=scenario_type,
+        metavar="S",
+        help=f"the training scenario, {SCENARIO_HELP} (default random; paper is "
+        "held out)",
     )
     tr.add_argument(
         "--timesteps",
