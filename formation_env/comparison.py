@@ -102,6 +102,7 @@ def compare(
     seed_start: int = HELD_OUT_SEED_START,
     reference: str = "rhlf",
     progress: bool = False,
+    optimum: Mapping[str, float] | None = None,
 ) -> Comparison:
     """Run the comparison and write ``out/comparison.md`` with its plots.
 
@@ -112,6 +113,9 @@ def compare(
         seed_start: The first held-out seed.
         reference: The policy the ``J`` ratios are taken against.
         progress: Show progress bars.
+        optimum: ``J*`` on ``paper`` (seed 0), agent to value (the ``J`` of
+            ``formation optimum``'s ``optimum.json``): adds ``J / J*`` per
+            policy, in total and per follower.
     """
     if reference not in policies:
         raise ValueError(f"the reference policy {reference!r} must be compared too")
@@ -160,11 +164,44 @@ def compare(
             f"| {p} | {_cell(paper_j[p])} | {_cell(paper_j[p] / paper_j[reference])} "
             f"| {_cell(ratios[p])} | {held_out.step_ms[p]:.3f} |"
         )
+    if optimum is not None:
+        lines += ["", *optimum_lines(paper.rows, names, optimum)]
     markdown = "\n".join(lines) + "\n"
     path = out / "comparison.md"
     atomic_write_text(path, markdown)
     files.append(path)
     return Comparison(markdown, paper.rows, held_out.rows, ratios, files)
+
+
+def optimum_lines(
+    rows: Sequence[Mapping[str, Any]],
+    policies: Sequence[str],
+    optimum: Mapping[str, float],
+) -> list[str]:
+    """The table of ``J / J*`` on ``paper``: per policy, in total and per follower.
+
+    ``J*`` is the episode optimum (``formation optimum``): the least ``J``
+    any followers could pay on the episode, so every ratio is at least 1.
+    """
+    robots = [r for r in optimum if r != "total"]
+    best = {**optimum, "total": float(sum(optimum[r] for r in robots))}
+    head = ["policy", *(f"J / J* {r}" for r in [*robots, "total"])]
+    lines = [
+        "### J on `paper` against the episode optimum J*",
+        "",
+        "J* = " + ", ".join(f"{r} {best[r]:.4f}" for r in [*robots, "total"]),
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * len(head),
+    ]
+    by_key = {(r["policy"], str(r["robot"])): float(r["J"]) for r in rows}
+    for policy in policies:
+        cells = [
+            _cell(by_key.get((policy, r), float("nan")) / best[r])
+            for r in [*robots, "total"]
+        ]
+        lines.append("| " + " | ".join([policy, *cells]) + " |")
+    return lines
 
 
 def update_readme(readme: str | Path, markdown: str, note: str = "") -> None:

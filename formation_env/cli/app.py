@@ -11,6 +11,7 @@ from ..policy import BUILTIN_POLICIES
 from ..scenarios import SCENARIOS
 from .compare import add_compare_parser, compare_command
 from .evaluate import add_evaluate_parser, evaluate_command
+from .optimum import add_optimum_parser, optimum_command
 from .run import add_run_parser, run_command
 from .scenario import add_scenario_parser, scenario_command
 from .train import add_train_parser, train_command
@@ -20,6 +21,7 @@ COMMANDS = {
     "evaluate": evaluate_command,
     "train": train_command,
     "compare": compare_command,
+    "optimum": optimum_command,
     "scenario": scenario_command,
 }
 """Each subcommand's function: ``(args, parser) -> exit code``."""
@@ -44,6 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_evaluate_parser(commands)
     add_train_parser(commands)
     add_compare_parser(commands)
+    add_optimum_parser(commands)
     add_scenario_parser(commands)
     return parser
 

@@ -51,6 +51,15 @@ def add_compare_parser(commands: Any) -> None:
         help="output directory (default runs/compare)",
     )
     cp.add_argument(
+        "--optimum",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="add J / J* on paper: J* from DIR/optimum.json (written by formation "
+        "optimum --scenario paper --seed 0 --out DIR), computed and written there "
+        "first if missing (about 30 s; the mpc extra)",
+    )
+    cp.add_argument(
         "--readme",
         type=Path,
         default=None,
@@ -65,6 +74,22 @@ def add_compare_parser(commands: Any) -> None:
     )
 
 
+def paper_optimum(parser: argparse.ArgumentParser, directory: Path) -> dict[str, float]:
+    """``J*`` per agent on ``paper`` seed 0, from ``directory`` or computed into it."""
+    from ..evaluation.optimum import episode_optimum, load_optimum, write_optimum
+
+    check_out(parser, directory)
+    if not (directory / "optimum.json").is_file():
+        try:
+            write_optimum(episode_optimum("paper", 0), directory)
+        except ImportError as error:
+            parser.error(f"--optimum: {error}")
+    try:
+        return {k: float(v) for k, v in load_optimum(directory)["J"].items()}
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        parser.error(f"--optimum {directory}: not an optimum.json of paper: {error}")
+
+
 def compare_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """``formation compare``."""
     if args.seeds < 1:
@@ -74,12 +99,14 @@ def compare_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -
     if "rhlf" not in specs:
         specs.insert(0, "rhlf")
     policies = {spec: resolve(parser, spec) for spec in specs}
+    optimum = None if args.optimum is None else paper_optimum(parser, args.optimum)
     result = compare(
         policies,
         args.out,
         n_seeds=args.seeds,
         seed_start=args.seed_start,
         progress=args.progress,
+        optimum=optimum,
     )
     print(result.markdown)
     if args.readme is not None:

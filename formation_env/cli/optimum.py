@@ -1,0 +1,79 @@
+"""``formation optimum``: the episode optimum ``J*`` of a scenario and seed."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from ..evaluation.optimum import DEFAULT_STARTS, episode_optimum, write_optimum
+from ..scenarios import list_scenarios
+from .arguments import add_option_argument, integer_type
+from .common import check_options, check_out, print_files
+
+
+def add_optimum_parser(commands: Any) -> None:
+    """Add ``formation optimum`` to the subcommands."""
+    op = commands.add_parser(
+        "optimum",
+        help="the episode optimum J*: the followers' best inputs for a whole "
+        "episode (IPOPT; the mpc extra)",
+        description="Optimize every follower's inputs over the whole episode, "
+        "given the leader's motion and the references, with the exact step (1), "
+        "the limits (22) and the env's cost. Writes to --out: optimum.json "
+        '({"J": {agent: value}, "total", "steps", "dt", "seconds"}), '
+        "actions.npy ((T, m, 2), agents in possible_agents order: replaying it "
+        "in the env reset with --seed gives J) and solver.json (every IPOPT "
+        "solve: status, iterations, final infeasibilities, replayed J).",
+    )
+    op.add_argument(
+        "--scenario",
+        default="paper",
+        choices=list_scenarios(),
+        metavar="S",
+        help="the scenario (default paper)",
+    )
+    op.add_argument(
+        "--seed", type=integer_type(0), default=0, metavar="K", help="reset seed (0)"
+    )
+    op.add_argument(
+        "--out",
+        type=Path,
+        default=Path("runs/optimum"),
+        metavar="DIR",
+        help="output directory (default runs/optimum)",
+    )
+    op.add_argument(
+        "--starts",
+        nargs="+",
+        default=list(DEFAULT_STARTS),
+        metavar="P",
+        help="starting inputs of the follower-by-follower solves: the rollouts "
+        f"of these policies, or hold (zeros) (default: {' '.join(DEFAULT_STARTS)})",
+    )
+    add_option_argument(
+        op,
+        "an env or scenario option, e.g. max_cycles=100; VALUE is a Python "
+        "literal (repeatable); the env must be ideal (no noise, delay, avoidance)",
+    )
+
+
+def optimum_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    """``formation optimum``."""
+    check_out(parser, args.out)
+    options = dict(args.options)
+    check_options(parser, [args.scenario], options)
+    try:
+        result = episode_optimum(
+            args.scenario, args.seed, options, starts=list(dict.fromkeys(args.starts))
+        )
+    except (ValueError, ImportError) as error:
+        parser.error(str(error))
+    files = write_optimum(result, args.out)
+    cells = ", ".join(f"{agent} {value:.6f}" for agent, value in result.J.items())
+    print(
+        f"J* on {args.scenario} seed {args.seed}: total {result.total:.6f} ({cells}); "
+        f"{result.steps} steps, {result.seconds:.1f} s, from {result.chosen}"
+    )
+    print_files(files)
+    return 0

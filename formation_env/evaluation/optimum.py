@@ -1,0 +1,636 @@
+"""The episode optimum ``J*``: the least cost any followers could pay on an episode.
+
+The leader's motion does not depend on the followers (it runs the RH-LF law
+on its own reference, or follows it exactly), so it and the scenario's
+reference rows are recorded once (``record_motion``). What is left is an
+optimal-control problem over the followers' inputs for the whole episode:
+the exact step (1) of every follower, the inputs inside (22), and exactly
+the cost the env pays, ``J_j = sum_t L(e_j(t)) dt`` (13) on the error (5)
+after each step, with the desired poses of SBOC (4) and SSOC from the
+leaders' actual poses. It is solved by IPOPT (CasADi, the ``mpc`` extra) in
+multiple-shooting form, in two stages:
+
+1. **Graph order.** Followers in index order (leaders come first): with its
+   leaders' motion fixed, a follower's desired trajectory is known and its
+   problem is smooth, even for SSOC, whose desired point is not smooth in
+   the leaders' positions where the two circles are tangent (the collinear
+   shapes of ``paper``). Each is solved from several starts (the inputs of
+   a few policies' rollouts and of holding still): a follower led by ``R_1``
+   alone gets its own exact minimum, a bound on its ``J`` under any policy.
+2. **Joint refinement.** A follower led by another follower could pay more
+   so that the one it leads pays less. All followers together, from the
+   graph-order solution, with the SSOC intersection smoothed by ``eps``
+   (the clip of the chord's foot and the square root of the half chord
+   made smooth, the collinear tie-break a ``tanh``), ``eps`` decreasing (a
+   homotopy); after each stage the inputs are replayed in the env.
+
+Every candidate is replayed through ``parallel_env(scenario)`` reset with
+the seed: the replayed ``J`` is the truth, and the least replayed total is
+the optimum reported. The IPOPT status, iterations and final primal and
+dual infeasibility of every solve are kept as convergence evidence.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..config import RealismOptions
+from ..env import FormationEnv
+from ..files import atomic_write_bytes, atomic_write_text
+from ..geometry import sboc_desired_pose, ssoc_desired_position
+from ..kernels import STATE_ROWS
+from ..policy import resolve_policy
+from ..unicycle import FloatArray, unicycle_step
+
+# Columns of the reference rows (reference_store.TABLE_FIELDS).
+_SEP, _BEAR, _DEV, _SEP2, _SIDE = 5, 6, 7, 8, 9
+
+DEFAULT_STARTS = ("rhlf", "rhlf-rh", "kanayama", "hold")
+"""Starting inputs of the graph-order solves: the rollouts of these policies
+(``hold``: zero inputs)."""
+
+DEFAULT_SMOOTHING = (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 3e-4, 1e-4)
+"""The homotopy of the joint refinement: the smoothing ``eps`` (m) per stage."""
+
+TOLERANCE = 1e-10
+"""IPOPT's ``tol`` (scaled KKT error) for every solve."""
+
+
+@dataclass(frozen=True)
+class EpisodeMotion:
+    """An episode's data besides the followers' inputs: what ``J*`` is given.
+
+    Attributes:
+        scenario: The scenario's name.
+        seed: The reset seed.
+        options: The env and scenario options.
+        agents: ``possible_agents`` (the followers ``robot_j``).
+        robots: Each agent's robot index (``robot_j`` is ``j - 1``).
+        start: ``(n, 3)`` start poses.
+        leader: ``(T + 1, 3)`` the poses of ``R_1`` at every step.
+        rows: ``(T + 1, F, n)`` the reference rows at every step.
+        first: ``(n,)`` each robot's first leader.
+        second: ``(n,)`` its second leader (SSOC).
+        ssoc: ``(n,)`` whether it uses SSOC.
+        low: ``(n, 2)`` input lower limits (22).
+        high: ``(n, 2)`` input upper limits (22).
+        weights: ``q1, q2, q3`` of (13).
+        dt: The control period in s.
+    """
+
+    scenario: str
+    seed: int
+    options: Mapping[str, Any]
+    agents: tuple[str, ...]
+    robots: tuple[int, ...]
+    start: FloatArray
+    leader: FloatArray
+    rows: FloatArray
+    first: np.ndarray
+    second: np.ndarray
+    ssoc: np.ndarray
+    low: FloatArray
+    high: FloatArray
+    weights: tuple[float, float, float]
+    dt: float
+
+    @property
+    def steps(self) -> int:
+        """The episode's steps ``T``."""
+        return int(self.leader.shape[0] - 1)
+
+
+def _env(scenario: str, options: Mapping[str, Any]) -> Any:
+    env = FormationEnv(scenario=scenario, **dict(options))
+    config = env.unwrapped.config
+    if config.leader == "agent":
+        raise ValueError(
+            "the episode optimum needs a leader that moves on its own "
+            "(leader='rhlf' or 'ideal'), got leader='agent'"
+        )
+    realism = dataclasses.replace(config.realism, robot_limits=None)
+    if realism != RealismOptions():
+        raise ValueError(
+            "the episode optimum is for the ideal env: no noise, delay, safety "
+            f"radius or avoidance (only robot_limits may be set), got {realism}"
+        )
+    return env
+
+
+def record_motion(
+    scenario: str, seed: int, options: Mapping[str, Any] | None = None
+) -> EpisodeMotion:
+    """The leader's poses and the reference rows of an episode, and its set-up.
+
+    The followers hold still while it runs; the leader's motion and the
+    references do not depend on them.
+
+    Raises:
+        ValueError: for a leader driven by an agent, or a non-ideal env.
+    """
+    options = dict(options or {})
+    env = _env(scenario, options)
+    env.reset(seed=seed)
+    sim = env.unwrapped.sim
+    leader, rows = [sim.poses[0, 0].copy()], [sim.state[STATE_ROWS, 0].copy()]
+    start = sim.poses[0].copy()
+    hold = {a: np.zeros(2) for a in env.possible_agents}
+    while env.agents:
+        env.step(hold)
+        leader.append(sim.poses[0, 0].copy())
+        rows.append(sim.state[STATE_ROWS, 0].copy())
+    graph = sim._graph[:, 0]
+    low, high = sim.input_limits
+    weights = sim.weights
+    return EpisodeMotion(
+        scenario=scenario,
+        seed=int(seed),
+        options=options,
+        agents=tuple(env.possible_agents),
+        robots=tuple(int(a.rpartition("_")[2]) - 1 for a in env.possible_agents),
+        start=start,
+        leader=np.array(leader),
+        rows=np.array(rows),
+        first=graph[0].copy(),
+        second=graph[1].copy(),
+        ssoc=graph[2].astype(bool),
+        low=low[0].copy(),
+        high=high[0].copy(),
+        weights=(weights.q1, weights.q2, weights.q3),
+        dt=float(sim.dt),
+    )
+
+
+def episode_cost(
+    scenario: str,
+    seed: int,
+    actions: FloatArray,
+    options: Mapping[str, Any] | None = None,
+) -> dict[str, float]:
+    """``J`` per agent of replaying ``actions (T, m, 2)`` in the env: the truth.
+
+    ``J_j = -(sum of robot_j's rewards)``, from ``parallel_env(scenario)``
+    reset with ``seed``.
+    """
+    env = FormationEnv(scenario=scenario, **dict(options or {}))
+    env.reset(seed=seed)
+    agents = list(env.possible_agents)
+    if actions.ndim != 3 or actions.shape[1:] != (len(agents), 2):
+        raise ValueError(
+            f"actions must have shape (T, {len(agents)}, 2) for agents {agents}, "
+            f"got {actions.shape}"
+        )
+    cost = dict.fromkeys(agents, 0.0)
+    for t in range(actions.shape[0]):
+        if not env.agents:
+            raise ValueError(
+                f"actions has {actions.shape[0]} steps, the episode only {t}"
+            )
+        _, rewards, *_ = env.step({a: actions[t, i] for i, a in enumerate(agents)})
+        for agent, reward in rewards.items():
+            cost[agent] -= reward
+    if env.agents:
+        raise ValueError(f"actions has {actions.shape[0]} steps, the episode more")
+    return cost
+
+
+def policy_actions(motion: EpisodeMotion, spec: str) -> FloatArray:
+    """``(T, m, 2)`` the actions a policy takes on the episode (``hold``: zeros)."""
+    if spec == "hold":
+        return np.zeros((motion.steps, len(motion.agents), 2))
+    policy = resolve_policy(spec)
+    env = FormationEnv(scenario=motion.scenario, **dict(motion.options))
+    observations, _ = env.reset(seed=motion.seed)
+    reset = getattr(policy, "reset", None)
+    if callable(reset):
+        reset()
+    out = []
+    while env.agents:
+        actions = policy(observations)
+        out.append([np.asarray(actions[a], dtype=np.float64) for a in env.agents])
+        observations, *_ = env.step(actions)
+    robots = list(motion.robots)
+    return np.clip(np.array(out), motion.low[robots], motion.high[robots])
+
+
+def rollout(start: FloatArray, actions: FloatArray, dt: float) -> FloatArray:
+    """``(T + 1, 3)`` poses from ``start`` under ``actions (T, 2)``, exact (1)."""
+    poses = [np.asarray(start, dtype=np.float64)]
+    for action in actions:
+        poses.append(unicycle_step(poses[-1], action, dt))
+    return np.array(poses)
+
+
+def desired_poses(motion: EpisodeMotion, poses: FloatArray, j: int) -> FloatArray:
+    """``(T, 3)`` robot ``j``'s desired poses after each step, as the env's.
+
+    SBOC (4) from its first leader, and for SSOC the circles' intersection
+    (``geometry.ssoc_desired_position``) with the SBOC position as the
+    prediction; ``poses (T + 1, n, 3)`` holds every robot's poses (the
+    leader's from ``motion``).
+    """
+    rows = motion.rows[1:, :, j]
+    lead = poses[1:, motion.first[j]]
+    sboc = sboc_desired_pose(lead, rows[:, _SEP], rows[:, _BEAR], rows[:, _DEV])
+    if motion.ssoc[j]:
+        sboc[:, :2] = ssoc_desired_position(
+            lead,
+            poses[1:, motion.second[j]],
+            rows[:, _SEP],
+            rows[:, _SEP2],
+            rows[:, _SIDE],
+            sboc,
+        )
+    return sboc
+
+
+@dataclass
+class SolveRecord:
+    """One IPOPT solve: what it was and how it ended."""
+
+    stage: str
+    robot: str
+    start: str
+    status: str
+    iterations: int
+    objective: float
+    primal_infeasibility: float
+    dual_infeasibility: float
+    seconds: float
+    replayed: dict[str, float] = field(default_factory=dict)
+
+
+def _solve_record(solver: Any, result: Any, seconds: float, **what: str) -> SolveRecord:
+    stats = solver.stats()
+    iterations = stats.get("iterations", {})
+
+    def last(key: str) -> float:
+        return float(iterations[key][-1]) if iterations.get(key) else np.nan
+
+    return SolveRecord(
+        status=str(stats["return_status"]),
+        iterations=int(stats["iter_count"]),
+        objective=float(result["f"]),
+        primal_infeasibility=last("inf_pr"),
+        dual_infeasibility=last("inf_du"),
+        seconds=seconds,
+        **what,  # type: ignore[arg-type]
+    )
+
+
+_IPOPT = {
+    "print_time": False,
+    "ipopt.print_level": 0,
+    "ipopt.sb": "yes",
+    "ipopt.tol": TOLERANCE,
+    "ipopt.max_iter": 3000,
+}
+
+
+def _tracking_solver(steps: int, dt: float, weights: tuple[float, float, float]) -> Any:
+    """The NLP of one follower tracking a given desired trajectory.
+
+    Decision ``(U (2, T), X (3, T))``, parameters ``(start (3), D (3, T))``:
+    ``X_t = F(X_{t-1}, U_t)`` (exact (1)), cost ``sum_t L(X_t, D_t) dt``.
+    """
+    from baselines.symbolic import cost_function, require_casadi, step_function
+
+    ca = require_casadi()
+    inputs, poses = ca.SX.sym("U", 2, steps), ca.SX.sym("X", 3, steps)
+    start, desired = ca.SX.sym("start", 3), ca.SX.sym("D", 3, steps)
+    previous = ca.horzcat(start, poses[:, :-1])
+    dynamics = step_function(dt).map(steps)(previous, inputs) - poses
+    cost = ca.sum2(cost_function(weights).map(steps)(poses, desired)) * dt
+    nlp = {
+        "x": ca.vertcat(ca.vec(inputs), ca.vec(poses)),
+        "p": ca.vertcat(start, ca.vec(desired)),
+        "f": cost,
+        "g": ca.vec(dynamics),
+    }
+    return ca.nlpsol("tracking", "ipopt", nlp, _IPOPT)
+
+
+def _bounds(motion: EpisodeMotion, robots: Sequence[int]) -> tuple[Any, Any]:
+    """Decision bounds: inputs inside (22), poses free, for ``robots`` in order."""
+    steps = motion.steps
+    low = [np.tile(motion.low[j], steps) for j in robots]
+    high = [np.tile(motion.high[j], steps) for j in robots]
+    free = np.full(3 * steps * len(robots), np.inf)
+    return np.concatenate([*low, -free]), np.concatenate([*high, free])
+
+
+def graph_order(
+    motion: EpisodeMotion, starts: Mapping[str, FloatArray]
+) -> tuple[FloatArray, list[SolveRecord]]:
+    """Stage 1: each follower in index order, its leaders' optimal motion fixed.
+
+    Args:
+        motion: The episode.
+        starts: Name to ``(T, m, 2)`` starting inputs.
+
+    Returns:
+        ``(T, m, 2)`` the best inputs found, and every solve's record.
+    """
+    steps, dt = motion.steps, motion.dt
+    solver = _tracking_solver(steps, dt, motion.weights)
+    poses = np.zeros((steps + 1, motion.start.shape[0], 3))
+    poses[:, 0] = motion.leader
+    actions = np.zeros((steps, len(motion.agents), 2))
+    records = []
+    for a in np.argsort(motion.robots):
+        j = motion.robots[a]
+        desired = desired_poses(motion, poses, j)
+        parameters = np.concatenate([motion.start[j], desired.reshape(-1)])
+        lbx, ubx = _bounds(motion, [j])
+        best = None
+        for name, guess in starts.items():
+            inputs = guess[:, a]
+            poses_j = rollout(motion.start[j], inputs, dt)[1:]
+            x0 = np.concatenate([inputs.reshape(-1), poses_j.reshape(-1)])
+            began = time.perf_counter()
+            result = solver(x0=x0, p=parameters, lbx=lbx, ubx=ubx, lbg=0, ubg=0)
+            record = _solve_record(
+                solver,
+                result,
+                time.perf_counter() - began,
+                stage="graph order",
+                robot=motion.agents[a],
+                start=name,
+            )
+            records.append(record)
+            solution = np.asarray(result["x"]).reshape(-1)[: 2 * steps]
+            solution = solution.reshape(steps, 2).clip(motion.low[j], motion.high[j])
+            if best is None or record.objective < best[0]:
+                best = (record.objective, solution)
+        assert best is not None
+        actions[:, a] = best[1]
+        poses[:, j] = rollout(motion.start[j], best[1], dt)
+    return actions, records
+
+
+def _smoothed_ssoc(
+    lead_i: Any, lead_k: Any, r_i: Any, r_k: Any, side: float, guess: Any, eps: Any
+) -> Any:
+    """The SSOC intersection of ``geometry.ssoc_desired_position``, smoothed by ``eps``.
+
+    The chord's foot ``(d^2 + l_ij^2 - l_kj^2) / (2 d)`` is clipped to
+    ``[-l_ij, l_ij]`` by smooth minimum and maximum, the half chord is
+    ``sqrt(smooth max(l_ij^2 - foot^2, 0))``, and on a collinear reference
+    (side 0) its sign is ``tanh(offside / eps)``; as ``eps -> 0`` it is the
+    exact point wherever the leaders do not coincide.
+    """
+    from baselines.symbolic import require_casadi
+
+    ca = require_casadi()
+    ux, uy = lead_k[0] - lead_i[0], lead_k[1] - lead_i[1]
+    dist = ca.sqrt(ux * ux + uy * uy)
+    ux, uy = ux / dist, uy / dist
+    along = 0.5 * ((r_i - r_k) * (r_i + r_k) / dist + dist)
+    along = 0.5 * (along + r_i - ca.sqrt((along - r_i) ** 2 + eps**2))
+    along = 0.5 * (along - r_i + ca.sqrt((along + r_i) ** 2 + eps**2))
+    square = r_i * r_i - along * along
+    across = ca.sqrt(0.5 * (square + ca.sqrt(square * square + eps**4)))
+    offside = ux * (guess[1] - lead_i[1]) - uy * (guess[0] - lead_i[0])
+    across = across * (ca.tanh(offside / eps) if side == 0 else side)
+    return ca.vertcat(
+        lead_i[0] + along * ux - across * uy, lead_i[1] + along * uy + across * ux
+    )
+
+
+def _joint_solver(motion: EpisodeMotion) -> Any:
+    """The NLP of all followers at once, SSOC smoothed by the parameter ``eps``."""
+    from baselines.symbolic import cost_function, require_casadi, step_function
+
+    ca = require_casadi()
+    steps, dt = motion.steps, motion.dt
+    order = sorted(motion.robots)
+    inputs = {j: ca.SX.sym(f"U{j}", 2, steps) for j in order}
+    poses = {j: ca.SX.sym(f"X{j}", 3, steps) for j in order}
+    eps = ca.SX.sym("eps")
+    step = step_function(dt).map(steps)
+    cost_of = cost_function(motion.weights)
+    leader = ca.DM(motion.leader[1:].T)
+
+    def pose_of(i: int) -> Any:
+        return poses[i] if i in poses else leader if i == 0 else None
+
+    constraints, cost = [], 0
+    for j in order:
+        start = ca.DM(motion.start[j])
+        previous = ca.horzcat(start, poses[j][:, :-1])
+        constraints.append(ca.vec(step(previous, inputs[j]) - poses[j]))
+        rows = motion.rows[1:, :, j]
+        lead = pose_of(int(motion.first[j]))
+        if lead is None:
+            raise ValueError(f"robot {j + 1}'s leader is neither R1 nor an agent")
+        for t in range(steps):
+            heading = lead[2, t]
+            direction = heading + rows[t, _BEAR]
+            x_d = lead[0, t] + rows[t, _SEP] * ca.cos(direction)
+            y_d = lead[1, t] + rows[t, _SEP] * ca.sin(direction)
+            if motion.ssoc[j]:
+                second = pose_of(int(motion.second[j]))
+                point = _smoothed_ssoc(
+                    lead[:, t],
+                    second[:, t],
+                    rows[t, _SEP],
+                    rows[t, _SEP2],
+                    rows[t, _SIDE],
+                    (x_d, y_d),
+                    eps,
+                )
+                x_d, y_d = point[0], point[1]
+            desired = ca.vertcat(x_d, y_d, heading - rows[t, _DEV])
+            cost += cost_of(poses[j][:, t], desired) * dt
+    nlp = {
+        "x": ca.vertcat(
+            *[ca.vec(inputs[j]) for j in order], *[ca.vec(poses[j]) for j in order]
+        ),
+        "p": eps,
+        "f": cost,
+        "g": ca.vertcat(*constraints),
+    }
+    return ca.nlpsol("joint", "ipopt", nlp, _IPOPT), order
+
+
+def joint_refinement(
+    motion: EpisodeMotion,
+    actions: FloatArray,
+    smoothing: Sequence[float] = DEFAULT_SMOOTHING,
+) -> tuple[list[tuple[float, FloatArray]], list[SolveRecord]]:
+    """Stage 2: all followers together, from ``actions``, the SSOC smoothed.
+
+    Returns:
+        ``(eps, (T, m, 2) inputs)`` after every homotopy stage, and the records.
+    """
+    steps, dt = motion.steps, motion.dt
+    solver, order = _joint_solver(motion)
+    agent_of = {j: a for a, j in enumerate(motion.robots)}
+    lbx, ubx = _bounds(motion, order)
+    x0 = np.concatenate(
+        [actions[:, agent_of[j]].reshape(-1) for j in order]
+        + [
+            rollout(motion.start[j], actions[:, agent_of[j]], dt)[1:].reshape(-1)
+            for j in order
+        ]
+    )
+    out, records = [], []
+    for eps in smoothing:
+        began = time.perf_counter()
+        result = solver(x0=x0, p=eps, lbx=lbx, ubx=ubx, lbg=0, ubg=0)
+        record = _solve_record(
+            solver,
+            result,
+            time.perf_counter() - began,
+            stage=f"joint, eps={eps:g}",
+            robot="all",
+            start="previous stage",
+        )
+        records.append(record)
+        x0 = np.asarray(result["x"]).reshape(-1)
+        found = np.empty_like(actions)
+        for index, j in enumerate(order):
+            block = x0[2 * steps * index : 2 * steps * (index + 1)].reshape(steps, 2)
+            found[:, agent_of[j]] = np.clip(block, motion.low[j], motion.high[j])
+        out.append((eps, found))
+    return out, records
+
+
+def _coupled(motion: EpisodeMotion) -> bool:
+    """Whether some follower is led by another follower (the joint stage matters)."""
+    followers = set(motion.robots)
+    return any(
+        int(motion.first[j]) in followers
+        or (motion.ssoc[j] and int(motion.second[j]) in followers)
+        for j in motion.robots
+    )
+
+
+@dataclass(frozen=True)
+class Optimum:
+    """The episode optimum and how it was found.
+
+    Attributes:
+        J: Agent to its replayed cost at the optimum.
+        total: Their sum.
+        actions: ``(T, m, 2)`` the optimal inputs, agents in
+            ``possible_agents`` order.
+        steps: ``T``.
+        dt: The control period in s.
+        seconds: Wall time of the whole computation.
+        chosen: Which candidate gave the optimum.
+        records: Every IPOPT solve, with the candidate's replayed ``J``.
+    """
+
+    J: dict[str, float]
+    total: float
+    actions: FloatArray
+    steps: int
+    dt: float
+    seconds: float
+    chosen: str
+    records: list[SolveRecord]
+
+
+def episode_optimum(
+    scenario: str,
+    seed: int,
+    options: Mapping[str, Any] | None = None,
+    *,
+    starts: Sequence[str] = DEFAULT_STARTS,
+    smoothing: Sequence[float] = DEFAULT_SMOOTHING,
+) -> Optimum:
+    """``J*`` of an episode: the followers' optimal inputs for the whole episode.
+
+    Args:
+        scenario: A scenario name.
+        seed: The reset seed.
+        options: Env and scenario options (an ideal env, see ``record_motion``).
+        starts: Starting inputs of the graph-order stage: policy specs, or
+            ``hold``.
+        smoothing: The joint refinement's ``eps`` schedule (empty: skip it).
+
+    Raises:
+        ValueError: for a non-ideal env or bad arguments.
+        ImportError: without CasADi (the ``mpc`` extra).
+    """
+    from baselines.symbolic import require_casadi
+
+    require_casadi()
+    if not starts:
+        raise ValueError("starts must name at least one start (a policy or 'hold')")
+    if any(not (np.isfinite(e) and e > 0) for e in smoothing):
+        raise ValueError(f"smoothing must be numbers eps > 0, got {tuple(smoothing)}")
+    began = time.perf_counter()
+    motion = record_motion(scenario, seed, options)
+    guesses = {name: policy_actions(motion, name) for name in starts}
+    actions, records = graph_order(motion, guesses)
+    replay = episode_cost(scenario, seed, actions, motion.options)
+    candidates = [("graph order", actions, replay)]
+    for record in records:
+        record.replayed = {}
+    if smoothing and _coupled(motion):
+        refined, joint_records = joint_refinement(motion, actions, smoothing)
+        for (eps, found), record in zip(refined, joint_records, strict=True):
+            record.replayed = episode_cost(scenario, seed, found, motion.options)
+            candidates.append((f"joint, eps={eps:g}", found, record.replayed))
+        records.extend(joint_records)
+    chosen, best, cost = min(candidates, key=lambda c: sum(c[2].values()))
+    return Optimum(
+        J=cost,
+        total=float(sum(cost.values())),
+        actions=best,
+        steps=motion.steps,
+        dt=motion.dt,
+        seconds=time.perf_counter() - began,
+        chosen=chosen,
+        records=records,
+    )
+
+
+def write_optimum(optimum: Optimum, out: str | Path) -> list[Path]:
+    """Write ``out/optimum.json``, ``out/actions.npy`` and ``out/solver.json``.
+
+    ``optimum.json`` is ``{"J": {agent: value}, "total", "steps", "dt",
+    "seconds"}``; ``actions.npy`` the ``(T, m, 2)`` inputs; ``solver.json``
+    the candidate chosen and every IPOPT solve (status, iterations,
+    objective, final primal and dual infeasibility, seconds, replayed ``J``).
+    """
+    import io
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = {
+        "J": optimum.J,
+        "total": optimum.total,
+        "steps": optimum.steps,
+        "dt": optimum.dt,
+        "seconds": optimum.seconds,
+    }
+    buffer = io.BytesIO()
+    np.save(buffer, optimum.actions)
+    solver = {
+        "chosen": optimum.chosen,
+        "tolerance": TOLERANCE,
+        "solves": [dataclasses.asdict(r) for r in optimum.records],
+    }
+    return [
+        atomic_write_text(out / "optimum.json", json.dumps(summary, indent=2) + "\n"),
+        atomic_write_bytes(out / "actions.npy", buffer.getvalue()),
+        atomic_write_text(out / "solver.json", json.dumps(solver, indent=2) + "\n"),
+    ]
+
+
+def load_optimum(directory: str | Path) -> dict[str, Any]:
+    """``optimum.json`` of a directory written by ``write_optimum``."""
+    path = Path(directory) / "optimum.json"
+    data: dict[str, Any] = json.loads(path.read_text())
+    return data

@@ -1,0 +1,184 @@
+"""The episode optimum J* (formation_env.evaluation.optimum, formation optimum)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import formation_env
+from formation_env.cli import main
+from formation_env.comparison import HELD_OUT_SEED_START, optimum_lines
+from formation_env.evaluation.optimum import (
+    _smoothed_ssoc,
+    desired_poses,
+    episode_cost,
+    episode_optimum,
+    record_motion,
+    rollout,
+)
+from formation_env.geometry import ssoc_desired_position
+from formation_env.kernels import STATE_DESIRED
+from formation_env.policy import resolve_policy
+
+ca = pytest.importorskip("casadi")
+
+SHORT = {"max_cycles": 40}
+
+
+def replay_j(scenario, seed, actions, **options):
+    """J per agent by replaying through the public env, independently."""
+    env = formation_env.parallel_env(scenario=scenario, **options)
+    env.reset(seed=seed)
+    j = dict.fromkeys(env.possible_agents, 0.0)
+    for t in range(actions.shape[0]):
+        _, rewards, *_ = env.step(
+            {a: actions[t, i] for i, a in enumerate(env.possible_agents)}
+        )
+        for agent, reward in rewards.items():
+            j[agent] -= reward
+    assert not env.agents
+    return j
+
+
+def policy_j(spec, scenario, seed, **options):
+    env = formation_env.parallel_env(scenario=scenario, **options)
+    policy = resolve_policy(spec)
+    observations, _ = env.reset(seed=seed)
+    policy.reset()
+    j = dict.fromkeys(env.possible_agents, 0.0)
+    while env.agents:
+        observations, rewards, *_ = env.step(policy(observations))
+        for agent, reward in rewards.items():
+            j[agent] -= reward
+    return j
+
+
+def test_the_recorded_motion_gives_the_envs_desired_poses():
+    # Replaying some follower inputs, the desired poses rebuilt from the
+    # recorded leader and reference rows are the env's (SBOC and SSOC).
+    motion = record_motion("paper", 0, SHORT)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform([-0.5, -0.5], [0.6, 0.5], (motion.steps, 2, 2))
+    env = formation_env.parallel_env(scenario="paper", **SHORT)
+    env.reset(seed=0)
+    desired = []
+    for t in range(motion.steps):
+        env.step({a: actions[t, i] for i, a in enumerate(env.possible_agents)})
+        desired.append(env.unwrapped.sim.state[STATE_DESIRED, 0].T.copy())
+    poses = np.zeros((motion.steps + 1, 3, 3))
+    poses[:, 0] = motion.leader
+    for a, j in enumerate(motion.robots):
+        poses[:, j] = rollout(motion.start[j], actions[:, a], motion.dt)
+    for j in motion.robots:
+        mine = desired_poses(motion, poses, j)
+        np.testing.assert_allclose(mine, np.array(desired)[:, j], atol=1e-10)
+
+
+def test_the_smoothed_intersection_tends_to_the_exact_one():
+    rng = np.random.default_rng(1)
+    for side in (1.0, -1.0, 0.0):
+        for _ in range(5):
+            ci, ck, guess = rng.uniform(-2, 2, (3, 2))
+            d = np.hypot(*(ck - ci))
+            r_i = rng.uniform(0.2, 2)
+            r_k = rng.uniform(abs(d - r_i) + 0.1, d + r_i - 0.1)  # circles cross
+            exact = ssoc_desired_position(ci, ck, r_i, r_k, side, guess)
+            point = _smoothed_ssoc(ci, ck, r_i, r_k, side, guess, 1e-7)
+            np.testing.assert_allclose(np.array(ca.DM(point)).ravel(), exact, atol=1e-6)
+
+
+def test_optimum_replays_exactly_and_beats_every_policy_on_a_short_paper():
+    optimum = episode_optimum("paper", 0, SHORT)
+    assert optimum.steps == 40 and optimum.actions.shape == (40, 2, 2)
+    replayed = replay_j("paper", 0, optimum.actions, **SHORT)
+    for agent, value in optimum.J.items():
+        assert replayed[agent] == pytest.approx(value, abs=1e-9)
+    assert optimum.total == pytest.approx(sum(replayed.values()), abs=1e-9)
+    assert np.all(optimum.actions >= [-0.5, -0.5])
+    assert np.all(optimum.actions <= [0.6, 0.5])
+    graph = [r for r in optimum.records if r.stage == "graph order"]
+    # every start of robot_2 (led by R1 only) reached the KKT tolerance; the
+    # policy starts agree on its minimum, which no policy beats
+    r2 = [r for r in graph if r.robot == "robot_2"]
+    assert all(r.status == "Solve_Succeeded" for r in r2)
+    policy_starts = [r.objective for r in r2 if r.start != "hold"]
+    assert max(policy_starts) - min(policy_starts) < 1e-8
+    for spec in ("rhlf", "rhlf-rh", "kanayama", "nmpc"):
+        j = policy_j(spec, "paper", 0, **SHORT)
+        assert sum(j.values()) >= optimum.total - 1e-9, spec
+        assert j["robot_2"] >= min(policy_starts) - 1e-9, spec
+
+
+@pytest.mark.parametrize("k", range(5))
+def test_no_policy_is_below_the_optimum_on_random_seeds(k):
+    seed = HELD_OUT_SEED_START + k
+    options = {"max_cycles": 25}
+    optimum = episode_optimum("random", seed, options, smoothing=(1e-2, 1e-3))
+    assert sum(replay_j("random", seed, optimum.actions, **options).values()) == (
+        pytest.approx(optimum.total, abs=1e-9)
+    )
+    for spec in ("rhlf", "rhlf-rh", "kanayama"):
+        assert sum(policy_j(spec, "random", seed, **options).values()) >= (
+            optimum.total - 1e-9
+        ), spec
+
+
+def test_episode_cost_refuses_wrong_actions():
+    with pytest.raises(ValueError, match=r"shape \(T, 2, 2\)"):
+        episode_cost("paper", 0, np.zeros((40, 3, 2)), SHORT)
+    with pytest.raises(ValueError, match="the episode only 40"):
+        episode_cost("paper", 0, np.zeros((41, 2, 2)), SHORT)
+    with pytest.raises(ValueError, match="the episode more"):
+        episode_cost("paper", 0, np.zeros((39, 2, 2)), SHORT)
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"leader": "agent"}, "leader='agent'"),
+        ({"pose_noise": 0.01}, "ideal env"),
+    ],
+)
+def test_a_non_ideal_env_is_refused(options, message):
+    with pytest.raises(ValueError, match=message):
+        episode_optimum("paper", 0, {**SHORT, **options})
+
+
+def test_the_command_writes_what_replays(tmp_path, capsys):
+    out = tmp_path / "opt"
+    argv = ["optimum", "--scenario", "paper", "--seed", "0", "--out", str(out)]
+    assert main([*argv, "--option", "max_cycles=30", "--starts", "rhlf"]) == 0
+    summary = json.loads((out / "optimum.json").read_text())
+    assert set(summary) == {"J", "total", "steps", "dt", "seconds"}
+    assert summary["steps"] == 30 and summary["dt"] == 0.1
+    actions = np.load(out / "actions.npy")
+    assert actions.shape == (30, 2, 2)
+    replayed = replay_j("paper", 0, actions, max_cycles=30)
+    assert replayed == pytest.approx(summary["J"], abs=1e-6)
+    assert summary["total"] == pytest.approx(sum(replayed.values()), abs=1e-6)
+    solves = json.loads((out / "solver.json").read_text())["solves"]
+    assert {s["status"] for s in solves} <= {
+        "Solve_Succeeded",
+        "Solved_To_Acceptable_Level",
+    }
+    assert "J* on paper seed 0" in capsys.readouterr().out
+
+
+def test_the_command_refuses_bad_arguments(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(["optimum", "--scenario", "nowhere", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit):
+        main(["optimum", "--option", "leader='agent'", "--out", str(tmp_path)])
+    assert "leader='agent'" in capsys.readouterr().err
+
+
+def test_the_ratio_table_divides_by_the_optimum():
+    rows = [
+        {"policy": "p", "robot": "robot_2", "J": 2.0},
+        {"policy": "p", "robot": "robot_3", "J": 3.0},
+        {"policy": "p", "robot": "total", "J": 5.0},
+    ]
+    lines = optimum_lines(rows, ["p"], {"robot_2": 1.0, "robot_3": 1.5})
+    assert lines[-1] == "| p | 2.000 | 2.000 | 2.000 |"
