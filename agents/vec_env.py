@@ -76,13 +76,7 @@ class FormationVecEnv(VecEnv):
         )
         self.num_formations = self.batch.num_formations
         self.n_agents = self.batch.n_agents
-        limits = self.batch.limits
-        low = np.array(
-            [-np.inf, -np.inf, -np.pi, 0.0, limits.omega_min], dtype=np.float32
-        )
-        high = np.array(
-            [np.inf, np.inf, np.pi, limits.v_max, limits.omega_max], dtype=np.float32
-        )
+        low, high = self.batch.observation_low, self.batch.observation_high
         super().__init__(
             num_envs=self.num_formations * self.n_agents,
             observation_space=gymnasium.spaces.Box(low, high, dtype=np.float32),

@@ -221,6 +221,18 @@ class BatchedFormationEnv(OptionsView):
         self._command = np.zeros((2, batch, n))  # (v, omega) components
         self._normalized_clipped = np.zeros((batch, self.n_agents), dtype=bool)
         self._no_info = np.zeros((0, 0, 0))
+        bound = config.observation_bound
+        self._bound = np.inf if bound is None else bound
+        limits = config.limits
+        reach = np.float32(self._bound)
+        self.observation_low = np.array(
+            [-reach, -reach, -np.pi, 0.0, limits.omega_min], dtype=np.float32
+        )
+        """The lower bounds of an agent's observation (``x_e, y_e`` by the bound)."""
+        self.observation_high = np.array(
+            [reach, reach, np.pi, limits.v_max, limits.omega_max], dtype=np.float32
+        )
+        """The upper bounds of an agent's observation."""
         self._prefetch = self._prefetcher(prefetch)
 
     # ------------------------------------------------------------------ API
@@ -326,6 +338,7 @@ class BatchedFormationEnv(OptionsView):
             self._normalized_clipped,
             self.agent_rows,
             self.config.dt,
+            self._bound,
             self.step_count,
             self.episode_steps,
             obs,
@@ -347,7 +360,8 @@ class BatchedFormationEnv(OptionsView):
             if self.auto_reset:
                 final = obs.copy()
                 self._restart(index)
-                obs[index] = self.sim.tracking.observation[index][:, self.agent_rows]
+                restarted = self.sim.tracking.observation[index][:, self.agent_rows]
+                obs[index] = self._bounded(restarted.astype(np.float32))
             else:
                 self._needs_reset[index] = True
                 self._waiting = True
@@ -359,7 +373,14 @@ class BatchedFormationEnv(OptionsView):
             raise RuntimeError("call reset() first")
         rows = self.agent_rows  # contiguous: a view, then one cast
         observation = self.sim.tracking.observation[:, rows[0] : rows[-1] + 1]
-        return observation.astype(np.float32)
+        return self._bounded(observation.astype(np.float32))
+
+    def _bounded(self, observation: NDArray[np.float32]) -> NDArray[np.float32]:
+        """``observation (..., 5)``, ``x_e, y_e`` clipped to the bound (in place)."""
+        if self._bound != np.inf:
+            bound = np.float32(self._bound)
+            np.clip(observation[..., :2], -bound, bound, out=observation[..., :2])
+        return observation
 
     @property
     def poses(self) -> FloatArray:

@@ -53,6 +53,13 @@ ENV_OPTIONS: tuple[EnvOption, ...] = (
     EnvOption("dt", 0.1, "control period (the paper's delta), s, in (0, 1]"),
     EnvOption("weights", (0.1, 0.1, 0.05), "`q1, q2, q3 >= 0` of the stage cost (13)"),
     EnvOption(
+        "observation_bound",
+        None,
+        "a bound in m on `x_e`, `y_e` (either sign) in the observations: they "
+        "are clipped to it and the observation Box is finite (None: unbounded); "
+        "the reward is the true error's",
+    ),
+    EnvOption(
         "leader_gains",
         None,
         "`RHLFGains` of the leader's law (None: the paper's); its `limits` are "
@@ -154,6 +161,7 @@ class EnvConfig:
         max_cycles: An upper bound on the episode's steps, or None.
         dt: The control period in s.
         weights: The stage-cost weights (13).
+        observation_bound: The bound (m) on ``|x_e|, |y_e|`` observed, or None.
         leader_gains: The leader's RH-LF law; its ``limits`` are the input
             limits (22) of every robot (unless ``realism.robot_limits``).
         realism: The realism options (all off by default).
@@ -164,6 +172,7 @@ class EnvConfig:
     max_cycles: int | None = None
     dt: float = 0.1
     weights: CostWeights = PAPER_WEIGHTS
+    observation_bound: float | None = None
     leader_gains: RHLFGains = RHLFGains()
     realism: RealismOptions = RealismOptions()
 
@@ -222,6 +231,17 @@ class EnvConfig:
                 f"leader_gains must be a formation_env.RHLFGains or None, got {gains!r}"
             )
         weights = _check_weights(values["weights"])
+        bound = values["observation_bound"]
+        if bound is not None and not (
+            isinstance(bound, (int, float, np.integer, np.floating))
+            and not isinstance(bound, (bool, np.bool_))
+            and math.isfinite(bound)
+            and bound > 0
+        ):
+            raise ValueError(
+                "observation_bound must be None (unbounded) or a number of m > 0, "
+                f"got {bound!r}"
+            )
         realism = {k: values[k] for k in _REALISM_NAMES}
         limits = realism.pop("robot_limits")  # checked by for_robots(n)
         return cls(
@@ -230,6 +250,7 @@ class EnvConfig:
             max_cycles=None if max_cycles is None else int(max_cycles),
             dt=float(dt),
             weights=weights,
+            observation_bound=None if bound is None else float(bound),
             leader_gains=gains or RHLFGains(weights=weights),
             realism=replace(realism_options(0, **realism), robot_limits=limits),
         )

@@ -185,10 +185,10 @@ class FormationEnv(OptionsView, ParallelEnv):
                 )
                 for agent, j in zip(self.possible_agents, rows.tolist(), strict=True)
             }
-        obs_low = np.array([-np.inf, -np.inf, -np.pi, 0.0, low[1]], dtype=np.float32)
-        obs_high = np.array([np.inf, np.inf, np.pi, high[0], high[1]], dtype=np.float32)
         self.observation_spaces = {
-            a: gymnasium.spaces.Box(obs_low, obs_high, dtype=np.float32)
+            a: gymnasium.spaces.Box(
+                batch.observation_low, batch.observation_high, dtype=np.float32
+            )
             for a in self.possible_agents
         }
         self.state_space = gymnasium.spaces.Box(
@@ -247,14 +247,15 @@ class FormationEnv(OptionsView, ParallelEnv):
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
         """Start an episode; ``seed`` makes it reproducible bit for bit."""
-        self.batch.reset(seed=seed)
+        first = self.batch.reset(seed=seed)[0]
         self._step_count = 0
         self.agents = list(self.possible_agents)
         self._clipped = np.zeros(len(self.agents), dtype=bool)
         sim = self.batch.sim
         self._history = [sim.poses[0].copy()] if self.render_mode else []
         info = np.take(sim.state[:, 0, self._sel], INFO_ROWS, axis=0).T
-        return self._observations(sim), self._infos(sim, info, None)
+        observations = dict(zip(self.agents, first, strict=True))
+        return observations, self._infos(sim, info, None)
 
     def step(
         self, actions: dict[str, Any]
@@ -406,10 +407,6 @@ class FormationEnv(OptionsView, ParallelEnv):
                 raise ValueError(f"action of {agent} must be finite, got {value}")
             command[i] = value
         return command
-
-    def _observations(self, sim: FormationSimulator) -> dict[str, np.ndarray]:
-        obs = sim.tracking.observation[0, self._sel]
-        return dict(zip(self.agents, obs.astype(np.float32), strict=True))
 
     def _infos(
         self, sim: FormationSimulator, info: FloatArray, out: Any

@@ -478,6 +478,7 @@ def agent_outputs(
     normalized_clipped: BoolArray,
     agent_rows: IndexArray,
     dt: float,
+    bound: float,
     step_count: IndexArray,
     episode_steps: IndexArray,
     agent_observation: NDArray[np.float32],
@@ -498,6 +499,7 @@ def agent_outputs(
         normalized_clipped: ``(B, m)`` bounding to ``[-1, 1]`` changed them.
         agent_rows: ``(m,)`` the robot of each agent.
         dt: The control period in s.
+        bound: ``x_e, y_e`` are observed clipped to ``[-bound, bound]`` (inf: not).
         step_count: ``(B,)`` steps taken in the episode (advanced here).
         episode_steps: ``(B,)`` the episode's length in steps.
         agent_observation: ``(B, m, 5)`` out.
@@ -523,7 +525,10 @@ def agent_outputs(
         for a in range(agent_rows.shape[0]):
             j = agent_rows[a]
             for c in range(5):
-                agent_observation[b, a, c] = np.float32(state[18 + c, b, j])
+                value = state[18 + c, b, j]
+                if c < 2:
+                    value = max(min(value, bound), -bound)
+                agent_observation[b, a, c] = np.float32(value)
             reward[b, a] = state[STATE_COST, b, j] * -dt
             agent_clipped[b, a] = clipped[b, j] or normalized_clipped[b, a]
             if infos:

@@ -108,3 +108,28 @@ def test_the_env_is_the_batched_env_at_one():
     obs = batch.reset(seed=4)
     np.testing.assert_array_equal(np.stack(list(observations.values())), obs[0])
     assert env.batch.action_map.centre.shape == (2, 2)
+
+
+def test_observation_bound_gives_a_finite_box_and_clips_only_what_is_observed():
+    env = fe.parallel_env("random", observation_bound=0.5)
+    free = fe.parallel_env("random")
+    space = env.observation_space("robot_2")
+    assert np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))
+    assert space.high[0] == np.float32(0.5) and space.low[1] == np.float32(-0.5)
+    observations, _ = env.reset(seed=3)
+    reference, _ = free.reset(seed=3)
+    for _ in range(30):
+        for agent, obs in observations.items():
+            assert space.contains(obs)
+            np.testing.assert_array_equal(
+                obs[:2], np.clip(reference[agent][:2], -0.5, 0.5)
+            )
+            np.testing.assert_array_equal(obs[2:], reference[agent][2:])
+        actions = {a: np.array([0.6, 0.5], dtype=np.float32) for a in env.agents}
+        observations, rewards, _, _, _ = env.step(actions)
+        reference, expected, _, _, _ = free.step(actions)
+        assert rewards == expected  # the reward is the true error's
+    batch = BatchedFormationEnv(2, "random", observation_bound=0.5)
+    assert np.abs(batch.reset(seed=0)[..., :2]).max() <= 0.5
+    with pytest.raises(ValueError, match="observation_bound must be None"):
+        fe.parallel_env("paper", observation_bound=-1)
