@@ -297,3 +297,12 @@ def test_train_names_its_trainers_by_module_attribute():
 
     for target in (train.RLLIB_ARGUMENTS, train.RLLIB_TRAINING, train.SB3_TRAINING):
         assert callable(train.load_attribute(target)), target
+
+
+def test_version(capsys):
+    import formation_env
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--version"])
+    assert exit_info.value.code == 0
+    assert capsys.readouterr().out.strip() == f"formation {formation_env.__version__}"

@@ -7,6 +7,7 @@ import shlex
 import sys
 from collections.abc import Sequence
 
+from .. import __version__
 from ..policy import BUILTIN_POLICIES
 from ..scenarios import SCENARIOS
 from .compare import add_compare_parser, compare_command
@@ -40,6 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
         "2008): run the RH-LF controller and other policies, draw the paper's "
         "figures, and evaluate policies on scenarios and seeds.",
         epilog=f"Policies -- {policies}. Scenarios -- {scenarios}.",
+    )
+    parser.add_argument(
+        "--version", action="version", version=f"formation {__version__}"
     )
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     add_run_parser(commands)
