@@ -191,6 +191,10 @@ def optimum_lines(
         "",
         "J* = " + ", ".join(f"{r} {best[r]:.4f}" for r in [*robots, "total"]),
         "",
+        "J* is the least total; per follower, its share at that optimum. A "
+        "follower may pay less than its share (one led by another can be made "
+        "to pay more for the sake of the one it leads), never the total.",
+        "",
         "| " + " | ".join(head) + " |",
         "|" + "---|" * len(head),
     ]
