@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .evaluation import EpisodeLog, formation_labels
+from .extras import install_hint
 from .files import atomic_path
 from .render import draw_obstacles, robot_colour, robot_marker
 from .unicycle import FloatArray, wrap_angle
@@ -47,7 +48,7 @@ def _figure(width: float, height: float, constrained: bool = True) -> Figure:
         from matplotlib.figure import Figure
     except ImportError as error:  # pragma: no cover - depends on the install
         raise ImportError(
-            "the figures need matplotlib: pip install 'formation-env[plots]'"
+            "the figures need matplotlib: " + install_hint("plots")
         ) from error
     figure = Figure(
         figsize=(width, height), dpi=100, layout="constrained" if constrained else None
@@ -129,7 +130,7 @@ def plot_paths(log: EpisodeLog) -> Figure:
 
 def _formation_figure(log: EpisodeLog, errors: bool) -> Figure:
     panels = _panels(log)
-    figure = _figure(8.0, 2.8 * max(len(panels), 1))
+    figure = _figure(9.5, 2.8 * max(len(panels), 1))
     for row, (a, j, title, indices) in enumerate(panels):
         ax = figure.add_subplot(len(panels), 1, row + 1)
         labels = formation_labels(log.leaders, j)
@@ -154,7 +155,8 @@ def _formation_figure(log: EpisodeLog, errors: bool) -> Figure:
         ax.set_title(title + (" (actual - desired)" if errors else ""), fontsize=9)
         ax.set_ylabel("error (m, rad)" if errors else "m, rad")
         ax.grid(True, alpha=0.3)
-        ax.legend(loc="upper right", fontsize=7, ncol=3 if errors else 5)
+        # Beside the axes, where it covers no curve.
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7)
         if row == len(panels) - 1:
             ax.set_xlabel("t (s)")
     return figure
@@ -288,7 +290,7 @@ def _write_gif(images: list[np.ndarray], path: Path, fps: int) -> None:
         from PIL import Image
     except ImportError as error:  # pragma: no cover - depends on the install
         raise ImportError(
-            "GIF animations need pillow: pip install 'formation-env[plots]'"
+            "GIF animations need pillow: " + install_hint("plots")
         ) from error
     first, *rest = [Image.fromarray(image).quantize(colors=64) for image in images]
     first.save(
@@ -326,14 +328,21 @@ def plot_j_distribution(
         path: The PNG to write.
         dpi: Resolution.
     """
-    figure = _figure(1.4 + 1.1 * len(costs), 4.0)
+    figure = _figure(3.0 + 1.1 * len(costs), 4.0)
     ax = figure.add_subplot(1, 1, 1)
     names = list(costs)
     data = [np.asarray(costs[n], dtype=np.float64) for n in names]
-    ax.boxplot(data, tick_labels=names, showmeans=True)
+    boxes = ax.boxplot(data, tick_labels=names, showmeans=True)
     for k, values in enumerate(data, start=1):
         jitter = np.linspace(-0.15, 0.15, values.size) if values.size > 1 else [0.0]
         ax.plot(k + np.asarray(jitter), values, ".", color="0.5", ms=3, alpha=0.6)
+    ax.legend(
+        [boxes["medians"][0], boxes["means"][0], boxes["boxes"][0]],
+        ["median", "mean", "quartiles (whiskers: 1.5 IQR)"],
+        loc="upper left",
+        bbox_to_anchor=(1.01, 1.0),
+        fontsize=7,
+    )
     ax.set_yscale("log")
     ax.set_ylabel("J per episode (total over followers)")
     ax.set_title(f"J over {data[0].size if data else 0} held-out random episodes")

@@ -39,6 +39,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .extras import install_hint
 from .unicycle import FloatArray, wrap_angle
 
 Observations = Mapping[str, Any]
@@ -290,7 +291,7 @@ def load_trained_policy(path: str | os.PathLike[str]) -> Any:
         raise ValueError(
             f"policy {str(path)!r} is a path, i.e. a trained agent, but the agents "
             f"package does not import ({error}); install the rl extra: "
-            "pip install 'formation-env[rl]'"
+            + install_hint("rl")
         ) from error
     load = getattr(module, attribute, None)
     if not callable(load):

@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from .extras import install_hint
 from .unicycle import FloatArray
 
 
@@ -16,7 +17,7 @@ def require_matplotlib() -> Any:
         import matplotlib
     except ImportError as error:  # pragma: no cover - depends on the install
         raise ImportError(
-            "rendering needs matplotlib: pip install 'formation-env[render]'"
+            "rendering needs matplotlib: " + install_hint("render")
         ) from error
     return matplotlib
 

@@ -306,3 +306,44 @@ def test_version(capsys):
         main(["--version"])
     assert exit_info.value.code == 0
     assert capsys.readouterr().out.strip() == f"formation {formation_env.__version__}"
+
+
+def test_install_hints_work_from_a_clone():
+    from formation_env.extras import EXTRAS, install_hint, missing, require
+
+    assert (
+        install_hint("plots")
+        == 'pip install -e ".[plots]" (from a clone of formation_env)'
+    )
+    assert missing("numpy", "no_such_module_here") == ["no_such_module_here"]
+    with pytest.raises(
+        ImportError, match=r"NMPC needs no_such_module_here \(the mpc extra\)"
+    ):
+        require("mpc", "no_such_module_here", what="NMPC")
+    from pathlib import Path
+
+    import tomllib
+
+    pyproject = tomllib.loads(
+        (Path(__file__).resolve().parent.parent / "pyproject.toml").read_text()
+    )
+    extras = set(pyproject["project"]["optional-dependencies"])
+    assert set(EXTRAS) <= extras
+
+
+def test_run_checks_its_extras_before_it_starts(tmp_path, monkeypatch, capsys):
+    import formation_env.extras
+
+    monkeypatch.setattr(
+        formation_env.extras,
+        "missing",
+        lambda *modules: [m for m in modules if m == "imageio_ffmpeg"],
+    )
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as exit_info:
+        main(["run", "--policy", "rhlf", "--out", str(out), "--animation", "mp4"])
+    assert exit_info.value.code == 2
+    error = capsys.readouterr().err
+    assert "--animation mp4 needs imageio_ffmpeg (the video extra)" in error
+    assert 'pip install -e ".[video]"' in error
+    assert not out.exists()  # refused before anything was written

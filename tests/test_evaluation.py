@@ -283,7 +283,7 @@ def test_the_package_imports_without_matplotlib_and_torch():
         "try:\n"
         "    formation_env.plotting.plot_paths(log)\n"
         "except ImportError as error:\n"
-        "    assert 'formation-env[plots]' in str(error), error\n"
+        "    assert 'pip install -e \".[plots]\"' in str(error), error\n"
         "else:\n"
         "    raise AssertionError('plot_paths drew without matplotlib')\n"
     )

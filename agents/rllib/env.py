@@ -14,6 +14,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from formation_env.actions import robot_row
+from formation_env.extras import install_hint
 
 ENV_NAME = "formation_env"
 """The name ``train_rllib`` registers the env creator under with Ray Tune."""
@@ -26,7 +27,7 @@ SHARED_MODULE = "shared"
 
 RLLIB_EXTRA_HINT = (
     "Ray RLlib is not installed: install the rllib extra, "
-    "pip install 'formation-env[rllib]' (it pins gymnasium 1.2.x, so use a "
+    f"{install_hint('rllib')} (it pins gymnasium 1.2.x, so use a "
     "separate venv, e.g. `make test-rllib` builds .venv-rllib)"
 )
 

@@ -17,6 +17,7 @@ from ..evaluation import (
     save_log,
     write_rows,
 )
+from ..extras import require
 from ..files import atomic_write_text
 from ..policy import POLICY_SPEC_HELP
 from .arguments import integer_type
@@ -122,12 +123,27 @@ def add_run_parser(commands: Any) -> None:
     add_episode_arguments(run)
 
 
+def check_run_extras(parser: argparse.ArgumentParser, animation: str) -> None:
+    """Refuse to start when the figures or the animation cannot be written."""
+    needs = [("plots", ("matplotlib",), "formation run's figures (Figs. 6-8)")]
+    if animation == "gif":
+        needs.append(("plots", ("matplotlib", "PIL"), "--animation gif"))
+    elif animation == "mp4":
+        needs.append(("video", ("imageio", "imageio_ffmpeg"), "--animation mp4"))
+    for extra, modules, what in needs:
+        try:
+            require(extra, *modules, what=what)
+        except ImportError as error:
+            parser.error(f"{error} (or --animation none)")
+
+
 def run_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """``formation run``."""
     out: Path = args.out or Path("runs") / scenario_label(args.scenario)
     options = dict(args.options)
     check_out(parser, out)
     check_options(parser, [args.scenario], options)
+    check_run_extras(parser, args.animation)
     policy = resolve(parser, args.policy)
     specs = [args.policy] + [p for p in args.compare if p != args.policy]
     compared = {spec: resolve(parser, spec) for spec in specs[1:]}

@@ -13,6 +13,7 @@ import importlib
 from pathlib import Path
 from typing import Any
 
+from ..extras import install_hint
 from .arguments import integer_type
 from .scenario import SCENARIO_HELP, scenario_type
 
@@ -119,7 +120,7 @@ def train_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
         train = load_attribute(SB3_TRAINING)
     except ImportError as error:
         parser.error(
-            f"training needs the rl extra (pip install 'formation-env[rl]'): {error}"
+            f"training needs the rl extra ({install_hint('rl')}): {error}"
         )
     command = args.command_line
     try:
