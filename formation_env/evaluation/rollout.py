@@ -96,7 +96,9 @@ def run_episode(
             action, diag = pol.act_with_diagnostics(obs)
         else:
             action, diag = pol.act(obs), {}
-        elapsed += time.perf_counter() - start
+        took = time.perf_counter() - start
+        if steps["action"]:  # the first call may compile (numba): not timed
+            elapsed += took
         action = np.asarray(action, dtype=np.float64).reshape(len(agents), 2)
         observations, _, terminations, _, infos = env.step(
             {a: action[i] for i, a in enumerate(agents)}
@@ -128,7 +130,7 @@ def run_episode(
         action_applied=np.stack(steps["applied"]),
         clipped=np.stack(steps["clipped"]),
         diagnostics={k: np.stack(v) for k, v in diagnostics.items()},
-        step_seconds=elapsed / max(n_steps, 1),
+        step_seconds=elapsed / max(n_steps - 1, 1),
         obstacles=[np.array(p) for p in env.scenario.obstacles],
         safety_radius=env.realism.safety_radius,
         realism=realism_record(env.realism),
