@@ -72,7 +72,7 @@ class EpisodeLog:
     formation: FloatArray  # (K + 1, A, 4) actual l_ij, psi_ij, beta_ij, l_kj
     formation_desired: FloatArray  # (K + 1, A, 4) desired
     diagnostics: dict[str, np.ndarray] = field(default_factory=dict)  # (K, A) each
-    step_seconds: float = math.nan  # mean time of a policy call, the first (compile) apart
+    step_seconds: float = math.nan  # mean s per policy call, the first (compile) apart
     obstacles: list[FloatArray] = field(default_factory=list)  # polygons (m, 2)
     safety_radius: float | None = None  # m, the env's (None: not checked)
     realism: dict[str, Any] = field(default_factory=dict)  # non-default options
