@@ -28,7 +28,7 @@ import dataclasses
 import numpy as np
 
 from .path import LeaderPath, PiecewiseLinear
-from .reference import LimitViolation, robot_velocities
+from .reference import LimitViolation, check_reference_limits, robot_velocities
 from .scenario import Scenario
 from .shapes import FormationSchedule, ShapeSwitch
 from .unicycle import InputLimits
@@ -133,14 +133,22 @@ def time_factor(
 def fit_to_limits(scenario: Scenario, dt: float, limits: InputLimits) -> Scenario:
     """``scenario`` if its references respect (22) on ``dt``, else it stretched.
 
+    Only a formation that breaks (22) is fitted: where the leader's own
+    reference does, the scenario is refused.
+
     Raises:
-        LimitViolation: no stretch respects (22) (the last violation).
+        LimitViolation: the leader's reference breaks (22), or no stretch
+            respects (22) (the last violation).
     """
     try:
         scenario.reference(dt, limits)
         return scenario
     except LimitViolation:
-        pass
+        # The leader's own reference beyond (22) is the path's fault, not
+        # the formation's: refused, not fitted.
+        table = scenario.reference(dt, limits, check=False)
+        leader = table._replace(v_r=table.v_r[:, :1], omega_r=table.omega_r[:, :1])
+        check_reference_limits(leader, limits, scenario.name)
     larger = stretched(scenario, space_factor(scenario), 1.0)
     slower = time_factor(larger, dt, limits)
     error: LimitViolation | None = None

@@ -129,7 +129,7 @@ def cli_error(capsys, argv):
     [
         (["run", "--seed", "-1"], "--seed: expected an integer >= 0, got -1"),
         (["run", "--seed", "abc"], "expected an integer >= 0, got 'abc'"),
-        (["run", "--scenario", "moon"], "invalid choice: 'moon' \\(choose from"),
+        (["run", "--scenario", "moon"], "unknown scenario 'moon'; expected one of"),
         (["run", "--option", "bad"], "expected KEY=VALUE, got 'bad'"),
         (["run", "--tolerance", "0"], "--tolerance: expected a finite number > 0"),
         (["run", "--settle-time", "nan"], "expected a finite number >= 0"),

@@ -512,8 +512,11 @@ MESSAGE = re.compile(
         ("s_curve", {"radius": 2.0}),
     ],
 )
-def test_scenarios_breaking_the_limits_are_refused(name, options):
-    sc = build(name, **options)
+def test_scenarios_breaking_the_limits_are_refused(name, options, monkeypatch):
+    # Built as specified (not fitted), its check against (22) refuses it.
+    with monkeypatch.context() as patch:
+        patch.setattr(scenarios, "fit_to_limits", lambda sc, dt, limits: sc)
+        sc = build(name, **options)
     with pytest.raises(LimitViolation) as info:
         sc.reference(0.1)
     assert isinstance(info.value, ValueError)
@@ -527,9 +530,16 @@ def test_scenarios_breaking_the_limits_are_refused(name, options):
     assert actual == pytest.approx(float(value), abs=1e-4)
     assert abs(actual - float(bound)) == pytest.approx(float(excess), abs=2e-4)
     assert float(excess) > 0
-    # Through the env, the same refusal (a ValueError).
-    with pytest.raises(ValueError, match=r"robot R\d+"):
-        formation_env.parallel_env(name, **options)
+    # Through the env: refused where the leader's own reference breaks (22);
+    # a formation that does is fitted (formation_env.fitting) within (22).
+    leader = table.v_r[:, 0], table.omega_r[:, 0]
+    if leader[0].max() > 0.6 or leader[0].min() < 1e-3 or np.abs(leader[1]).max() > 0.5:
+        with pytest.raises(ValueError, match=r"robot R1\b"):
+            formation_env.parallel_env(name, **options)
+    else:
+        fitted = build(name, **options)
+        assert fitted.fitted != (1.0, 1.0)
+        fitted.reference(0.1)
 
 
 def test_shorter_blend_breaks_the_paper_limits():
