@@ -26,6 +26,7 @@ module; it never imports them.
 
 from __future__ import annotations
 
+import ast
 import importlib
 import importlib.util
 import inspect
@@ -394,6 +395,8 @@ def resolve_policy(spec: str) -> Any:
     if spec in SHIPPED_AGENTS:
         entry = NAMED_POLICIES[spec]
         return load_trained_policy(*entry.args, **entry.kwargs)
+    if spec.endswith(".py") and ":" not in spec:
+        raise ValueError(_attribute_hint(spec))
     if os.path.exists(spec):
         return load_trained_policy(spec)
     if ":" in spec:
@@ -402,3 +405,31 @@ def resolve_policy(spec: str) -> Any:
         f"unknown policy {spec!r} (not a built-in name, an existing path or "
         f"module:attribute); --policy takes {POLICY_SPEC_HELP}"
     )
+
+
+def _attribute_hint(spec: str) -> str:
+    """What to write for a ``file.py`` given without its ``:attribute``.
+
+    The file's top-level names are read from its syntax tree; nothing in it
+    runs.
+    """
+    base = f"policy {spec!r} is a Python file: name the policy in it, file.py:attribute"
+    try:
+        tree = ast.parse(Path(spec).read_text(), filename=spec)
+    except (OSError, SyntaxError, ValueError) as error:
+        return f"{base} ({spec} cannot be read: {error})"
+    names = [
+        node.name
+        for node in tree.body
+        if isinstance(node, (ast.FunctionDef, ast.ClassDef))
+    ] + [
+        target.id
+        for node in tree.body
+        if isinstance(node, ast.Assign)
+        for target in node.targets
+        if isinstance(target, ast.Name)
+    ]
+    public = [n for n in names if not n.startswith("_")]
+    if not public:
+        return f"{base}; {spec} defines no top-level name"
+    return f"{base}, e.g. " + ", ".join(f"{spec}:{n}" for n in public[:5])

@@ -347,3 +347,20 @@ def test_run_checks_its_extras_before_it_starts(tmp_path, monkeypatch, capsys):
     assert "--animation mp4 needs imageio_ffmpeg (the video extra)" in error
     assert 'pip install -e ".[video]"' in error
     assert not out.exists()  # refused before anything was written
+
+
+def test_a_policy_file_without_its_attribute_gets_a_suggestion(tmp_path, capsys):
+    marker = tmp_path / "ran"
+    policy_file = tmp_path / "my_policy.py"
+    policy_file.write_text(
+        f"open({str(marker)!r}, 'w').close()\n"
+        "class Cautious:\n    pass\n"
+        "policy = Cautious()\n"
+    )
+    with pytest.raises(SystemExit) as exit_info:
+        main(["evaluate", "--policy", str(policy_file), "--out", str(tmp_path / "o")])
+    assert exit_info.value.code == 2
+    error = capsys.readouterr().err
+    assert error.startswith("usage: formation evaluate")  # the command's usage
+    assert f"{policy_file}:Cautious" in error and f"{policy_file}:policy" in error
+    assert not marker.exists()  # the file was read, never run

@@ -61,4 +61,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     words = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(words)
     args.command_line = "formation " + " ".join(shlex.quote(w) for w in words)
-    return COMMANDS[args.command](args, parser)
+    # Errors of a command print that command's usage, not the top level's.
+    commands = next(
+        a for a in parser._actions if isinstance(a, argparse._SubParsersAction)
+    )
+    return COMMANDS[args.command](args, commands.choices[args.command])

@@ -125,7 +125,9 @@ def add_run_parser(commands: Any) -> None:
 
 def check_run_extras(parser: argparse.ArgumentParser, animation: str) -> None:
     """Refuse to start when the figures or the animation cannot be written."""
-    needs = [("plots", ("matplotlib",), "formation run's figures (Figs. 6-8)")]
+    needs: list[tuple[str, tuple[str, ...], str]] = [
+        ("plots", ("matplotlib",), "formation run's figures (Figs. 6-8)")
+    ]
     if animation == "gif":
         needs.append(("plots", ("matplotlib", "PIL"), "--animation gif"))
     elif animation == "mp4":
