@@ -40,6 +40,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .actions import agent_name
 from .extras import install_hint
 from .unicycle import FloatArray, wrap_angle
 
@@ -152,7 +153,7 @@ class DictPolicy(ArrayPolicy):
         """Actions of the wrapped function, row by row."""
         array = np.asarray(obs, dtype=np.float64)
         flat = array.reshape(-1, array.shape[-1])
-        agents = [f"robot_{i + 1}" for i in range(flat.shape[0])]
+        agents = [agent_name(i) for i in range(flat.shape[0])]
         out = self._function({a: flat[i] for i, a in enumerate(agents)})
         actions = np.stack([np.asarray(out[a], dtype=np.float64) for a in agents])
         return actions.reshape(array.shape[:-1] + (2,))
@@ -266,6 +267,7 @@ POLICY_SPEC_HELP = (
     "or module:attribute (also path/to/file.py:attribute) naming a policy "
     "object with act/__call__, or a factory returning one"
 )
+"""What ``--policy`` accepts, for the commands' help texts."""
 
 
 def _factory(target: str) -> Any:

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from ..actions import robot_row
 from ..env import FormationEnv
 from ..policy import as_policy
 from .log import STATE_ARRAYS, EpisodeLog, realism_record
@@ -61,7 +62,7 @@ def run_episode(
     sim = env.sim
     assert sim is not None
     agents = list(env.agents)
-    robots = [int(a.split("_")[1]) - 1 for a in agents]
+    robots = [robot_row(a) for a in agents]
     with_diagnostics = callable(getattr(pol, "act_with_diagnostics", None))
     states: dict[str, list[np.ndarray]] = {k: [] for k in STATE_ARRAYS}
     steps: dict[str, list[np.ndarray]] = {"action": [], "applied": [], "clipped": []}
