@@ -1,6 +1,6 @@
 # Two entry points, each doing its own set-up on a fresh machine:
 #   make paper   -- the paper scenario: RH-LF rollout, figures, metrics, comparison
-#   make test    -- lint, type check and the whole test suite, in both venvs
+#   make test    -- lint, type check, the docs site and the whole test suite, in both venvs
 # Ray RLlib pins gymnasium 1.2.x, so it has a venv of its own (.venv-rllib),
 # where the whole suite runs again, with every extra: the project is tested
 # under the main venv's gymnasium and under RLlib's.
@@ -12,13 +12,14 @@ RLLIB_VENV ?= .venv-rllib
 RLLIB_PY := $(RLLIB_VENV)/bin/python
 RLLIB_STAMP := $(RLLIB_VENV)/.installed
 
-.PHONY: paper test test-main test-rllib lint bench clean
+.PHONY: paper test test-main test-rllib lint docs bench clean \
+	example-benchmarl example-agilerl example-tianshou
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q "torch==2.13.0"
-	$(PY) -m pip install -q -e ".[render,plots,rl,torchrl,mpc,test]"
+	$(PY) -m pip install -q -e ".[render,plots,rl,torchrl,mpc,skrl,supersuit,test]"
 	touch $(STAMP)
 
 $(RLLIB_STAMP): pyproject.toml
@@ -42,7 +43,17 @@ test-main: $(STAMP)
 test-rllib: $(RLLIB_STAMP)
 	MPLBACKEND=Agg $(RLLIB_PY) -m pytest -q
 
-test: lint test-main test-rllib
+# The docs site (mkdocs.yml, docs/): built strictly, so a broken link, a page
+# missing from the nav or a public name without a docstring fails; `make docs`
+# installs the docs extra on first use. `.venv/bin/mkdocs serve` serves it.
+$(VENV)/.docs-installed: $(STAMP)
+	$(PY) -m pip install -q -e ".[docs]"
+	touch $@
+
+docs: $(VENV)/.docs-installed
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --quiet
+
+test: lint docs test-main test-rllib
 
 # The peers (MPE2, VMAS) are the optional `bench` extra, installed on first use.
 $(VENV)/.bench-installed: $(STAMP)
@@ -52,5 +63,28 @@ $(VENV)/.bench-installed: $(STAMP)
 bench: $(VENV)/.bench-installed
 	$(PY) scripts/benchmark.py
 
+# RL clients whose pins clash with the main venv (examples/, docs/rl_clients.md):
+# each gets a venv of its own, .venv-<client>, and runs its example (not in
+# CI). torch==2.13.0 goes on the same pip line as the client, or the resolver
+# upgrades torch to a CUDA build. EXAMPLE_ARGS="--timesteps N" for a real run.
+#   make example-benchmarl | example-agilerl | example-tianshou
+EXAMPLE_CLIENTS := benchmarl agilerl tianshou
+CLIENT_PKGS_benchmarl := "benchmarl==1.5.2" "torchrl<0.12"
+CLIENT_PKGS_agilerl := "agilerl==2.58.0" "peft"
+CLIENT_PKGS_tianshou := "tianshou==2.1.0"
+EXAMPLE_SCRIPT_benchmarl := examples/benchmarl_mappo.py
+EXAMPLE_SCRIPT_agilerl := examples/agilerl_matd3.py
+EXAMPLE_SCRIPT_tianshou := examples/tianshou_ppo.py
+EXAMPLE_ARGS ?=
+
+$(EXAMPLE_CLIENTS:%=.venv-%/.installed): .venv-%/.installed: pyproject.toml
+	python3 -m venv .venv-$*
+	.venv-$*/bin/python -m pip install -q --upgrade pip
+	.venv-$*/bin/python -m pip install -q "torch==2.13.0" $(CLIENT_PKGS_$*) -e .
+	touch $@
+
+$(EXAMPLE_CLIENTS:%=example-%): example-%: .venv-%/.installed
+	.venv-$*/bin/python $(EXAMPLE_SCRIPT_$*) $(EXAMPLE_ARGS)
+
 clean:
-	rm -rf $(VENV) $(RLLIB_VENV) runs
+	rm -rf $(VENV) $(RLLIB_VENV) $(EXAMPLE_CLIENTS:%=.venv-%) runs site
