@@ -93,6 +93,7 @@ class RHLFGains:
 
 
 PAPER_GAINS = RHLFGains()
+"""The RH-LF law as the paper runs it: weights and limits of section 4, margin 0.1."""
 
 
 class RHLFOutput(NamedTuple):

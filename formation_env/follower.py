@@ -216,8 +216,11 @@ class FollowerVectorEnv(VectorEnv):
 
     Args:
         num_envs: The number of copies ``N``.
-        scenario, learner, others, **options: As ``FollowerEnv``.
+        scenario: As ``FollowerEnv``.
         render_mode: Only ``None`` (render the single env instead).
+        learner: As ``FollowerEnv``.
+        others: As ``FollowerEnv``.
+        **options: As ``FollowerEnv``.
     """
 
     metadata: dict[str, Any] = {"autoreset_mode": AutoresetMode.SAME_STEP}

@@ -103,6 +103,7 @@ class CostWeights:
 
 
 PAPER_WEIGHTS = CostWeights()
+"""The paper's weights of the stage cost (13): ``q = (0.1, 0.1, 0.05)``."""
 
 
 def stage_cost(

@@ -1,0 +1,86 @@
+"""The documentation site: its snippets run, its generated tables are the code's.
+
+Every ```python block of every page under ``docs/`` runs as written, in page
+order, with tiny training budgets (``tests/snippets.py``, shared with the
+README's test); ``mkdocs build --strict`` (``make docs``, part of ``make
+test``) checks the links, the nav and the docstrings of the API reference.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from snippets import ROOT, python_blocks, run_blocks
+
+DOCS = ROOT / "docs"
+PAGES = sorted(DOCS.rglob("*.md"))
+
+
+def marked(page: Path, name: str) -> str:
+    """The text of ``page`` between its ``NAME:start`` and ``NAME:end`` comments."""
+    text = page.read_text()
+    start, end = f"<!-- {name}:start -->\n", f"\n<!-- {name}:end -->"
+    assert text.count(start) == 1 and text.count(end) == 1, (
+        f"{page.name} needs one {start.strip()} ... {end.strip()} block"
+    )
+    return text[text.index(start) + len(start) : text.index(end)]
+
+
+def scenario_options_table() -> str:
+    """Every registered scenario with its options and their defaults, as Markdown."""
+    import formation_env
+
+    lines = ["| scenario | options (defaults) |", "|---|---|"]
+    for name in formation_env.list_scenarios():
+        options = formation_env.scenario_options(name)
+        cells = ", ".join(f"`{key}={value!r}`" for key, value in options.items())
+        lines.append(f"| `{name}` | {cells} |")
+    return "\n".join(lines)
+
+
+def test_the_pages_have_snippets():
+    with_code = [page.name for page in PAGES if python_blocks(page)]
+    for name in ("index.md", "env.md", "scenarios.md", "policies.md", "batched.md"):
+        assert name in with_code
+
+
+@pytest.mark.parametrize(
+    "page",
+    [page for page in PAGES if python_blocks(page)],
+    ids=lambda page: str(page.relative_to(DOCS)),
+)
+def test_the_snippets_of_a_page_run(page, tmp_path, monkeypatch):
+    run_blocks(python_blocks(page), tmp_path, monkeypatch)
+
+
+def test_the_option_table_is_the_codes():
+    from formation_env.config import options_table
+
+    assert marked(DOCS / "env.md", "env-options") == options_table()
+
+
+def test_the_scenario_option_table_is_the_codes():
+    assert marked(DOCS / "scenarios.md", "scenario-options") == (
+        scenario_options_table()
+    )
+
+
+def test_every_page_is_in_the_nav():
+    import yaml
+
+    config = yaml.safe_load((ROOT / "mkdocs.yml").read_text())
+
+    def pages(entries):
+        for entry in entries:
+            value = next(iter(entry.values())) if isinstance(entry, dict) else entry
+            yield from pages(value) if isinstance(value, list) else [value]
+
+    in_nav = set(pages(config["nav"]))
+    excluded = {"comparison", "optimum"}  # generated tables, shown by comparison.md
+    written = {
+        str(page.relative_to(DOCS))
+        for page in PAGES
+        if page.relative_to(DOCS).parts[0] not in excluded
+    }
+    assert written == in_nav
