@@ -1,7 +1,7 @@
 """Baseline policies: the paper's RH-LF controller, Kanayama's law and NMPC.
 
-All three have the policy interface of the README, section "The policy interface:
-plug in your own" (``formation_env.policy``): ``policy(observations)`` on
+All three have the policy interface of ``docs/policies.md``
+(``formation_env.policy``): ``policy(observations)`` on
 PettingZoo dicts and ``policy.act(obs)`` on arrays ``(..., 5) -> (..., 2)``
 in physical units: the observation is the Kanayama error (5) and the
 reference velocities, the action the inputs ``(v, omega)`` inside (22).

@@ -4,7 +4,7 @@ Each example trains on ``--scenario`` (``random`` by default, a new formation
 and path every episode) and then drives the followers of ``paper`` (seed 0)
 through ``formation_env.parallel_env`` with the trained actors' deterministic
 actions. A follower's ``J`` is minus the sum of its rewards over that episode,
-the paper's cost (9) with ``R = 0`` (README, "Observation, action, reward").
+the paper's cost (9) with ``R = 0`` (``docs/env.md``, "Observation, action, reward").
 
 The last line an example prints is ``RESULT {json}``: the client, its
 version, the algorithm, the budget, the wall time and ``J`` per follower,

@@ -2,9 +2,10 @@
 
 ``FormationEnv``, ``BatchedFormationEnv`` and ``agents.FormationVecEnv``
 take the same keyword options; ``ENV_OPTIONS`` lists them with their
-defaults and meaning (the README's option table and the env docstrings
-point here), and ``EnvConfig.from_options`` checks them all at once, with
-errors that name the option, the value and what is allowed. Any other
+defaults and meaning (the option table of ``docs/env.md`` is printed from
+it, and the env docstrings point here), and ``EnvConfig.from_options``
+checks them all at once, with errors that name the option, the value and
+what is allowed. Any other
 keyword is an option of the scenario (``formation_env.scenario_options``).
 """
 

@@ -105,8 +105,8 @@ class FormationEnv(OptionsView, ParallelEnv):
     * ``render_mode``: ``None``, ``"rgb_array"`` or ``"human"``.
     * the env options (``leader``, ``normalize_actions``, ``max_cycles``,
       ``dt``, ``weights``, ``leader_gains`` and the realism options): the
-      table ``formation_env.config.ENV_OPTIONS`` (and the README's option
-      table) lists them with their defaults and meaning.
+      table ``formation_env.config.ENV_OPTIONS`` (and the option table of
+      ``docs/env.md``) lists them with their defaults and meaning.
     * any other keyword: an option of the scenario
       (``formation_env.scenario_options(name)``).
 

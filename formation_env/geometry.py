@@ -1,7 +1,7 @@
 """Leader-follower formation geometry: SBOC (4), SSOC, formation parameters.
 
 Positions are ``(..., 2)``, poses ``(..., 3)``; all functions broadcast.
-Conventions (the README's, after the paper's section 2): the bearing
+Conventions (``docs/env.md``'s, after the paper's section 2): the bearing
 ``psi_ij`` is measured in the leader's body frame, and ``beta_ij = theta_i -
 theta_j``.
 """

@@ -1,7 +1,7 @@
 """The policy interface shared by the baselines, trained agents and user policies.
 
-Every policy maps observations to actions in physical units (the README's
-sections "Observation, action, reward" and "The policy interface"), two
+Every policy maps observations to actions in physical units (``docs/env.md``,
+"Observation, action, reward", and ``docs/policies.md``), two
 ways:
 
 * ``policy.act(obs)``: an array ``(..., 5)`` of observations ``(x_e, y_e,

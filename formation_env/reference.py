@@ -233,7 +233,7 @@ def reference_table(
 
     For the pair ``(i, j)``: ``d = R(theta_i)^T (p_j - p_i)``, ``l_ij = |d|``,
     ``psi_ij = atan2(d_y, d_x)``, ``beta_ij = theta_i - theta_j``, all on the
-    references (the paper's section 2; the README's conventions).
+    references (the paper's section 2; the conventions of ``docs/env.md``).
     """
     velocities = robot_velocities(leader, offsets)
     return _formation_table(leader.pose, offsets, velocities, graph, time)

@@ -5,7 +5,7 @@ tags, no code), refuses duplicate keys, checks every field and builds the
 scenario only when all of them are right, so a bad file builds nothing. An
 error names the file, the YAML line, the field and what is allowed. The
 reference is then checked against the input limits (22) as for the built-in
-scenarios. The schema is in the README ("Scenario files"); the files that
+scenarios. The schema is in ``docs/scenarios.md`` ("Scenario files"); the files that
 ship with the package are in ``formation_env/scenario_files/``.
 
 Angles in a file are in degrees (headings, arc angles, the heading noise);

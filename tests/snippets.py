@@ -68,6 +68,19 @@ class Block:
         return f"{self.page.relative_to(ROOT)} block {self.index}"
 
 
+def nav_pages(entries: list | None = None) -> list[str]:
+    """The pages of the nav of ``mkdocs.yml`` (or of ``entries``, a part of it)."""
+    if entries is None:
+        import yaml
+
+        entries = yaml.safe_load((ROOT / "mkdocs.yml").read_text())["nav"]
+    pages: list[str] = []
+    for entry in entries:
+        value = next(iter(entry.values())) if isinstance(entry, dict) else entry
+        pages += nav_pages(value) if isinstance(value, list) else [value]
+    return pages
+
+
 def python_blocks(page: Path) -> list[Block]:
     """The ```python blocks of ``page`` in order (indented ones dedented)."""
     blocks = []

@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from snippets import ROOT, python_blocks, run_blocks
+from snippets import ROOT, nav_pages, python_blocks, run_blocks
 
 DOCS = ROOT / "docs"
 PAGES = sorted(DOCS.rglob("*.md"))
@@ -67,20 +67,10 @@ def test_the_scenario_option_table_is_the_codes():
 
 
 def test_every_page_is_in_the_nav():
-    import yaml
-
-    config = yaml.safe_load((ROOT / "mkdocs.yml").read_text())
-
-    def pages(entries):
-        for entry in entries:
-            value = next(iter(entry.values())) if isinstance(entry, dict) else entry
-            yield from pages(value) if isinstance(value, list) else [value]
-
-    in_nav = set(pages(config["nav"]))
     excluded = {"comparison", "optimum"}  # generated tables, shown by comparison.md
     written = {
         str(page.relative_to(DOCS))
         for page in PAGES
         if page.relative_to(DOCS).parts[0] not in excluded
     }
-    assert written == in_nav
+    assert written == set(nav_pages())

@@ -1,7 +1,7 @@
 """Trained RLlib agents behind the common policy interface.
 
 ``load_rllib_policy(path)`` returns a deterministic policy with the
-interface of the README's "The policy interface": each module's
+interface of ``docs/policies.md``: each module's
 ``forward_inference``, the mean of its action distribution, mapped to
 physical units as RLlib's env runner does (``normalize_actions``: ``[-1,
 1]`` onto the action space's bounds), then as the env does
