@@ -1,10 +1,13 @@
 """Trained agents behind the common policy interface (README, "The policy interface").
 
-A trained agent is a directory with ``model.zip`` (a stable-baselines3 PPO
-model), ``policy.json`` (what the network's output means and the observation
-normalization statistics) and, from training, ``train.json`` (the command,
-seed and budget that made it). ``load_policy(path)`` returns a policy with
-``act(obs (..., 5)) -> (..., 2)`` and ``policy({agent: obs}) -> {agent: action}``.
+A trained agent is a directory with ``policy.safetensors`` (the actor's
+weights: raw tensors, no code; ``agents.network``), ``policy.json`` (what the
+network's output means and the observation normalization statistics),
+``model.zip`` (the stable-baselines3 PPO model with its optimizer, for
+resuming training only) and, from training, ``train.json`` (the command, seed
+and budget that made it). ``load_policy(path)`` returns a policy with
+``act(obs (..., 5)) -> (..., 2)`` and ``policy({agent: obs}) -> {agent: action}``;
+it executes nothing from the agent's files (README, "What is safe to load").
 """
 
 from __future__ import annotations
@@ -20,6 +23,8 @@ from formation_env.actions import ActionMap
 from formation_env.control import PAPER_GAINS, RHLFGains, rhlf_feedback
 from formation_env.files import atomic_write_text
 from formation_env.unicycle import PAPER_LIMITS, FloatArray, InputLimits
+
+from .network import ACTOR_FILE, ActorNetwork, actor_from_model_zip
 
 if TYPE_CHECKING:
     from .rllib.loading import RLlibPolicy
@@ -71,6 +76,11 @@ class PolicyHead:
                 "obs_mean, obs_var (5 numbers each), residual_scale, clip_obs and "
                 "epsilon must be numbers"
             ) from None
+        if mean.shape != (5,) or var.shape != (5,):
+            raise ValueError(
+                "obs_mean and obs_var must be 5 numbers each, got shapes "
+                f"{mean.shape} and {var.shape}"
+            )
         if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(var))):
             raise ValueError("obs_mean and obs_var must be finite")
         if np.any(var < 0):
@@ -116,16 +126,16 @@ class PolicyHead:
 
 
 class TrainedPolicy:
-    """A trained SB3 actor with the common policy interface.
+    """A trained PPO actor with the common policy interface.
 
     Args:
-        model: A stable-baselines3 model (its ``policy`` is used, deterministic).
+        actor: The deterministic actor network (``agents.network.ActorNetwork``).
         head: How its output becomes an action.
         path: Where it was loaded from, for messages.
     """
 
-    def __init__(self, model: Any, head: PolicyHead, path: str = "") -> None:
-        self.model = model
+    def __init__(self, actor: ActorNetwork, head: PolicyHead, path: str = "") -> None:
+        self.actor = actor
         self.head = head
         self.path = path
 
@@ -135,9 +145,7 @@ class TrainedPolicy:
         if obs.shape[-1:] != (5,):
             raise ValueError(f"observations must have shape (..., 5), got {obs.shape}")
         flat = obs.reshape(-1, 5)
-        output, _ = self.model.policy.predict(
-            self.head.normalize(flat).astype(np.float32), deterministic=True
-        )
+        output = self.actor(self.head.normalize(flat).astype(np.float32))
         action = self.head.to_action(np.asarray(output, dtype=np.float64), flat)
         return action.reshape(obs.shape[:-1] + (2,))
 
@@ -161,41 +169,63 @@ def save_head(directory: Path, head: PolicyHead) -> None:
     atomic_write_text(Path(directory) / POLICY_FILE, json.dumps(asdict(head), indent=2))
 
 
+def shipped_names() -> list[str]:
+    """The names of the shipped models (``agents/models/NAME``)."""
+    if not MODELS_DIR.is_dir():
+        return []
+    return sorted(p.name for p in MODELS_DIR.iterdir() if p.is_dir())
+
+
 def resolve_model_dir(path: str | Path) -> Path:
-    """A model directory: a path, or the name of a shipped model (``"ppo"``)."""
+    """A model directory: the name of a shipped model (``"ppo"``), or a path.
+
+    A shipped name always means the shipped model, whatever the working
+    directory holds; a directory of the same name is named by a path
+    (``./ppo``). A ``Path`` object is always a path.
+    """
+    names = shipped_names()
+    if isinstance(path, str) and path in names:
+        return MODELS_DIR / path
     candidate = Path(path)
     if candidate.is_dir():
         return candidate
-    shipped = MODELS_DIR / str(path)
-    if shipped.is_dir():
-        return shipped
-    names = (
-        sorted(p.name for p in MODELS_DIR.iterdir() if p.is_dir())
-        if MODELS_DIR.is_dir()
-        else []
-    )
     raise FileNotFoundError(
         f"no trained agent at {str(path)!r}: give a directory with {MODEL_FILE} and "
         f"{POLICY_FILE} (from `formation train`) or a shipped model name {names}"
     )
 
 
-def load_policy(path: str | Path) -> TrainedPolicy | RLlibPolicy:
+def load_policy(
+    path: str | Path, *, trust_pickles: bool = False
+) -> TrainedPolicy | RLlibPolicy:
     """Load a trained agent (a directory from ``formation train``, or ``"ppo"``).
 
+    Nothing from the agent's files is executed: the actor comes from
+    ``policy.safetensors`` (or, for an agent without one, from the tensors of
+    its ``model.zip``'s ``policy.pth``, read with ``weights_only=True``, the
+    pickled entries of ``data`` never deserialized), the head from
+    ``policy.json``.
+
     A directory from ``formation train --backend rllib`` (``rllib_policy.json``)
-    or a bare RLlib checkpoint (``rllib_checkpoint.json``) loads with
-    ``agents.rllib.load_rllib_policy``.
+    or a bare RLlib checkpoint (``rllib_checkpoint.json``) holds pickles that
+    run code when loaded: it loads (with ``agents.rllib.load_rllib_policy``)
+    only with ``trust_pickles=True``, for an agent one made oneself.
 
     Raises:
         FileNotFoundError: the directory or one of its files is missing.
-        ValueError: a file is there but not a valid agent, or an RLlib agent
-            without Ray RLlib installed.
+        ValueError: a file is there but not a valid agent, an RLlib agent
+            without ``trust_pickles``, or without Ray RLlib installed.
     """
     from .rllib.record import is_rllib_checkpoint
 
     directory = resolve_model_dir(path)
     if is_rllib_checkpoint(directory):
+        if not trust_pickles:
+            raise ValueError(
+                f"{directory} is an RLlib agent: its checkpoint is a pickle, which "
+                "runs code when loaded; load it only if you made it, with "
+                "agents.load_policy(path, trust_pickles=True)"
+            )
         from .rllib.loading import load_rllib_policy
 
         try:
@@ -203,11 +233,13 @@ def load_policy(path: str | Path) -> TrainedPolicy | RLlibPolicy:
         except ImportError as error:
             raise ValueError(f"{directory} is an RLlib agent: {error}") from error
     head_file, model_file = directory / POLICY_FILE, directory / MODEL_FILE
-    for needed in (head_file, model_file):
-        if not needed.is_file():
-            raise FileNotFoundError(
-                f"{directory} is not a trained agent: no {needed.name}"
-            )
+    actor_file = directory / ACTOR_FILE
+    if not head_file.is_file():
+        raise FileNotFoundError(f"{directory} is not a trained agent: no {POLICY_FILE}")
+    if not (actor_file.is_file() or model_file.is_file()):
+        raise FileNotFoundError(
+            f"{directory} is not a trained agent: no {ACTOR_FILE} (nor {MODEL_FILE})"
+        )
     allowed = sorted(PolicyHead.__dataclass_fields__)
     try:
         raw = json.loads(head_file.read_text())
@@ -222,12 +254,8 @@ def load_policy(path: str | Path) -> TrainedPolicy | RLlibPolicy:
         head = PolicyHead(**fields)
     except (json.JSONDecodeError, UnicodeDecodeError, TypeError, ValueError) as error:
         raise ValueError(f"{head_file} is not a valid policy file: {error}") from error
-    from stable_baselines3 import PPO
-
-    try:
-        model = PPO.load(model_file, device="cpu")
-    except Exception as error:  # SB3 raises many kinds on a corrupt zip
-        raise ValueError(
-            f"{model_file} is not a loadable PPO model: {error}"
-        ) from error
-    return TrainedPolicy(model, head, str(directory))
+    if actor_file.is_file():
+        actor = ActorNetwork.load(actor_file)
+    else:
+        actor = actor_from_model_zip(model_file)
+    return TrainedPolicy(actor, head, str(directory))

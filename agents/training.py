@@ -4,30 +4,50 @@ One PPO policy (stable-baselines3) drives every follower: each slot of the
 ``FormationVecEnv`` is one (formation, follower). Observations (and, for
 learning only, rewards) are normalized by ``VecNormalize``; the reported
 metric is always the paper's cost ``J``. Every ``checkpoint_every`` steps the
-model (with its optimizer state), the normalization statistics and the step
-count are written to ``OUT/checkpoints`` (atomically), so ``resume=True``
-carries a killed run on to the same total number of steps.
+model (with its optimizer state), the normalization statistics and the rest
+of the run's state are written to ``OUT/checkpoints`` at a rollout boundary
+(atomically; ``agents.checkpoints``), so ``resume=True`` carries a run killed
+at any moment on to the model an uninterrupted run ends in, bit for bit.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import shlex
+import shutil
+import signal
 import sys
+import threading
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from formation_env.files import atomic_path, atomic_write_text
+from formation_env.config import split_options
+from formation_env.files import (
+    atomic_path,
+    atomic_write_text,
+    exclusive_lock,
+    remove_stale_temporaries,
+)
 
-from .policy import MODEL_FILE, PolicyHead, save_head
+from .checkpoints import (
+    RUN_FILE,
+    RunRecord,
+    candidates,
+    load_checkpoint,
+    save_checkpoint,
+)
+from .network import ACTOR_FILE, ActorNetwork
+from .policy import MODEL_FILE, POLICY_FILE, PolicyHead, save_head
 
-KEEP_CHECKPOINTS = 3
-"""How many of the newest checkpoints a run keeps."""
+OUTPUTS = (MODEL_FILE, POLICY_FILE, ACTOR_FILE, "train.json")
+"""The trained agent's files in ``out``."""
 
 CONFIG_DIR = Path(__file__).resolve().parent / "config"
 """Hyperparameter files, one per scenario family (``config/NAME.yaml``)."""
@@ -162,34 +182,14 @@ def config_for(scenario: str, config: str | Path | None = None) -> Path:
     return path
 
 
-def _save_checkpoint(model: Any, venv: Any, directory: Path) -> Path:
-    """Model + optimizer, normalization statistics and step count, atomically."""
-    directory.mkdir(parents=True, exist_ok=True)
-    steps = int(model.num_timesteps)
-    stem = directory / f"step_{steps:010d}"
-    with atomic_path(str(stem) + ".zip") as tmp:
-        model.save(tmp)
-    with atomic_path(str(stem) + ".pkl") as tmp:
-        venv.save(tmp)
-    atomic_write_text(
-        directory / "latest.json", json.dumps({"steps": steps, "stem": stem.name})
-    )
-    for old in sorted(directory.glob("step_*.zip"))[:-KEEP_CHECKPOINTS]:
-        old.unlink()
-        old.with_suffix(".pkl").unlink(missing_ok=True)
-    return stem
-
-
 def latest_checkpoint(directory: Path) -> tuple[int, Path] | None:
-    """The step count and path stem of the newest complete checkpoint, if any."""
-    marker = directory / "latest.json"
-    if not marker.is_file():
-        return None
-    info = json.loads(marker.read_text())
-    stem = directory / info["stem"]
-    if not (Path(str(stem) + ".zip").is_file() and Path(str(stem) + ".pkl").is_file()):
-        return None
-    return int(info["steps"]), stem
+    """The step count and path stem of the newest complete checkpoint, if any.
+
+    The one ``latest.json`` names if its files are all there, else the
+    newest complete one (``agents.checkpoints.candidates``).
+    """
+    found, _ = candidates(Path(directory))
+    return found[0] if found else None
 
 
 @dataclass(frozen=True)
@@ -199,6 +199,8 @@ class TrainResult:
     out: Path
     timesteps: int
     seconds: float
+    steps_this_run: int = 0
+    """The steps this call took (``timesteps`` counts a resumed run's earlier ones)."""
 
 
 def make_vec_env(
@@ -207,13 +209,18 @@ def make_vec_env(
     seed: int,
     scenario_options: dict[str, Any] | None = None,
 ) -> Any:
-    """The training VecEnv: formations of ``scenario``, residual actions if asked."""
+    """The training VecEnv: formations of ``scenario``, residual actions if asked.
+
+    ``scenario_options`` may hold env options too (``pose_noise``, ``dt``,
+    ...: ``formation_env.config.ENV_OPTIONS``), passed to the env as such.
+    """
     from formation_env.prefetch import PrefetchError
 
     from .vec_env import FormationVecEnv
 
     options = dict(config.scenario_options)
     options.update(scenario_options or {})
+    env_options, options = split_options(options)
     try:
         venv: Any = FormationVecEnv(
             config.num_formations,
@@ -221,9 +228,12 @@ def make_vec_env(
             options,
             seed=seed,
             prefetch=config.prefetch,
+            **env_options,
         )
     except PrefetchError:  # noise draws from the generators too: draw in place
-        venv = FormationVecEnv(config.num_formations, scenario, options, seed=seed)
+        venv = FormationVecEnv(
+            config.num_formations, scenario, options, seed=seed, **env_options
+        )
     if config.kind == "ppo-residual":
         from .residual import ResidualActions
 
@@ -231,6 +241,57 @@ def make_vec_env(
             venv, PolicyHead(kind=config.kind, residual_scale=config.residual_scale)
         )
     return venv
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """A run stopped by Ctrl-C or SIGTERM; its checkpoint is where to go on from."""
+
+    def __init__(self, steps: int, checkpoint: Path | None) -> None:
+        where = (
+            f"checkpoint at {checkpoint}; continue with --resume"
+            if checkpoint is not None
+            else "no checkpoint yet; start again"
+        )
+        super().__init__(f"interrupted at step {steps}; {where}")
+        self.steps, self.checkpoint = steps, checkpoint
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM raises ``KeyboardInterrupt`` in the block (as Ctrl-C does)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _prepare_out(out: Path, checkpoints: Path, resume: bool, overwrite: bool) -> None:
+    """Refuse to start over a run's files unless ``overwrite`` (or resuming)."""
+    old = [out / name for name in OUTPUTS if (out / name).exists()]
+    if checkpoints.is_dir() and any(
+        p.name != RUN_FILE for p in checkpoints.iterdir()
+    ):  # a run.json alone: a run killed before it saved anything
+        old.append(checkpoints)
+    if resume or not old:
+        return
+    if not overwrite:
+        raise FileExistsError(
+            f"{out} already holds a run ({', '.join(p.name for p in old)}); use "
+            "--resume to carry it on, --overwrite to start over, or another --out"
+        )
+    for path in old:
+        if path.is_dir():
+            shutil.rmtree(path)
+        else:
+            path.unlink()
 
 
 def train(
@@ -241,54 +302,145 @@ def train(
     seed: int = 0,
     config: str | Path | None = None,
     resume: bool = False,
+    overwrite: bool = False,
     progress: bool = True,
     kind: str | None = None,
     scenario_options: dict[str, Any] | None = None,
     command: str | None = None,
+    log: Any = None,
 ) -> TrainResult:
     """Train PPO followers and write a trained agent to ``out``.
 
     Args:
         scenario: The training scenario (``paper`` is held out by convention).
         timesteps: Total env steps (agent-slot steps) of the run.
-        out: Output directory: ``model.zip``, ``policy.json``, ``train.json``,
-            ``checkpoints/``, ``tensorboard/``.
+        out: Output directory: ``policy.safetensors`` and ``policy.json`` (the
+            agent), ``model.zip`` (for training on), ``train.json``,
+            ``checkpoints/``, ``tensorboard/``. The run holds ``out/.lock``.
         seed: Seeds PPO and the envs.
         config: A hyperparameter YAML file (default ``agents/config/SCENARIO.yaml``).
-        resume: Carry on from the newest checkpoint in ``out``.
+        resume: Carry on from the newest checkpoint in ``out`` that loads;
+            the set-up must be the checkpoints' (``checkpoints/run.json``).
+        overwrite: Start over, deleting an earlier run's files in ``out``.
         progress: Show a progress bar.
         kind: Override the config's ``kind`` (``ppo`` or ``ppo-residual``).
-        scenario_options: Extra scenario options.
+        scenario_options: Env and scenario options (``--option``), over the
+            config's ``scenario_options``.
         command: The command line to record in ``train.json``.
+        log: Called with a line for what a resume skipped (default: stderr).
+
+    Raises:
+        FileExistsError: ``out`` holds a run (without ``resume``/``overwrite``)
+            or another run holds its lock.
+        FileNotFoundError: ``resume`` and no checkpoint loads.
+        ValueError: a bad config, or ``resume`` with another set-up.
+        TrainingInterrupted: Ctrl-C or SIGTERM (the last checkpoint stays).
     """
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    if not isinstance(timesteps, int) or timesteps <= 0:
+    if not isinstance(timesteps, int) or isinstance(timesteps, bool) or timesteps <= 0:
         raise ValueError(f"timesteps must be a positive integer, got {timesteps!r}")
+    if resume and overwrite:
+        raise ValueError("--resume carries a run on, --overwrite starts over: not both")
+    say = log or (lambda line: print(line, file=sys.stderr))
     cfg = TrainConfig.from_yaml(config_for(scenario, config), kind=kind)
+    extra = dict(scenario_options or {})
+    setup = {
+        "scenario": scenario,
+        "seed": seed,
+        "options": {
+            k: list(v) if isinstance(v, tuple) else v for k, v in extra.items()
+        },
+        "config": _config_record(cfg, ignore=("checkpoint_every", "prefetch")),
+    }
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"--out {out} is a file; give a directory")
     checkpoints = out / "checkpoints"
-    found = latest_checkpoint(checkpoints) if resume else None
-    if resume and found is None:
-        raise FileNotFoundError(f"--resume: no checkpoint in {checkpoints}")
-    if not resume and (out / MODEL_FILE).exists():
-        raise FileExistsError(
-            f"{out} already holds a trained agent; use --resume or another --out"
-        )
-    out.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(1)
+    record_command = command or " ".join(shlex.quote(a) for a in sys.argv)
+    with exclusive_lock(out, "formation train"):
+        for folder in (out, checkpoints):
+            remove_stale_temporaries(folder)
+        previous = RunRecord.read(checkpoints) if resume else None
+        if resume:
+            if not candidates(checkpoints)[0]:
+                if previous is None:
+                    raise FileNotFoundError(f"--resume: no checkpoint in {checkpoints}")
+                # killed before its first checkpoint: the run starts from step 0
+                resume = False
+            if previous is not None:
+                differ = previous.mismatch(setup)
+                if differ:
+                    raise ValueError(
+                        f"--resume with another set-up than {checkpoints / RUN_FILE}: "
+                        + "; ".join(differ)
+                        + ". Resume with the run's own arguments, or train into "
+                        "another --out"
+                    )
+        _prepare_out(out, checkpoints, resume, overwrite)
+        torch.set_num_threads(1)
+        monitor = VecMonitor(make_vec_env(scenario, cfg, seed, extra))
+        try:
+            return _run(
+                PPO,
+                BaseCallback,
+                VecNormalize,
+                monitor,
+                cfg,
+                setup,
+                previous,
+                out,
+                checkpoints,
+                timesteps,
+                seed,
+                resume,
+                progress,
+                record_command,
+                say,
+            )
+        finally:
+            monitor.close()
 
-    done = found[0] if found else 0
-    venv: Any = VecMonitor(make_vec_env(scenario, cfg, seed + done, scenario_options))
-    if found:
-        venv = VecNormalize.load(str(found[1]) + ".pkl", venv)
-        model = PPO.load(str(found[1]) + ".zip", env=venv, device="cpu")
+
+def _config_record(cfg: TrainConfig, ignore: tuple[str, ...] = ()) -> dict[str, Any]:
+    return {
+        k: list(v) if isinstance(v, tuple) else v
+        for k, v in asdict(cfg).items()
+        if k not in ignore
+    }
+
+
+def _run(
+    PPO: Any,
+    BaseCallback: Any,
+    VecNormalize: Any,
+    monitor: Any,
+    cfg: TrainConfig,
+    setup: dict[str, Any],
+    previous: RunRecord | None,
+    out: Path,
+    checkpoints: Path,
+    timesteps: int,
+    seed: int,
+    resume: bool,
+    progress: bool,
+    command: str,
+    say: Any,
+) -> TrainResult:
+    """The run itself, the output directory locked and checked."""
+    if resume:
+        model, venv, done, stem, notes = load_checkpoint(checkpoints, monitor, PPO)
+        for note in notes:
+            say(f"resume: {note}")
+        say(f"resume: from {stem} (step {done})")
+        last_checkpoint: Path | None = stem
     else:
+        done, last_checkpoint = 0, None
         venv = VecNormalize(
-            venv,
+            monitor,
             norm_obs=True,
             norm_reward=cfg.norm_reward,
             clip_obs=cfg.clip_obs,
@@ -316,17 +468,22 @@ def train(
             device="cpu",
             verbose=0,
         )
+    commands = (previous.commands if previous is not None else []) + [
+        {"command": command, "from_step": done}
+    ]
+    RunRecord(setup, commands).write(checkpoints)
 
     class Checkpoints(BaseCallback):
-        """Save after an update, once ``checkpoint_every`` steps have passed."""
+        """Save at a rollout's start, once ``checkpoint_every`` steps have passed."""
 
         def __init__(self) -> None:
             super().__init__()
             self.last = done
 
         def _on_rollout_start(self) -> None:
+            nonlocal last_checkpoint
             if self.model.num_timesteps - self.last >= cfg.checkpoint_every:
-                _save_checkpoint(self.model, venv, checkpoints)
+                last_checkpoint = save_checkpoint(self.model, venv, checkpoints)
                 self.last = self.model.num_timesteps
 
         def _on_step(self) -> bool:
@@ -334,19 +491,28 @@ def train(
 
     start = time.perf_counter()
     remaining = timesteps - done
-    if remaining > 0:
-        model.learn(
-            total_timesteps=remaining,
-            callback=Checkpoints(),
-            reset_num_timesteps=not found,
-            progress_bar=progress,
-            tb_log_name="ppo",
-        )
-    seconds = time.perf_counter() - start
-    _save_checkpoint(model, venv, checkpoints)
+    try:
+        with _sigterm_as_interrupt():
+            if remaining > 0:
+                model.learn(
+                    total_timesteps=remaining,
+                    callback=Checkpoints(),
+                    reset_num_timesteps=not resume,
+                    progress_bar=progress,
+                    tb_log_name="ppo",
+                )
+            seconds = time.perf_counter() - start
+            if int(model.num_timesteps) != done or last_checkpoint is None:
+                last_checkpoint = save_checkpoint(model, venv, checkpoints)
+    except KeyboardInterrupt:
+        raise TrainingInterrupted(int(model.num_timesteps), last_checkpoint) from None
 
+    steps = int(model.num_timesteps)
+    commands[-1].update(to_step=steps, seconds=round(seconds, 1))
+    RunRecord(setup, commands).write(checkpoints)
     with atomic_path(out / MODEL_FILE) as tmp:
         model.save(tmp)
+    ActorNetwork.from_sb3(model).save(out / ACTOR_FILE)
     stats = venv.obs_rms
     save_head(
         out,
@@ -360,21 +526,17 @@ def train(
         ),
     )
     record = {
-        "command": command or " ".join(shlex.quote(a) for a in sys.argv),
-        "scenario": scenario,
+        "command": commands[0]["command"],
+        "scenario": setup["scenario"],
         "seed": seed,
-        "timesteps": int(model.num_timesteps),
+        "timesteps": steps,
         "requested_timesteps": timesteps,
         "train_seconds_this_run": round(seconds, 1),
-        "config": {
-            k: list(v) if isinstance(v, tuple) else v for k, v in asdict(cfg).items()
-        },
+        "options": setup["options"],
+        "config": _config_record(cfg),
+        "commands": commands,
     }
-    previous = out / "train.json"
-    if found and previous.is_file():
-        record["earlier_runs"] = json.loads(previous.read_text()).get(
-            "earlier_runs", []
-        ) + [json.loads(previous.read_text()).get("train_seconds_this_run")]
-    atomic_write_text(previous, json.dumps(record, indent=2))
-    venv.close()
-    return TrainResult(out=out, timesteps=int(model.num_timesteps), seconds=seconds)
+    atomic_write_text(out / "train.json", json.dumps(record, indent=2))
+    return TrainResult(
+        out=out, timesteps=steps, seconds=seconds, steps_this_run=steps - done
+    )

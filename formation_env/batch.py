@@ -387,6 +387,32 @@ class BatchedFormationEnv(OptionsView):
         """``(B, n, 3)`` actual poses of every robot."""
         return self.sim.poses
 
+    def snapshot(self) -> dict[str, Any]:
+        """The env's whole state (poses, clocks, tables, generators), to pickle.
+
+        ``restore(snapshot)`` on an env made with the same arguments puts it
+        back, so that its next steps are those this env would take (resuming
+        a training run). The prefetch worker is not part of it: its episodes
+        are those drawn in place from the generators' states.
+        """
+        return {k: v for k, v in self.__dict__.items() if k != "_prefetch"}
+
+    def restore(self, snapshot: dict[str, Any]) -> None:
+        """Take the state of ``snapshot()`` (of an env made with the same arguments)."""
+        if (
+            snapshot.get("num_formations") != self.num_formations
+            or snapshot.get("n_robots") != self.n_robots
+        ):
+            raise ValueError(
+                "the snapshot is of another env: "
+                f"{snapshot.get('num_formations')} formations of "
+                f"{snapshot.get('n_robots')} robots, this one has "
+                f"{self.num_formations} of {self.n_robots}"
+            )
+        prefetch = self._prefetch
+        self.__dict__.update(snapshot)
+        self._prefetch = prefetch
+
     def close(self) -> None:
         """Stop the prefetch worker, if any (the env stays usable, drawing in place)."""
         if self._prefetch is not None:

@@ -5,7 +5,8 @@ tables, figures, policy files, checkpoints) goes through these helpers, so
 that a crash, a full disk or a bad value half-way through a write never
 leaves a half-written file, and never destroys the previous version: the
 target is replaced (``os.replace``, atomic on POSIX and Windows) only once
-the new content is complete and flushed.
+the new content is complete and flushed to the disk (``fsync`` of the file,
+then of its directory after the rename).
 """
 
 from __future__ import annotations
@@ -45,10 +46,56 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     os.chmod(tmp, 0o666 & ~_UMASK)
     try:
         yield tmp
+        _fsync_file(tmp)
+        os.chmod(tmp, 0o666 & ~_UMASK)  # a writer may have made the file anew
         os.replace(tmp, target)
+        _fsync_directory(target.parent)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def _fsync_file(path: Path) -> None:
+    """Flush ``path``'s content to the disk (before it is renamed into place)."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _fsync_directory(directory: Path) -> None:
+    """Flush a directory's entries (a rename in it), where the OS allows it."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:  # Windows cannot open a directory
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # some file systems refuse fsync on a directory
+        pass
+    finally:
+        os.close(fd)
+
+
+def remove_stale_temporaries(directory: str | os.PathLike[str]) -> list[Path]:
+    """Remove the temporary files a killed write left in ``directory``.
+
+    They are the ``.NAME.XXXXXXXX.tmpSUFFIX`` files of ``atomic_path``; call
+    this only where no other writer is at work (a run holding its lock).
+
+    Returns:
+        The files removed.
+    """
+    removed: list[Path] = []
+    folder = Path(directory)
+    if not folder.is_dir():
+        return removed
+    for path in folder.glob(".*.tmp*"):
+        if path.is_file() and ".tmp" in path.name:
+            path.unlink(missing_ok=True)
+            removed.append(path)
+    return removed
 
 
 @contextlib.contextmanager
@@ -85,3 +132,47 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
     with atomic_open(path, "wb") as file:
         file.write(data)
     return Path(path)
+
+
+LOCK_FILE = ".lock"
+"""The lock file a run holds in its output directory."""
+
+
+class DirectoryBusyError(FileExistsError):
+    """Another process holds the directory's lock."""
+
+
+@contextlib.contextmanager
+def exclusive_lock(directory: str | os.PathLike[str], what: str) -> Iterator[Path]:
+    """Hold ``DIRECTORY/.lock`` exclusively for the block (one writer at a time).
+
+    The lock is the operating system's (``flock``): it ends with the process,
+    however the process ends, so a killed run leaves no stale lock.
+
+    Args:
+        directory: The output directory (made if missing).
+        what: What writes there, for the error (``"formation train"``).
+
+    Raises:
+        DirectoryBusyError: another process holds the lock.
+    """
+    folder = Path(directory)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / LOCK_FILE
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666 & ~_UMASK)
+    try:
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover - Windows: no advisory lock
+            fcntl = None  # type: ignore[assignment]
+        if fcntl is not None:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                raise DirectoryBusyError(
+                    f"{folder} is in use by another {what} (it holds {path}); wait "
+                    "for it to end or give another --out"
+                ) from None
+        yield path
+    finally:
+        os.close(fd)

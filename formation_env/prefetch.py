@@ -246,8 +246,11 @@ def _stop(requests: Any, episodes: Any, process: Any, slots: SlotStore) -> None:
         except Exception:  # empty, or a broken pipe: the worker is ending
             pass
         process.join(timeout=0.01)
-    if process.is_alive():  # pragma: no cover - a stuck worker
+    if process.is_alive():  # a stuck worker
         process.terminate()
+        process.join(timeout=STOP_SECONDS)
+    if process.is_alive():  # a stopped one (SIGSTOP) does not take SIGTERM
+        process.kill()
         process.join(timeout=STOP_SECONDS)
     episodes.cancel_join_thread()
     episodes.close()
@@ -262,11 +265,20 @@ def _serve(
     requests: Any,
     episodes: Any,
 ) -> None:
-    """The worker: draw ahead for every active stream, as requests say."""
+    """The worker: draw ahead for every active stream, as requests say.
+
+    It ends when its parent does (however the parent ends: it watches the
+    parent's sentinel), and does not hold the parent's output streams.
+    """
     # The queue's feeder thread writes the episodes to the pipe as the caller
     # reads them; it must not wait 5 ms for the GIL behind a draw.
     sys.setswitchinterval(1e-4)
+    _release_output_streams()
+    parent = multiprocessing.parent_process()
+    watch = [] if parent is None else [parent.sentinel]
+    reader = getattr(requests, "_reader", None)
     slots = SlotStore.attach(address)
+    slots.remove()  # both processes have it mapped: no file outlives them
     episodes.put(("attached", -1, -1))
     count = len(sources)
     rngs: list[np.random.Generator | None] = [None] * count
@@ -276,6 +288,9 @@ def _serve(
     turn = 0
     while True:
         wanting = [b for b in range(count) if rngs[b] is not None and queued[b] < depth]
+        if watch and _parent_gone(watch, reader, idle=not wanting):
+            episodes.cancel_join_thread()
+            return
         if not wanting or not requests.empty():
             kind, b, gen, *rest = requests.get()
             if kind == "stop":
@@ -327,9 +342,43 @@ def _serve(
         queued[b] += 1
 
 
+def _release_output_streams() -> None:
+    """Point the worker's stdout and stderr at ``/dev/null``.
+
+    A pipe the parent writes to (``formation train | cat``) then ends with
+    the parent, not with the worker.
+    """
+    try:
+        null = os.open(os.devnull, os.O_WRONLY)
+    except OSError:  # pragma: no cover - no /dev/null
+        return
+    for fd in (1, 2):
+        try:
+            os.dup2(null, fd)
+        except OSError:  # pragma: no cover - a closed stream
+            pass
+    os.close(null)
+
+
+def _parent_gone(watch: list[Any], reader: Any, idle: bool) -> bool:
+    """Whether the parent has ended; when ``idle``, wait for a request or that end."""
+    from multiprocessing.connection import wait
+
+    if idle and reader is not None:
+        while True:
+            ready = wait([reader, *watch])
+            if any(w in ready for w in watch):
+                return True
+            if reader in ready:
+                return False
+    return bool(wait(watch, timeout=0))
+
+
 def _write_overflow(table: ReferenceTable) -> str:
     """A table too long for a slot, in a temporary file of its own; its path."""
-    handle, path = tempfile.mkstemp(prefix="formation-env-table-")
+    parent = multiprocessing.parent_process()
+    owner = parent.pid if parent is not None else os.getpid()
+    handle, path = tempfile.mkstemp(prefix=f"{TABLE_PREFIX}{owner}-")
     with os.fdopen(handle, "wb") as file:
         pickle.dump(table, file, pickle.HIGHEST_PROTOCOL)
     return path
@@ -343,6 +392,49 @@ def _read_overflow(path: str) -> ReferenceTable:
     for array in table:
         array.setflags(write=False)
     return table
+
+
+SLOTS_PREFIX = "formation-env-episodes-"
+TABLE_PREFIX = "formation-env-table-"
+"""The prefixes of the prefetcher's temporary files, followed by the owner's pid."""
+
+
+def remove_orphaned_files() -> list[str]:
+    """Remove the prefetchers' temporary files whose owning process has ended.
+
+    A process killed between making its shared file and the worker's mapping
+    of it (or with overflow tables unread) leaves them; the next prefetcher
+    removes them.
+    """
+    removed: list[str] = []
+    folder = tempfile.gettempdir()
+    try:
+        names = os.listdir(folder)
+    except OSError:  # pragma: no cover - an unreadable temporary directory
+        return removed
+    for name in names:
+        prefix = next(
+            (p for p in (SLOTS_PREFIX, TABLE_PREFIX) if name.startswith(p)), None
+        )
+        if prefix is None:
+            continue
+        pid = name[len(prefix) :].split("-", 1)[0]
+        if not pid.isdigit() or _alive(int(pid)):
+            continue
+        path = os.path.join(folder, name)
+        _discard_overflow(path)
+        removed.append(path)
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # another user's process: alive
+        return True
+    return True
 
 
 def _same_state(a: Any, b: Any) -> bool:
@@ -386,7 +478,8 @@ class SlotStore:
         n = sources[0].n_robots if sources else 1
         drawn = [s for s in sources if s.randomized] or list(sources)
         rows = max((s.first.num_steps(s.dt) + 1 for s in drawn), default=1)
-        handle, path = tempfile.mkstemp(prefix="formation-env-episodes-")
+        remove_orphaned_files()
+        handle, path = tempfile.mkstemp(prefix=f"{SLOTS_PREFIX}{os.getpid()}-")
         os.close(handle)
         return cls(path, (max(len(sources), 1), depth, rows * (1 + 10 * n)), n, "w+")
 

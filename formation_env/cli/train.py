@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import sys
 from pathlib import Path
 from typing import Any
 
 from ..extras import install_hint
-from .arguments import integer_type
+from .arguments import add_option_argument, integer_type
+from .common import check_options
 from .scenario import SCENARIO_HELP, scenario_type
 
 RLLIB_ARGUMENTS = "agents.rllib:add_rllib_arguments"
@@ -99,12 +101,46 @@ def add_train_parser(commands: Any) -> None:
         help="carry on from the newest checkpoint in --out",
     )
     tr.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="start over, deleting the run already in --out (default: refuse)",
+    )
+    tr.add_argument(
         "--no-progress",
         dest="progress",
         action="store_false",
         help="do not show the progress bar",
     )
+    add_option_argument(
+        tr,
+        "an env or scenario option for training, over the config's "
+        "scenario_options, e.g. n_robots=4 or pose_noise=0.1 (repeatable)",
+    )
     load_attribute(RLLIB_ARGUMENTS)(tr)
+
+
+RLLIB_ONLY = (
+    "policies",
+    "num_env_runners",
+    "address",
+    "iterations",
+    "train_batch_size",
+    "checkpoint_every",
+    "num_cpus",
+)
+"""The ``dest`` of the options that apply to ``--backend rllib`` only."""
+
+
+def rllib_only_flags(
+    args: argparse.Namespace, parser: argparse.ArgumentParser
+) -> list[str]:
+    """The RLlib-only options given (set to other than their defaults)."""
+    flags = {a.dest: a.option_strings[0] for a in parser._actions if a.option_strings}
+    return [
+        flags[dest]
+        for dest in RLLIB_ONLY
+        if dest in flags and getattr(args, dest, None) != parser.get_default(dest)
+    ]
 
 
 def train_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
@@ -116,6 +152,11 @@ def train_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
         parser.error("--timesteps is required (for --backend sb3)")
     if args.timesteps <= 0:
         parser.error(f"--timesteps must be a positive integer, got {args.timesteps}")
+    ignored = rllib_only_flags(args, parser)
+    if ignored:
+        parser.error(f"{', '.join(ignored)}: for --backend rllib only")
+    options = dict(args.options)
+    check_options(parser, [args.scenario], options)
     try:
         train = load_attribute(SB3_TRAINING)
     except ImportError as error:
@@ -131,15 +172,21 @@ def train_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
             seed=args.seed,
             config=args.config,
             resume=args.resume,
+            overwrite=args.overwrite,
             progress=args.progress,
             kind=args.kind,
+            scenario_options=options,
             command=command,
         )
+    except KeyboardInterrupt as interrupted:  # TrainingInterrupted: one line
+        print(f"formation train: {interrupted}", file=sys.stderr)
+        return 130
     except (ValueError, FileExistsError, FileNotFoundError) as error:
         parser.error(str(error))
     print(
-        f"trained {result.timesteps} steps in {result.seconds:.1f} s "
-        f"({result.timesteps / max(result.seconds, 1e-9):,.0f} steps/s); "
-        f"wrote {result.out} (evaluate with: formation evaluate --policy {result.out})"
+        f"trained {result.steps_this_run} steps in {result.seconds:.1f} s "
+        f"({result.steps_this_run / max(result.seconds, 1e-9):,.0f} steps/s; "
+        f"{result.timesteps} in all); wrote {result.out} (evaluate with: "
+        f"formation evaluate --policy {result.out})"
     )
     return 0

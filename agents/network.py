@@ -1,0 +1,257 @@
+"""A trained actor's weights in a file that cannot carry code (``policy.safetensors``).
+
+Inference needs only the actor network of a PPO agent: the MLP
+``obs (5,) -> tanh -> ... -> tanh -> mean action (2,)`` that
+stable-baselines3's ``MlpPolicy`` evaluates deterministically, then clipped
+to the action space ``[-1, 1]``. Its weights are stored with safetensors (raw
+tensors and a JSON header: nothing in it is executed on load), the layer
+widths and the activation in the header's metadata. ``model.zip`` (cloudpickled
+entries, code on load) is kept for resuming training only.
+
+An agent without ``policy.safetensors`` (trained before it existed) is read
+from its ``model.zip`` without unpickling anything from it: the weights from
+its ``policy.pth`` with ``torch.load(..., weights_only=True)`` and the layer
+widths from the tensors' shapes (see ``actor_from_model_zip``).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from formation_env.files import atomic_path
+
+ACTOR_FILE = "policy.safetensors"
+"""The actor's weights in an agent's directory."""
+
+ACTOR_FORMAT = "formation-env-actor/1"
+"""The ``format`` entry of the file's metadata."""
+
+METADATA_KEY = "formation_env"
+"""The metadata entry: ``{"format", "activation", "net_arch"}`` as JSON."""
+
+OBS_DIM, ACTION_DIM = 5, 2
+
+
+def _layer_keys(count: int) -> list[tuple[str, str]]:
+    return [(f"layers.{i}.weight", f"layers.{i}.bias") for i in range(count)]
+
+
+@dataclass(frozen=True)
+class ActorNetwork:
+    """The deterministic actor: ``tanh`` hidden layers, then a linear output.
+
+    Args:
+        weights: Per layer ``(out, in)`` float32 matrices, the last one the
+            output layer ``(2, width)``.
+        biases: Per layer ``(out,)`` float32 vectors.
+    """
+
+    weights: tuple[Any, ...]
+    biases: tuple[Any, ...]
+
+    def __post_init__(self) -> None:
+        import torch
+
+        if len(self.weights) != len(self.biases) or len(self.weights) < 1:
+            raise ValueError("an actor needs as many weight matrices as biases (>= 1)")
+        width = OBS_DIM
+        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            if not (isinstance(w, torch.Tensor) and isinstance(b, torch.Tensor)):
+                raise ValueError(f"layer {i}: weights and bias must be tensors")
+            if w.dtype != torch.float32 or b.dtype != torch.float32:
+                raise ValueError(f"layer {i}: weights and bias must be float32")
+            if w.ndim != 2 or w.shape[1] != width or b.shape != (w.shape[0],):
+                raise ValueError(
+                    f"layer {i}: weights must be (out, {width}) and bias (out,), got "
+                    f"{tuple(w.shape)} and {tuple(b.shape)}"
+                )
+            if not (bool(torch.isfinite(w).all()) and bool(torch.isfinite(b).all())):
+                raise ValueError(f"layer {i}: weights and bias must be finite")
+            width = w.shape[0]
+        if width != ACTION_DIM:
+            raise ValueError(
+                f"the output layer must have {ACTION_DIM} rows, got {width}"
+            )
+
+    @property
+    def net_arch(self) -> list[int]:
+        """The hidden layer widths."""
+        return [int(w.shape[0]) for w in self.weights[:-1]]
+
+    def __call__(self, obs: Any) -> np.ndarray:
+        """Actions in ``[-1, 1]`` ``(N, 2)`` float32 for normalized ``(N, 5)`` float32.
+
+        The operations of ``MlpPolicy.predict(deterministic=True)``, in its
+        order: ``Linear``, ``Tanh`` per hidden layer, the linear action head,
+        then clipped to the action space.
+        """
+        import torch
+        from torch.nn import functional
+
+        with torch.no_grad():
+            x = torch.as_tensor(obs).float()
+            last = len(self.weights) - 1
+            for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+                x = functional.linear(x, w, b)
+                if i < last:
+                    x = torch.tanh(x)
+            out = x.cpu().numpy().reshape(-1, ACTION_DIM)
+        return np.clip(out, -1.0, 1.0)
+
+    def save(self, path: str | Path) -> None:
+        """Write the weights and the layer widths (atomically)."""
+        from safetensors.torch import save_file
+
+        tensors = {}
+        for (wk, bk), w, b in zip(
+            _layer_keys(len(self.weights)), self.weights, self.biases, strict=True
+        ):
+            tensors[wk], tensors[bk] = w.contiguous(), b.contiguous()
+        # One metadata entry: safetensors writes several in no fixed order.
+        header = {
+            "format": ACTOR_FORMAT,
+            "activation": "tanh",
+            "net_arch": self.net_arch,
+        }
+        metadata = {METADATA_KEY: json.dumps(header, sort_keys=True)}
+        with atomic_path(path) as tmp:
+            save_file(tensors, str(tmp), metadata=metadata)
+
+    @classmethod
+    def load(cls, path: str | Path) -> ActorNetwork:
+        """Read ``policy.safetensors`` (no code runs: raw tensors and JSON).
+
+        Raises:
+            ValueError: the file is not an actor file, naming it.
+        """
+        try:
+            from safetensors import safe_open
+        except ImportError as error:
+            raise ValueError(
+                f"reading {path} needs safetensors: install the rl extra "
+                '(pip install -e ".[rl]" from a clone)'
+            ) from error
+        try:
+            with safe_open(str(path), framework="pt") as handle:
+                metadata = handle.metadata() or {}
+                keys = set(handle.keys())
+                tensors = {k: handle.get_tensor(k) for k in keys}
+        except Exception as error:  # safetensors raises its own kinds
+            raise ValueError(
+                f"{path} is not a readable safetensors file: {error}"
+            ) from None
+        try:
+            header = json.loads(metadata.get(METADATA_KEY, "null"))
+        except json.JSONDecodeError:
+            header = None
+        if not (
+            isinstance(header, dict)
+            and header.get("format") == ACTOR_FORMAT
+            and header.get("activation") == "tanh"
+        ):
+            raise ValueError(
+                f"{path}: its metadata {METADATA_KEY!r} must name the format "
+                f"{ACTOR_FORMAT!r} and the activation 'tanh', got {metadata}"
+            )
+        count = len(keys) // 2
+        expected = {k for pair in _layer_keys(count) for k in pair}
+        if keys != expected:
+            raise ValueError(
+                f"{path}: tensors must be layers.0.weight, layers.0.bias, ...; got "
+                f"{sorted(keys)}"
+            )
+        pairs = _layer_keys(count)
+        try:
+            return cls(
+                tuple(tensors[w] for w, _ in pairs), tuple(tensors[b] for _, b in pairs)
+            )
+        except ValueError as error:
+            raise ValueError(f"{path}: {error}") from None
+
+    @classmethod
+    def from_state_dict(cls, state: dict[str, Any], origin: str) -> ActorNetwork:
+        """The actor of an ``MlpPolicy`` state dict (tanh hidden layers).
+
+        Raises:
+            ValueError: the keys or shapes are not those of an ``MlpPolicy``.
+        """
+        hidden = sorted(
+            int(k.split(".")[2])
+            for k in state
+            if k.startswith("mlp_extractor.policy_net.") and k.endswith(".weight")
+        )
+        if hidden != list(range(0, 2 * len(hidden), 2)):
+            raise ValueError(
+                f"{origin}: not an MlpPolicy (policy_net layers {hidden}, expected "
+                "0, 2, 4, ... of Linear/Tanh pairs)"
+            )
+        try:
+            weights = [state[f"mlp_extractor.policy_net.{i}.weight"] for i in hidden]
+            biases = [state[f"mlp_extractor.policy_net.{i}.bias"] for i in hidden]
+            weights.append(state["action_net.weight"])
+            biases.append(state["action_net.bias"])
+        except KeyError as error:
+            raise ValueError(f"{origin}: no {error.args[0]} in the policy") from None
+        try:
+            return cls(
+                tuple(w.detach().clone() for w in weights),
+                tuple(b.detach().clone() for b in biases),
+            )
+        except (AttributeError, ValueError) as error:
+            raise ValueError(f"{origin}: {error}") from None
+
+    @classmethod
+    def from_sb3(cls, model: Any) -> ActorNetwork:
+        """The actor of a stable-baselines3 PPO model in memory (tanh ``MlpPolicy``)."""
+        import torch
+
+        policy = model.policy
+        if policy.activation_fn is not torch.nn.Tanh:
+            raise ValueError(
+                f"only tanh actors are stored, got {policy.activation_fn.__name__}"
+            )
+        return cls.from_state_dict(policy.state_dict(), "the model's policy")
+
+
+def actor_from_model_zip(path: str | Path) -> ActorNetwork:
+    """The actor of an SB3 ``model.zip``, read without unpickling its entries.
+
+    The weights come from the archive's ``policy.pth`` by
+    ``torch.load(weights_only=True)`` (tensors only; a pickled object is
+    refused); ``data`` is read as JSON only to refuse a non-tanh activation
+    (a serialized ``activation_fn`` is never deserialized).
+
+    Raises:
+        ValueError: the archive is not an SB3 model, naming the file.
+    """
+    import torch
+
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+            state = torch.load(
+                io.BytesIO(archive.read("policy.pth")),
+                map_location="cpu",
+                weights_only=True,
+            )
+    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError) as error:
+        raise ValueError(f"{path} is not a loadable PPO model: {error}") from None
+    except Exception as error:  # weights_only refuses pickled objects
+        raise ValueError(
+            f"{path}: policy.pth holds more than tensors, refused: {error}"
+        ) from None
+    kwargs = data.get("policy_kwargs") if isinstance(data, dict) else None
+    if isinstance(kwargs, dict) and "activation_fn" in kwargs:
+        raise ValueError(
+            f"{path}: the policy sets activation_fn; only tanh actors are read"
+        )
+    if not isinstance(state, dict):
+        raise ValueError(f"{path}: policy.pth is not a state dict")
+    return ActorNetwork.from_state_dict(state, str(path))
