@@ -20,11 +20,11 @@ So this example uses the env's single-agent Gymnasium face,
 the other robots run RH-LF. Half of the training envs make ``robot_2`` the
 learner and half ``robot_3``, so one shared policy (parameter sharing, as
 in MAPPO) learns both followers' roles. On ``paper`` it then drives both
-followers at once through ``formation_env.parallel_env``. Tianshou's
-``clip`` bound method clips actions to ``[-1, 1]`` whatever the space, so
-the env runs with ``normalize_actions=True`` (``Box(-1, 1)``, mapped onto
-the limits (22)) and the policy with ``action_scaling=False`` (Tianshou
-warns on ``action_scaling=True`` with an actor whose ``max_action`` is 1).
+followers at once through ``formation_env.parallel_env``. The env runs
+with ``normalize_actions=True`` (``Box(-1, 1)``, mapped onto the limits
+(22)), so the policy needs no scaling: ``action_scaling=False`` and
+``action_bound_method="clip"`` (Tianshou warns on ``action_scaling=True``
+with an actor whose ``max_action`` is 1).
 """
 
 from __future__ import annotations
