@@ -26,8 +26,8 @@ do, and this example does:
 * **actions**: ``normalize_actions=True`` gives PPO the symmetric
   ``Box(-1, 1)`` its Gaussian policy and clipping assume.
 
-``agents.FormationVecEnv`` (README, "Batched simulation and the SB3 vector
-env") does all of this natively on the batched simulator, and faster.
+``agents.FormationVecEnv`` (docs/batched.md) does all of this natively on
+the batched simulator, and faster.
 """
 
 from __future__ import annotations
