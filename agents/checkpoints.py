@@ -178,10 +178,10 @@ def run_state(venv: Any) -> dict[str, Any]:
             "numpy": np.random.get_state(),
             "python": random.getstate(),
         },
-        "normalize": {
-            "returns": normalize.returns,
-            "old_obs": normalize.old_obs,
-            "old_reward": normalize.old_reward,
+        "normalize": {  # the last two exist once the env has stepped
+            name: getattr(normalize, name)
+            for name in ("returns", "old_obs", "old_reward")
+            if hasattr(normalize, name)
         },
         "monitor": {
             "episode_returns": monitor.episode_returns,

@@ -256,21 +256,51 @@ class TrainingInterrupted(KeyboardInterrupt):
         self.steps, self.checkpoint = steps, checkpoint
 
 
-@contextlib.contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    """SIGTERM raises ``KeyboardInterrupt`` in the block (as Ctrl-C does)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
+class _StopSignals:
+    """SIGTERM and SIGINT raise ``KeyboardInterrupt``, but never inside ``hold()``.
 
-    def interrupt(signum: int, frame: Any) -> None:
+    A signal that comes while a checkpoint is being written is kept and
+    raised once the write is done, so a stop never leaves half a checkpoint
+    or a second traceback.
+    """
+
+    def __init__(self) -> None:
+        self.holding = False
+        self.pending = False
+
+    def handle(self, signum: int, frame: Any) -> None:
+        if self.holding:
+            self.pending = True
+            return
         raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGTERM, interrupt)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    @contextlib.contextmanager
+    def installed(self) -> Iterator[_StopSignals]:
+        """Install the handlers for the block (in the main thread only)."""
+        if threading.current_thread() is not threading.main_thread():
+            yield self
+            return
+        previous = {
+            sig: signal.signal(sig, self.handle)
+            for sig in (signal.SIGTERM, signal.SIGINT)
+        }
+        try:
+            yield self
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+
+    @contextlib.contextmanager
+    def hold(self) -> Iterator[None]:
+        """No stop inside the block; one that came meanwhile is raised after it."""
+        self.holding = True
+        try:
+            yield
+        finally:
+            self.holding = False
+        if self.pending:
+            self.pending = False
+            raise KeyboardInterrupt
 
 
 def _prepare_out(out: Path, checkpoints: Path, resume: bool, overwrite: bool) -> None:
@@ -436,9 +466,8 @@ def _run(
         for note in notes:
             say(f"resume: {note}")
         say(f"resume: from {stem} (step {done})")
-        last_checkpoint: Path | None = stem
     else:
-        done, last_checkpoint = 0, None
+        done = 0
         venv = VecNormalize(
             monitor,
             norm_obs=True,
@@ -481,9 +510,9 @@ def _run(
             self.last = done
 
         def _on_rollout_start(self) -> None:
-            nonlocal last_checkpoint
             if self.model.num_timesteps - self.last >= cfg.checkpoint_every:
-                last_checkpoint = save_checkpoint(self.model, venv, checkpoints)
+                with stops.hold():
+                    save_checkpoint(self.model, venv, checkpoints)
                 self.last = self.model.num_timesteps
 
         def _on_step(self) -> bool:
@@ -491,8 +520,9 @@ def _run(
 
     start = time.perf_counter()
     remaining = timesteps - done
+    stops = _StopSignals()
     try:
-        with _sigterm_as_interrupt():
+        with stops.installed():
             if remaining > 0:
                 model.learn(
                     total_timesteps=remaining,
@@ -502,11 +532,43 @@ def _run(
                     tb_log_name="ppo",
                 )
             seconds = time.perf_counter() - start
-            if int(model.num_timesteps) != done or last_checkpoint is None:
-                last_checkpoint = save_checkpoint(model, venv, checkpoints)
+            with stops.hold():
+                if int(model.num_timesteps) != done or not resume:
+                    save_checkpoint(model, venv, checkpoints)
+                return _write_agent(
+                    model,
+                    venv,
+                    cfg,
+                    setup,
+                    commands,
+                    out,
+                    timesteps,
+                    seed,
+                    done,
+                    seconds,
+                    checkpoints,
+                )
     except KeyboardInterrupt:
-        raise TrainingInterrupted(int(model.num_timesteps), last_checkpoint) from None
+        found = latest_checkpoint(checkpoints)
+        raise TrainingInterrupted(
+            int(model.num_timesteps), found[1] if found else None
+        ) from None
 
+
+def _write_agent(
+    model: Any,
+    venv: Any,
+    cfg: TrainConfig,
+    setup: dict[str, Any],
+    commands: list[dict[str, Any]],
+    out: Path,
+    timesteps: int,
+    seed: int,
+    done: int,
+    seconds: float,
+    checkpoints: Path,
+) -> TrainResult:
+    """Write the trained agent's files and ``train.json`` (the run is complete)."""
     steps = int(model.num_timesteps)
     commands[-1].update(to_step=steps, seconds=round(seconds, 1))
     RunRecord(setup, commands).write(checkpoints)

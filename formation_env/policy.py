@@ -89,6 +89,50 @@ def check_observation(obs: ArrayLike) -> FloatArray:
     return array
 
 
+def numeric_actions(actions: Any, policy: str = "the policy") -> np.ndarray:
+    """``actions`` as an array if it is numbers (integers or floats), else an error.
+
+    Raises:
+        ValueError: for None, strings, booleans, objects or a masked array,
+            naming ``policy``.
+    """
+    allowed = "act must return a float array of actions (..., 2)"
+    if isinstance(actions, np.ma.MaskedArray):
+        raise ValueError(f"{policy}: {allowed}, got a masked array")
+    array = None if actions is None else np.asarray(actions)
+    if array is None or not (
+        np.issubdtype(array.dtype, np.floating)
+        or np.issubdtype(array.dtype, np.integer)
+    ):
+        kind = "None" if array is None else f"dtype {array.dtype}"
+        raise ValueError(f"{policy}: {allowed}, got {kind}: {actions!r}")
+    return array
+
+
+def check_actions(
+    actions: Any, n_agents: int, policy: str = "the policy"
+) -> FloatArray:
+    """A policy's actions as ``(n_agents, 2)`` float64, exactly as the interface states.
+
+    Nothing is reshaped: ``(2, m)`` for ``(m, 2)`` is refused (the axes of a
+    stacked result swapped), as are strings, booleans, masked arrays, None
+    (``numeric_actions``) and NaN or infinite entries.
+
+    Raises:
+        ValueError: naming ``policy``, what it returned and what is allowed.
+    """
+    array = numeric_actions(actions, policy)
+    allowed = f"act must return a float array of shape ({n_agents}, 2) (m, 2)"
+    if array.shape != (n_agents, 2):
+        raise ValueError(f"{policy}: {allowed}, got shape {array.shape}")
+    array = array.astype(np.float64)
+    if not np.all(np.isfinite(array)):
+        raise ValueError(
+            f"{policy}: {allowed} with finite entries, got {array.tolist()}"
+        )
+    return array
+
+
 class ArrayPolicy:
     """Base class: implement ``act`` and get the dict form and ``reset``.
 
@@ -127,7 +171,8 @@ class ActPolicy(ArrayPolicy):
 
     def act(self, obs: ArrayLike) -> FloatArray:
         """Actions of the wrapped ``act``."""
-        return np.asarray(self._act(np.asarray(obs, dtype=np.float64)), dtype=float)
+        result = self._act(np.asarray(obs, dtype=np.float64))
+        return numeric_actions(result, self.name).astype(np.float64)
 
 
 class DictPolicy(ArrayPolicy):
@@ -239,6 +284,12 @@ NAMED_POLICIES: dict[str, NamedPolicy] = {
         "the shipped residual PPO: RH-LF plus a learned correction "
         "(agents/models/ppo-residual)",
         args=("ppo-residual",),
+    ),
+    "ppo-rh-residual": NamedPolicy(
+        "agents.rh_residual:load_rh_residual",
+        "the shipped residual over rhlf-rh: RH-LF's receding-horizon choice plus "
+        "a learned correction (agents/models/ppo-rh-residual)",
+        args=("ppo-rh-residual",),
     ),
 }
 """Every policy ``resolve_policy`` knows by name: the baselines, then the

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +20,7 @@ from .common import (
     resolve,
     safety_columns,
 )
+from .outputs import distinct_names, write_manifest
 from .scenario import SCENARIO_HELP, scenario_type
 
 SUMMARY_COLUMNS = (
@@ -127,10 +129,10 @@ def evaluate_command(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         json.dumps({"ms_per_control_step": result.step_ms}, indent=1),
     )
     written.append(timing_path)
-    for log in result.logs:
-        written.extend(
-            save_log(log, args.out / "logs" / f"{log.policy}_{log.scenario}_{log.seed}")
-        )
+    if result.logs:
+        written.extend(save_logs(result.logs, args.out / "logs"))
+    if result.failures:
+        written.append(write_manifest(args.out / "failures.json", result.failures))
     print(
         f"{len(policies)} policies x {len(args.scenarios)} scenarios x "
         f"{args.seeds} seeds; means over seeds (settling time over the settled ones):"
@@ -143,4 +145,37 @@ def evaluate_command(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         for spec, policy in policies.items():
             print(f"  {spec}: {time_per_step(policy, n_agents=3):.3f} ms")
     print_files(written if len(written) <= 8 else written[:5] + [args.out / "logs"])
-    return 0
+    for failure in result.failures:
+        print(
+            f"formation evaluate: {failure['policy']} on {failure['scenario']} "
+            f"seed {failure['seed']} failed: {failure['error']}",
+            file=sys.stderr,
+        )
+    return 1 if result.failures else 0
+
+
+def save_logs(logs: list[Any], directory: Path) -> list[Path]:
+    """One log per (policy, scenario, seed) under ``directory``, and a manifest.
+
+    File names come from ``distinct_names`` of the policy specs and scenario
+    names, so none leaves ``directory`` and no two episodes share a file.
+    """
+    policies = distinct_names(log.policy for log in logs)
+    scenarios = distinct_names(str(log.scenario) for log in logs)
+    written: list[Path] = []
+    manifest = []
+    for log in logs:
+        stem = f"{policies[log.policy]}_{scenarios[str(log.scenario)]}_{log.seed}"
+        csv_path, json_path = save_log(log, directory / stem)
+        written += [csv_path, json_path]
+        manifest.append(
+            {
+                "policy": log.policy,
+                "scenario": str(log.scenario),
+                "seed": log.seed,
+                "csv": csv_path.name,
+                "json": json_path.name,
+            }
+        )
+    written.append(write_manifest(directory / "manifest.json", manifest))
+    return written

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..actions import robot_row
 from ..env import FormationEnv
-from ..policy import as_policy
+from ..policy import as_policy, check_actions
 from .log import STATE_ARRAYS, EpisodeLog, realism_record
 from .metrics import DEFAULT_SETTLE_TIME, DEFAULT_TOLERANCE, episode_metrics, summarize
 from .progress import progress_bar
@@ -100,7 +100,7 @@ def run_episode(
         took = time.perf_counter() - start
         if steps["action"]:  # the first call may compile (numba): not timed
             elapsed += took
-        action = np.asarray(action, dtype=np.float64).reshape(len(agents), 2)
+        action = check_actions(action, len(agents), name or policy_name(pol))
         observations, _, terminations, _, infos = env.step(
             {a: action[i] for i, a in enumerate(agents)}
         )
@@ -147,6 +147,8 @@ class Evaluation:
     rows: list[dict[str, Any]]
     step_ms: dict[str, float]  # policy name -> mean ms per control step
     logs: list[EpisodeLog] = field(default_factory=list)
+    failures: list[dict[str, Any]] = field(default_factory=list)
+    """The episodes that raised: ``{"policy", "scenario", "seed", "error"}``."""
 
     def summary(self) -> list[dict[str, Any]]:
         """Mean (NaN-aware) of every metric over seeds, per policy/scenario/robot."""
@@ -177,7 +179,9 @@ def evaluate(
         progress: Show a progress bar (needs tqdm, the ``plots`` extra).
 
     Returns:
-        The rows of every episode's metrics and the timings.
+        The rows of every episode's metrics and the timings. An episode that
+        raises (a policy's error, a bad action) is recorded in ``failures``
+        with its policy, scenario and seed; the others still run.
     """
     seeds = list(seeds)
     jobs = [(p, s, seed) for p in policies for s in scenarios for seed in seeds]
@@ -185,9 +189,25 @@ def evaluate(
     rows: list[dict[str, Any]] = []
     logs: list[EpisodeLog] = []
     seconds: dict[str, list[float]] = {}
+    failures: list[dict[str, Any]] = []
     try:
         for pname, scenario, seed in jobs:
-            log = run_episode(policies[pname], scenario, seed, env_options, name=pname)
+            try:
+                log = run_episode(
+                    policies[pname], scenario, seed, env_options, name=pname
+                )
+            except Exception as error:  # a user policy may raise anything
+                message = f"{type(error).__name__}: {error}"
+                failures.append(
+                    {
+                        "policy": pname,
+                        "scenario": scenario,
+                        "seed": seed,
+                        "error": message,
+                    }
+                )
+                bar.update(1)
+                continue
             rows.extend(episode_metrics(log, settle_time, tolerance))
             seconds.setdefault(pname, []).append(log.step_seconds)
             if keep_logs:
@@ -196,4 +216,4 @@ def evaluate(
     finally:
         bar.close()
     step_ms = {p: 1e3 * float(np.mean(s)) for p, s in seconds.items()}
-    return Evaluation(rows, step_ms, logs)
+    return Evaluation(rows, step_ms, logs, failures)

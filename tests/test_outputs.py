@@ -1,0 +1,116 @@
+"""Output files: one per (policy, scenario, seed), safe names under --out, a manifest;
+a failing episode named, the finished ones kept; policies held to their interface."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from formation_env.cli import main
+from formation_env.cli.outputs import distinct_names, safe_name
+
+POLICY_FILE = """
+from baselines import RHLFPolicy
+
+policy = RHLFPolicy()
+"""
+
+BROKEN_FILE = """
+class Broken:
+    def act(self, obs):
+        raise RuntimeError("boom")
+
+policy = Broken()
+"""
+
+
+def files_outside(root, before):
+    return sorted(set(root.rglob("*")) - before)
+
+
+def test_safe_names_stay_in_their_directory_and_stay_distinct():
+    assert safe_name("../x.py:policy") == "x-py-policy"
+    assert safe_name("/abs/agent") == "abs-agent"
+    assert safe_name("...") == "unnamed"
+    names = distinct_names(["a/b", "a:b", "a.b", "ppo"])
+    assert len(set(names.values())) == 4
+    assert all("/" not in n and "." not in n for n in names.values())
+
+
+def test_evaluate_writes_one_log_per_episode_under_out(tmp_path, monkeypatch, capsys):
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    (work / "my_policy.py").write_text(POLICY_FILE)
+    absolute = f"{work / 'my_policy.py'}:policy"
+    out = work / "out"
+    before = set(tmp_path.rglob("*"))
+    code = main(
+        ["evaluate", "--policy", "my_policy.py:policy", absolute, "--scenarios"]
+        + ["paper", "random", "--seeds", "3", "--save-logs", "--no-progress"]
+        + ["--option", "max_cycles=3", "--out", str(out)]
+    )
+    assert code == 0
+    written = files_outside(tmp_path, before)
+    assert all(out in path.parents or path == out for path in written), written
+    manifest = json.loads((out / "logs" / "manifest.json").read_text())
+    assert len(manifest) == 2 * 2 * 3
+    assert len({entry["csv"] for entry in manifest}) == 12
+    assert len(list((out / "logs").glob("*.csv"))) == 12
+    assert {entry["policy"] for entry in manifest} == {"my_policy.py:policy", absolute}
+
+
+def test_a_failing_policy_is_named_and_the_rest_is_kept(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "bad.py").write_text(BROKEN_FILE)
+    out = tmp_path / "out"
+    code = main(
+        ["evaluate", "--policy", "rhlf", "bad.py:policy", "--seeds", "2"]
+        + ["--no-progress", "--option", "max_cycles=3", "--out", str(out)]
+    )
+    assert code == 1
+    err = capsys.readouterr().err
+    assert "bad.py:policy on paper seed 0 failed: RuntimeError: boom" in err
+    assert "bad.py:policy on paper seed 1 failed" in err
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert {row["policy"] for row in metrics} == {"rhlf"}
+    failures = json.loads((out / "failures.json").read_text())
+    assert [(f["policy"], f["seed"]) for f in failures] == [
+        ("bad.py:policy", 0),
+        ("bad.py:policy", 1),
+    ]
+
+
+class Returns:
+    """A policy returning a fixed kind of value, whatever the observations."""
+
+    def __init__(self, make):
+        self.make = make
+
+    def act(self, obs):
+        return self.make(np.asarray(obs))
+
+
+@pytest.mark.parametrize(
+    ("make", "message"),
+    [
+        (
+            lambda obs: np.zeros((2, obs.shape[0])),
+            r"shape \(3, 2\).*got shape \(2, 3\)",
+        ),
+        (lambda obs: np.zeros(obs.shape[0] * 2), r"got shape \(6,\)"),
+        (lambda obs: None, "got None"),
+        (lambda obs: np.full((obs.shape[0], 2), np.nan), "finite entries"),
+        (lambda obs: np.full((obs.shape[0], 2), "0.1"), "got dtype <U3"),
+        (lambda obs: np.ones((obs.shape[0], 2), dtype=bool), "got dtype bool"),
+        (lambda obs: np.ma.zeros((obs.shape[0], 2)), "masked array"),
+    ],
+)
+def test_a_policy_is_held_to_the_shape_and_kind_the_interface_states(make, message):
+    from formation_env.evaluation import run_episode
+
+    with pytest.raises(ValueError, match=message) as error:
+        run_episode(Returns(make), "random", 0, {"n_robots": 4}, name="mine")
+    assert "act must return" in str(error.value)
