@@ -29,7 +29,14 @@ def install_hint(extra: str) -> str:
 
 def missing(*modules: str) -> list[str]:
     """The top-level modules among ``modules`` that do not import here."""
-    return [m for m in modules if importlib.util.find_spec(m) is None]
+    return [m for m in modules if not _findable(m)]
+
+
+def _findable(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):  # a module blocked in sys.modules (None)
+        return False
 
 
 def require(extra: str, *modules: str, what: str) -> None:

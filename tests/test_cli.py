@@ -364,3 +364,22 @@ def test_a_policy_file_without_its_attribute_gets_a_suggestion(tmp_path, capsys)
     assert error.startswith("usage: formation evaluate")  # the command's usage
     assert f"{policy_file}:Cautious" in error and f"{policy_file}:policy" in error
     assert not marker.exists()  # the file was read, never run
+
+
+def test_run_says_when_it_leaves_the_shipped_agents_out(tmp_path):
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "sys.modules['torch'] = None\n"
+        "from formation_env.cli import main\n"
+        f"out = {str(tmp_path / 'r')!r}\n"
+        "raise SystemExit(main(['run', '--policy', 'rhlf', '--out', out,"
+        " '--animation', 'none', '--option', 'max_cycles=20']))\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    )
+    assert "ppo, ppo-residual are left out of the comparison" in done.stdout
+    assert 'pip install -e ".[rl]"' in done.stdout

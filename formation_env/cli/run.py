@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import shutil
 from pathlib import Path
@@ -17,7 +16,7 @@ from ..evaluation import (
     save_log,
     write_rows,
 )
-from ..extras import require
+from ..extras import install_hint, missing, require
 from ..files import atomic_write_text
 from ..policy import POLICY_SPEC_HELP
 from .arguments import integer_type
@@ -31,11 +30,17 @@ from .common import (
 )
 from .scenario import SCENARIO_HELP, scenario_label, scenario_type
 
+LEARNED_NEEDS = ("torch", "safetensors")
+"""What the shipped agents need for inference (the rl extra)."""
+
+LEARNED_LEFT_OUT = missing(*LEARNED_NEEDS)
+"""The modules missing here for the shipped agents (then not compared)."""
+
 
 def _default_compared() -> tuple[str, ...]:
     """The baselines, and the shipped PPO agents where the rl extra is installed."""
     baselines = ("rhlf", "rhlf-rh", "kanayama")
-    if importlib.util.find_spec("stable_baselines3") is None:
+    if LEARNED_LEFT_OUT:
         return baselines
     return (*baselines, "ppo", "ppo-residual")
 
@@ -147,6 +152,12 @@ def run_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
     check_options(parser, [args.scenario], options)
     check_run_extras(parser, args.animation)
     policy = resolve(parser, args.policy)
+    if LEARNED_LEFT_OUT and args.compare == list(COMPARED):
+        print(
+            "the shipped agents ppo, ppo-residual are left out of the comparison: "
+            f"they need {', '.join(LEARNED_LEFT_OUT)} (the rl extra): "
+            f"{install_hint('rl')}"
+        )
     specs = [args.policy] + [p for p in args.compare if p != args.policy]
     compared = {spec: resolve(parser, spec) for spec in specs[1:]}
     logs: dict[str, EpisodeLog] = {}
