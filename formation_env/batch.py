@@ -387,6 +387,21 @@ class BatchedFormationEnv(OptionsView):
         """``(B, n, 3)`` actual poses of every robot."""
         return self.sim.poses
 
+    @property
+    def seeded(self) -> bool:
+        """Whether an episode depends on the seed (a draw or noise uses it).
+
+        False for a fixed scenario with no start noise, no realism draws and
+        no noise: every seed gives the same episode (of a deterministic
+        policy).
+        """
+        return self.realism.noisy or any(
+            source.randomized
+            or any(source.first.initial_noise)
+            or source.first.realism_ranges is not None
+            for source in self._sources
+        )
+
     def snapshot(self) -> dict[str, Any]:
         """The env's whole state (poses, clocks, tables, generators), to pickle.
 

@@ -383,3 +383,12 @@ def test_run_says_when_it_leaves_the_shipped_agents_out(tmp_path):
     )
     assert "ppo, ppo-residual are left out of the comparison" in done.stdout
     assert 'pip install -e ".[rl]"' in done.stdout
+
+
+def test_evaluate_says_when_the_seeds_make_no_difference(tmp_path, capsys):
+    argv = ["evaluate", "--policy", "rhlf", "--scenarios", "paper", "random"]
+    argv += ["--seeds", "2", "--out", str(tmp_path), "--option", "max_cycles=5"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "note: paper draws nothing from the seed" in out
+    assert "note: random" not in out

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from ..env import FormationEnv
 from ..evaluation import evaluate, format_table, save_log, time_per_step, write_rows
 from ..files import atomic_write_text
 from ..policy import POLICY_SPEC_HELP
@@ -107,6 +108,14 @@ def evaluate_command(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     check_options(parser, args.scenarios, dict(args.options))
     policies = {spec: resolve(parser, spec) for spec in dict.fromkeys(args.policies)}
     seeds = range(args.seed_start, args.seed_start + args.seeds)
+    if args.seeds > 1:
+        for scenario in args.scenarios:
+            if not FormationEnv(scenario, **dict(args.options)).batch.seeded:
+                print(
+                    f"note: {scenario} draws nothing from the seed (no random "
+                    f"start, scenario or noise): its {args.seeds} seeds run the "
+                    "same episode (for a deterministic policy)"
+                )
     result = evaluate(
         policies,
         args.scenarios,
