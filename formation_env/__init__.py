@@ -8,8 +8,6 @@ from __future__ import annotations
 
 from typing import Any
 
-from pettingzoo.utils.conversions import parallel_to_aec
-
 from .control import PAPER_GAINS, RHLFGains, rhlf_feedback
 from .env import FormationEnv
 from .geometry import (
@@ -70,8 +68,13 @@ def parallel_env(
 
 
 def env(scenario: str = "paper", render_mode: str | None = None, **options: Any) -> Any:
-    """The formation env in PettingZoo's AEC form (``parallel_to_aec``)."""
-    return parallel_to_aec(parallel_env(scenario, render_mode, **options))
+    """The formation env in PettingZoo's AEC form (``parallel_to_aec``).
+
+    Each action is checked when its agent gives it (``formation_env.aec``).
+    """
+    from .aec import checked_aec
+
+    return checked_aec(parallel_env(scenario, render_mode, **options))
 
 
 def _register() -> None:

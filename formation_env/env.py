@@ -362,17 +362,21 @@ class FormationEnv(OptionsView, ParallelEnv):
     def _actions(self, actions: dict[str, Any]) -> FloatArray:
         """The live agents' actions as ``(m, 2)`` float64 (finite: checked later).
 
-        The common case in one numpy call; anything odd takes the checked
-        path, which names the agent and the value.
+        The common case (numpy arrays of numbers) in one numpy call;
+        anything else takes the checked path, which names the agent and the
+        value.
         """
         agents = self.agents
         if type(actions) is dict and len(actions) == len(agents):
             try:
-                value = np.array([actions[a] for a in agents], dtype=np.float64)
-            except (KeyError, TypeError, ValueError):
+                rows = [actions[a] for a in agents]
+            except KeyError:
                 return self._checked_actions(actions)
-            if value.shape == (len(agents), 2):
-                return value
+            # numpy arrays of numbers (not lists: [True, False] would pass as 1, 0)
+            if all(type(r) is np.ndarray and r.dtype.kind in "iuf" for r in rows):
+                value = np.array(rows, dtype=np.float64)
+                if value.shape == (len(agents), 2):
+                    return value
         return self._checked_actions(actions)
 
     def _checked_actions(self, actions: Any) -> FloatArray:
@@ -393,20 +397,35 @@ class FormationEnv(OptionsView, ParallelEnv):
             raise ValueError(f"no action for live agent(s) {missing}")
         command = np.zeros((len(self.agents), 2))
         for i, agent in enumerate(self.agents):
-            raw = actions[agent]
-            try:
-                value = np.asarray(raw, dtype=np.float64)
-            except (TypeError, ValueError):
-                raise ValueError(f"action of {agent} is not numeric: {raw!r}") from None
-            if value.shape != (2,):
-                raise ValueError(
-                    f"action of {agent} must have shape (2,) = (v, omega), got "
-                    f"shape {value.shape}: {raw!r}"
-                )
-            if not np.all(np.isfinite(value)):
-                raise ValueError(f"action of {agent} must be finite, got {value}")
-            command[i] = value
+            command[i] = self.check_action(agent, actions[agent])
         return command
+
+    def check_action(self, agent: str, action: Any) -> FloatArray:
+        """``action`` of ``agent`` as ``(2,)`` float64, or a ``ValueError`` naming both.
+
+        An action is two finite numbers ``(v, omega)``: integers or floats,
+        not strings, booleans or a masked array.
+        """
+        if isinstance(action, np.ma.MaskedArray):
+            raise ValueError(f"action of {agent} must be numbers, got a masked array")
+        try:
+            raw = np.asarray(action)
+        except (TypeError, ValueError):
+            raise ValueError(f"action of {agent} is not numeric: {action!r}") from None
+        if raw.dtype.kind not in "iuf":
+            raise ValueError(
+                f"action of {agent} must be two numbers (v, omega), got dtype "
+                f"{raw.dtype}: {action!r}"
+            )
+        value = raw.astype(np.float64)
+        if value.shape != (2,):
+            raise ValueError(
+                f"action of {agent} must have shape (2,) = (v, omega), got "
+                f"shape {value.shape}: {action!r}"
+            )
+        if not np.all(np.isfinite(value)):
+            raise ValueError(f"action of {agent} must be finite, got {value}")
+        return value
 
     def _infos(
         self, sim: FormationSimulator, info: FloatArray, out: Any

@@ -11,11 +11,13 @@ once.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any, NamedTuple
 
 import numpy as np
 
+from .config import MAX_EPISODE_STEPS
 from .realism import RealismDraw
 from .reference import ReferenceTable
 from .scenario import Scenario
@@ -30,6 +32,26 @@ class Episode(NamedTuple):
     table: ReferenceTable  # the reference on the env's time grid, checked (22)
     poses: FloatArray  # (n, 3) start poses
     realism: RealismDraw | None  # this episode's realism draws, if any
+
+
+def _check_duration(scenario: str, duration: Any, dt: float) -> None:
+    """Refuse a ``duration`` option of more than ``MAX_EPISODE_STEPS`` steps.
+
+    Checked before any draw, so that a builder that retries its draws does not
+    build (and refuse) a huge path a hundred times; ``Scenario.reference``
+    checks every episode's length again before it allocates the table.
+    """
+    if not isinstance(duration, (int, float)) or isinstance(duration, bool):
+        return  # the builder checks what it is
+    if not (math.isfinite(duration) and dt > 0):
+        return
+    steps = math.ceil(duration / dt - 1e-9)
+    if steps > MAX_EPISODE_STEPS:
+        raise ValueError(
+            f"scenario {scenario!r}: duration {duration:g} s at dt={dt:g} s is "
+            f"{steps:,} control steps; the limit is {MAX_EPISODE_STEPS:,}: raise "
+            "dt or shorten the duration"
+        )
 
 
 class EpisodeSource:
@@ -59,6 +81,7 @@ class EpisodeSource:
         self.name = scenario
         self.options = dict(options)
         self.dt = float(dt)
+        _check_duration(scenario, self.options.get("duration"), self.dt)
         self.limits = limits
         # Build once: checks the options and, for fixed scenarios, the limits (22).
         self.first = self._build(np.random.default_rng(0))

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from .config import MAX_EPISODE_STEPS
 from .obstacles import as_polygons
 from .path import LeaderPath
 from .realism import RealismDraw
@@ -173,7 +174,14 @@ class Scenario:
                 check_reference_limits(table, limits, self.name)
                 self._checked.add((key, limits))
             return table
-        time = np.arange(self.num_steps(dt) + 1, dtype=np.float64) * dt
+        steps = self.num_steps(dt)
+        if steps > MAX_EPISODE_STEPS:  # before anything is allocated
+            raise ValueError(
+                f"scenario {self.name!r}: duration {self.duration:g} s at "
+                f"dt={dt:g} s is {steps:,} control steps; the limit is "
+                f"{MAX_EPISODE_STEPS:,}: raise dt or shorten the duration"
+            )
+        time = np.arange(steps + 1, dtype=np.float64) * dt
         # Checked while it is built: a refused path is not integrated.
         table = path_reference_table(
             self.path,

@@ -114,3 +114,65 @@ def test_a_policy_is_held_to_the_shape_and_kind_the_interface_states(make, messa
     with pytest.raises(ValueError, match=message) as error:
         run_episode(Returns(make), "random", 0, {"n_robots": 4}, name="mine")
     assert "act must return" in str(error.value)
+
+
+# ----------------------------------------------- the AEC form, item 15 and 18
+
+
+@pytest.mark.parametrize(
+    "bad", [[np.nan, 0.0], ["0.1", "0.0"], [True, False], np.ma.array([0.1, 0.0])]
+)
+def test_the_aec_form_refuses_a_bad_action_at_its_step(bad):
+    import formation_env as fe
+
+    env = fe.env(scenario="paper")
+    env.reset(seed=0)
+    first = env.agent_selection
+    with pytest.raises(ValueError, match=f"action of {first}"):
+        env.step(bad)
+    # the env is unchanged: the same agent acts next, and valid steps go on
+    assert env.agent_selection == first
+    for _ in range(2 * len(env.agents)):
+        env.step(np.array([0.1, 0.0]))
+    assert env.agents
+
+
+@pytest.mark.parametrize("bad", [["0.1", "0.0"], [True, False]])
+def test_the_parallel_form_refuses_strings_and_booleans(bad):
+    import formation_env as fe
+
+    env = fe.parallel_env(scenario="paper")
+    env.reset(seed=0)
+    actions = {a: np.array([0.1, 0.0]) for a in env.agents}
+    actions[env.agents[-1]] = bad
+    with pytest.raises(ValueError, match=f"action of {env.agents[-1]}"):
+        env.step(actions)
+
+
+# ------------------------------------------------------------- sizes, item 13
+
+
+@pytest.mark.parametrize(
+    ("scenario", "options", "message"),
+    [
+        ("paper", {"dt": 1e-6}, "dt=1e-06 s is 70,471,976 control steps"),
+        ("random", {"duration": 1e6}, "duration 1e\\+06 s at dt=0.1 s"),
+    ],
+)
+def test_an_episode_too_long_is_refused_before_allocating(scenario, options, message):
+    import time
+
+    import formation_env as fe
+
+    started = time.perf_counter()
+    with pytest.raises(ValueError, match=message) as error:
+        fe.parallel_env(scenario, **options).reset(seed=0)
+    assert "the limit is 1,000,000" in str(error.value)
+    assert time.perf_counter() - started < 5.0
+
+
+def test_a_batch_too_large_is_refused_by_name():
+    from formation_env.batch import BatchedFormationEnv
+
+    with pytest.raises(ValueError, match=r"num_formations must be an integer in \[1, "):
+        BatchedFormationEnv(100_000_000, "random")
