@@ -15,7 +15,7 @@ from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 
-class CheckedAEC(parallel_to_aec_wrapper):  # type: ignore[misc]
+class CheckedAEC(parallel_to_aec_wrapper):
     """``parallel_to_aec_wrapper`` that checks each action as it is given."""
 
     def step(self, action: Any) -> None:

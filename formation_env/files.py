@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -143,8 +144,10 @@ class DirectoryBusyError(FileExistsError):
 
 
 @contextlib.contextmanager
-def exclusive_lock(directory: str | os.PathLike[str], what: str) -> Iterator[Path]:
-    """Hold ``DIRECTORY/.lock`` exclusively for the block (one writer at a time).
+def exclusive_lock(
+    directory: str | os.PathLike[str], what: str, name: str = LOCK_FILE
+) -> Iterator[Path]:
+    """Hold ``DIRECTORY/NAME`` (``.lock``) exclusively for the block (one writer).
 
     The lock is the operating system's (``flock``): it ends with the process,
     however the process ends, so a killed run leaves no stale lock.
@@ -152,13 +155,14 @@ def exclusive_lock(directory: str | os.PathLike[str], what: str) -> Iterator[Pat
     Args:
         directory: The output directory (made if missing).
         what: What writes there, for the error (``"formation train"``).
+        name: The lock file's name in ``directory``.
 
     Raises:
         DirectoryBusyError: another process holds the lock.
     """
     folder = Path(directory)
     folder.mkdir(parents=True, exist_ok=True)
-    path = folder / LOCK_FILE
+    path = folder / name
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666 & ~_UMASK)
     try:
         try:
@@ -176,3 +180,42 @@ def exclusive_lock(directory: str | os.PathLike[str], what: str) -> Iterator[Pat
         yield path
     finally:
         os.close(fd)
+
+
+@contextlib.contextmanager
+def staged_directory(out: str | os.PathLike[str], what: str) -> Iterator[Path]:
+    """A fresh directory for a run's outputs, put in place of ``out`` whole at the end.
+
+    The block writes into the staging directory (beside ``out``, so the
+    renames are atomic); when it ends normally, the old ``out`` (a previous
+    run's files) is replaced by it; when it raises, ``out`` is left as it
+    was and the staging directory removed. For the block's length the run
+    holds ``.OUT.lock`` beside ``out``: a second run on the same ``out`` is
+    refused, not interleaved. Staging directories a killed run left are
+    removed at the next start.
+
+    Raises:
+        DirectoryBusyError: another run holds the lock.
+    """
+    target = Path(out)
+    parent = target.parent
+    with exclusive_lock(parent, what, f".{target.name}.lock"):
+        for stale in parent.glob(f".{target.name}.staging-*"):
+            shutil.rmtree(stale, ignore_errors=True)
+        for stale in parent.glob(f".{target.name}.old-*"):
+            shutil.rmtree(stale, ignore_errors=True)
+        stage = Path(tempfile.mkdtemp(prefix=f".{target.name}.staging-", dir=parent))
+        os.chmod(stage, 0o777 & ~_UMASK)
+        try:
+            yield stage
+        except BaseException:
+            shutil.rmtree(stage, ignore_errors=True)
+            raise
+        old = None
+        if target.exists():
+            old = parent / f".{target.name}.old-{os.getpid()}"
+            os.replace(target, old)
+        os.replace(stage, target)
+        _fsync_directory(parent)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)

@@ -176,3 +176,64 @@ def test_a_batch_too_large_is_refused_by_name():
 
     with pytest.raises(ValueError, match=r"num_formations must be an integer in \[1, "):
         BatchedFormationEnv(100_000_000, "random")
+
+
+# ---------------------------------------------------- one run per --out, item 5
+
+RUN = ["run", "--policy", "rhlf", "--scenario", "paper", "--no-compare"]
+RUN += ["--animation", "none", "--no-progress", "--option", "max_cycles=5"]
+
+
+def test_a_run_replaces_an_earlier_runs_files_whole(tmp_path):
+    pytest.importorskip("matplotlib")
+    out = tmp_path / "out"
+    out.mkdir()
+    for stale in ("animation.gif", "comparison.csv", "metrics.csv"):
+        (out / stale).write_text("an earlier run's")
+    assert main([*RUN, "--out", str(out)]) == 0
+    assert not (out / "animation.gif").exists()
+    assert not (out / "comparison.csv").exists()
+    assert "rhlf" in (out / "metrics.csv").read_text()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".out.lock", "out"]
+
+
+def test_a_late_failure_leaves_out_as_it_was(tmp_path, monkeypatch):
+    pytest.importorskip("matplotlib")
+    import formation_env.plotting as plotting
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "metrics.csv").write_text("the earlier run's")
+
+    def broken(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(plotting, "save_figures", broken)
+    with pytest.raises(SystemExit):
+        main([*RUN, "--out", str(out)])
+    assert [p.name for p in out.iterdir()] == ["metrics.csv"]
+    assert (out / "metrics.csv").read_text() == "the earlier run's"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".out.lock", "out"]
+
+
+def test_a_second_run_on_the_same_out_is_refused(tmp_path, capsys):
+    from formation_env.files import exclusive_lock
+
+    out = tmp_path / "out"
+    with exclusive_lock(tmp_path, "formation run", ".out.lock"):
+        with pytest.raises(SystemExit):
+            main([*RUN, "--out", str(out)])
+    assert "in use by another formation run" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_bad_output_places_are_one_line_errors(tmp_path, capsys):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    with pytest.raises(SystemExit):
+        main([*RUN, "--out", str(afile / "sub")])
+    assert "cannot write --out" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([*RUN, "--out", str(tmp_path / "out"), "--figures-dir", str(afile)])
+    assert "--figures-dir" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

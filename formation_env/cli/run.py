@@ -17,7 +17,7 @@ from ..evaluation import (
     write_rows,
 )
 from ..extras import install_hint, missing, require
-from ..files import atomic_write_text
+from ..files import atomic_write_text, staged_directory
 from ..policy import POLICY_SPEC_HELP
 from .arguments import integer_type
 from .common import (
@@ -151,6 +151,11 @@ def run_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
     check_out(parser, out)
     check_options(parser, [args.scenario], options)
     check_run_extras(parser, args.animation)
+    if args.figures_dir is not None and args.figures_dir.exists():
+        if not args.figures_dir.is_dir():
+            parser.error(
+                f"--figures-dir {args.figures_dir} is a file; give a directory"
+            )
     policy = resolve(parser, args.policy)
     if LEARNED_LEFT_OUT and args.compare == list(COMPARED):
         print(
@@ -161,15 +166,36 @@ def run_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
     specs = [args.policy] + [p for p in args.compare if p != args.policy]
     compared = {spec: resolve(parser, spec) for spec in specs[1:]}
     logs: dict[str, EpisodeLog] = {}
-    for spec in specs:
-        logs[spec] = run_episode(
-            policy if spec == args.policy else compared[spec],
-            args.scenario,
-            args.seed,
-            options,
-            name=spec,
-            progress=args.progress,
-        )
+    try:  # the run holds --out's lock for its length, and replaces it whole
+        with staged_directory(out, "formation run") as stage:
+            for spec in specs:
+                logs[spec] = run_episode(
+                    policy if spec == args.policy else compared[spec],
+                    args.scenario,
+                    args.seed,
+                    options,
+                    name=spec,
+                    progress=args.progress,
+                )
+            written = _write_run(args, logs, stage)
+    except OSError as error:  # a read-only or full disk, a lock held
+        parser.error(f"cannot write --out {out}: {error}")
+    shown = [out / p.relative_to(stage) for p in written]
+    if args.figures_dir is not None:
+        from ..plotting import FIGURE_FILES
+
+        args.figures_dir.mkdir(parents=True, exist_ok=True)
+        for name in FIGURE_FILES.values():
+            shown.append(Path(shutil.copyfile(out / name, args.figures_dir / name)))
+    print_files(shown)
+    return 0
+
+
+def _write_run(
+    args: argparse.Namespace, logs: dict[str, EpisodeLog], out: Path
+) -> list[Path]:
+    """Write the run's files into ``out`` (the staging directory); their paths."""
+    specs = list(logs)
     log = logs[args.policy]
     rows = episode_metrics(log, args.settle_time, args.tolerance)
     written = [*save_log(log, out / "log"), *write_rows(rows, out / "metrics")]
@@ -184,10 +210,6 @@ def run_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
 
     figures = save_figures(log, out)
     written.extend(figures.values())
-    if args.figures_dir is not None:
-        args.figures_dir.mkdir(parents=True, exist_ok=True)
-        for path in figures.values():
-            written.append(Path(shutil.copyfile(path, args.figures_dir / path.name)))
     if args.animation != "none":
         written.append(animate(log, out / f"animation.{args.animation}"))
 
@@ -208,5 +230,4 @@ def run_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
         out / "timing.json", json.dumps({"ms_per_control_step": timing}, indent=1)
     )
     written.append(timing_path)
-    print_files(written)
-    return 0
+    return written
