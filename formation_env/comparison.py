@@ -24,7 +24,14 @@ HELD_OUT_SEED_START = 1_000_000_000
 formations with ``seed + b`` (``b`` < the number of formations, plus the step
 count on resume), far below this."""
 
-DEFAULT_POLICIES = ("rhlf", "rhlf-rh", "kanayama", "ppo", "ppo-residual")
+DEFAULT_POLICIES = (
+    "rhlf",
+    "rhlf-rh",
+    "kanayama",
+    "ppo",
+    "ppo-residual",
+    "ppo-rh-residual",
+)
 """What ``formation compare`` runs by default (``ppo*`` are the shipped agents)."""
 
 README_START = "<!-- comparison:start -->"

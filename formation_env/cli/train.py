@@ -28,6 +28,10 @@ RLLIB_TRAINING = "agents.rllib:run_rllib_training"
 SB3_TRAINING = "agents.training:train"
 """Trains with stable-baselines3 (``--backend sb3``); returns a training result."""
 
+RH_RESIDUAL_TRAINING = "agents.rh_residual_training:train"
+"""Trains ``--kind ppo-rh-residual`` (the residual over ``rhlf-rh``); the same
+arguments and result as ``SB3_TRAINING``."""
+
 
 def load_attribute(target: str) -> Any:
     """The attribute named by ``module:attribute``, its module imported now."""
@@ -61,10 +65,12 @@ def add_train_parser(commands: Any) -> None:
     )
     tr.add_argument(
         "--kind",
-        choices=("ppo", "ppo-residual"),
+        choices=("ppo", "ppo-residual", "ppo-rh-residual"),
         default=None,
         help="ppo: the network's output is the action; ppo-residual: a correction "
-        "added to the RH-LF law (default: the config's kind)",
+        "added to the RH-LF law; ppo-rh-residual: a correction added to rhlf-rh, "
+        "the best validated snapshot kept (its config agents/config/"
+        "rh-residual.yaml) (default: the config's kind)",
     )
     tr.add_argument(
         "--scenario",
@@ -158,7 +164,9 @@ def train_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
     options = dict(args.options)
     check_options(parser, [args.scenario], options)
     try:
-        train = load_attribute(SB3_TRAINING)
+        train = load_attribute(
+            RH_RESIDUAL_TRAINING if args.kind == "ppo-rh-residual" else SB3_TRAINING
+        )
     except ImportError as error:
         parser.error(
             f"training needs the rl extra ({install_hint('rl')}): {error}"
