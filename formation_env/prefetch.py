@@ -31,6 +31,7 @@ import pickle
 import sys
 import tempfile
 import time
+import warnings
 import weakref
 from collections import deque
 from collections.abc import Mapping, Sequence
@@ -79,7 +80,7 @@ class EpisodePrefetcher:
         self._process = ctx.Process(
             target=_serve,
             args=(
-                self._sources,
+                describe_sources(self._sources),
                 depth,
                 self._slots.address,
                 self._requests,
@@ -182,8 +183,24 @@ class EpisodePrefetcher:
         if ready:
             return ready.popleft()[1:]
         if self._alive and not self._process.is_alive():
-            self.close()  # the worker is gone: draw in place from now on
+            self._worker_ended()
         return None
+
+    def _worker_ended(self) -> None:
+        """The worker is gone: say so once, and draw in place from now on."""
+        self._process.join(timeout=STOP_SECONDS)
+        code = self._process.exitcode
+        if code not in (0, None) and self.prefetched == 0:
+            warnings.warn(
+                f"the prefetch worker ended with exit code {code} before sending an "
+                "episode (see its error above): episodes are drawn in place (the "
+                "same ones, slower). A script that makes an env with prefetch=True "
+                'needs the `if __name__ == "__main__":` guard (multiprocessing\'s '
+                "spawn start method); or pass prefetch=False",
+                RuntimeWarning,
+                stacklevel=4,
+            )
+        self.close()
 
     def _took(self, formation: int) -> None:
         """Tell the worker an episode of the current stream is used up."""
@@ -195,8 +212,8 @@ class EpisodePrefetcher:
         try:
             while self._alive and not self._episodes.empty():
                 self._file(self._episodes.get())
-        except (EOFError, OSError, ValueError):  # a broken queue
-            self.close()
+        except (EOFError, OSError, ValueError):  # a broken queue: the worker died
+            self._worker_ended()
 
     def _file(self, message: tuple[Any, ...]) -> None:
         kind, formation, generation = message[:3]
@@ -258,8 +275,33 @@ def _stop(requests: Any, episodes: Any, process: Any, slots: SlotStore) -> None:
     slots.remove()
 
 
+def describe_sources(sources: Sequence[EpisodeSource]) -> tuple[list[Any], list[int]]:
+    """What the worker needs to rebuild the sources: a few hundred bytes.
+
+    The distinct sources' ``(scenario, options, dt, limits)`` and each
+    formation's index among them, not the sources themselves (their tables
+    would be a payload larger than a pipe's buffer, which blocks ``start``
+    if the worker fails before reading it).
+    """
+    distinct: dict[int, int] = {}
+    described: list[Any] = []
+    index = []
+    for source in sources:
+        if id(source) not in distinct:
+            distinct[id(source)] = len(described)
+            described.append((source.name, source.options, source.dt, source.limits))
+        index.append(distinct[id(source)])
+    return described, index
+
+
+def _rebuild_sources(description: tuple[list[Any], list[int]]) -> list[EpisodeSource]:
+    described, index = description
+    built = [EpisodeSource(*args) for args in described]
+    return [built[i] for i in index]
+
+
 def _serve(
-    sources: list[EpisodeSource],
+    description: tuple[list[Any], list[int]],
     depth: int,
     address: tuple[str, tuple[int, int, int], int],
     requests: Any,
@@ -273,6 +315,7 @@ def _serve(
     # The queue's feeder thread writes the episodes to the pipe as the caller
     # reads them; it must not wait 5 ms for the GIL behind a draw.
     sys.setswitchinterval(1e-4)
+    sources = _rebuild_sources(description)
     _release_output_streams()
     parent = multiprocessing.parent_process()
     watch = [] if parent is None else [parent.sentinel]

@@ -254,3 +254,37 @@ def test_a_stopped_worker_does_not_keep_close_waiting():
     prefetcher.close()
     assert time.monotonic() - started < 3 * STOP_SECONDS + 2
     assert not process.is_alive()
+
+
+# ----------------------------------------------------------------- item 10
+
+UNGUARDED = """
+import numpy as np
+from formation_env.batch import BatchedFormationEnv
+
+env = BatchedFormationEnv(8, "random", prefetch=True)
+for seed in range(20):  # every reset takes the formations' next episodes
+    env.reset(seed=seed)
+    env.step(np.zeros((8, env.n_agents, 2)))
+env.close()
+print("done", env.episode_count.sum())
+"""
+
+
+@pytest.mark.parametrize("how", ["file", "stdin"])
+def test_a_script_without_the_main_guard_does_not_hang(tmp_path, how):
+    script = tmp_path / "unguarded.py"
+    script.write_text(UNGUARDED)
+    args = [sys.executable, str(script)] if how == "file" else [sys.executable, "-"]
+    done = subprocess.run(
+        args,
+        input=UNGUARDED if how == "stdin" else None,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "done 160" in done.stdout
+    if how == "file":  # the worker could not start: said, and drawn in place
+        assert 'the `if __name__ == "__main__":` guard' in done.stderr
