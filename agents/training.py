@@ -142,7 +142,7 @@ class TrainConfig:
         """Read a config file (``yaml.safe_load``); unknown keys are refused."""
         path = Path(path)
         try:
-            raw = yaml.safe_load(path.read_text()) or {}
+            raw = yaml.load(path.read_text(), Loader=_UniqueKeyLoader) or {}
         except (OSError, yaml.YAMLError) as error:
             raise ValueError(f"cannot read the config {path}: {error}") from error
         if not isinstance(raw, dict):
@@ -166,6 +166,24 @@ class TrainConfig:
             return cls(**raw)
         except ValueError as error:
             raise ValueError(f"{path}: {error}") from None
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """``yaml.safe_load`` that refuses a key given twice (it would keep the last)."""
+
+    def construct_mapping(self, node: Any, deep: bool = False) -> Any:
+        seen: set[Any] = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None,
+                    None,
+                    f"the key {key!r} is given twice",
+                    key_node.start_mark,
+                )
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
 
 
 def config_for(scenario: str, config: str | Path | None = None) -> Path:

@@ -374,7 +374,20 @@ def _import_target(module_part: str) -> Any:
             raise ValueError(f"cannot import {module_part!r} as a Python file")
         module = importlib.util.module_from_spec(spec)
         sys.modules[module_name] = module
-        spec.loader.exec_module(module)
+        try:
+            spec.loader.exec_module(module)
+        except SyntaxError as error:
+            del sys.modules[module_name]
+            raise ValueError(
+                f"policy file {module_part!r} has a syntax error at line "
+                f"{error.lineno}: {error.msg}"
+            ) from None
+        except Exception as error:
+            del sys.modules[module_name]
+            raise ValueError(
+                f"policy file {module_part!r} raised on import: "
+                f"{type(error).__name__}: {error}"
+            ) from error
         return module
     cwd = os.getcwd()
     if cwd not in sys.path:  # console scripts do not put the cwd on sys.path

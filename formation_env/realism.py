@@ -58,6 +58,11 @@ def _number(value: Any) -> bool:
     )
 
 
+MAX_NOISE_STD = 1e3
+"""The largest noise standard deviation (m, rad, m/s or rad/s): beyond it the
+noisy observations leave float32's range (inf, then NaN)."""
+
+
 def check_stds(value: Any, count: int, name: str, units: str) -> tuple[float, ...]:
     """Standard deviations: one number for all components, or ``count`` of them.
 
@@ -78,6 +83,8 @@ def check_stds(value: Any, count: int, name: str, units: str) -> tuple[float, ..
         raise ValueError(f"{allowed}; got {value!r}")
     if not all(math.isfinite(v) and v >= 0.0 for v in values):
         raise ValueError(f"{allowed}; got {value!r}")
+    if any(v > MAX_NOISE_STD for v in values):  # noisy poses would overflow float32
+        raise ValueError(f"{allowed} and <= {MAX_NOISE_STD:g}; got {value!r}")
     return values
 
 

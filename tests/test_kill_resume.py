@@ -28,7 +28,8 @@ pytest.importorskip("stable_baselines3")
 TINY = (
     "num_formations: 4\nn_steps: 32\nbatch_size: 64\nn_epochs: 1\ncheckpoint_every: 1\n"
 )
-STEPS = 8192  # 32 rollouts of 256 steps: ~2.5 s of training after a ~4 s start
+ROLLOUT = 4 * 2 * 32  # steps per rollout (4 formations of 2 followers, 32 steps)
+STEPS = 32 * ROLLOUT  # 8192 steps: ~2.5 s of training after a ~4 s start
 KILLS = 10
 
 
@@ -61,6 +62,13 @@ def start(out, config, tmpdir, resume):
         stderr=subprocess.PIPE,
         start_new_session=True,  # its own process group: the worker is in it
     )
+
+
+def checkpoint_steps(latest):
+    try:
+        return json.loads(latest.read_text())["steps"]
+    except (OSError, ValueError, KeyError):
+        return 0
 
 
 def group_gone(pgid, seconds=10.0):
@@ -113,7 +121,6 @@ def test_killed_ten_times_and_resumed_ends_in_the_uninterrupted_model(tmp_path):
     tmpdir = tmp_path / "tmp"
     tmpdir.mkdir()
     straight = tmp_path / "straight"
-    started = time.monotonic()
     done = subprocess.run(
         command(straight, config, False),
         env={**os.environ, "TMPDIR": str(tmpdir)},
@@ -122,29 +129,29 @@ def test_killed_ten_times_and_resumed_ends_in_the_uninterrupted_model(tmp_path):
         timeout=120,
     )
     assert done.returncode == 0, done.stderr
-    whole = time.monotonic() - started
-    training = json.loads((straight / "train.json").read_text())["commands"][0]
-    startup = whole - training["seconds"]
-    # Kill moments: anywhere from the imports to a little past the start-up
-    # (some tenths of the training each time, so that all ten kill a run).
-    latest_kill = startup + 4 * training["seconds"] / KILLS
 
     rng = random.Random(12)
     out = tmp_path / "killed"
+    latest = out / "checkpoints" / "latest.json"
     progress = []
     for kill in range(KILLS):
         resume = (out / "checkpoints" / "run.json").is_file()
+        before = checkpoint_steps(latest)
         process = start(out, config, tmpdir, resume)
-        time.sleep(rng.uniform(0.3 * startup, latest_kill))
-        finished = process.poll() is not None
-        if not finished:
-            os.killpg(process.pid, signal.SIGKILL)
+        if rng.random() < 0.3:  # during the start-up (imports, loading)
+            time.sleep(rng.uniform(0.1, 3.0))
+        else:  # a moment after 1 to 3 more rollouts: mid-rollout, mid-write
+            target = before + ROLLOUT * rng.randint(1, 3)
+            deadline = time.monotonic() + 60
+            while checkpoint_steps(latest) < target and process.poll() is None:
+                assert time.monotonic() < deadline, "no progress in 60 s"
+                time.sleep(0.01)
+            time.sleep(rng.uniform(0.0, 0.15))
+        assert process.poll() is None, f"life {kill} ended before its kill"
+        os.killpg(process.pid, signal.SIGKILL)
         process.communicate(timeout=30)
         assert group_gone(process.pid), f"kill {kill}: a process outlived its parent"
-        latest = out / "checkpoints" / "latest.json"
-        progress.append(latest.read_text() if latest.is_file() else None)
-        if finished:
-            break
+        progress.append(checkpoint_steps(latest))
     last = start(out, config, tmpdir, (out / "checkpoints" / "run.json").is_file())
     stdout, stderr = last.communicate(timeout=120)
     assert last.returncode == 0, stderr.decode()
@@ -157,6 +164,5 @@ def test_killed_ten_times_and_resumed_ends_in_the_uninterrupted_model(tmp_path):
     assert a[1] == b[1], "the normalization statistics differ"
     assert same_tensors(a[2], b[2]), "the policy's tensors differ"
     assert same_tensors(a[3], b[3]), "the optimizer's state differs"
-    steps = [json.loads(p)["steps"] if p else 0 for p in progress]
-    assert len(steps) == KILLS and steps[-1] > 0, steps
-    print(f"checkpoint step after each of the {KILLS} kills: {steps}")
+    assert len(progress) == KILLS and progress[-1] > 0, progress
+    print(f"checkpoint step after each of the {KILLS} kills: {progress}")

@@ -237,3 +237,35 @@ def test_bad_output_places_are_one_line_errors(tmp_path, capsys):
         main([*RUN, "--out", str(tmp_path / "out"), "--figures-dir", str(afile)])
     assert "--figures-dir" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+# ------------------------------------------------------ clear messages, item 18
+
+
+def test_a_policy_file_with_a_syntax_error_is_one_line(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "bad.py").write_text("def f(:\n")
+    with pytest.raises(SystemExit):
+        main(["run", "--policy", "bad.py:f", "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert "bad.py' has a syntax error at line 1" in err and "Traceback" not in err
+
+
+def test_huge_seed_counts_and_noise_are_refused_by_name(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(["evaluate", "--policy", "rhlf", "--seeds", "9" * 23])
+    assert "--seeds must be in [1, 1,000,000]" in capsys.readouterr().err
+    import formation_env as fe
+
+    with pytest.raises(ValueError, match="pose_noise must be .* and <= 1000"):
+        fe.parallel_env("paper", pose_noise=1e300)
+
+
+def test_a_config_with_a_key_given_twice_is_refused(tmp_path):
+    pytest.importorskip("yaml")
+    from agents.training import TrainConfig
+
+    path = tmp_path / "twice.yaml"
+    path.write_text("n_steps: 16\nn_epochs: 1\nn_steps: 32\n")
+    with pytest.raises(ValueError, match="the key 'n_steps' is given twice"):
+        TrainConfig.from_yaml(path)

@@ -24,6 +24,9 @@ from .common import (
 from .outputs import distinct_names, write_manifest
 from .scenario import SCENARIO_HELP, scenario_type
 
+MAX_SEEDS = 1_000_000
+"""The most seeds ``formation evaluate`` runs per scenario."""
+
 SUMMARY_COLUMNS = (
     "policy",
     "scenario",
@@ -102,8 +105,8 @@ def add_evaluate_parser(commands: Any) -> None:
 
 def evaluate_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """``formation evaluate``."""
-    if args.seeds < 1:
-        parser.error(f"--seeds must be >= 1, got {args.seeds}")
+    if not 1 <= args.seeds <= MAX_SEEDS:
+        parser.error(f"--seeds must be in [1, {MAX_SEEDS:,}], got {args.seeds}")
     check_out(parser, args.out)
     check_options(parser, args.scenarios, dict(args.options))
     policies = {spec: resolve(parser, spec) for spec in dict.fromkeys(args.policies)}
