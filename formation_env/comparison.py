@@ -136,11 +136,13 @@ def compare(
     ratios = median_ratios(held_out.rows, names, reference)
     paper_j = {p: total_j(paper.rows, p)[0] for p in names}
 
+    from .files import distinct_names
     from .plotting import plot_j_distribution, save_figures
 
     files: list[Path] = []
+    folders = distinct_names(names)  # a spec like /abs/agent stays under out
     for log in paper.logs:
-        files.extend(save_figures(log, out / "paper" / log.policy).values())
+        files.extend(save_figures(log, out / "paper" / folders[log.policy]).values())
     files.append(
         plot_j_distribution(
             {p: list(total_j(held_out.rows, p).values()) for p in names},

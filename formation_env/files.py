@@ -13,9 +13,10 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
@@ -219,3 +220,33 @@ def staged_directory(out: str | os.PathLike[str], what: str) -> Iterator[Path]:
         _fsync_directory(parent)
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
+
+
+UNSAFE = re.compile(r"[^A-Za-z0-9_-]+")
+MAX_NAME = 60
+
+
+def safe_name(text: str) -> str:
+    """A file-name part for ``text``: letters, digits, ``_`` and ``-`` only.
+
+    Every other run of characters (``/``, ``.``, ``:``, spaces) becomes one
+    ``-``, so that the name cannot leave its directory, hide a suffix or be
+    empty: ``"../x.py:policy"`` gives ``"x-py-policy"``.
+    """
+    name = UNSAFE.sub("-", str(text)).strip("-")[:MAX_NAME].strip("-")
+    return name or "unnamed"
+
+
+def distinct_names(items: Iterable[str]) -> dict[str, str]:
+    """``safe_name`` of each item, made distinct (``-2``, ``-3``, ... on a clash)."""
+    names: dict[str, str] = {}
+    used: set[str] = set()
+    for item in dict.fromkeys(items):
+        base = name = safe_name(item)
+        count = 1
+        while name in used:
+            count += 1
+            name = f"{base}-{count}"
+        used.add(name)
+        names[item] = name
+    return names

@@ -4,6 +4,7 @@ a failing episode named, the finished ones kept; policies held to their interfac
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -269,3 +270,41 @@ def test_a_config_with_a_key_given_twice_is_refused(tmp_path):
     path.write_text("n_steps: 16\nn_epochs: 1\nn_steps: 32\n")
     with pytest.raises(ValueError, match="the key 'n_steps' is given twice"):
         TrainConfig.from_yaml(path)
+
+
+def test_compare_keeps_every_figure_under_out(tmp_path):
+    pytest.importorskip("matplotlib")
+    from baselines import RHLFPolicy
+    from formation_env.comparison import compare
+
+    agent = tmp_path / "agent"
+    agent.mkdir()
+    out = tmp_path / "out"
+    policies = {"rhlf": RHLFPolicy(), str(agent): RHLFPolicy(), "my:p": RHLFPolicy()}
+    result = compare(policies, out, n_seeds=1)
+    assert list(agent.iterdir()) == []
+    assert all(out in Path(p).parents for p in result.files), result.files
+    assert (out / "paper" / "rhlf").is_dir() and (out / "paper" / "my-p").is_dir()
+
+
+def test_evaluate_names_the_failing_episode_in_the_api():
+    from formation_env.evaluation import evaluate
+
+    class Broken:
+        def act(self, obs):
+            raise RuntimeError("boom")
+
+    with pytest.raises(RuntimeError, match="boom") as error:
+        evaluate({"mine": Broken()}, ["paper"], [4], {"max_cycles": 2})
+    assert "in the episode of mine on paper, seed 4" in error.value.__notes__
+    result = evaluate(
+        {"mine": Broken()}, ["paper"], [4], {"max_cycles": 2}, keep_going=True
+    )
+    assert result.failures == [
+        {
+            "policy": "mine",
+            "scenario": "paper",
+            "seed": 4,
+            "error": "RuntimeError: boom",
+        }
+    ]

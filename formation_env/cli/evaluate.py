@@ -128,6 +128,7 @@ def evaluate_command(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         tolerance=args.tolerance,
         keep_logs=args.save_logs,
         progress=args.progress,
+        keep_going=True,
     )
     summary = result.summary()
     for row in summary:

@@ -165,6 +165,7 @@ def evaluate(
     tolerance: float = DEFAULT_TOLERANCE,
     keep_logs: bool = False,
     progress: bool = False,
+    keep_going: bool = False,
 ) -> Evaluation:
     """Run every policy on every scenario and seed, and score the episodes.
 
@@ -177,11 +178,14 @@ def evaluate(
         tolerance: See ``episode_metrics``.
         keep_logs: Keep the episode logs in the result.
         progress: Show a progress bar (needs tqdm, the ``plots`` extra).
+        keep_going: Record an episode that raises in ``failures`` and run
+            the others (else its error is raised, with a note naming the
+            policy, scenario and seed).
 
     Returns:
-        The rows of every episode's metrics and the timings. An episode that
-        raises (a policy's error, a bad action) is recorded in ``failures``
-        with its policy, scenario and seed; the others still run.
+        The rows of every episode's metrics and the timings, and with
+        ``keep_going`` the episodes that raised (a policy's error, a bad
+        action) with their policy, scenario and seed.
     """
     seeds = list(seeds)
     jobs = [(p, s, seed) for p in policies for s in scenarios for seed in seeds]
@@ -197,6 +201,10 @@ def evaluate(
                     policies[pname], scenario, seed, env_options, name=pname
                 )
             except Exception as error:  # a user policy may raise anything
+                where = f"the episode of {pname} on {scenario}, seed {seed}"
+                if not keep_going:
+                    error.add_note(f"in {where}")
+                    raise
                 message = f"{type(error).__name__}: {error}"
                 failures.append(
                     {
