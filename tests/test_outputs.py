@@ -255,7 +255,7 @@ def test_a_policy_file_with_a_syntax_error_is_one_line(tmp_path, monkeypatch, ca
 def test_huge_seed_counts_and_noise_are_refused_by_name(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["evaluate", "--policy", "rhlf", "--seeds", "9" * 23])
-    assert "--seeds must be in [1, 1,000,000]" in capsys.readouterr().err
+    assert "--seeds must be >= 1 and <= 1,000,000" in capsys.readouterr().err
     import formation_env as fe
 
     with pytest.raises(ValueError, match="pose_noise must be .* and <= 1000"):

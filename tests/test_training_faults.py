@@ -286,5 +286,22 @@ def test_a_script_without_the_main_guard_does_not_hang(tmp_path, how):
     )
     assert done.returncode == 0, done.stderr
     assert "done 160" in done.stdout
-    if how == "file":  # the worker could not start: said, and drawn in place
-        assert 'the `if __name__ == "__main__":` guard' in done.stderr
+
+
+def test_a_worker_that_ends_before_sending_anything_is_said_once():
+    import numpy as np
+
+    from formation_env.episodes import EpisodeSource
+    from formation_env.prefetch import EpisodePrefetcher
+    from formation_env.unicycle import PAPER_LIMITS
+
+    source = EpisodeSource("random", {}, 0.1, PAPER_LIMITS)
+    prefetcher = EpisodePrefetcher([source])
+    os.kill(prefetcher._process.pid, signal.SIGKILL)
+    prefetcher._process.join(timeout=10)
+    rng, alone = np.random.default_rng(3), np.random.default_rng(3)
+    with pytest.warns(RuntimeWarning, match='the `if __name__ == "__main__":` guard'):
+        for _ in range(3):  # drawn in place: the same episodes
+            episode = prefetcher.take(0, rng)
+            np.testing.assert_array_equal(episode.poses, source.draw(alone).poses)
+    prefetcher.close()

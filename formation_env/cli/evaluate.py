@@ -106,7 +106,7 @@ def add_evaluate_parser(commands: Any) -> None:
 def evaluate_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """``formation evaluate``."""
     if not 1 <= args.seeds <= MAX_SEEDS:
-        parser.error(f"--seeds must be in [1, {MAX_SEEDS:,}], got {args.seeds}")
+        parser.error(f"--seeds must be >= 1 and <= {MAX_SEEDS:,}, got {args.seeds}")
     check_out(parser, args.out)
     check_options(parser, args.scenarios, dict(args.options))
     policies = {spec: resolve(parser, spec) for spec in dict.fromkeys(args.policies)}
