@@ -27,6 +27,7 @@ from formation_env.unicycle import PAPER_LIMITS, FloatArray, InputLimits
 from .network import ACTOR_FILE, ActorNetwork, actor_from_model_zip
 
 if TYPE_CHECKING:
+    from .onnx_policy import OnnxPolicy
     from .rllib.loading import RLlibPolicy
 
 MODELS_DIR = Path(__file__).resolve().parent / "models"
@@ -197,8 +198,11 @@ def resolve_model_dir(path: str | Path) -> Path:
 
 def load_policy(
     path: str | Path, *, trust_pickles: bool = False
-) -> TrainedPolicy | RLlibPolicy:
-    """Load a trained agent (a directory from ``formation train``, or ``"ppo"``).
+) -> TrainedPolicy | RLlibPolicy | OnnxPolicy:
+    """Load a trained agent: a directory of ``formation train``, ``"ppo"``, a ``.onnx``.
+
+    A ``.onnx`` file (``formation export DIR --onnx FILE``) is run with
+    onnxruntime (``agents.onnx_policy.OnnxPolicy``), without torch.
 
     Nothing from the agent's files is executed: the actor comes from
     ``policy.safetensors`` (or, for an agent without one, from the tensors of
@@ -218,6 +222,13 @@ def load_policy(
     """
     from .rllib.record import is_rllib_checkpoint
 
+    if str(path).endswith(".onnx"):  # an exported follower: onnxruntime, no torch
+        from .onnx_policy import load_onnx_policy
+
+        try:
+            return load_onnx_policy(path)
+        except ImportError as error:
+            raise ValueError(f"{path} is an ONNX policy: {error}") from error
     directory = resolve_model_dir(path)
     if is_rllib_checkpoint(directory):
         if not trust_pickles:

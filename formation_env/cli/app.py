@@ -12,6 +12,7 @@ from ..policy import BUILTIN_POLICIES
 from ..scenarios import SCENARIOS
 from .compare import add_compare_parser, compare_command
 from .evaluate import add_evaluate_parser, evaluate_command
+from .export import add_export_parser, export_command
 from .optimum import add_optimum_parser, optimum_command
 from .run import add_run_parser, run_command
 from .scenario import add_scenario_parser, scenario_command
@@ -24,6 +25,7 @@ COMMANDS = {
     "compare": compare_command,
     "optimum": optimum_command,
     "scenario": scenario_command,
+    "export": export_command,
 }
 """Each subcommand's function: ``(args, parser) -> exit code``."""
 
@@ -52,6 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_compare_parser(commands)
     add_optimum_parser(commands)
     add_scenario_parser(commands)
+    add_export_parser(commands)
     return parser
 
 

@@ -1,0 +1,213 @@
+"""A trained follower as ONNX: exported with its normalization, run without torch.
+
+``export_onnx(policy, file)`` writes the whole deterministic policy of a
+trained ``ppo`` agent as one ONNX graph: the observation normalization of
+training (``(obs - mean) / sqrt(var + eps)``, clipped), the actor network
+(``tanh`` hidden layers, a linear output), the output bounded to ``[-1, 1]``
+and mapped affinely onto the input limits (22), then clipped to them. A
+robot runs it with onnxruntime alone (``OnnxPolicy``, or
+``agents.load_policy("FILE.onnx")``): no torch, no stable-baselines3, and
+nothing in the file is executed but the graph's operators.
+
+Residual agents (``ppo-residual``, ``ppo-rh-residual``) add a classical law
+to the network's output; the graph does not hold that law, so they are
+refused.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from formation_env.actions import ActionMap
+from formation_env.extras import require
+from formation_env.files import atomic_path
+from formation_env.unicycle import PAPER_LIMITS, FloatArray, InputLimits
+
+OPSET = 17
+"""The ONNX operator set of the exported graph."""
+
+INPUT, OUTPUT = "observation", "action"
+"""The graph's input ``(N, 5)`` float32 and output ``(N, 2)`` float32."""
+
+
+def export_onnx(
+    policy: Any, path: str | Path, limits: InputLimits = PAPER_LIMITS
+) -> Path:
+    """Write a trained ``ppo`` policy (``agents.load_policy``) as an ONNX file.
+
+    Args:
+        policy: A loaded trained agent: its ``actor`` (``agents.network``) and
+            its ``head`` (normalization and output map, ``agents.policy``).
+        path: The ``.onnx`` file to write (atomically).
+        limits: The input limits (22) the actions are mapped onto.
+
+    Raises:
+        ValueError: the agent is not a ``ppo`` agent (a residual one adds a
+            law the graph does not hold) or has no actor network.
+        ImportError: onnx is not installed (the onnx extra).
+    """
+    require("onnx", "onnx", what="formation export --onnx")
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    head, actor = getattr(policy, "head", None), getattr(policy, "actor", None)
+    if head is None or actor is None:
+        raise ValueError(
+            f"{policy!r} is not a trained PPO agent (agents.load_policy): it has "
+            "no actor network to export"
+        )
+    if head.kind != "ppo":
+        raise ValueError(
+            f"only ppo agents can be exported to ONNX; this one is {head.kind!r}, "
+            "which adds the RH-LF law to the network's output (not in the graph)"
+        )
+    mean = np.asarray(head.obs_mean, dtype=np.float64)
+    std = np.sqrt(np.asarray(head.obs_var, dtype=np.float64) + head.epsilon)
+    action_map = ActionMap.for_limits([limits], normalized=True)
+    constants = {
+        "mean": mean,
+        "std": std,
+        "clip_low": np.full(5, -head.clip_obs),
+        "clip_high": np.full(5, head.clip_obs),
+        "one_low": -np.ones(2),
+        "one_high": np.ones(2),
+        "half": action_map.half_range[0],
+        "centre": action_map.centre[0],
+        "low": limits.low,
+        "high": limits.high,
+    }
+    initializers = [
+        numpy_helper.from_array(np.asarray(v, dtype=np.float32), name=k)
+        for k, v in constants.items()
+    ]
+    nodes = [
+        helper.make_node("Sub", [INPUT, "mean"], ["centred"]),
+        helper.make_node("Div", ["centred", "std"], ["scaled"]),
+        helper.make_node("Max", ["scaled", "clip_low"], ["floored"]),
+        helper.make_node("Min", ["floored", "clip_high"], ["x0"]),
+    ]
+    layers = list(zip(actor.weights, actor.biases, strict=True))
+    x = "x0"
+    for i, (weight, bias) in enumerate(layers):
+        w, b = f"w{i}", f"b{i}"
+        initializers.append(numpy_helper.from_array(_array(weight), name=w))
+        initializers.append(numpy_helper.from_array(_array(bias), name=b))
+        linear = f"linear{i}"
+        nodes.append(helper.make_node("Gemm", [x, w, b], [linear], transB=1))
+        if i < len(layers) - 1:
+            x = f"x{i + 1}"
+            nodes.append(helper.make_node("Tanh", [linear], [x]))
+        else:
+            x = linear
+    nodes += [
+        helper.make_node("Max", [x, "one_low"], ["out_floored"]),
+        helper.make_node("Min", ["out_floored", "one_high"], ["bounded"]),
+        helper.make_node("Mul", ["bounded", "half"], ["scaled_action"]),
+        helper.make_node("Add", ["scaled_action", "centre"], ["physical"]),
+        helper.make_node("Max", ["physical", "low"], ["physical_floored"]),
+        helper.make_node("Min", ["physical_floored", "high"], [OUTPUT]),
+    ]
+    graph = helper.make_graph(
+        nodes,
+        "formation_env_follower",
+        [helper.make_tensor_value_info(INPUT, TensorProto.FLOAT, ["N", 5])],
+        [helper.make_tensor_value_info(OUTPUT, TensorProto.FLOAT, ["N", 2])],
+        initializers,
+    )
+    model = helper.make_model(
+        graph,
+        opset_imports=[helper.make_opsetid("", OPSET)],
+        producer_name="formation_env",
+        doc_string=(
+            "obs (N, 5) [x_e, y_e, theta_e, v_r, omega_r] -> action (N, 2) "
+            "[v, omega] inside the input limits (22)"
+        ),
+    )
+    model.ir_version = min(model.ir_version, 9)  # readable by onnxruntime >= 1.16
+    onnx.checker.check_model(model)
+    out = Path(path)
+    with atomic_path(out) as tmp:
+        tmp.write_bytes(model.SerializeToString())
+    return out
+
+
+def _array(tensor: Any) -> np.ndarray:
+    """A weight as a float32 numpy array (a torch tensor or an array)."""
+    detach = getattr(tensor, "detach", None)
+    value = detach().cpu().numpy() if callable(detach) else tensor
+    return np.ascontiguousarray(np.asarray(value, dtype=np.float32))
+
+
+class OnnxPolicy:
+    """An exported follower, run with onnxruntime (the common policy interface).
+
+    Args:
+        path: The ``.onnx`` file of ``export_onnx``.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: the file is not an exported follower.
+        ImportError: onnxruntime is not installed (the onnx extra).
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        require("onnx", "onnxruntime", what="an ONNX policy")
+        import onnxruntime
+
+        file = Path(path)
+        if not file.is_file():
+            raise FileNotFoundError(f"no ONNX policy at {str(path)!r}")
+        options = onnxruntime.SessionOptions()
+        options.intra_op_num_threads = 1
+        options.inter_op_num_threads = 1
+        try:
+            self._session = onnxruntime.InferenceSession(
+                str(file), options, providers=["CPUExecutionProvider"]
+            )
+        except Exception as error:  # onnxruntime raises its own kinds
+            raise ValueError(f"{file} is not a valid ONNX model: {error}") from error
+        inputs = [(i.name, i.shape) for i in self._session.get_inputs()]
+        outputs = [(o.name, o.shape) for o in self._session.get_outputs()]
+        if [n for n, _ in inputs] != [INPUT] or [n for n, _ in outputs] != [OUTPUT]:
+            raise ValueError(
+                f"{file} is not an exported follower: it needs one input "
+                f"{INPUT!r} (N, 5) and one output {OUTPUT!r} (N, 2), got inputs "
+                f"{inputs} and outputs {outputs}"
+            )
+        self.path = str(file)
+        self.name = file.stem
+
+    def act(self, obs: Any) -> FloatArray:
+        """Actions ``(..., 2)`` for observations ``(..., 5)``."""
+        array = np.asarray(obs, dtype=np.float64)
+        if array.shape[-1:] != (5,):
+            raise ValueError(
+                f"observations must have shape (..., 5), got {array.shape}"
+            )
+        if not np.all(np.isfinite(array)):
+            raise ValueError(f"observations must be finite, got {array}")
+        flat = array.reshape(-1, 5).astype(np.float32)
+        (action,) = self._session.run([OUTPUT], {INPUT: flat})
+        return np.asarray(action, dtype=np.float64).reshape(array.shape[:-1] + (2,))
+
+    def __call__(self, observations: dict[str, Any]) -> dict[str, FloatArray]:
+        """Actions for a PettingZoo dict of observations."""
+        agents = list(observations)
+        if not agents:
+            return {}
+        actions = self.act(np.stack([observations[a] for a in agents]))
+        return dict(zip(agents, actions, strict=True))
+
+    def reset(self) -> None:
+        """No per-episode state."""
+
+    def __repr__(self) -> str:
+        return f"OnnxPolicy({self.path!r})"
+
+
+def load_onnx_policy(path: str | Path) -> OnnxPolicy:
+    """The exported follower in ``path`` (``agents.load_policy`` of a ``.onnx``)."""
+    return OnnxPolicy(path)
