@@ -308,3 +308,17 @@ def test_evaluate_names_the_failing_episode_in_the_api():
             "error": "RuntimeError: boom",
         }
     ]
+
+
+def test_run_names_a_policy_returning_a_bad_action(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "nan.py").write_text(
+        "import numpy as np\n\nclass P:\n    def act(self, obs):\n"
+        "        return np.full((len(obs), 2), np.nan)\n\npolicy = P()\n"
+    )
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit):
+        main([*RUN, "--policy", "nan.py:policy", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert "nan.py:policy on paper seed 0 failed" in err and "finite" in err
+    assert not out.exists()

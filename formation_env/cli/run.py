@@ -169,14 +169,19 @@ def run_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
     try:  # the run holds --out's lock for its length, and replaces it whole
         with staged_directory(out, "formation run") as stage:
             for spec in specs:
-                logs[spec] = run_episode(
-                    policy if spec == args.policy else compared[spec],
-                    args.scenario,
-                    args.seed,
-                    options,
-                    name=spec,
-                    progress=args.progress,
-                )
+                try:
+                    logs[spec] = run_episode(
+                        policy if spec == args.policy else compared[spec],
+                        args.scenario,
+                        args.seed,
+                        options,
+                        name=spec,
+                        progress=args.progress,
+                    )
+                except ValueError as error:  # a bad action, named by the checks
+                    parser.error(
+                        f"{spec} on {args.scenario} seed {args.seed} failed: {error}"
+                    )
             written = _write_run(args, logs, stage)
     except OSError as error:  # a read-only or full disk, a lock held
         parser.error(f"cannot write --out {out}: {error}")
