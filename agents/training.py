@@ -537,7 +537,10 @@ def _run(
             return True
 
     start = time.perf_counter()
-    remaining = timesteps - done
+    # PPO trains whole rollouts (n_steps per slot): the budget is rounded up to
+    # them, as PPO would overshoot to, so the progress bar ends at its total.
+    rollout = cfg.n_steps * int(venv.num_envs)
+    remaining = -(-(timesteps - done) // rollout) * rollout
     stops = _StopSignals()
     try:
         with stops.installed():

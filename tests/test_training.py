@@ -197,3 +197,28 @@ def test_load_policy_errors(tmp_path):
     (tmp_path / "model.zip").write_bytes(b"junk")
     with pytest.raises(ValueError, match="not a valid policy file"):
         load_policy(tmp_path)
+
+
+def test_the_budget_is_whole_rollouts_and_the_progress_bar_ends_at_it(tmp_path):
+    # 1,000 steps of 64 slots x 16 steps: PPO trains 1,024 (whole rollouts);
+    # the bar's total is that, not the 1,000 asked (it ended at 1,024/1,000).
+    from stable_baselines3.common.callbacks import ProgressBarCallback
+
+    totals = []
+    original = ProgressBarCallback._on_training_start
+
+    def spy(self):
+        original(self)
+        totals.append(self.pbar.total)
+
+    import unittest.mock
+
+    config = tmp_path / "c.yaml"
+    config.write_text(
+        "num_formations: 32\nn_steps: 16\nbatch_size: 256\nn_epochs: 1\n"
+        "checkpoint_every: 100000\nprefetch: false\n"
+    )
+    with unittest.mock.patch.object(ProgressBarCallback, "_on_training_start", spy):
+        result = train("paper", 1000, tmp_path / "run", seed=0, config=config)
+    assert totals == [1024]
+    assert result.timesteps == 1024
