@@ -24,6 +24,7 @@ import numpy as np
 from formation_env.actions import ActionMap
 from formation_env.extras import require
 from formation_env.files import atomic_path
+from formation_env.policy import ArrayPolicy
 from formation_env.unicycle import PAPER_LIMITS, FloatArray, InputLimits
 
 OPSET = 17
@@ -141,8 +142,11 @@ def _array(tensor: Any) -> np.ndarray:
     return np.ascontiguousarray(np.asarray(value, dtype=np.float32))
 
 
-class OnnxPolicy:
+class OnnxPolicy(ArrayPolicy):
     """An exported follower, run with onnxruntime (the common policy interface).
+
+    ``act`` on arrays; the PettingZoo dict form and ``reset`` are
+    ``ArrayPolicy``'s.
 
     Args:
         path: The ``.onnx`` file of ``export_onnx``.
@@ -192,17 +196,6 @@ class OnnxPolicy:
         flat = array.reshape(-1, 5).astype(np.float32)
         (action,) = self._session.run([OUTPUT], {INPUT: flat})
         return np.asarray(action, dtype=np.float64).reshape(array.shape[:-1] + (2,))
-
-    def __call__(self, observations: dict[str, Any]) -> dict[str, FloatArray]:
-        """Actions for a PettingZoo dict of observations."""
-        agents = list(observations)
-        if not agents:
-            return {}
-        actions = self.act(np.stack([observations[a] for a in agents]))
-        return dict(zip(agents, actions, strict=True))
-
-    def reset(self) -> None:
-        """No per-episode state."""
 
     def __repr__(self) -> str:
         return f"OnnxPolicy({self.path!r})"
