@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from formation_env.extras import require
 from formation_env.files import atomic_path
 
 ACTOR_FILE = "policy.safetensors"
@@ -132,12 +133,11 @@ class ActorNetwork:
             ValueError: the file is not an actor file, naming it.
         """
         try:
-            from safetensors import safe_open
+            require("rl", "torch", "safetensors", what=f"reading {path}")
         except ImportError as error:
-            raise ValueError(
-                f"reading {path} needs safetensors: install the rl extra "
-                '(pip install -e ".[rl]" from a clone)'
-            ) from error
+            raise ValueError(str(error)) from error
+        from safetensors import safe_open
+
         try:
             with safe_open(str(path), framework="pt") as handle:
                 metadata = handle.metadata() or {}

@@ -392,3 +392,20 @@ def test_evaluate_says_when_the_seeds_make_no_difference(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "note: paper draws nothing from the seed" in out
     assert "note: random" not in out
+
+
+def test_evaluate_a_shipped_agent_without_torch_names_the_extra(tmp_path):
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "sys.modules['torch'] = None\n"
+        "from formation_env.cli import main\n"
+        f"main(['evaluate', '--policy', 'ppo', '--out', {str(tmp_path)!r}])\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 2
+    assert "needs torch (the rl extra)" in done.stderr
+    assert 'pip install -e ".[rl]"' in done.stderr
+    assert "Traceback" not in done.stderr
