@@ -336,8 +336,14 @@ def builtin_policy(name: str) -> ArrayPolicy:
     return policy
 
 
-def load_trained_policy(path: str | os.PathLike[str]) -> Any:
-    """A trained agent from ``path`` (or a shipped name), by ``agents.load_policy``."""
+def load_trained_policy(
+    path: str | os.PathLike[str], trust_pickles: bool = False
+) -> Any:
+    """A trained agent from ``path`` (or a shipped name), by ``agents.load_policy``.
+
+    ``trust_pickles`` lets an RLlib agent (a pickled checkpoint, which runs
+    code when loaded) load: only for an agent one made oneself.
+    """
     module_name, _, attribute = TRAINED_AGENT_LOADER.partition(":")
     try:
         module = importlib.import_module(module_name)
@@ -355,7 +361,7 @@ def load_trained_policy(path: str | os.PathLike[str]) -> Any:
             f"{list(BUILTIN_POLICIES)} or module:attribute"
         )
     try:
-        loaded = load(path)
+        loaded = load(path, trust_pickles=True) if trust_pickles else load(path)
     except (OSError, ValueError) as error:
         raise ValueError(
             f"cannot load the trained agent {str(path)!r}: {error}"
@@ -444,7 +450,7 @@ def load_attribute_policy(spec: str) -> Any:
         raise ValueError(f"policy spec {spec!r}: {error}") from None
 
 
-def resolve_policy(spec: str) -> Any:
+def resolve_policy(spec: str, trust_pickles: bool = False) -> Any:
     """Turn a ``--policy`` value into a policy.
 
     Args:
@@ -452,6 +458,8 @@ def resolve_policy(spec: str) -> Any:
             ``kanayama``, the shipped agents ``ppo`` and ``ppo-residual``),
             the path of a trained agent (loaded by ``agents.load_policy``),
             or ``module:attribute``.
+        trust_pickles: Let a path to an RLlib agent (pickles: code runs on
+            load) load; only for agents one made (``--trust-pickles``).
 
     Raises:
         ValueError: for anything else, listing what is allowed.
@@ -464,7 +472,7 @@ def resolve_policy(spec: str) -> Any:
     if spec.endswith(".py") and ":" not in spec:
         raise ValueError(_attribute_hint(spec))
     if os.path.exists(spec):
-        return load_trained_policy(spec)
+        return load_trained_policy(spec, trust_pickles)
     if ":" in spec:
         return load_attribute_policy(spec)
     raise ValueError(

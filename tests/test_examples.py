@@ -87,6 +87,7 @@ def test_supersuit_example_trains_and_reports_j():
 
 
 def test_examples_refuse_a_bad_budget():
+    pytest.importorskip("supersuit")  # the example imports it (not in every venv)
     done = subprocess.run(
         [sys.executable, str(EXAMPLES / "supersuit_sb3.py"), "--timesteps", "0"],
         capture_output=True,

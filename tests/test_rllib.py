@@ -294,7 +294,7 @@ def test_import_without_ray_names_the_extra(monkeypatch):
     code = "import sys, agents.rllib; assert 'ray' not in sys.modules, 'ray imported'"
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
     monkeypatch.setitem(sys.modules, "ray.rllib", None)
-    with pytest.raises(ImportError, match=r"formation-env\[rllib\]"):
+    with pytest.raises(ImportError, match=r'pip install -e "\.\[rllib\]"'):
         rllib.require_rllib()
 
 
@@ -316,7 +316,9 @@ def test_an_episode_of_paper_through_the_harness(shared_agent):
 
 def test_formation_evaluate_run_and_compare_take_the_checkpoint(shared_agent, tmp_path):
     out, _ = shared_agent
-    short = ["--option", "max_cycles=40", "--no-progress"]
+    with pytest.raises(SystemExit):  # pickles: refused unless trusted
+        formation(["evaluate", "--policy", str(out), "--out", str(tmp_path / "n")])
+    short = ["--option", "max_cycles=40", "--no-progress", "--trust-pickles"]
     argv = ["evaluate", "--policy", str(out), "rhlf", "--out", str(tmp_path / "e")]
     assert formation(argv + short) == 0
     rows = json.loads((tmp_path / "e" / "metrics.json").read_text())
@@ -325,7 +327,7 @@ def test_formation_evaluate_run_and_compare_take_the_checkpoint(shared_agent, tm
     assert formation(argv + ["--out", str(tmp_path / "r")] + short) == 0
     assert (tmp_path / "r" / "comparison.json").is_file()
     argv = ["compare", "--policy", str(out), "--seeds", "1", "--no-progress"]
-    assert formation(argv + ["--out", str(tmp_path / "c")]) == 0
+    assert formation(argv + ["--out", str(tmp_path / "c"), "--trust-pickles"]) == 0
     assert str(out) in (tmp_path / "c" / "comparison.md").read_text()
 
 

@@ -30,16 +30,29 @@ def check_out(parser: argparse.ArgumentParser, out: Path) -> None:
         parser.error(f"--out {out} is a file; give a directory (new or existing)")
 
 
-def resolve(parser: argparse.ArgumentParser, spec: str) -> Any:
+def resolve(
+    parser: argparse.ArgumentParser, spec: str, trust_pickles: bool = False
+) -> Any:
     """The policy of a ``--policy`` spec, or a usage error that says what is allowed."""
     try:
-        return resolve_policy(spec)
+        return resolve_policy(spec, trust_pickles)
     except ValueError as error:
         parser.error(str(error))
 
 
+def add_trust_argument(parser: argparse.ArgumentParser) -> None:
+    """``--trust-pickles``: let RLlib agents (pickled checkpoints) load."""
+    parser.add_argument(
+        "--trust-pickles",
+        action="store_true",
+        help="load RLlib agents given by path: their checkpoints are pickles, "
+        "which run code when loaded; only for agents you made",
+    )
+
+
 def add_episode_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--option``, ``--settle-time``, ``--tolerance`` and ``--no-progress``."""
+    """``--option``, ``--settle-time``, ``--tolerance``, ``--no-progress``, trust."""
+    add_trust_argument(parser)
     add_option_argument(
         parser,
         "an env or scenario option for every episode, e.g. n_robots=5 or "

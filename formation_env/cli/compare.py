@@ -9,7 +9,7 @@ from typing import Any
 from ..comparison import DEFAULT_POLICIES, HELD_OUT_SEED_START, compare, update_readme
 from ..policy import POLICY_SPEC_HELP
 from .arguments import integer_type
-from .common import check_out, print_files, resolve
+from .common import add_trust_argument, check_out, print_files, resolve
 
 
 def add_compare_parser(commands: Any) -> None:
@@ -25,6 +25,7 @@ def add_compare_parser(commands: Any) -> None:
         "j_distribution.png, paper_metrics and random_metrics (csv/json); with "
         "--readme, replaces the comparison block of that README.",
     )
+    add_trust_argument(cp)
     cp.add_argument(
         "--policy",
         dest="policies",
@@ -98,7 +99,7 @@ def compare_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -
     specs = list(dict.fromkeys(args.policies))
     if "rhlf" not in specs:
         specs.insert(0, "rhlf")
-    policies = {spec: resolve(parser, spec) for spec in specs}
+    policies = {spec: resolve(parser, spec, args.trust_pickles) for spec in specs}
     optimum = None if args.optimum is None else paper_optimum(parser, args.optimum)
     result = compare(
         policies,

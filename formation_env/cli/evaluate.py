@@ -109,7 +109,10 @@ def evaluate_command(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         parser.error(f"--seeds must be >= 1 and <= {MAX_SEEDS:,}, got {args.seeds}")
     check_out(parser, args.out)
     check_options(parser, args.scenarios, dict(args.options))
-    policies = {spec: resolve(parser, spec) for spec in dict.fromkeys(args.policies)}
+    policies = {
+        spec: resolve(parser, spec, args.trust_pickles)
+        for spec in dict.fromkeys(args.policies)
+    }
     seeds = range(args.seed_start, args.seed_start + args.seeds)
     if args.seeds > 1:
         for scenario in args.scenarios:

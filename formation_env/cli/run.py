@@ -156,7 +156,7 @@ def run_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
             parser.error(
                 f"--figures-dir {args.figures_dir} is a file; give a directory"
             )
-    policy = resolve(parser, args.policy)
+    policy = resolve(parser, args.policy, args.trust_pickles)
     if LEARNED_LEFT_OUT and args.compare == list(COMPARED):
         print(
             "the shipped agents ppo, ppo-residual are left out of the comparison: "
@@ -164,7 +164,7 @@ def run_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
             f"{install_hint('rl')}"
         )
     specs = [args.policy] + [p for p in args.compare if p != args.policy]
-    compared = {spec: resolve(parser, spec) for spec in specs[1:]}
+    compared = {spec: resolve(parser, spec, args.trust_pickles) for spec in specs[1:]}
     logs: dict[str, EpisodeLog] = {}
     try:  # the run holds --out's lock for its length, and replaces it whole
         with staged_directory(out, "formation run") as stage:
