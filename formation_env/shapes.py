@@ -62,8 +62,10 @@ SHAPES: Mapping[str, Callable[..., FloatArray]] = {
 
 def make_shape(name: str, n: int, spacing: float = 1.0) -> FloatArray:
     """The offsets ``(n, 2)`` of a named shape of ``n`` robots."""
-    if name not in SHAPES:
-        raise ValueError(f"unknown shape {name!r}; the shapes are {sorted(SHAPES)}")
+    if not isinstance(name, str) or name not in SHAPES:
+        raise ValueError(
+            f"unknown shape {name!r}: a shape is one name of {sorted(SHAPES)}"
+        )
     return SHAPES[name](n, spacing)
 
 

@@ -74,7 +74,7 @@ def test_bad_options_of_the_batched_env(options, message):
 
 SCENARIO_CASES = [
     ("straight", {"n_robots": 1}, "n_robots must be an integer from 2 to 12"),
-    ("straight", {"shape": "blob"}, r"unknown shape 'blob'; the shapes are"),
+    ("straight", {"shape": "blob"}, r"unknown shape .blob.: a shape is one name of"),
     ("straight", {"spacing": -1}, r"spacing must be a number > 0 \(m\)"),
     ("straight", {"speed": -0.3}, r"speed must be a number >= 0 \(m/s\)"),
     ("circle", {"speed": 0}, r"speed must be a number > 0 \(m/s\)"),
@@ -288,3 +288,9 @@ def test_unwritable_rows_and_logs_leave_the_old_files(tmp_path):
         save_log(log, tmp_path / "log")
     assert (tmp_path / "log.json").read_bytes() == saved
     assert len(load_log(tmp_path / "log.json").action) == 5
+
+
+def test_a_shape_is_one_name():
+    for shape in (["wedge"], 3, "moon", None):
+        with pytest.raises(ValueError, match=r"unknown shape .*a shape is one name of"):
+            fe.parallel_env("straight", shape=shape)
