@@ -409,3 +409,22 @@ def test_evaluate_a_shipped_agent_without_torch_names_the_extra(tmp_path):
     assert "needs torch (the rl extra)" in done.stderr
     assert 'pip install -e ".[rl]"' in done.stderr
     assert "Traceback" not in done.stderr
+
+
+def test_a_settle_time_past_the_end_is_said(tmp_path, capsys):
+    argv = ["evaluate", "--policy", "rhlf", "--out", str(tmp_path / "e")]
+    assert main(argv + ["--option", "max_cycles=30"]) == 0
+    out = capsys.readouterr().out
+    assert "note: --settle-time 20 s is past the end of paper (3 s)" in out
+    argv = [
+        "run",
+        "--policy",
+        "rhlf",
+        "--out",
+        str(tmp_path / "r"),
+        "--compare",
+        "rhlf",
+    ]
+    argv += ["--animation", "none", "--option", "max_cycles=30", "--settle-time", "1"]
+    assert main(argv) == 0
+    assert "past the end" not in capsys.readouterr().out

@@ -90,3 +90,16 @@ def safety_columns(rows: Sequence[dict[str, Any]]) -> list[str]:
 def print_files(paths: Sequence[Path]) -> None:
     """Print the files a command wrote."""
     print("wrote:", ", ".join(str(p) for p in paths))
+
+
+def settle_note(settle_time: float, end: float, where: str) -> str | None:
+    """A note when ``--settle-time`` is past an episode's end (else None).
+
+    The RMS and max errors are then scored on the last sample alone.
+    """
+    if settle_time < end:
+        return None
+    return (
+        f"note: --settle-time {settle_time:g} s is past the end of {where} "
+        f"({end:g} s): its RMS and max errors are those of the last sample"
+    )

@@ -20,6 +20,7 @@ from .common import (
     print_files,
     resolve,
     safety_columns,
+    settle_note,
 )
 from .outputs import distinct_names, write_manifest
 from .scenario import SCENARIO_HELP, scenario_type
@@ -133,6 +134,14 @@ def evaluate_command(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         progress=args.progress,
         keep_going=True,
     )
+    for scenario in args.scenarios:
+        env = FormationEnv(scenario, **dict(args.options))
+        steps = env.batch.scenarios[0].num_steps(env.dt)
+        if env.max_cycles is not None:
+            steps = min(steps, env.max_cycles)
+        note = settle_note(args.settle_time, steps * env.dt, scenario)
+        if note:
+            print(note)
     summary = result.summary()
     for row in summary:
         row["ms/step"] = result.step_ms[row["policy"]]

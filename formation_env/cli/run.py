@@ -27,6 +27,7 @@ from .common import (
     print_files,
     resolve,
     safety_columns,
+    settle_note,
 )
 from .scenario import SCENARIO_HELP, scenario_label, scenario_type
 
@@ -202,6 +203,9 @@ def _write_run(
     """Write the run's files into ``out`` (the staging directory); their paths."""
     specs = list(logs)
     log = logs[args.policy]
+    note = settle_note(args.settle_time, float(log.time[-1]), args.scenario)
+    if note:
+        print(note)
     rows = episode_metrics(log, args.settle_time, args.tolerance)
     written = [*save_log(log, out / "log"), *write_rows(rows, out / "metrics")]
     print(
