@@ -55,7 +55,8 @@ def test_evaluate_writes_one_log_per_episode_under_out(tmp_path, monkeypatch, ca
     )
     assert code == 0
     written = files_outside(tmp_path, before)
-    assert all(out in path.parents or path == out for path in written), written
+    lock = out.parent / f".{out.name}.lock"  # the lock held beside --out
+    assert all(out in p.parents or p in (out, lock) for p in written), written
     manifest = json.loads((out / "logs" / "manifest.json").read_text())
     assert len(manifest) == 2 * 2 * 3
     assert len({entry["csv"] for entry in manifest}) == 12
@@ -322,3 +323,20 @@ def test_run_names_a_policy_returning_a_bad_action(tmp_path, monkeypatch, capsys
     err = capsys.readouterr().err
     assert "nan.py:policy on paper seed 0 failed" in err and "finite" in err
     assert not out.exists()
+
+
+def test_evaluate_replaces_its_out_whole_and_holds_the_lock(tmp_path):
+    from formation_env.files import exclusive_lock
+
+    out = tmp_path / "e"
+    out.mkdir()
+    (out / "stale.csv").write_text("an older run's file\n")
+    argv = ["evaluate", "--policy", "rhlf", "--out", str(out)]
+    argv += ["--option", "max_cycles=5", "--no-progress"]
+    assert main(argv) == 0
+    assert not (out / "stale.csv").exists()  # no mixing with an older run
+    assert (out / "metrics.json").is_file() and (out / "summary.json").is_file()
+    with exclusive_lock(tmp_path, "a test", f".{out.name}.lock"):
+        with pytest.raises(SystemExit):  # a second writer is refused
+            main(argv)
+    assert (out / "metrics.json").is_file()

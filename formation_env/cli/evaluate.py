@@ -10,7 +10,7 @@ from typing import Any
 
 from ..env import FormationEnv
 from ..evaluation import evaluate, format_table, save_log, time_per_step, write_rows
-from ..files import atomic_write_text
+from ..files import atomic_write_text, staged_directory
 from ..policy import POLICY_SPEC_HELP
 from .arguments import integer_type
 from .common import (
@@ -123,17 +123,12 @@ def evaluate_command(args: argparse.Namespace, parser: argparse.ArgumentParser) 
                     f"start, scenario or noise): its {args.seeds} seeds run the "
                     "same episode (for a deterministic policy)"
                 )
-    result = evaluate(
-        policies,
-        args.scenarios,
-        seeds,
-        dict(args.options),
-        settle_time=args.settle_time,
-        tolerance=args.tolerance,
-        keep_logs=args.save_logs,
-        progress=args.progress,
-        keep_going=True,
-    )
+    try:  # holds --out's lock for its length, and replaces it whole
+        with staged_directory(args.out, "formation evaluate") as stage:
+            result, summary, written = _evaluate_into(args, policies, seeds, stage)
+    except OSError as error:  # a read-only or full disk, a lock held
+        parser.error(f"cannot write --out {args.out}: {error}")
+    written = [args.out / p.relative_to(stage) for p in written]
     for scenario in args.scenarios:
         env = FormationEnv(scenario, **dict(args.options))
         steps = env.batch.scenarios[0].num_steps(env.dt)
@@ -142,22 +137,6 @@ def evaluate_command(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         note = settle_note(args.settle_time, steps * env.dt, scenario)
         if note:
             print(note)
-    summary = result.summary()
-    for row in summary:
-        row["ms/step"] = result.step_ms[row["policy"]]
-    written = [
-        *write_rows(result.rows, args.out / "metrics"),
-        *write_rows(summary, args.out / "summary"),
-    ]
-    timing_path = atomic_write_text(
-        args.out / "timing.json",
-        json.dumps({"ms_per_control_step": result.step_ms}, indent=1),
-    )
-    written.append(timing_path)
-    if result.logs:
-        written.extend(save_logs(result.logs, args.out / "logs"))
-    if result.failures:
-        written.append(write_manifest(args.out / "failures.json", result.failures))
     print(
         f"{len(policies)} policies x {len(args.scenarios)} scenarios x "
         f"{args.seeds} seeds; means over seeds (settling time over the settled ones):"
@@ -177,6 +156,40 @@ def evaluate_command(args: argparse.Namespace, parser: argparse.ArgumentParser) 
             file=sys.stderr,
         )
     return 1 if result.failures else 0
+
+
+def _evaluate_into(
+    args: argparse.Namespace, policies: dict[str, Any], seeds: range, out: Path
+) -> tuple[Any, list[dict[str, Any]], list[Path]]:
+    """Run the episodes and write every file into ``out`` (the staging directory)."""
+    result = evaluate(
+        policies,
+        args.scenarios,
+        seeds,
+        dict(args.options),
+        settle_time=args.settle_time,
+        tolerance=args.tolerance,
+        keep_logs=args.save_logs,
+        progress=args.progress,
+        keep_going=True,
+    )
+    summary = result.summary()
+    for row in summary:
+        row["ms/step"] = result.step_ms[row["policy"]]
+    written = [
+        *write_rows(result.rows, out / "metrics"),
+        *write_rows(summary, out / "summary"),
+    ]
+    timing_path = atomic_write_text(
+        out / "timing.json",
+        json.dumps({"ms_per_control_step": result.step_ms}, indent=1),
+    )
+    written.append(timing_path)
+    if result.logs:
+        written.extend(save_logs(result.logs, out / "logs"))
+    if result.failures:
+        written.append(write_manifest(out / "failures.json", result.failures))
+    return result, summary, written
 
 
 def save_logs(logs: list[Any], directory: Path) -> list[Path]:
