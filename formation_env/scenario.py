@@ -30,6 +30,9 @@ from .reference import (
 from .shapes import FormationSchedule
 from .unicycle import PAPER_LIMITS, FloatArray, InputLimits, wrap_angle
 
+MAX_COORDINATE = 1e6
+"""The largest start coordinate accepted, m (observations are float32)."""
+
 GraphSpec = Sequence[Sequence[int]] | None
 """Leaders of ``R_2 .. R_n``, numbered from 1 as in the paper: ``[[1], [1, 2]]``."""
 
@@ -133,6 +136,12 @@ class Scenario:
                 raise ValueError(
                     f"{self.name}: initial_poses must be finite, of shape ({n}, 3), "
                     f"got shape {poses.shape}"
+                )
+            if np.abs(poses).max() > MAX_COORDINATE:
+                raise ValueError(
+                    f"{self.name}: initial_poses must lie within "
+                    f"{MAX_COORDINATE:g} m (and rad) of the origin, got "
+                    f"{np.abs(poses).max():g}"
                 )
         noise = np.asarray(self.initial_noise, dtype=object)
         if (

@@ -294,3 +294,9 @@ def test_a_shape_is_one_name():
     for shape in (["wedge"], 3, "moon", None):
         with pytest.raises(ValueError, match=r"unknown shape .*a shape is one name of"):
             fe.parallel_env("straight", shape=shape)
+
+
+def test_start_poses_far_out_are_refused_not_overflowed():
+    poses = [[1.0, 1.0, 0.0], [0.0, 3e38 * 10, 0.0], [1.0, 0.0, 0.0]]
+    with pytest.raises(ValueError, match=r"initial_poses must lie within 1e\+06 m"):
+        fe.parallel_env("paper", initial_poses=poses)
