@@ -340,3 +340,15 @@ def test_evaluate_replaces_its_out_whole_and_holds_the_lock(tmp_path):
         with pytest.raises(SystemExit):  # a second writer is refused
             main(argv)
     assert (out / "metrics.json").is_file()
+
+
+def test_compare_replaces_its_out_whole(tmp_path):
+    out = tmp_path / "c"
+    out.mkdir()
+    (out / "stale.md").write_text("an older comparison\n")
+    argv = ["compare", "--policy", "rhlf", "--seeds", "1", "--no-progress"]
+    assert main(argv + ["--out", str(out)]) == 0
+    assert not (out / "stale.md").exists()
+    assert (out / "comparison.md").is_file()
+    with pytest.raises(SystemExit):  # its optimum would be replaced with it
+        main(argv + ["--out", str(out), "--optimum", str(out / "optimum")])

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from ..comparison import DEFAULT_POLICIES, HELD_OUT_SEED_START, compare, update_readme
+from ..files import staged_directory
 from ..policy import POLICY_SPEC_HELP
 from .arguments import integer_type
 from .common import add_trust_argument, check_out, print_files, resolve
@@ -100,15 +101,28 @@ def compare_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -
     if "rhlf" not in specs:
         specs.insert(0, "rhlf")
     policies = {spec: resolve(parser, spec, args.trust_pickles) for spec in specs}
+    if args.optimum is not None and args.out.resolve() in (
+        args.optimum.resolve(),
+        *args.optimum.resolve().parents,
+    ):
+        parser.error(
+            f"--optimum {args.optimum} is inside --out {args.out}, which compare "
+            "replaces whole: keep the optimum's directory elsewhere"
+        )
     optimum = None if args.optimum is None else paper_optimum(parser, args.optimum)
-    result = compare(
-        policies,
-        args.out,
-        n_seeds=args.seeds,
-        seed_start=args.seed_start,
-        progress=args.progress,
-        optimum=optimum,
-    )
+    try:  # holds --out's lock for its length, and replaces it whole
+        with staged_directory(args.out, "formation compare") as stage:
+            result = compare(
+                policies,
+                stage,
+                n_seeds=args.seeds,
+                seed_start=args.seed_start,
+                progress=args.progress,
+                optimum=optimum,
+            )
+    except OSError as error:  # a read-only or full disk, a lock held
+        parser.error(f"cannot write --out {args.out}: {error}")
+    result.files[:] = [args.out / Path(p).relative_to(stage) for p in result.files]
     print(result.markdown)
     if args.readme is not None:
         command = args.command_line
