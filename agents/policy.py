@@ -66,39 +66,18 @@ class PolicyHead:
             )
         if len(self.obs_mean) != 5 or len(self.obs_var) != 5:
             raise ValueError("obs_mean and obs_var must have 5 entries")
-        try:
-            mean = np.array(self.obs_mean, dtype=np.float64)
-            var = np.array(self.obs_var, dtype=np.float64)
-            scalars = np.array(
-                [self.residual_scale, self.clip_obs, self.epsilon], dtype=np.float64
-            )
-        except (TypeError, ValueError):
-            raise ValueError(
-                "obs_mean, obs_var (5 numbers each), residual_scale, clip_obs and "
-                "epsilon must be numbers"
-            ) from None
-        if mean.shape != (5,) or var.shape != (5,):
-            raise ValueError(
-                "obs_mean and obs_var must be 5 numbers each, got shapes "
-                f"{mean.shape} and {var.shape}"
-            )
-        if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(var))):
-            raise ValueError("obs_mean and obs_var must be finite")
-        if np.any(var < 0):
-            raise ValueError(f"obs_var must be >= 0, got {self.obs_var}")
-        if not np.all(np.isfinite(scalars)) or np.any(scalars < 0):
-            raise ValueError(
-                "residual_scale, clip_obs and epsilon must be finite numbers >= 0, "
-                f"got {scalars.tolist()}"
-            )
+        check_normalization(
+            self.obs_mean,
+            self.obs_var,
+            (self.residual_scale, self.clip_obs, self.epsilon),
+            positive=False,
+        )
         if self.clip_obs <= 0:
             raise ValueError(f"clip_obs must be > 0, got {self.clip_obs}")
 
     def normalize(self, obs: FloatArray) -> FloatArray:
         """Normalize observations as VecNormalize did in training."""
-        mean, var = np.asarray(self.obs_mean), np.asarray(self.obs_var)
-        scaled = (obs - mean) / np.sqrt(var + self.epsilon)
-        return np.clip(scaled, -self.clip_obs, self.clip_obs)
+        return normalize_observations(obs, self)
 
     def to_action(
         self,
@@ -124,6 +103,54 @@ class PolicyHead:
             base = rhlf_feedback(obs, gains).action
             action = base + self.residual_scale * action_map.half_range[0] * bounded
         return np.clip(action, limits.low, limits.high)
+
+
+def check_normalization(
+    obs_mean: Any, obs_var: Any, scalars: tuple[Any, ...], positive: bool
+) -> None:
+    """Check a head's normalization statistics and scalars.
+
+    Args:
+        obs_mean: The observation mean, 5 numbers.
+        obs_var: The observation variance, 5 numbers >= 0.
+        scalars: ``(residual_scale, clip_obs, epsilon)``.
+        positive: The scalars must be > 0 (else >= 0).
+
+    Raises:
+        ValueError: naming what is wrong and what is allowed.
+    """
+    try:
+        mean = np.array(obs_mean, dtype=np.float64)
+        var = np.array(obs_var, dtype=np.float64)
+        values = np.array(scalars, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(
+            "obs_mean, obs_var (5 numbers each), residual_scale, clip_obs and "
+            "epsilon must be numbers"
+        ) from None
+    if mean.shape != (5,) or var.shape != (5,):
+        raise ValueError(
+            "obs_mean and obs_var must be 5 numbers each, got shapes "
+            f"{mean.shape} and {var.shape}"
+        )
+    if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(var))):
+        raise ValueError("obs_mean and obs_var must be finite")
+    if np.any(var < 0):
+        raise ValueError(f"obs_var must be >= 0, got {tuple(obs_var)}")
+    low = values <= 0 if positive else values < 0
+    if not np.all(np.isfinite(values)) or np.any(low):
+        bound = "> 0" if positive else ">= 0"
+        raise ValueError(
+            f"residual_scale, clip_obs and epsilon must be finite numbers {bound}, "
+            f"got {values.tolist()}"
+        )
+
+
+def normalize_observations(obs: FloatArray, head: Any) -> FloatArray:
+    """Observations normalized as ``VecNormalize`` did in training, clipped."""
+    mean, var = np.asarray(head.obs_mean), np.asarray(head.obs_var)
+    scaled = (obs - mean) / np.sqrt(var + head.epsilon)
+    return np.clip(scaled, -head.clip_obs, head.clip_obs)
 
 
 class TrainedPolicy:

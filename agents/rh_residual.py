@@ -36,7 +36,12 @@ from formation_env.files import atomic_write_text
 from formation_env.unicycle import PAPER_LIMITS, FloatArray
 
 from .network import ACTOR_FILE, ActorNetwork
-from .policy import POLICY_FILE, resolve_model_dir
+from .policy import (
+    POLICY_FILE,
+    check_normalization,
+    normalize_observations,
+    resolve_model_dir,
+)
 
 KIND = "ppo-rh-residual"
 """The ``kind`` of the head in ``policy.json``."""
@@ -77,37 +82,16 @@ class RHResidualHead:
     def __post_init__(self) -> None:
         if self.kind != KIND:
             raise ValueError(f"kind must be {KIND!r}, got {self.kind!r}")
-        try:
-            mean = np.array(self.obs_mean, dtype=np.float64)
-            var = np.array(self.obs_var, dtype=np.float64)
-            scalars = np.array(
-                [self.residual_scale, self.clip_obs, self.epsilon], dtype=np.float64
-            )
-        except (TypeError, ValueError):
-            raise ValueError(
-                "obs_mean, obs_var (5 numbers each), residual_scale, clip_obs and "
-                "epsilon must be numbers"
-            ) from None
-        if mean.shape != (5,) or var.shape != (5,):
-            raise ValueError(
-                "obs_mean and obs_var must be 5 numbers each, got shapes "
-                f"{mean.shape} and {var.shape}"
-            )
-        if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(var))):
-            raise ValueError("obs_mean and obs_var must be finite")
-        if np.any(var < 0):
-            raise ValueError(f"obs_var must be >= 0, got {self.obs_var}")
-        if not np.all(np.isfinite(scalars)) or np.any(scalars <= 0):
-            raise ValueError(
-                "residual_scale, clip_obs and epsilon must be finite numbers > 0, "
-                f"got {scalars.tolist()}"
-            )
+        check_normalization(
+            self.obs_mean,
+            self.obs_var,
+            (self.residual_scale, self.clip_obs, self.epsilon),
+            positive=True,
+        )
 
     def normalize(self, obs: FloatArray) -> FloatArray:
         """Normalize observations as ``VecNormalize`` did in training."""
-        mean, var = np.asarray(self.obs_mean), np.asarray(self.obs_var)
-        scaled = (obs - mean) / np.sqrt(var + self.epsilon)
-        return np.clip(scaled, -self.clip_obs, self.clip_obs)
+        return normalize_observations(obs, self)
 
     def to_action(self, output: FloatArray, base: FloatArray) -> FloatArray:
         """``base + residual_scale * half_range * clip(output, -1, 1)``, in (22).

@@ -48,7 +48,7 @@ from .rh_residual import (
     receding_horizon_base,
     save_rh_residual,
 )
-from .training import CONFIG_DIR, TrainConfig, TrainResult, make_vec_env
+from .training import CONFIG_DIR, TrainConfig, TrainResult, make_vec_env, new_model
 
 CONFIG_FILE = CONFIG_DIR / "rh-residual.yaml"
 """The recipe's hyperparameters."""
@@ -196,9 +196,8 @@ def train(
             ``kind`` other than ``"ppo-rh-residual"``.
     """
     import torch
-    from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+    from stable_baselines3.common.vec_env import VecMonitor
 
     from .residual import ResidualActions
 
@@ -237,34 +236,7 @@ def train(
         raw = make_vec_env(scenario, ppo_cfg, seed, extra)  # kind ppo: no wrapper
         monitor = VecMonitor(ResidualActions(raw, _BaseActionHead(head)))  # type: ignore[arg-type]
         try:
-            venv = VecNormalize(
-                monitor,
-                norm_obs=True,
-                norm_reward=ppo_cfg.norm_reward,
-                clip_obs=ppo_cfg.clip_obs,
-                gamma=ppo_cfg.gamma,
-            )
-            model = PPO(
-                "MlpPolicy",
-                venv,
-                n_steps=ppo_cfg.n_steps,
-                batch_size=ppo_cfg.batch_size,
-                n_epochs=ppo_cfg.n_epochs,
-                learning_rate=ppo_cfg.learning_rate,
-                gamma=ppo_cfg.gamma,
-                gae_lambda=ppo_cfg.gae_lambda,
-                clip_range=ppo_cfg.clip_range,
-                ent_coef=ppo_cfg.ent_coef,
-                vf_coef=ppo_cfg.vf_coef,
-                max_grad_norm=ppo_cfg.max_grad_norm,
-                policy_kwargs={
-                    "net_arch": list(ppo_cfg.net_arch),
-                    "log_std_init": ppo_cfg.log_std_init,
-                },
-                seed=seed,
-                device="cpu",
-                verbose=0,
-            )
+            venv, model = new_model(monitor, ppo_cfg, seed)
             with torch.no_grad():  # the deterministic policy starts at rhlf-rh
                 action_net: Any = model.policy.action_net
                 action_net.weight.zero_()

@@ -221,6 +221,45 @@ class TrainResult:
     """The steps this call took (``timesteps`` counts a resumed run's earlier ones)."""
 
 
+def new_model(
+    monitor: Any, cfg: TrainConfig, seed: int, tensorboard_log: str | None = None
+) -> tuple[Any, Any]:
+    """``VecNormalize`` over ``monitor`` and a fresh PPO of the config on it."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    venv = VecNormalize(
+        monitor,
+        norm_obs=True,
+        norm_reward=cfg.norm_reward,
+        clip_obs=cfg.clip_obs,
+        gamma=cfg.gamma,
+    )
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        n_steps=cfg.n_steps,
+        batch_size=cfg.batch_size,
+        n_epochs=cfg.n_epochs,
+        learning_rate=cfg.learning_rate,
+        gamma=cfg.gamma,
+        gae_lambda=cfg.gae_lambda,
+        clip_range=cfg.clip_range,
+        ent_coef=cfg.ent_coef,
+        vf_coef=cfg.vf_coef,
+        max_grad_norm=cfg.max_grad_norm,
+        policy_kwargs={
+            "net_arch": list(cfg.net_arch),
+            "log_std_init": cfg.log_std_init,
+        },
+        tensorboard_log=tensorboard_log,
+        seed=seed,
+        device="cpu",
+        verbose=0,
+    )
+    return venv, model
+
+
 def make_vec_env(
     scenario: str,
     config: TrainConfig,
@@ -387,7 +426,7 @@ def train(
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+    from stable_baselines3.common.vec_env import VecMonitor
 
     if not isinstance(timesteps, int) or isinstance(timesteps, bool) or timesteps <= 0:
         raise ValueError(f"timesteps must be a positive integer, got {timesteps!r}")
@@ -435,7 +474,6 @@ def train(
             return _run(
                 PPO,
                 BaseCallback,
-                VecNormalize,
                 monitor,
                 cfg,
                 setup,
@@ -464,7 +502,6 @@ def _config_record(cfg: TrainConfig, ignore: tuple[str, ...] = ()) -> dict[str, 
 def _run(
     PPO: Any,
     BaseCallback: Any,
-    VecNormalize: Any,
     monitor: Any,
     cfg: TrainConfig,
     setup: dict[str, Any],
@@ -486,35 +523,7 @@ def _run(
         say(f"resume: from {stem} (step {done})")
     else:
         done = 0
-        venv = VecNormalize(
-            monitor,
-            norm_obs=True,
-            norm_reward=cfg.norm_reward,
-            clip_obs=cfg.clip_obs,
-            gamma=cfg.gamma,
-        )
-        model = PPO(
-            "MlpPolicy",
-            venv,
-            n_steps=cfg.n_steps,
-            batch_size=cfg.batch_size,
-            n_epochs=cfg.n_epochs,
-            learning_rate=cfg.learning_rate,
-            gamma=cfg.gamma,
-            gae_lambda=cfg.gae_lambda,
-            clip_range=cfg.clip_range,
-            ent_coef=cfg.ent_coef,
-            vf_coef=cfg.vf_coef,
-            max_grad_norm=cfg.max_grad_norm,
-            policy_kwargs={
-                "net_arch": list(cfg.net_arch),
-                "log_std_init": cfg.log_std_init,
-            },
-            tensorboard_log=str(out / "tensorboard"),
-            seed=seed,
-            device="cpu",
-            verbose=0,
-        )
+        venv, model = new_model(monitor, cfg, seed, str(out / "tensorboard"))
     commands = (previous.commands if previous is not None else []) + [
         {"command": command, "from_step": done}
     ]
