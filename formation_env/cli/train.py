@@ -32,6 +32,17 @@ RH_RESIDUAL_TRAINING = "agents.rh_residual_training:train"
 """Trains ``--kind ppo-rh-residual`` (the residual over ``rhlf-rh``); the same
 arguments and result as ``SB3_TRAINING``."""
 
+GAIN_SCHEDULE_TRAINING = "agents.gain_schedule_training:train"
+"""Trains ``--kind gain-schedule`` (the learned gain schedule of the RH-LF law:
+distilled from ``rhlf-rh``, tuned on ``J`` by evolution strategies); the same
+arguments and result as ``SB3_TRAINING``."""
+
+TRAINERS = {
+    "ppo-rh-residual": RH_RESIDUAL_TRAINING,
+    "gain-schedule": GAIN_SCHEDULE_TRAINING,
+}
+"""The ``--kind``s with a trainer of their own (the others: ``SB3_TRAINING``)."""
+
 
 def load_attribute(target: str) -> Any:
     """The attribute named by ``module:attribute``, its module imported now."""
@@ -65,12 +76,15 @@ def add_train_parser(commands: Any) -> None:
     )
     tr.add_argument(
         "--kind",
-        choices=("ppo", "ppo-residual", "ppo-rh-residual"),
+        choices=("ppo", "ppo-residual", "ppo-rh-residual", "gain-schedule"),
         default=None,
         help="ppo: the network's output is the action; ppo-residual: a correction "
         "added to the RH-LF law; ppo-rh-residual: a correction added to rhlf-rh, "
         "the best validated snapshot kept (its config agents/config/"
-        "rh-residual.yaml) (default: the config's kind)",
+        "rh-residual.yaml); gain-schedule: the RH-LF law with margins from a "
+        "network distilled from rhlf-rh and tuned on J by evolution strategies, "
+        "--timesteps capping its env steps (agents/config/gain-schedule.yaml) "
+        "(default: the config's kind)",
     )
     tr.add_argument(
         "--scenario",
@@ -164,9 +178,7 @@ def train_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
     options = dict(args.options)
     check_options(parser, [args.scenario], options)
     try:
-        train = load_attribute(
-            RH_RESIDUAL_TRAINING if args.kind == "ppo-rh-residual" else SB3_TRAINING
-        )
+        train = load_attribute(TRAINERS.get(args.kind, SB3_TRAINING))
     except ImportError as error:
         parser.error(
             f"training needs the rl extra ({install_hint('rl')}): {error}"

@@ -1,0 +1,524 @@
+"""Training the learned gain schedule (``formation train --kind gain-schedule``).
+
+Two stages, both on ``random`` only (never ``paper``, never the held-out
+seeds of ``formation_env.comparison``):
+
+1. **Distillation** (behaviour cloning + DAgger): the network is fitted to
+   the margins ``rhlf-rh`` chooses (its receding-horizon search,
+   ``baselines.receding_horizon.plan``), in log space, on the states that
+   ``rhlf-rh`` visits and then, for ``dagger_rounds`` rounds, on the states
+   the student itself visits, labelled by the same search.
+2. **Evolution strategies on J**: antithetic Gaussian perturbations of the
+   network's parameters, each scored by the paper's ``J`` (9) of whole
+   episodes (``BatchedFormationEnv``, every perturbation on the same
+   training episodes: common random numbers), the fitness ``-mean log J``
+   ranked, then an Adam step. Every ``eval_every`` generations the network
+   is scored on the validation seeds (``VALIDATION_SEED_START + k``) by the
+   median of ``J / J_rhlf-rh``; the best one (the earliest among equals;
+   the distilled network is the first one scored) is the agent.
+
+``train.json`` records the command, seed, wall time, the recipe and the
+curve (generation, env steps, seconds, validation ratio).
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from formation_env.batch import BatchedFormationEnv
+from formation_env.files import atomic_write_text, exclusive_lock
+
+from .gain_schedule import (
+    HEAD_FILE,
+    KIND,
+    LOG_CENTER,
+    LOG_HALF,
+    WEIGHTS_FILE,
+    GainNetwork,
+    GainSchedulePolicy,
+    features,
+    law_with_margins,
+    save_gain_schedule,
+)
+from .rh_residual import VALIDATION_SEED_START
+from .training import CONFIG_DIR, TrainResult
+
+CONFIG_FILE = CONFIG_DIR / "gain-schedule.yaml"
+"""The recipe's hyperparameters."""
+
+TRAIN_SEED_STRIDE = 10_000_000
+"""Training episodes of run seed ``s`` are seeds ``s * TRAIN_SEED_STRIDE + k``."""
+
+MAX_RUN_SEED = VALIDATION_SEED_START // TRAIN_SEED_STRIDE - 1
+"""The largest run seed whose training seeds stay below the validation seeds."""
+
+
+@dataclass(frozen=True)
+class GainScheduleConfig:
+    """The recipe.
+
+    Attributes:
+        hidden: The network's hidden layer widths.
+        scenario_options: ``random``'s options per group of training
+            episodes; each group gets an equal share of every batch.
+        bc_episodes: Episodes of ``rhlf-rh`` whose states are labelled.
+        dagger_rounds: Rounds of student rollouts labelled by the search.
+        dagger_episodes: Episodes per DAgger round.
+        bc_epochs: Passes over the data set per fit.
+        bc_batch: Minibatch size of the fit.
+        bc_lr: Adam learning rate of the fit.
+        es_population: Perturbations per generation (even: antithetic pairs).
+        es_episodes: Training episodes per generation (all perturbations
+            run each of them).
+        es_sigma: Standard deviation of the perturbations.
+        es_lr: Adam learning rate of the ES step.
+        generations: ES generations (0: distillation only).
+        eval_every: Generations between validations.
+        validation_seeds: Validation seeds per group of ``scenario_options``.
+    """
+
+    hidden: tuple[int, ...] = (32, 32)
+    scenario_options: tuple[dict[str, Any], ...] = ({},)
+    bc_episodes: int = 64
+    dagger_rounds: int = 2
+    dagger_episodes: int = 64
+    bc_epochs: int = 30
+    bc_batch: int = 1024
+    bc_lr: float = 3e-3
+    es_population: int = 20
+    es_episodes: int = 32
+    es_sigma: float = 0.02
+    es_lr: float = 0.01
+    generations: int = 200
+    eval_every: int = 10
+    validation_seeds: int = 48
+
+    def __post_init__(self) -> None:
+        counts = (
+            "bc_episodes",
+            "dagger_episodes",
+            "bc_epochs",
+            "bc_batch",
+            "es_population",
+            "es_episodes",
+            "eval_every",
+            "validation_seeds",
+        )
+        for name in (*counts, "dagger_rounds", "generations"):
+            value = getattr(self, name)
+            low = 0 if name in ("dagger_rounds", "generations") else 1
+            if not isinstance(value, int) or isinstance(value, bool) or value < low:
+                raise ValueError(
+                    f"config {name} must be an integer >= {low}, got {value!r}"
+                )
+        if self.es_population % 2:
+            raise ValueError(
+                f"config es_population must be even (antithetic pairs), got "
+                f"{self.es_population}"
+            )
+        for name in ("bc_lr", "es_sigma", "es_lr"):
+            value = getattr(self, name)
+            if not (
+                isinstance(value, (int, float)) and np.isfinite(value) and value > 0
+            ):
+                raise ValueError(f"config {name} must be a number > 0, got {value!r}")
+        if not self.hidden or not all(
+            isinstance(h, int) and not isinstance(h, bool) and h > 0
+            for h in self.hidden
+        ):
+            raise ValueError(
+                f"config hidden must be positive widths, got {self.hidden}"
+            )
+        if not self.scenario_options or not all(
+            isinstance(o, dict) for o in self.scenario_options
+        ):
+            raise ValueError(
+                "config scenario_options must be a list of option mappings, got "
+                f"{self.scenario_options!r}"
+            )
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> GainScheduleConfig:
+        """Read the recipe (``yaml.safe_load``); unknown keys are refused."""
+        path = Path(path)
+        try:
+            raw = yaml.safe_load(path.read_text()) or {}
+        except (OSError, yaml.YAMLError) as error:
+            raise ValueError(f"cannot read the config {path}: {error}") from error
+        if not isinstance(raw, dict):
+            raise ValueError(f"{path} must hold a mapping of hyperparameters")
+        allowed = {f.name for f in fields(cls)}
+        unknown = sorted(set(raw) - allowed)
+        if unknown:
+            raise ValueError(
+                f"{path}: unknown key(s) {unknown}; the keys are {sorted(allowed)}"
+            )
+        for key in ("hidden", "scenario_options"):
+            if key in raw:
+                if not isinstance(raw[key], list):
+                    raise ValueError(f"{path}: {key} must be a list")
+                raw[key] = tuple(raw[key])
+        try:
+            return cls(**raw)
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"{path}: {error}") from None
+
+    def record(self) -> dict[str, Any]:
+        """The recipe as JSON-ready values."""
+        out = asdict(self)
+        out["hidden"] = list(self.hidden)
+        out["scenario_options"] = [dict(o) for o in self.scenario_options]
+        return out
+
+
+def _groups(cfg: GainScheduleConfig, extra: dict[str, Any]) -> list[dict[str, Any]]:
+    return [{**o, **extra} for o in cfg.scenario_options]
+
+
+def _seed_options(
+    groups: list[dict[str, Any]], per_group: int, first: int
+) -> tuple[list[int], list[dict[str, Any]]]:
+    """Seeds ``first ..`` and each episode's options, ``per_group`` per group."""
+    seeds, options = [], []
+    for g, opts in enumerate(groups):
+        seeds += [first + g * per_group + k for k in range(per_group)]
+        options += [opts] * per_group
+    return seeds, options
+
+
+def rollout(
+    act: Any, env: BatchedFormationEnv, seeds: list[int], record: bool = False
+) -> tuple[np.ndarray, np.ndarray | None, int]:
+    """Total ``J`` per formation of ``act`` (``(N, 5) -> (N, 2)``) from ``seeds``.
+
+    With ``record``, also every observation seen, ``(steps * B * m, 5)``; and
+    the env steps taken (one per follower and control step).
+    """
+    obs = env.reset(seed=list(seeds))
+    total = np.zeros(env.num_formations)
+    seen = []
+    count = 0
+    while True:
+        count += 1
+        flat = np.asarray(obs, dtype=np.float64).reshape(-1, 5)
+        if record:
+            seen.append(flat)
+        out = env.step(np.asarray(act(flat)).reshape(obs.shape[:-1] + (2,)))
+        total -= out.reward.sum(axis=1)
+        ended = out.truncated | out.terminated
+        if ended.all():
+            steps = (len(seen) if record else count) * flat.shape[0]
+            return total, (np.concatenate(seen) if record else None), steps
+        if ended.any():
+            raise ValueError("the training episodes end at different steps")
+        obs = out.observation
+
+
+def teacher_log_margins(obs: np.ndarray) -> np.ndarray:
+    """``rhlf-rh``'s chosen margins at ``(N, 5)`` observations, in log space."""
+    from baselines import RHLFPolicy
+    from baselines.receding_horizon import plan
+
+    teacher = RHLFPolicy(mode="receding-horizon")
+    return np.log(plan(obs, teacher.gains, teacher.receding_horizon).margins)
+
+
+def fit(
+    obs: np.ndarray,
+    target: np.ndarray,
+    cfg: GainScheduleConfig,
+    seed: int,
+    start: GainNetwork | None,
+) -> GainNetwork:
+    """Least squares of the network's log-margins on ``target`` (torch, Adam)."""
+    import torch
+
+    torch.manual_seed(seed)
+    widths = [5, *cfg.hidden, 3]
+    layers: list[Any] = []
+    for a, b in zip(widths[:-1], widths[1:], strict=True):
+        layers += [torch.nn.Linear(a, b, dtype=torch.float64), torch.nn.Tanh()]
+    net = torch.nn.Sequential(*layers)
+    if start is not None:
+        linear = [m for m in net if isinstance(m, torch.nn.Linear)]
+        with torch.no_grad():
+            for layer, w, bias in zip(linear, start.weights, start.biases, strict=True):
+                layer.weight.copy_(torch.as_tensor(w))
+                layer.bias.copy_(torch.as_tensor(bias))
+    x = torch.as_tensor(features(obs))
+    y = torch.as_tensor((target - LOG_CENTER) / LOG_HALF).clamp(-0.999, 0.999)
+    optimizer = torch.optim.Adam(net.parameters(), lr=cfg.bc_lr)
+    generator = torch.Generator().manual_seed(seed)
+    n = x.shape[0]
+    for _ in range(cfg.bc_epochs):
+        order = torch.randperm(n, generator=generator)
+        for i in range(0, n, cfg.bc_batch):
+            idx = order[i : i + cfg.bc_batch]
+            loss = torch.mean((net(x[idx]) - y[idx]) ** 2)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+    linear = [m for m in net if isinstance(m, torch.nn.Linear)]
+    return GainNetwork(
+        tuple(m.weight.detach().numpy().copy() for m in linear),
+        tuple(m.bias.detach().numpy().copy() for m in linear),
+    )
+
+
+def population_act(vectors: np.ndarray, hidden: list[int], per_member: int) -> Any:
+    """``act`` for ``P`` networks: member ``p`` acts on rows ``p * per_member ..``."""
+    shapes = GainNetwork.shapes(hidden)
+    p = vectors.shape[0]
+    arrays, at = [], 0
+    for shape in shapes:
+        size = int(np.prod(shape))
+        arrays.append(vectors[:, at : at + size].reshape((p, *shape)))
+        at += size
+    weights, biases = arrays[0::2], arrays[1::2]
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        x = features(obs).reshape(p, per_member, 5)
+        for w, b in zip(weights, biases, strict=True):
+            x = np.tanh(np.einsum("pni,poi->pno", x, w) + b[:, None, :])
+        margins = np.exp(LOG_CENTER + LOG_HALF * x).reshape(-1, 3)
+        return law_with_margins(obs, margins)
+
+    return act
+
+
+class _Adam:
+    def __init__(self, size: int, lr: float) -> None:
+        self.m, self.v, self.t, self.lr = np.zeros(size), np.zeros(size), 0, lr
+
+    def step(self, gradient: np.ndarray) -> np.ndarray:
+        self.t += 1
+        self.m = 0.9 * self.m + 0.1 * gradient
+        self.v = 0.999 * self.v + 0.001 * gradient**2
+        m_hat = self.m / (1 - 0.9**self.t)
+        v_hat = self.v / (1 - 0.999**self.t)
+        return self.lr * m_hat / (np.sqrt(v_hat) + 1e-8)
+
+
+def _centered_ranks(values: np.ndarray) -> np.ndarray:
+    ranks = np.empty(len(values))
+    ranks[np.argsort(values)] = np.arange(len(values))
+    return ranks / (len(values) - 1) - 0.5
+
+
+def train(
+    scenario: str = "random",
+    timesteps: int = 1,
+    out: str | Path = "runs/gain-schedule",
+    *,
+    seed: int = 0,
+    config: str | Path | None = None,
+    resume: bool = False,
+    overwrite: bool = False,
+    progress: bool = True,
+    kind: str | None = KIND,
+    scenario_options: dict[str, Any] | None = None,
+    command: str | None = None,
+    log: Any = None,
+) -> TrainResult:
+    """Distil ``rhlf-rh`` into the network, tune it on ``J`` by ES, write the best.
+
+    The arguments are ``agents.training.train``'s (``formation train``);
+    ``timesteps`` caps the ES generations' env steps (one per follower and
+    control step), the config's ``generations`` the generations.
+
+    Raises:
+        FileExistsError: ``out`` holds a run and not ``overwrite``.
+        ValueError: a bad config, ``resume``, a scenario other than
+            ``random``, a seed above ``MAX_RUN_SEED``, or another ``kind``.
+    """
+    if kind not in (None, KIND):
+        raise ValueError(f"this trainer makes {KIND!r} agents, not {kind!r}")
+    if scenario != "random":
+        raise ValueError(
+            f"{KIND} trains on 'random' only (paper is held out), got {scenario!r}"
+        )
+    if not isinstance(timesteps, int) or isinstance(timesteps, bool) or timesteps <= 0:
+        raise ValueError(f"timesteps must be a positive integer, got {timesteps!r}")
+    if not 0 <= seed <= MAX_RUN_SEED:
+        raise ValueError(
+            f"{KIND}: seed must be in [0, {MAX_RUN_SEED}] (its training episodes stay "
+            f"below the validation seeds), got {seed}"
+        )
+    if resume:
+        raise ValueError(f"{KIND} runs do not resume: start over with --overwrite")
+    say = log or (lambda line: print(line, file=sys.stderr))
+    cfg = GainScheduleConfig.from_yaml(config if config is not None else CONFIG_FILE)
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"--out {out} is a file; give a directory")
+    record_command = command or " ".join(shlex.quote(a) for a in sys.argv)
+    outputs = [out / n for n in (WEIGHTS_FILE, HEAD_FILE, "train.json", "checkpoints")]
+    with exclusive_lock(out, "formation train"):
+        old = [p for p in outputs if p.exists()]
+        if old and not overwrite:
+            raise FileExistsError(
+                f"{out} already holds a run ({', '.join(p.name for p in old)}); use "
+                "--overwrite to start over, or another --out"
+            )
+        for path in old:
+            shutil.rmtree(path) if path.is_dir() else path.unlink()
+        return _train(
+            cfg, out, timesteps, seed, dict(scenario_options or {}), record_command, say
+        )
+
+
+def _train(
+    cfg: GainScheduleConfig,
+    out: Path,
+    timesteps: int,
+    seed: int,
+    extra: dict[str, Any],
+    command: str,
+    say: Any,
+) -> TrainResult:
+    from baselines import RHLFPolicy
+
+    start = time.perf_counter()
+    groups = _groups(cfg, extra)
+    next_seed = seed * TRAIN_SEED_STRIDE
+    hidden = list(cfg.hidden)
+    rng = np.random.default_rng(seed)
+
+    # Validation: rhlf-rh's J once, the ratio of every candidate to it.
+    val_seeds, val_options = _seed_options(
+        groups, cfg.validation_seeds, VALIDATION_SEED_START
+    )
+    val_env = BatchedFormationEnv(
+        len(val_seeds), "random", val_options, auto_reset=False
+    )
+    teacher = RHLFPolicy(mode="receding-horizon")
+    base_j, _, _ = rollout(teacher.act, val_env, val_seeds)
+
+    def validate(network: GainNetwork) -> float:
+        costs, _, _ = rollout(GainSchedulePolicy(network).act, val_env, val_seeds)
+        return float(np.median(costs / base_j))
+
+    # 1. Behaviour cloning on rhlf-rh's states, then DAgger on the student's.
+    seeds, options = _seed_options(
+        groups, cfg.bc_episodes // len(groups) or 1, next_seed
+    )
+    next_seed += len(seeds)
+    env = BatchedFormationEnv(len(seeds), "random", options, auto_reset=False)
+    _, states, _ = rollout(teacher.act, env, seeds, record=True)
+    assert states is not None
+    labels = teacher_log_margins(states)
+    network = fit(states, labels, cfg, seed, None)
+    curve: list[dict[str, Any]] = []
+    env_steps = 0
+
+    def score(stage: str, generation: int) -> None:
+        ratio = validate(network)
+        entry = {
+            "stage": stage,
+            "generation": generation,
+            "env_steps": env_steps,
+            "seconds": round(time.perf_counter() - start, 1),
+            "validation_median_ratio": round(ratio, 6),
+        }
+        curve.append(entry)
+        snapshot = out / "checkpoints" / f"{stage}_{generation:05d}"
+        save_gain_schedule(snapshot, network)
+        entry["snapshot"] = str(snapshot.relative_to(out))
+        say(
+            f"{KIND}: {stage} {generation}: validation median J / J_rhlf-rh "
+            f"{ratio:.4f} ({entry['seconds']:.0f} s)"
+        )
+
+    score("bc", 0)
+    for round_ in range(1, cfg.dagger_rounds + 1):
+        seeds, options = _seed_options(
+            groups, cfg.dagger_episodes // len(groups) or 1, next_seed
+        )
+        next_seed += len(seeds)
+        env = BatchedFormationEnv(len(seeds), "random", options, auto_reset=False)
+        _, visited, _ = rollout(
+            GainSchedulePolicy(network).act, env, seeds, record=True
+        )
+        assert visited is not None
+        states = np.concatenate([states, visited])
+        labels = np.concatenate([labels, teacher_log_margins(visited)])
+        network = fit(states, labels, cfg, seed + round_, network)
+        score("dagger", round_)
+
+    # 2. ES on J.
+    per_group = max(1, cfg.es_episodes // len(groups))
+    seeds0, options0 = _seed_options(groups, per_group, 0)
+    pop = cfg.es_population
+    env = BatchedFormationEnv(
+        pop * len(seeds0),
+        "random",
+        [o for _ in range(pop) for o in options0],
+        auto_reset=False,
+    )
+    theta = network.vector()
+    adam = _Adam(theta.size, cfg.es_lr)
+    steps_per_generation = 0
+    for generation in range(1, cfg.generations + 1):
+        if steps_per_generation and env_steps + steps_per_generation > timesteps:
+            break
+        eps = rng.standard_normal((pop // 2, theta.size))
+        vectors = np.concatenate(
+            [theta + cfg.es_sigma * eps, theta - cfg.es_sigma * eps]
+        )
+        seeds = [next_seed + k for k in range(len(seeds0))]
+        next_seed += len(seeds0)
+        costs, _, taken = rollout(
+            population_act(vectors, hidden, len(seeds0) * env.n_agents),
+            env,
+            [s for _ in range(pop) for s in seeds],
+        )
+        fitness = -np.log(costs.reshape(pop, len(seeds0))).mean(axis=1)
+        ranks = _centered_ranks(fitness)
+        weight = ranks[: pop // 2] - ranks[pop // 2 :]
+        gradient = weight @ eps / (pop * cfg.es_sigma)
+        theta = theta + adam.step(gradient)
+        network = GainNetwork.from_vector(theta, hidden)
+        steps_per_generation = taken
+        env_steps += taken
+        if generation % cfg.eval_every == 0 or generation == cfg.generations:
+            score("es", generation)
+
+    best = min(curve, key=lambda e: e["validation_median_ratio"])
+    for name in (WEIGHTS_FILE, HEAD_FILE):
+        shutil.copyfile(out / best["snapshot"] / name, out / name)
+    seconds = time.perf_counter() - start
+    record = {
+        "command": command,
+        "scenario": "random",
+        "seed": seed,
+        "train_seconds": round(seconds, 1),
+        "env_steps": env_steps,
+        "options": extra,
+        "config": cfg.record(),
+        "validation": {
+            "seeds": f"random {VALIDATION_SEED_START} ... "
+            f"{VALIDATION_SEED_START + cfg.validation_seeds - 1} per group",
+            "rhlf_rh_mean_J": round(float(np.mean(base_j)), 6),
+            "chosen": best["snapshot"],
+            "chosen_median_ratio": best["validation_median_ratio"],
+            "curve": curve,
+        },
+    }
+    atomic_write_text(out / "train.json", json.dumps(record, indent=2))
+    say(
+        f"{KIND}: kept {best['snapshot']} (validation median J / J_rhlf-rh "
+        f"{best['validation_median_ratio']:.4f}) after {seconds:.0f} s"
+    )
+    return TrainResult(
+        out=out, timesteps=env_steps, seconds=seconds, steps_this_run=env_steps
+    )

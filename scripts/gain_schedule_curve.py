@@ -1,0 +1,110 @@
+"""The learning curve of a ``gain-schedule`` run: J on ``paper`` by env steps and time.
+
+``python scripts/gain_schedule_curve.py RUN --out docs/learned_follower/gain_schedule``
+loads every validated snapshot of the run (``RUN/checkpoints/STAGE_N``,
+listed with its env steps and wall time in ``RUN/train.json``), scores each
+on ``paper`` (seed 0; only evaluated, never trained on nor selected on) and
+writes ``learning_curve.png`` (J on paper and the validation median
+J / J_rhlf-rh against ES env steps and against wall seconds, the classical
+controllers as lines) and ``learning_curve.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from agents.gain_schedule import load_gain_schedule  # noqa: E402
+from agents.rh_residual_training import episode_costs  # noqa: E402
+from formation_env.files import atomic_path, atomic_write_text  # noqa: E402
+from formation_env.policy import resolve_policy  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+CLASSICAL = ("rhlf-rh", "kanayama", "nmpc")
+
+
+def main() -> None:
+    """Score the snapshots and draw the figure."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run", type=Path, help="a gain-schedule run directory")
+    parser.add_argument(
+        "--out", type=Path, default=ROOT / "docs" / "learned_follower" / "gain_schedule"
+    )
+    args = parser.parse_args()
+    record = json.loads((args.run / "train.json").read_text())
+    curve = record["validation"]["curve"]
+    for entry in curve:
+        policy = load_gain_schedule(args.run / entry["snapshot"])
+        entry["paper_J"] = round(float(episode_costs(policy.act, [0], "paper")[0]), 6)
+        print(f"{entry['snapshot']}: J on paper {entry['paper_J']:.4f}")
+    lines = {}
+    for name in CLASSICAL:
+        try:
+            policy = resolve_policy(name)
+        except (ImportError, ValueError) as error:
+            print(f"{name}: left out ({error})")
+            continue
+        lines[name] = round(float(episode_costs(policy.act, [0], "paper")[0]), 6)
+    args.out.mkdir(parents=True, exist_ok=True)
+    chosen = record["validation"]["chosen"]
+    atomic_write_text(
+        args.out / "learning_curve.json",
+        json.dumps(
+            {
+                "command": record["command"],
+                "train_seconds": record["train_seconds"],
+                "chosen": chosen,
+                "curve": curve,
+                "paper_J": lines,
+            },
+            indent=2,
+        ),
+    )
+    fig, axes = plt.subplots(
+        2, 2, figsize=(10, 6.5), sharey="row", constrained_layout=True
+    )
+    for column, (key, label) in enumerate(
+        (("env_steps", "ES env steps"), ("seconds", "wall time (s, with validation)"))
+    ):
+        x = [e[key] for e in curve]
+        top, bottom = axes[0, column], axes[1, column]
+        top.plot(
+            x,
+            [e["paper_J"] for e in curve],
+            "o-",
+            ms=3,
+            color="C0",
+            label="gain-schedule",
+        )
+        for i, (name, value) in enumerate(lines.items()):
+            top.axhline(value, color=f"C{i + 1}", ls="--", lw=1, label=name)
+        kept = [e for e in curve if e["snapshot"] == chosen]
+        top.plot(
+            [c[key] for c in kept],
+            [c["paper_J"] for c in kept],
+            "*",
+            ms=14,
+            color="C0",
+            label="kept (best on validation)",
+        )
+        top.set_ylabel("J on paper (held out)")
+        bottom.plot(
+            x, [e["validation_median_ratio"] for e in curve], "o-", ms=3, color="C0"
+        )
+        bottom.axhline(1.0, color="C1", ls="--", lw=1)
+        bottom.set_ylabel("validation median J / J_rhlf-rh")
+        bottom.set_xlabel(label)
+    axes[0, 1].legend(loc="center left", bbox_to_anchor=(1.02, 0.5), fontsize=8)
+    with atomic_path(args.out / "learning_curve.png") as tmp:
+        fig.savefig(tmp, dpi=110)
+    print(f"wrote {args.out}/learning_curve.png and learning_curve.json")
+
+
+if __name__ == "__main__":
+    main()
