@@ -8,7 +8,10 @@ theta_j``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike
 
 from .unicycle import FloatArray, wrap_angle
@@ -16,8 +19,17 @@ from .unicycle import FloatArray, wrap_angle
 COINCIDENT_TOLERANCE = 1e-9
 """Leader separations below this (m) count as coincident in SSOC."""
 
-COLLINEAR_TOLERANCE = 1e-6
-"""``|sin|`` of the angle at ``R_i`` below which an SSOC reference is collinear."""
+SIDE_BAND = 0.2
+"""Fraction of ``l_ij``: an SSOC prediction closer than this to the line
+``R_i -> R_k`` blends the point across the line (``ssoc_desired_position``)."""
+
+TANGENT_BAND = SIDE_BAND
+"""Half chords below this fraction of ``l_ij`` are softened (``soft_half_chord``);
+at most ``SIDE_BAND``, so no reference configuration is softened."""
+
+COINCIDENT_BAND = 0.2
+"""Leaders closer than this fraction of ``l_ij`` blend the SSOC point into the
+prediction's (``ssoc_desired_position``)."""
 
 
 def formation_parameters(
@@ -94,13 +106,15 @@ def sboc_desired_pose(
     return out
 
 
-def reference_side(
+def reference_sine(
     leader_i: ArrayLike, leader_k: ArrayLike, follower: ArrayLike
 ) -> FloatArray:
-    """Side of the line ``R_i -> R_k`` on which ``R_j`` stands: +1 left, -1 right.
+    """Signed sine of the angle at ``R_i`` from ``R_i -> R_k`` to ``R_i -> R_j``.
 
-    Returns 0 where the three points are collinear (``|sin|`` of the angle at
-    ``R_i`` below ``COLLINEAR_TOLERANCE``), or where two of them coincide.
+    Positive where ``R_j`` stands left of the line ``R_i -> R_k``, negative
+    right, 0 where the three points are collinear or two of them coincide.
+    On the references it is the side of an SSOC follower (the side row of the
+    reference table); ``|sine| * l_ij`` is ``R_j``'s distance from the line.
     """
     pi = np.asarray(leader_i, dtype=np.float64)[..., :2]
     to_k = np.asarray(leader_k, dtype=np.float64)[..., :2] - pi
@@ -108,7 +122,28 @@ def reference_side(
     kx, ky, jx, jy = to_k[..., 0], to_k[..., 1], to_j[..., 0], to_j[..., 1]
     cross = kx * jy - ky * jx
     scale = np.sqrt(kx * kx + ky * ky) * np.sqrt(jx * jx + jy * jy)
-    return np.where(np.abs(cross) > COLLINEAR_TOLERANCE * scale, np.sign(cross), 0.0)
+    return np.where(scale > 0.0, cross / np.where(scale > 0.0, scale, 1.0), 0.0)
+
+
+def soft_half_chord(square: ArrayLike, corner: ArrayLike) -> FloatArray:
+    """``sqrt(square)``, made Lipschitz below ``square = corner^2``.
+
+    The half chord of two circles is ``sqrt(l_ij^2 - a^2)`` (``a`` the
+    chord's foot), whose slope is infinite where the circles touch. Below
+    ``corner^2`` it is replaced by the quadratic ``3 x / (2 c) - x^2 / (2
+    c^3)``: 0 at 0, and equal to the root with its slope at ``c^2`` (C1), so
+    the slope is at most ``3 / (2 c)``. ``corner = 0`` gives the root.
+
+    Args:
+        square: ``(...)`` values ``x >= 0``.
+        corner: ``(...)`` ``c >= 0``.
+    """
+    x = np.asarray(square, dtype=np.float64)
+    c = np.asarray(corner, dtype=np.float64)
+    safe = np.where(c > 0.0, c, 1.0)
+    ratio = np.minimum(x, c * c) / safe / safe  # x / c^2 where it is used
+    quadratic = ratio * (1.5 - 0.5 * ratio) * c
+    return np.where(x >= c * c, np.sqrt(x), quadratic)
 
 
 def ssoc_desired_position(
@@ -116,29 +151,43 @@ def ssoc_desired_position(
     leader_k: ArrayLike,
     separation_ij: ArrayLike,
     separation_kj: ArrayLike,
-    side: ArrayLike,
     prediction: ArrayLike,
 ) -> FloatArray:
-    """Desired position of an SSOC follower: the circles' intersection.
+    """Desired position of an SSOC follower: the circles' intersection, made continuous.
 
-    The point at distance ``l_ij`` from ``R_i`` and ``l_kj`` from ``R_k``, on
-    the ``side`` (+1 left, -1 right) of the line ``R_i -> R_k``. Where the
-    side is 0 (a collinear reference) the intersection nearer to
-    ``prediction`` is taken. Where the circles do not meet, the point of the
-    circle about ``R_i`` nearest to the circle about ``R_k``. Where the leaders
-    coincide, the point of the circle about ``R_i`` towards ``prediction``.
-    The result is finite and within ``l_ij`` of ``R_i`` for all finite input
-    of magnitude below about 1e150 (beyond, the squares overflow), tangent and
-    disjoint circles included.
+    With ``d = |p_k - p_i|`` and ``u`` the unit vector ``R_i -> R_k``, the
+    point is ``p_i + a u + h u_perp`` (``u_perp`` is ``u`` turned left):
+
+    - the chord's foot ``a = (d^2 + l_ij^2 - l_kj^2) / (2 d)``, clipped to
+      ``[-l_ij, l_ij]`` (where the circles do not meet, the point of the
+      circle about ``R_i`` nearest the other circle);
+    - the half chord ``w = soft_half_chord(l_ij^2 - a^2, TANGENT_BAND l_ij)``
+      (the exact ``sqrt`` unless the circles nearly touch);
+    - the side, that of ``prediction`` (the leader frame's ``p_i + R(theta_i)
+      d_ij``): with ``o`` its signed offset from the line and ``s = clip(o /
+      (SIDE_BAND l_ij), -1, 1)``, ``h = s w`` where ``|s| = 1`` (the exact
+      intersection nearer the prediction), and ``h = o + s (w - w_o)``
+      inside the band, ``w_o = soft_half_chord(o^2, ...)``. The two agree at
+      ``|s| = 1``; as the prediction crosses the line the point crosses with
+      it (no jump from one intersection to the other); on the reference's
+      own configuration (where the prediction is the reference position) it
+      is the reference position, collinear shapes included.
+    - Leaders closer than ``COINCIDENT_BAND l_ij`` blend linearly in ``d``
+      into the point of the circle about ``R_i`` towards ``prediction``
+      (where they coincide, the line ``R_i -> R_k`` is undefined).
+
+    Every piece is Lipschitz in the leaders' poses, so the point moves by at
+    most a bounded multiple of the leaders' motion: it never jumps. The
+    result is finite for all finite input of magnitude below about 1e150
+    (beyond, the squares overflow).
 
     Args:
         leader_i: ``(..., 2+)`` positions of ``R_i`` (extra columns ignored).
         leader_k: ``(..., 2+)`` positions of ``R_k``.
         separation_ij: ``(...)`` desired ``l_ij >= 0``.
         separation_kj: ``(...)`` desired ``l_kj >= 0``.
-        side: ``(...)`` in ``{-1, 0, +1}``, from ``reference_side``.
-        prediction: ``(..., 2+)`` a guess for ``R_j``'s position, such as
-            ``p_i + R(theta_i) d_ij`` from the leader frame.
+        prediction: ``(..., 2+)`` the leader frame's guess of ``R_j``'s
+            position, ``p_i + R(theta_i) d_ij`` (the SBOC point (4)).
 
     Returns:
         ``(..., 2)`` desired positions.
@@ -148,7 +197,6 @@ def ssoc_desired_position(
     guess = np.asarray(prediction, dtype=np.float64)
     r_i = np.asarray(separation_ij, dtype=np.float64)
     r_k = np.asarray(separation_kj, dtype=np.float64)
-    side = np.asarray(side, dtype=np.float64)
     cix, ciy = ci[..., 0], ci[..., 1]
 
     # The axis R_i -> R_k, its length d and unit vector u (x, y components).
@@ -167,15 +215,20 @@ def ssoc_desired_position(
     along += safe
     along *= 0.5
     along = np.maximum(np.minimum(along, r_i), -r_i)
-    across = np.square(along)
-    across = np.subtract(np.square(r_i), across)
-    across = np.sqrt(np.maximum(across, 0.0))
-    # On the reference's side of the axis, or where the reference is
-    # collinear (side 0) on the guess's: the sign of (guess - R_i) x u (the
-    # foot is on the axis).
+    square = np.square(along)
+    square = np.subtract(np.square(r_i), square)
+    square = np.maximum(square, 0.0)
+    corner = TANGENT_BAND * r_i
+    chord = soft_half_chord(square, corner)
+    # The prediction's side: its signed offset (guess - R_i) x u from the
+    # line, blended across the line within SIDE_BAND l_ij of it.
     offside = ux * (guess[..., 1] - ciy)
     offside -= uy * (guess[..., 0] - cix)
-    across = across * np.where(side == 0.0, np.copysign(1.0, offside), side)
+    width = SIDE_BAND * r_i
+    side = np.clip(offside / np.where(width > 0.0, width, 1.0), -1.0, 1.0)
+    side = np.where(width > 0.0, side, np.copysign(1.0, offside))
+    blended = offside + side * (chord - soft_half_chord(np.square(offside), corner))
+    across = np.where(np.abs(side) == 1.0, chord * side, blended)
     point = np.empty(across.shape + (2,))
     px, py = point[..., 0], point[..., 1]
     np.multiply(along, ux, out=px)
@@ -184,7 +237,9 @@ def ssoc_desired_position(
     np.multiply(along, uy, out=py)
     py += across * ux
     py += ciy
-    if not coincident.any():
+    band = COINCIDENT_BAND * r_i
+    near = dist < band
+    if not near.any():
         return point
 
     towards = guess[..., :2] - ci[..., :2]
@@ -195,4 +250,76 @@ def ssoc_desired_position(
         np.array([1.0, 0.0]),
     )
     fallback = ci[..., :2] + r_i[..., None] * fallback_dir
-    return np.where(coincident[..., None], fallback, point)
+    weight = np.where(near, dist / np.where(near, band, 1.0), 1.0)
+    weight = np.where(coincident, 0.0, weight)[..., None]
+    return np.where(near[..., None], fallback + weight * (point - fallback), point)
+
+
+@njit(cache=True)
+def _soft_half_chord_row(square: float, corner: float) -> float:
+    """``soft_half_chord`` of one number."""
+    if square >= corner * corner:
+        return math.sqrt(square)
+    ratio = square / corner / corner
+    return ratio * (1.5 - 0.5 * ratio) * corner
+
+
+@njit(cache=True)
+def ssoc_point_row(
+    xi: float,
+    yi: float,
+    xk: float,
+    yk: float,
+    r_i: float,
+    r_k: float,
+    gx: float,
+    gy: float,
+) -> tuple[float, float]:
+    """``ssoc_desired_position`` of one follower (compiled; the kernels' form)."""
+    ux = xk - xi
+    uy = yk - yi
+    dist = math.hypot(ux, uy)
+    coincident = dist < COINCIDENT_TOLERANCE
+    safe = 1.0 if coincident else dist
+    ux /= safe
+    uy /= safe
+    along = r_i - r_k
+    along *= r_i + r_k
+    along /= safe
+    along += safe
+    along *= 0.5
+    along = max(min(along, r_i), -r_i)
+    square = max(r_i * r_i - along * along, 0.0)
+    corner = TANGENT_BAND * r_i
+    chord = _soft_half_chord_row(square, corner)
+    offside = ux * (gy - yi)
+    offside -= uy * (gx - xi)
+    width = SIDE_BAND * r_i
+    if width > 0.0:
+        side = min(max(offside / width, -1.0), 1.0)
+    else:
+        side = math.copysign(1.0, offside)
+    if side == 1.0 or side == -1.0:
+        across = chord * side
+    else:
+        across = offside + side * (
+            chord - _soft_half_chord_row(offside * offside, corner)
+        )
+    px = along * ux
+    px -= across * uy
+    py = along * uy
+    py += across * ux
+    px += xi
+    py += yi
+    band = COINCIDENT_BAND * r_i
+    if dist >= band:
+        return px, py
+    tx = gx - xi
+    ty = gy - yi
+    norm = math.hypot(tx, ty)
+    if norm > COINCIDENT_TOLERANCE:
+        fx, fy = xi + r_i * (tx / norm), yi + r_i * (ty / norm)
+    else:
+        fx, fy = xi + r_i, yi
+    weight = 0.0 if coincident else dist / band
+    return fx + weight * (px - fx), fy + weight * (py - fy)

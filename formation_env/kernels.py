@@ -37,14 +37,14 @@ from numba import njit
 from numpy.typing import NDArray
 
 from .control import law_row
-from .geometry import COINCIDENT_TOLERANCE
+from .geometry import ssoc_point_row
 from .unicycle import FloatArray, step_row, wrap_row
 
 BoolArray = NDArray[np.bool_]
 IndexArray = NDArray[np.intp]
 
 # Columns of the reference rows (reference_store.TABLE_FIELDS).
-_X, _Y, _THETA, _V_R, _OMEGA_R, _SEP, _BEAR, _DEV, _SEP2, _SIDE = range(10)
+_X, _Y, _THETA, _V_R, _OMEGA_R, _SEP, _BEAR, _DEV, _SEP2 = range(9)  # then side
 
 
 _wrap = wrap_row
@@ -104,53 +104,6 @@ def advance(pose: FloatArray, act: FloatArray, dt: float, out: FloatArray) -> No
 
 
 @njit(cache=True)
-def _ssoc_point(
-    xi: float,
-    yi: float,
-    xk: float,
-    yk: float,
-    r_i: float,
-    r_k: float,
-    side: float,
-    gx: float,
-    gy: float,
-) -> tuple[float, float]:
-    """The SSOC circles' intersection, as ``geometry.ssoc_desired_position``."""
-    ux = xk - xi
-    uy = yk - yi
-    dist = math.hypot(ux, uy)
-    coincident = dist < COINCIDENT_TOLERANCE
-    safe = 1.0 if coincident else dist
-    ux /= safe
-    uy /= safe
-    along = r_i - r_k
-    along *= r_i + r_k
-    along /= safe
-    along += safe
-    along *= 0.5
-    along = max(min(along, r_i), -r_i)
-    across = math.sqrt(max(r_i * r_i - along * along, 0.0))
-    if side == 0.0:
-        offside = ux * (gy - yi)
-        offside -= uy * (gx - xi)
-        across = across * math.copysign(1.0, offside)
-    else:
-        across = across * side
-    if not coincident:
-        px = along * ux
-        px -= across * uy
-        py = along * uy
-        py += across * ux
-        return px + xi, py + yi
-    tx = gx - xi
-    ty = gy - yi
-    norm = math.hypot(tx, ty)
-    if norm > COINCIDENT_TOLERANCE:
-        return xi + r_i * (tx / norm), yi + r_i * (ty / norm)
-    return xi + r_i, yi
-
-
-@njit(cache=True)
 def track(
     pose: FloatArray,
     rows: FloatArray,
@@ -168,11 +121,11 @@ def track(
     ``j`` with leader ``i = first[b, j]`` has the SBOC desired pose (4)
     ``p_i + l (cos(theta_i + psi), sin(theta_i + psi))``, ``theta_i -
     beta``; with SSOC (``ssoc[b, j]``, second leader ``k = second[b, j]``)
-    its position is the circles' intersection on the reference's side,
-    with the SBOC position as the prediction. Then the Kanayama error (5)
-    ``R(theta)^T (p_d - p)``, ``wrap(theta_d - theta)``, the observation
-    ``(x_e, y_e, theta_e, v_r, omega_r)`` and ``L = q1 x_e^2 + q2 y_e^2 +
-    q3 theta_e^2`` (13).
+    its position is ``geometry.ssoc_point_row`` (the circles' intersection,
+    continuous in the leaders) with the SBOC position as the prediction.
+    Then the Kanayama error (5) ``R(theta)^T (p_d - p)``, ``wrap(theta_d -
+    theta)``, the observation ``(x_e, y_e, theta_e, v_r, omega_r)`` and
+    ``L = q1 x_e^2 + q2 y_e^2 + q3 theta_e^2`` (13).
 
     Args:
         pose: ``(3, B, n)`` actual poses.
@@ -223,14 +176,13 @@ def _track_formation(
             td = _wrap(ti - rows[_DEV, b, j])
             if ssoc[b, j]:
                 k = second[b, j]
-                xd, yd = _ssoc_point(
+                xd, yd = ssoc_point_row(
                     xi,
                     yi,
                     pose[0, b, k],
                     pose[1, b, k],
                     separation,
                     rows[_SEP2, b, j],
-                    rows[_SIDE, b, j],
                     xd,
                     yd,
                 )

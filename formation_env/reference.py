@@ -18,7 +18,7 @@ from typing import NamedTuple, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
-from .geometry import formation_parameters, reference_side
+from .geometry import formation_parameters, reference_sine
 from .path import LeaderMotion, LeaderPath, LeaderRates
 from .shapes import FormationSchedule, Offsets
 from .unicycle import FloatArray, InputLimits, wrap_angle
@@ -161,6 +161,21 @@ class InteractionGraph:
             raise ValueError(f"a formation needs at least 2 robots, got {n}")
         return cls(((), (0,)) + tuple((j - 2, j - 1) for j in range(2, n)))
 
+    @classmethod
+    def star(cls, n: int) -> InteractionGraph:
+        """The built-in scenarios' default: no chain deeper than the paper's three.
+
+        R2 SBOC on R1 and R3 SSOC on R1, R2 (the paper's three robots, so
+        ``star(3) == chain(3)``), every later robot SBOC on R1. In a
+        ``chain`` each follower's desired pose moves with its leaders' errors
+        (an SSOC point beyond both leaders, as in ``sequential``, by twice the
+        nearer one's), so errors grow down the chain; here every follower is
+        at most two links from R1.
+        """
+        if n < 2:
+            raise ValueError(f"a formation needs at least 2 robots, got {n}")
+        return cls(((), (0,)) + tuple((0, 1) if j == 2 else (0,) for j in range(2, n)))
+
     @property
     def n_robots(self) -> int:
         """Number of robots."""
@@ -223,7 +238,7 @@ class ReferenceTable(NamedTuple):
     bearing: FloatArray  # (T, n) psi_ij
     deviation: FloatArray  # (T, n) beta_ij
     separation2: FloatArray  # (T, n) l_kj to the second leader (= l_ij for SBOC)
-    side: FloatArray  # (T, n) SSOC side of R_i -> R_k: +1, -1, or 0 if collinear
+    side: FloatArray  # (T, n) SSOC side: reference_sine of R_i -> R_k, R_i -> R_j
 
 
 def reference_table(
@@ -285,7 +300,7 @@ def _formation_table(
     separation2[ssoc] = lengths[n:]
     side = np.zeros(separation.shape)
     if ssoc.size:
-        side[ssoc] = reference_side(lead[ssoc], lead[n:], follow[n:])
+        side[ssoc] = reference_sine(lead[ssoc], lead[n:], follow[n:])
     return ReferenceTable(
         time=time,
         pose=pose.transpose(1, 0, 2),

@@ -33,8 +33,9 @@ from .unicycle import PAPER_LIMITS, FloatArray, InputLimits, wrap_angle
 MAX_COORDINATE = 1e6
 """The largest start coordinate accepted, m (observations are float32)."""
 
-GraphSpec = Sequence[Sequence[int]] | None
-"""Leaders of ``R_2 .. R_n``, numbered from 1 as in the paper: ``[[1], [1, 2]]``."""
+GraphSpec = Sequence[Sequence[int]] | str | None
+"""Leaders of ``R_2 .. R_n``, numbered from 1 as in the paper (``[[1], [1, 2]]``),
+a name of ``NAMED_GRAPHS`` (``"star"``, ``"chain"``) or None (``star``)."""
 
 
 @dataclass(frozen=True)
@@ -221,17 +222,24 @@ class Scenario:
         return poses
 
 
+NAMED_GRAPHS = {"star": InteractionGraph.star, "chain": InteractionGraph.chain}
+"""Graphs named by a word: ``star`` (the default) and ``chain`` (the paper's)."""
+
+
 def graph_of(graph: GraphSpec, n: int) -> InteractionGraph:
-    """The interaction graph of ``n`` robots from its spec (None: a chain).
+    """The interaction graph of ``n`` robots from its spec (None: ``star``).
 
     Raises:
         ValueError: the spec is not one or two leaders (1-based) per follower.
     """
     if graph is None:
-        return InteractionGraph.chain(n)
+        return InteractionGraph.star(n)
+    if isinstance(graph, str) and graph in NAMED_GRAPHS:
+        return NAMED_GRAPHS[graph](n)
     allowed = (
-        f"graph must list the leaders of R2..R{n}, numbered from 1: one (SBOC) or "
-        f"two (SSOC) each, e.g. {[[1]] + [[j - 1, j] for j in range(2, n)]}"
+        f"graph must be 'star', 'chain' or list the leaders of R2..R{n}, numbered "
+        f"from 1: one (SBOC) or two (SSOC) each, e.g. "
+        f"{[[1]] + [[j - 1, j] for j in range(2, n)]}"
     )
     try:
         leaders = [

@@ -26,7 +26,7 @@ from .obstacles import as_polygons
 from .path import LeaderPath, PiecewiseLinear, ramped_turn_rate
 from .realism import MAX_DELAY
 from .reference import InteractionGraph
-from .scenario import RealismRanges, Scenario, graph_of
+from .scenario import NAMED_GRAPHS, RealismRanges, Scenario, graph_of
 from .shapes import SHAPES, FormationSchedule, ShapeSwitch, make_shape
 from .unicycle import PAPER_LIMITS, FloatArray, InputLimits, wrap_angle
 
@@ -408,11 +408,11 @@ def _schedule(shapes: _Field, formation: _Field | None, n: int) -> FormationSche
 
 
 def _graph(field: _Field | None, n: int) -> InteractionGraph:
-    """``graph:``: ``chain`` (the paper's) or the leaders of R2..Rn from 1."""
-    if field is None or field.value == "chain":
-        return InteractionGraph.chain(n)
-    if isinstance(field.value, str):
-        raise field.error("must be chain or a list of the leaders of R2..Rn")
+    """``graph:``: ``star`` (the default), ``chain`` or the leaders of R2..Rn from 1."""
+    if field is None:
+        return InteractionGraph.star(n)
+    if isinstance(field.value, str) and field.value not in NAMED_GRAPHS:
+        raise field.error("must be star, chain or a list of the leaders of R2..Rn")
     return field.checked(lambda value: graph_of(value, n))
 
 

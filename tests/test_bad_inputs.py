@@ -81,7 +81,7 @@ SCENARIO_CASES = [
     ("straight", {"speed": 5.0}, "above v_max"),
     ("straight", {"duration": "x"}, r"duration must be a number > 0 \(s\)"),
     ("straight", {"graph": [[1]]}, "graph must list the leaders of R2..R3"),
-    ("straight", {"graph": "chain"}, r"numbered from 1: one \(SBOC\) or two"),
+    ("straight", {"graph": "ring"}, r"graph must be 'star', 'chain' or list"),
     ("straight", {"graph": [1, 2]}, r"e.g. \[\[1\], \[1, 2\]\]"),
     ("straight", {"graph": [[1], [3]]}, r"R3's leaders must be distinct robots"),
     ("straight", {"graph": [[1, 2], [1]]}, "R2's leaders must be distinct"),

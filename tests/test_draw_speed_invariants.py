@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from formation_env import scenarios
-from formation_env.geometry import COLLINEAR_TOLERANCE, formation_parameters
+from formation_env.geometry import formation_parameters
 from formation_env.path import _GAUSS_NODES, _GAUSS_WEIGHTS, MAX_PIECE, PiecewiseLinear
 from formation_env.reference import (
     InteractionGraph,
@@ -113,7 +113,7 @@ def plain_table(sc, time):
     to_j = pose[..., :2] - lead_i[..., :2]
     cross = to_k[..., 0] * to_j[..., 1] - to_k[..., 1] * to_j[..., 0]
     scale = np.linalg.norm(to_k, axis=-1) * np.linalg.norm(to_j, axis=-1)
-    side = np.where(np.abs(cross) > COLLINEAR_TOLERANCE * scale, np.sign(cross), 0.0)
+    side = np.where(scale > 0, cross / np.where(scale > 0, scale, 1.0), 0.0)  # sine
     side = np.where(graph.is_ssoc, side, 0.0)
     return {
         "pose": pose,

@@ -206,6 +206,7 @@ def test_desired_poses_come_from_the_leaders_actual_poses():
     env = formation_env.parallel_env("paper")
     rng = np.random.default_rng(0)
     env.reset(seed=0)
+    checked = 0
     for _ in range(200):
         _, _, _, _, infos = env.step(random_actions(env, rng, spread=0.8))
         p1, p2, p3 = env.sim.poses[0]
@@ -215,12 +216,22 @@ def test_desired_poses_come_from_the_leaders_actual_poses():
             d2[:2], p1[:2] + sep * np.array([np.cos(p1[2] + psi), np.sin(p1[2] + psi)])
         )
         assert abs(float(wrap(d2[2] - (p1[2] - beta)))) < 1e-12
-        l13, _, beta13, l23 = infos["robot_3"]["formation_desired"]
+        l13, psi13, beta13, l23 = infos["robot_3"]["formation_desired"]
         d3 = infos["robot_3"]["desired_pose"]
-        assert np.hypot(*(d3[:2] - p1[:2])) == pytest.approx(l13, abs=1e-9)
+        # Where the circles meet well and the leader frame's prediction is
+        # clearly on one side of the line R1 R2: the intersection on its side.
         gap = np.hypot(*(p2[:2] - p1[:2]))
-        if abs(l13 - l23) + 1e-6 < gap < l13 + l23 - 1e-6:  # the circles meet
-            assert np.hypot(*(d3[:2] - p2[:2])) == pytest.approx(l23, abs=1e-6)
+        foot = (gap**2 + l13**2 - l23**2) / (2.0 * gap)
+        half_chord = np.sqrt(max(l13**2 - foot**2, 0.0))
+        guess = p1[:2] + l13 * np.array([np.cos(p1[2] + psi13), np.sin(p1[2] + psi13)])
+        u = (p2[:2] - p1[:2]) / gap
+        offset = u[0] * (guess[1] - p1[1]) - u[1] * (guess[0] - p1[0])
+        if half_chord > 0.2 * l13 and abs(offset) > 0.2 * l13 and gap > 0.2 * l13:
+            assert np.hypot(*(d3[:2] - p1[:2])) == pytest.approx(l13, abs=1e-9)
+            assert np.hypot(*(d3[:2] - p2[:2])) == pytest.approx(l23, abs=1e-9)
+            side = u[0] * (d3[1] - p1[1]) - u[1] * (d3[0] - p1[0])
+            assert np.sign(side) == np.sign(offset)
+            checked += 1
         assert abs(float(wrap(d3[2] - (p1[2] - beta13)))) < 1e-12
         # The actual formation parameters, by hand.
         for agent, pose in (("robot_2", p2), ("robot_3", p3)):
@@ -234,6 +245,7 @@ def test_desired_poses_come_from_the_leaders_actual_poses():
         assert infos["robot_3"]["formation"][3] == pytest.approx(
             np.hypot(*(p3[:2] - p2[:2]))
         )
+    assert checked >= 30  # the exact case is met often enough to mean something
 
 
 def test_infos_keep_their_keys_shapes_and_types():

@@ -21,6 +21,7 @@ from formation_env.geometry import (
     formation_parameters,
     sboc_desired_pose,
     ssoc_desired_position,
+    ssoc_point_row,
 )
 from formation_env.tracking import CostWeights, kanayama_error, stage_cost
 from formation_env.unicycle import (
@@ -125,11 +126,11 @@ def reference_track(poses, rows, first, second, ssoc, weights):
                 desired[b, 0] = rows[b, 0, :3]
                 continue
             lead_i, lead_k = poses[b, first[b, j]], poses[b, second[b, j]]
-            sep, bear, dev, sep2, side = rows[b, j, 5:10]
+            sep, bear, dev, sep2 = rows[b, j, 5:9]
             desired[b, j] = sboc_desired_pose(lead_i, sep, bear, dev)
             if ssoc[b, j]:
                 desired[b, j, :2] = ssoc_desired_position(
-                    lead_i, lead_k, sep, sep2, side, desired[b, j]
+                    lead_i, lead_k, sep, sep2, desired[b, j]
                 )
     error = kanayama_error(poses, desired)
     return desired, error, stage_cost(error, weights)
@@ -235,12 +236,11 @@ def test_track_hand_case():
     st.lists(st.floats(-50, 50), min_size=6, max_size=6),
     st.floats(0.0, 5.0),
     st.floats(0.0, 5.0),
-    st.sampled_from([-1.0, 0.0, 1.0]),
 )
-def test_ssoc_point_matches_ssoc_desired_position(coords, r_i, r_k, side):
+def test_ssoc_point_matches_ssoc_desired_position(coords, r_i, r_k):
     xi, yi, xk, yk, gx, gy = coords
-    got = kernels._ssoc_point(xi, yi, xk, yk, r_i, r_k, side, gx, gy)
-    want = ssoc_desired_position([xi, yi], [xk, yk], r_i, r_k, side, [gx, gy])
+    got = ssoc_point_row(xi, yi, xk, yk, r_i, r_k, gx, gy)
+    want = ssoc_desired_position([xi, yi], [xk, yk], r_i, r_k, [gx, gy])
     np.testing.assert_allclose(got, want, atol=1e-9)
 
 

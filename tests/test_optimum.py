@@ -78,15 +78,21 @@ def test_the_recorded_motion_gives_the_envs_desired_poses():
 
 def test_the_smoothed_intersection_tends_to_the_exact_one():
     rng = np.random.default_rng(1)
-    for side in (1.0, -1.0, 0.0):
-        for _ in range(5):
+    for kind in ("crossing", "near the line", "near coincident"):
+        for _ in range(8):
             ci, ck, guess = rng.uniform(-2, 2, (3, 2))
             d = np.hypot(*(ck - ci))
             r_i = rng.uniform(0.2, 2)
             r_k = rng.uniform(abs(d - r_i) + 0.1, d + r_i - 0.1)  # circles cross
-            exact = ssoc_desired_position(ci, ck, r_i, r_k, side, guess)
-            point = _smoothed_ssoc(ci, ck, r_i, r_k, side, guess, 1e-7)
-            np.testing.assert_allclose(np.array(ca.DM(point)).ravel(), exact, atol=1e-6)
+            if kind == "near the line":  # the side blend
+                guess = ci + rng.uniform(-2, 2) * (ck - ci) + rng.uniform(-0.1, 0.1)
+            elif kind == "near coincident":  # the blend into the prediction,
+                ck = ci + rng.uniform(-1, 1, 2) * 0.1 * r_i  # the SBOC point
+                r_k = rng.uniform(0.0, 3.0)
+                guess = ci + r_i * (guess - ci) / np.hypot(*(guess - ci))
+            exact = ssoc_desired_position(ci, ck, r_i, r_k, guess)
+            point = _smoothed_ssoc(ci, ck, r_i, r_k, guess, 1e-7)
+            np.testing.assert_allclose(np.array(ca.DM(point)).ravel(), exact, atol=1e-5)
 
 
 def test_optimum_replays_exactly_and_beats_every_policy_on_a_short_paper():

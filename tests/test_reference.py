@@ -415,15 +415,15 @@ def test_reference_table_parameters(case):
         if len(lead) == 2:
             ik = pose[:, k, :2] - pose[:, i, :2]
             cross = ik[:, 0] * d[:, 1] - ik[:, 1] * d[:, 0]
-            side = table.side[:, j]
-            clear = np.abs(cross) > 1e-3 * np.hypot(*ik.T) * np.hypot(*d.T)
-            np.testing.assert_array_equal(side[clear], np.sign(cross[clear]))
+            side = table.side[:, j]  # the sine of the angle at R_i
+            np.testing.assert_allclose(
+                side, cross / (np.hypot(*ik.T) * np.hypot(*d.T)), atol=1e-12
+            )
             got = ssoc_desired_position(
                 pose[:, i],
                 pose[:, k],
                 table.separation[:, j],
                 table.separation2[:, j],
-                side,
                 desired,
             )
             np.testing.assert_allclose(got, pose[:, j, :2], atol=1e-6)

@@ -146,7 +146,7 @@ BAD = [
         ["line 14", "switches[0].end", "> 5"],
     ),
     ("graph: [[1], [1, 2]]", "graph: [[1], [1, 3]]", ["line 15", "graph", "R3"]),
-    ("graph: [[1], [1, 2]]", "graph: star", ["graph", "chain"]),
+    ("graph: [[1], [1, 2]]", "graph: ring", ["graph", "star", "chain"]),
     ("  noise: [0.1, 5.0]", "  noise: [0.1, -5.0]", ["start.noise[1]", ">= 0"]),
     (
         "obstacles: [[[20, 20], [21, 20], [21, 21]]]",

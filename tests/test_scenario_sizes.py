@@ -113,11 +113,34 @@ def _rms_after(env, settle: float) -> float:
     return float(np.sqrt(np.mean(np.square(errors))))
 
 
+SETTLE_TIME = 40.0
+"""s after which the followers are to have converged (episodes last 52-212 s)."""
+
+CONVERGED = 0.25
+"""m: bound on the RMS position error after ``SETTLE_TIME`` (measured at most
+0.19, ``straight`` ``sequential`` with 12 robots, whose last robot sees the
+leader's heading errors 11 m behind it; 0.04 m for two robots)."""
+
+
 @pytest.mark.parametrize("name", FITTED)
 @pytest.mark.parametrize("shape", sorted(SHAPES))
-def test_rhlf_converges_on_two_robots(name, shape):
-    env = formation_env.parallel_env(name, n_robots=2, shape=shape)
-    assert _rms_after(env, 20.0) < 0.1
+def test_rhlf_converges_on_every_size(name, shape):
+    errors = {}
+    for n in SIZES:
+        env = formation_env.parallel_env(name, n_robots=n, shape=shape)
+        errors[n] = _rms_after(env, SETTLE_TIME)
+    assert max(errors.values()) < CONVERGED, errors
+
+
+def test_a_long_chain_does_not_converge_where_the_star_does():
+    """Why ``star`` is the default: in a chain every follower's desired pose
+    moves with its leaders' errors (an SSOC point beyond its leaders, as in
+    ``sequential``, with twice the nearer one's), so errors grow down it."""
+    chain = formation_env.parallel_env(
+        "straight", n_robots=8, shape="sequential", graph="chain"
+    )
+    star = formation_env.parallel_env("straight", n_robots=8, shape="sequential")
+    assert _rms_after(chain, SETTLE_TIME) > 3.0 * _rms_after(star, SETTLE_TIME)
 
 
 def test_rhlf_converges_on_fig1():

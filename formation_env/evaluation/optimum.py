@@ -12,17 +12,17 @@ multiple-shooting form, in two stages:
 
 1. **Graph order.** Followers in index order (leaders come first): with its
    leaders' motion fixed, a follower's desired trajectory is known and its
-   problem is smooth, even for SSOC, whose desired point is not smooth in
-   the leaders' positions where the two circles are tangent (the collinear
-   shapes of ``paper``). Each is solved from several starts (the inputs of
-   a few policies' rollouts and of holding still): a follower led by ``R_1``
-   alone gets its own exact minimum, a bound on its ``J`` under any policy.
+   problem is smooth, even for SSOC, whose desired point is only
+   piecewise smooth in the leaders' positions. Each is solved from several
+   starts (the inputs of a few policies' rollouts and of holding still): a
+   follower led by ``R_1`` alone gets its own exact minimum, a bound on its
+   ``J`` under any policy.
 2. **Joint refinement.** A follower led by another follower could pay more
    so that the one it leads pays less. All followers together, from the
    graph-order solution, with the SSOC intersection smoothed by ``eps``
-   (the clip of the chord's foot and the square root of the half chord
-   made smooth, the collinear tie-break a ``tanh``), ``eps`` decreasing (a
-   homotopy); after each stage the inputs are replayed in the env.
+   (the clip of the chord's foot and the floor of the half chord's square
+   made smooth), ``eps`` decreasing (a homotopy); after each stage the
+   inputs are replayed in the env.
 
 Every candidate is replayed through ``parallel_env(scenario)`` reset with
 the seed: the replayed ``J`` is the truth, and the least replayed total is
@@ -45,13 +45,19 @@ import numpy as np
 from ..config import RealismOptions
 from ..env import FormationEnv
 from ..files import atomic_write_bytes, atomic_write_text
-from ..geometry import sboc_desired_pose, ssoc_desired_position
+from ..geometry import (
+    COINCIDENT_BAND,
+    SIDE_BAND,
+    TANGENT_BAND,
+    sboc_desired_pose,
+    ssoc_desired_position,
+)
 from ..kernels import STATE_ROWS
 from ..policy import resolve_policy
 from ..unicycle import FloatArray, unicycle_step
 
 # Columns of the reference rows (reference_store.TABLE_FIELDS).
-_SEP, _BEAR, _DEV, _SEP2, _SIDE = 5, 6, 7, 8, 9
+_SEP, _BEAR, _DEV, _SEP2 = 5, 6, 7, 8
 
 DEFAULT_STARTS = ("rhlf", "rhlf-rh", "kanayama", "hold")
 """Starting inputs of the graph-order solves: the rollouts of these policies
@@ -246,7 +252,6 @@ def desired_poses(motion: EpisodeMotion, poses: FloatArray, j: int) -> FloatArra
             poses[1:, motion.second[j]],
             rows[:, _SEP],
             rows[:, _SEP2],
-            rows[:, _SIDE],
             sboc,
         )
     return sboc
@@ -377,32 +382,52 @@ def graph_order(
 
 
 def _smoothed_ssoc(
-    lead_i: Any, lead_k: Any, r_i: Any, r_k: Any, side: float, guess: Any, eps: Any
+    lead_i: Any, lead_k: Any, r_i: Any, r_k: Any, guess: Any, eps: Any
 ) -> Any:
-    """The SSOC intersection of ``geometry.ssoc_desired_position``, smoothed by ``eps``.
+    """The SSOC point of ``geometry.ssoc_desired_position``, smoothed by ``eps``.
 
-    The chord's foot ``(d^2 + l_ij^2 - l_kj^2) / (2 d)`` is clipped to
-    ``[-l_ij, l_ij]`` by smooth minimum and maximum, the half chord is
-    ``sqrt(smooth max(l_ij^2 - foot^2, 0))``, and on a collinear reference
-    (side 0) its sign is ``tanh(offside / eps)``; as ``eps -> 0`` it is the
-    exact point wherever the leaders do not coincide.
+    The chord's foot ``(d^2 + l_ij^2 - l_kj^2) / (2 d)`` and the side ``s``
+    are clipped by smooth minima and maxima and ``l_ij^2 - foot^2`` is kept
+    above 0 by a smooth maximum; the rest is the env's rule (the soft half
+    chord, the side of the prediction ``guess`` blended across the line, the
+    blend into ``guess`` of near-coincident leaders), which is continuous
+    already. As ``eps -> 0`` it is the env's point.
     """
     from baselines.symbolic import require_casadi
 
     ca = require_casadi()
+    r_i, r_k = float(r_i), float(r_k)
+
+    def clip(value: Any, bound: float) -> Any:
+        value = 0.5 * (value + bound - ca.sqrt((value - bound) ** 2 + eps**2))
+        return 0.5 * (value - bound + ca.sqrt((value + bound) ** 2 + eps**2))
+
+    def soft_chord(square: Any) -> Any:
+        if corner <= 0.0:
+            return ca.sqrt(square)
+        quadratic = square * (1.5 - 0.5 * square / corner**2) / corner
+        return ca.if_else(square >= corner**2, ca.sqrt(square), quadratic)
+
     ux, uy = lead_k[0] - lead_i[0], lead_k[1] - lead_i[1]
     dist = ca.sqrt(ux * ux + uy * uy)
     ux, uy = ux / dist, uy / dist
-    along = 0.5 * ((r_i - r_k) * (r_i + r_k) / dist + dist)
-    along = 0.5 * (along + r_i - ca.sqrt((along - r_i) ** 2 + eps**2))
-    along = 0.5 * (along - r_i + ca.sqrt((along + r_i) ** 2 + eps**2))
+    along = clip(0.5 * ((r_i - r_k) * (r_i + r_k) / dist + dist), r_i)
     square = r_i * r_i - along * along
-    across = ca.sqrt(0.5 * (square + ca.sqrt(square * square + eps**4)))
+    square = 0.5 * (square + ca.sqrt(square * square + eps**4))
+    corner = TANGENT_BAND * r_i
+    chord = soft_chord(square)
     offside = ux * (guess[1] - lead_i[1]) - uy * (guess[0] - lead_i[0])
-    across = across * (ca.tanh(offside / eps) if side == 0 else side)
-    return ca.vertcat(
-        lead_i[0] + along * ux - across * uy, lead_i[1] + along * uy + across * ux
-    )
+    width = SIDE_BAND * r_i
+    side = clip(offside / width, 1.0) if width > 0.0 else 1.0
+    across = offside + side * (chord - soft_chord(offside * offside))
+    x = lead_i[0] + along * ux - across * uy
+    y = lead_i[1] + along * uy + across * ux
+    band = COINCIDENT_BAND * r_i
+    if band > 0.0:
+        weight = dist / band
+        x = ca.if_else(dist < band, guess[0] + weight * (x - guess[0]), x)
+        y = ca.if_else(dist < band, guess[1] + weight * (y - guess[1]), y)
+    return ca.vertcat(x, y)
 
 
 def _joint_solver(motion: EpisodeMotion) -> Any:
@@ -443,7 +468,6 @@ def _joint_solver(motion: EpisodeMotion) -> Any:
                     second[:, t],
                     rows[t, _SEP],
                     rows[t, _SEP2],
-                    rows[t, _SIDE],
                     (x_d, y_d),
                     eps,
                 )
