@@ -7,19 +7,41 @@
 * ``agents.load_policy(path)``: a trained agent with the common policy
   interface (``act`` on arrays, ``__call__`` on PettingZoo dicts); ``path`` is
   a directory from ``formation train`` or a shipped model (``"ppo"``,
-  ``"ppo-residual"``).
+  ``"ppo-residual"``, ``"gain-schedule"``).
 """
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from .policy import PolicyHead, TrainedPolicy, load_policy
+from .policy import PolicyHead, TrainedPolicy
+from .policy import load_policy as _load_trained
 
 if TYPE_CHECKING:
     from .vec_env import FormationVecEnv
 
 __all__ = ["FormationVecEnv", "PolicyHead", "TrainedPolicy", "load_policy"]
+
+
+def load_policy(path: str | Path, *, trust_pickles: bool = False) -> Any:
+    """Load a trained agent: a directory of ``formation train``, a name, a ``.onnx``.
+
+    A ``gain-schedule`` agent (``formation train --kind gain-schedule``) is
+    read by ``agents.gain_schedule.load_gain_schedule``; every other one by
+    ``agents.policy.load_policy`` (which says what is safe to load).
+    """
+    from .gain_schedule import is_gain_schedule, load_gain_schedule
+    from .policy import resolve_model_dir
+
+    if not str(path).endswith(".onnx"):
+        try:
+            directory = resolve_model_dir(path)
+        except FileNotFoundError:
+            directory = None
+        if directory is not None and is_gain_schedule(directory):
+            return load_gain_schedule(directory)
+    return _load_trained(path, trust_pickles=trust_pickles)
 
 
 def __getattr__(name: str) -> Any:

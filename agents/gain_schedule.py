@@ -107,17 +107,19 @@ class GainNetwork:
     @classmethod
     def from_vector(cls, vector: FloatArray, hidden: list[int]) -> GainNetwork:
         """The network of ``vector``: its parameters flattened in ``shapes`` order."""
+        shapes = cls.shapes(hidden)
+        needed = sum(int(np.prod(shape)) for shape in shapes)
+        if len(vector) != needed:
+            raise ValueError(
+                f"{len(vector)} parameters for the {needed} of the layers {hidden}"
+            )
         arrays, at = [], 0
-        for shape in cls.shapes(hidden):
+        for shape in shapes:
             size = int(np.prod(shape))
             arrays.append(
                 np.array(vector[at : at + size], dtype=np.float64).reshape(shape)
             )
             at += size
-        if at != len(vector):
-            raise ValueError(
-                f"{len(vector)} parameters for {at} in the layers {hidden}"
-            )
         return cls(tuple(arrays[0::2]), tuple(arrays[1::2]))
 
     def vector(self) -> FloatArray:

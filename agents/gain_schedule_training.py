@@ -30,7 +30,7 @@ import sys
 import time
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import yaml
@@ -82,6 +82,13 @@ class GainScheduleConfig:
             run each of them).
         es_sigma: Standard deviation of the perturbations.
         es_lr: Adam learning rate of the ES step.
+        late_weight: Shaping of the ES fitness only: ``-mean(log J +
+            late_weight * log J_late)``, ``J_late`` the part of ``J`` from
+            ``late_after`` s on (the steady state, where ``J`` pays little
+            but the RMS error after 20 s is measured).
+        late_after: When the late part starts, s. Validation keeps only
+            the snapshots whose median ``J_late / J_late,rhlf-rh`` is at
+            most 1 (all, if none is), then the least median ``J`` ratio.
         generations: ES generations (0: distillation only).
         eval_every: Generations between validations.
         validation_seeds: Validation seeds per group of ``scenario_options``.
@@ -99,6 +106,8 @@ class GainScheduleConfig:
     es_episodes: int = 32
     es_sigma: float = 0.02
     es_lr: float = 0.01
+    late_weight: float = 0.0
+    late_after: float = 20.0
     generations: int = 200
     eval_every: int = 10
     validation_seeds: int = 48
@@ -126,12 +135,18 @@ class GainScheduleConfig:
                 f"config es_population must be even (antithetic pairs), got "
                 f"{self.es_population}"
             )
-        for name in ("bc_lr", "es_sigma", "es_lr"):
+        for name in ("bc_lr", "es_sigma", "es_lr", "late_weight", "late_after"):
             value = getattr(self, name)
+            zero = name.startswith("late")
             if not (
-                isinstance(value, (int, float)) and np.isfinite(value) and value > 0
+                isinstance(value, (int, float))
+                and np.isfinite(value)
+                and (value >= 0 if zero else value > 0)
             ):
-                raise ValueError(f"config {name} must be a number > 0, got {value!r}")
+                bound = ">= 0" if zero else "> 0"
+                raise ValueError(
+                    f"config {name} must be a number {bound}, got {value!r}"
+                )
         if not self.hidden or not all(
             isinstance(h, int) and not isinstance(h, bool) and h > 0
             for h in self.hidden
@@ -196,29 +211,47 @@ def _seed_options(
     return seeds, options
 
 
-def rollout(
-    act: Any, env: BatchedFormationEnv, seeds: list[int], record: bool = False
-) -> tuple[np.ndarray, np.ndarray | None, int]:
-    """Total ``J`` per formation of ``act`` (``(N, 5) -> (N, 2)``) from ``seeds``.
+class Rollout(NamedTuple):
+    """What ``rollout`` measured, per formation."""
 
-    With ``record``, also every observation seen, ``(steps * B * m, 5)``; and
-    the env steps taken (one per follower and control step).
+    cost: np.ndarray  # (B,) the paper's J (9) of the episode
+    late_cost: np.ndarray  # (B,) its part from late_after s on
+    states: np.ndarray | None  # (steps * B * m, 5) every observation, if recorded
+    steps: int  # env steps taken (one per follower and control step)
+
+
+def rollout(
+    act: Any,
+    env: BatchedFormationEnv,
+    seeds: list[int],
+    record: bool = False,
+    late_after: float = 20.0,
+) -> Rollout:
+    """``J`` per formation of ``act`` (``(N, 5) -> (N, 2)``) from ``seeds``.
+
+    Also the part of ``J`` from ``late_after`` s on, and with ``record``
+    every observation seen.
     """
+    late_step = round(late_after / env.dt)
     obs = env.reset(seed=list(seeds))
     total = np.zeros(env.num_formations)
+    late = np.zeros(env.num_formations)
     seen = []
     count = 0
     while True:
-        count += 1
         flat = np.asarray(obs, dtype=np.float64).reshape(-1, 5)
         if record:
             seen.append(flat)
         out = env.step(np.asarray(act(flat)).reshape(obs.shape[:-1] + (2,)))
-        total -= out.reward.sum(axis=1)
+        count += 1
+        cost = -out.reward.sum(axis=1)
+        total += cost
+        if count > late_step:
+            late += cost
         ended = out.truncated | out.terminated
         if ended.all():
-            steps = (len(seen) if record else count) * flat.shape[0]
-            return total, (np.concatenate(seen) if record else None), steps
+            states = np.concatenate(seen) if record else None
+            return Rollout(total, late, states, count * flat.shape[0])
         if ended.any():
             raise ValueError("the training episodes end at different steps")
         obs = out.observation
@@ -402,11 +435,19 @@ def _train(
         len(val_seeds), "random", val_options, auto_reset=False
     )
     teacher = RHLFPolicy(mode="receding-horizon")
-    base_j, _, _ = rollout(teacher.act, val_env, val_seeds)
+    base = rollout(teacher.act, val_env, val_seeds, late_after=cfg.late_after)
 
-    def validate(network: GainNetwork) -> float:
-        costs, _, _ = rollout(GainSchedulePolicy(network).act, val_env, val_seeds)
-        return float(np.median(costs / base_j))
+    def validate(network: GainNetwork) -> tuple[float, float]:
+        mine = rollout(
+            GainSchedulePolicy(network).act,
+            val_env,
+            val_seeds,
+            late_after=cfg.late_after,
+        )
+        return (
+            float(np.median(mine.cost / base.cost)),
+            float(np.median(mine.late_cost / base.late_cost)),
+        )
 
     # 1. Behaviour cloning on rhlf-rh's states, then DAgger on the student's.
     seeds, options = _seed_options(
@@ -414,7 +455,7 @@ def _train(
     )
     next_seed += len(seeds)
     env = BatchedFormationEnv(len(seeds), "random", options, auto_reset=False)
-    _, states, _ = rollout(teacher.act, env, seeds, record=True)
+    states = rollout(teacher.act, env, seeds, record=True).states
     assert states is not None
     labels = teacher_log_margins(states)
     network = fit(states, labels, cfg, seed, None)
@@ -422,13 +463,14 @@ def _train(
     env_steps = 0
 
     def score(stage: str, generation: int) -> None:
-        ratio = validate(network)
+        ratio, late = validate(network)
         entry = {
             "stage": stage,
             "generation": generation,
             "env_steps": env_steps,
             "seconds": round(time.perf_counter() - start, 1),
             "validation_median_ratio": round(ratio, 6),
+            "validation_median_late_ratio": round(late, 6),
         }
         curve.append(entry)
         snapshot = out / "checkpoints" / f"{stage}_{generation:05d}"
@@ -436,7 +478,7 @@ def _train(
         entry["snapshot"] = str(snapshot.relative_to(out))
         say(
             f"{KIND}: {stage} {generation}: validation median J / J_rhlf-rh "
-            f"{ratio:.4f} ({entry['seconds']:.0f} s)"
+            f"{ratio:.4f}, late {late:.4f} ({entry['seconds']:.0f} s)"
         )
 
     score("bc", 0)
@@ -446,9 +488,9 @@ def _train(
         )
         next_seed += len(seeds)
         env = BatchedFormationEnv(len(seeds), "random", options, auto_reset=False)
-        _, visited, _ = rollout(
+        visited = rollout(
             GainSchedulePolicy(network).act, env, seeds, record=True
-        )
+        ).states
         assert visited is not None
         states = np.concatenate([states, visited])
         labels = np.concatenate([labels, teacher_log_margins(visited)])
@@ -477,12 +519,16 @@ def _train(
         )
         seeds = [next_seed + k for k in range(len(seeds0))]
         next_seed += len(seeds0)
-        costs, _, taken = rollout(
+        result = rollout(
             population_act(vectors, hidden, len(seeds0) * env.n_agents),
             env,
             [s for _ in range(pop) for s in seeds],
+            late_after=cfg.late_after,
         )
-        fitness = -np.log(costs.reshape(pop, len(seeds0))).mean(axis=1)
+        taken = result.steps
+        late = np.log(np.maximum(result.late_cost, 1e-300))
+        log_j = np.log(result.cost) + cfg.late_weight * late
+        fitness = -log_j.reshape(pop, len(seeds0)).mean(axis=1)
         ranks = _centered_ranks(fitness)
         weight = ranks[: pop // 2] - ranks[pop // 2 :]
         gradient = weight @ eps / (pop * cfg.es_sigma)
@@ -493,7 +539,8 @@ def _train(
         if generation % cfg.eval_every == 0 or generation == cfg.generations:
             score("es", generation)
 
-    best = min(curve, key=lambda e: e["validation_median_ratio"])
+    steady = [e for e in curve if e["validation_median_late_ratio"] <= 1.0]
+    best = min(steady or curve, key=lambda e: e["validation_median_ratio"])
     for name in (WEIGHTS_FILE, HEAD_FILE):
         shutil.copyfile(out / best["snapshot"] / name, out / name)
     seconds = time.perf_counter() - start
@@ -508,9 +555,10 @@ def _train(
         "validation": {
             "seeds": f"random {VALIDATION_SEED_START} ... "
             f"{VALIDATION_SEED_START + cfg.validation_seeds - 1} per group",
-            "rhlf_rh_mean_J": round(float(np.mean(base_j)), 6),
+            "rhlf_rh_mean_J": round(float(np.mean(base.cost)), 6),
             "chosen": best["snapshot"],
             "chosen_median_ratio": best["validation_median_ratio"],
+            "chosen_median_late_ratio": best["validation_median_late_ratio"],
             "curve": curve,
         },
     }
