@@ -2,7 +2,7 @@
 
 ::
 
-    .venv/bin/python scripts/realism_table.py [--seeds 5] [--actuator]
+    .venv/bin/python scripts/realism_table.py [--seeds 5] [--actuator STD]
 
 runs ``baselines.RHLFPolicy`` (feedback mode) with the harness
 (``formation_env.evaluation.evaluate``) on ``paper`` for every pose-noise
