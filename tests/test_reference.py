@@ -608,7 +608,21 @@ def test_interaction_graph_chain_and_indices():
         InteractionGraph.chain(1)
 
 
+def test_interaction_graph_star():
+    g = InteractionGraph.star(5)
+    assert g.leaders == ((), (0,), (0, 1), (0,), (0,))
+    assert InteractionGraph.star(3) == InteractionGraph.chain(3)  # the paper's
+    assert InteractionGraph.star(2).leaders == ((), (0,))
+    with pytest.raises(ValueError, match="at least 2"):
+        InteractionGraph.star(1)
+
+
 def test_graph_option_of_the_scenarios():
+    assert scenarios.straight(n_robots=6).graph == InteractionGraph.star(6)
+    assert scenarios.straight(n_robots=6, graph="chain").graph == (
+        InteractionGraph.chain(6)
+    )
+    assert scenarios.circle(n_robots=5, graph="star").graph == InteractionGraph.star(5)
     sc = scenarios.straight(n_robots=4, graph=[[1], [1], [2, 3]])
     assert sc.graph.leaders == ((), (0,), (0,), (1, 2))
     with pytest.raises(ValueError, match="R2"):

@@ -185,6 +185,19 @@ def test_a_bad_field_is_named_with_its_line(tmp_path, old, new, words):
         formation_env.parallel_env(str(path))
 
 
+@pytest.mark.parametrize("word", ["star", "chain", None])
+def test_a_graph_by_name(tmp_path, word):
+    from formation_env.reference import InteractionGraph
+
+    text = (
+        GOOD.replace("robots: 3", "robots: 5")
+        .replace("[[-1.0, 0.0], [-2.0, 0.0]]", "[[-1, 0], [-2, 0], [-3, 0], [-4, 0]]")
+        .replace("graph: [[1], [1, 2]]", "" if word is None else f"graph: {word}")
+    )
+    graph = load_scenario(_write(tmp_path, text)).graph
+    assert graph == getattr(InteractionGraph, word or "star")(5)
+
+
 def test_missing_empty_and_non_mapping_files(tmp_path):
     with pytest.raises(ScenarioFileError, match="cannot read"):
         load_scenario(tmp_path / "none.yaml")
