@@ -190,10 +190,11 @@ def test_a_graph_by_name(tmp_path, word):
     from formation_env.reference import InteractionGraph
 
     text = (
-        GOOD.replace("robots: 3", "robots: 5")
-        .replace("[[-1.0, 0.0], [-2.0, 0.0]]", "[[-1, 0], [-2, 0], [-3, 0], [-4, 0]]")
-        .replace("graph: [[1], [1, 2]]", "" if word is None else f"graph: {word}")
+        "robots: 5\npath:\n  speed: 0.3\n  segments:\n"
+        "    - straight: {length: 5.0}\nshapes:\n  w: {family: wedge}\n"
     )
+    if word is not None:
+        text += f"graph: {word}\n"
     graph = load_scenario(_write(tmp_path, text)).graph
     assert graph == getattr(InteractionGraph, word or "star")(5)
 
