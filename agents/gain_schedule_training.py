@@ -11,11 +11,15 @@ seeds of ``formation_env.comparison``):
 2. **Evolution strategies on J**: antithetic Gaussian perturbations of the
    network's parameters, each scored by the paper's ``J`` (9) of whole
    episodes (``BatchedFormationEnv``, every perturbation on the same
-   training episodes: common random numbers), the fitness ``-mean log J``
-   ranked, then an Adam step. Every ``eval_every`` generations the network
-   is scored on the validation seeds (``VALIDATION_SEED_START + k``) by the
-   median of ``J / J_rhlf-rh``; the best one (the earliest among equals;
-   the distilled network is the first one scored) is the agent.
+   training episodes: common random numbers), the fitness ``-mean(log J +
+   late_weight * log J_late)`` (``J_late``: the part of ``J`` from
+   ``late_after`` s on) ranked, then an Adam step. Every ``eval_every``
+   generations the network is scored on the validation seeds
+   (``VALIDATION_SEED_START + k``, ``validation_seeds`` per group of
+   ``scenario_options``) by each group's median of ``J / J_rhlf-rh``; among
+   the snapshots whose median late ratio ``J_late / J_late,rhlf-rh`` is at
+   most 1, the one with the least worst group's median (the earliest among
+   equals) is the agent. The distilled network is the first one scored.
 
 ``train.json`` records the command, seed, wall time, the recipe and the
 curve (generation, env steps, seconds, validation ratio).
@@ -74,7 +78,8 @@ class GainScheduleConfig:
         bc_episodes: Episodes of ``rhlf-rh`` whose states are labelled.
         dagger_rounds: Rounds of student rollouts labelled by the search.
         dagger_episodes: Episodes per DAgger round.
-        bc_epochs: Passes over the data set per fit.
+        bc_epochs: Passes over the data set per fit (0: no distillation, the
+            network keeps torch's initialization; an ablation).
         bc_batch: Minibatch size of the fit.
         bc_lr: Adam learning rate of the fit.
         es_population: Perturbations per generation (even: antithetic pairs).
@@ -116,16 +121,16 @@ class GainScheduleConfig:
         counts = (
             "bc_episodes",
             "dagger_episodes",
-            "bc_epochs",
             "bc_batch",
             "es_population",
             "es_episodes",
             "eval_every",
             "validation_seeds",
         )
-        for name in (*counts, "dagger_rounds", "generations"):
+        zeros = ("bc_epochs", "dagger_rounds", "generations")
+        for name in (*counts, *zeros):
             value = getattr(self, name)
-            low = 0 if name in ("dagger_rounds", "generations") else 1
+            low = 0 if name in zeros else 1
             if not isinstance(value, int) or isinstance(value, bool) or value < low:
                 raise ValueError(
                     f"config {name} must be an integer >= {low}, got {value!r}"
@@ -437,15 +442,17 @@ def _train(
     teacher = RHLFPolicy(mode="receding-horizon")
     base = rollout(teacher.act, val_env, val_seeds, late_after=cfg.late_after)
 
-    def validate(network: GainNetwork) -> tuple[float, float]:
+    def validate(network: GainNetwork) -> tuple[list[float], float]:
+        """Per group the median J / J_rhlf-rh; the median late ratio of all."""
         mine = rollout(
             GainSchedulePolicy(network).act,
             val_env,
             val_seeds,
             late_after=cfg.late_after,
         )
+        ratios = (mine.cost / base.cost).reshape(len(groups), -1)
         return (
-            float(np.median(mine.cost / base.cost)),
+            [float(r) for r in np.median(ratios, axis=1)],
             float(np.median(mine.late_cost / base.late_cost)),
         )
 
@@ -463,14 +470,16 @@ def _train(
     env_steps = 0
 
     def score(stage: str, generation: int) -> None:
-        ratio, late = validate(network)
+        per_group, late = validate(network)
+        ratio = max(per_group)
         entry = {
             "stage": stage,
             "generation": generation,
             "env_steps": env_steps,
             "seconds": round(time.perf_counter() - start, 1),
-            "validation_median_ratio": round(ratio, 6),
-            "validation_median_late_ratio": round(late, 6),
+            "validation_ratio": round(ratio, 6),
+            "validation_group_ratios": [round(r, 6) for r in per_group],
+            "validation_late_ratio": round(late, 6),
         }
         curve.append(entry)
         snapshot = out / "checkpoints" / f"{stage}_{generation:05d}"
@@ -478,7 +487,8 @@ def _train(
         entry["snapshot"] = str(snapshot.relative_to(out))
         say(
             f"{KIND}: {stage} {generation}: validation median J / J_rhlf-rh "
-            f"{ratio:.4f}, late {late:.4f} ({entry['seconds']:.0f} s)"
+            f"per group {' '.join(f'{r:.4f}' for r in per_group)}, late "
+            f"{late:.4f} ({entry['seconds']:.0f} s)"
         )
 
     score("bc", 0)
@@ -539,8 +549,8 @@ def _train(
         if generation % cfg.eval_every == 0 or generation == cfg.generations:
             score("es", generation)
 
-    steady = [e for e in curve if e["validation_median_late_ratio"] <= 1.0]
-    best = min(steady or curve, key=lambda e: e["validation_median_ratio"])
+    steady = [e for e in curve if e["validation_late_ratio"] <= 1.0]
+    best = min(steady or curve, key=lambda e: e["validation_ratio"])
     for name in (WEIGHTS_FILE, HEAD_FILE):
         shutil.copyfile(out / best["snapshot"] / name, out / name)
     seconds = time.perf_counter() - start
@@ -557,15 +567,15 @@ def _train(
             f"{VALIDATION_SEED_START + cfg.validation_seeds - 1} per group",
             "rhlf_rh_mean_J": round(float(np.mean(base.cost)), 6),
             "chosen": best["snapshot"],
-            "chosen_median_ratio": best["validation_median_ratio"],
-            "chosen_median_late_ratio": best["validation_median_late_ratio"],
+            "chosen_ratio": best["validation_ratio"],
+            "chosen_late_ratio": best["validation_late_ratio"],
             "curve": curve,
         },
     }
     atomic_write_text(out / "train.json", json.dumps(record, indent=2))
     say(
         f"{KIND}: kept {best['snapshot']} (validation median J / J_rhlf-rh "
-        f"{best['validation_median_ratio']:.4f}) after {seconds:.0f} s"
+        f"{best['validation_ratio']:.4f} in its worst group) after {seconds:.0f} s"
     )
     return TrainResult(
         out=out, timesteps=env_steps, seconds=seconds, steps_this_run=env_steps

@@ -31,6 +31,7 @@ DEFAULT_POLICIES = (
     "ppo",
     "ppo-residual",
     "ppo-rh-residual",
+    "gain-schedule",
 )
 """What ``formation compare`` runs by default (``ppo*`` are the shipped agents)."""
 

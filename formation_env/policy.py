@@ -291,6 +291,13 @@ NAMED_POLICIES: dict[str, NamedPolicy] = {
         "a learned correction (agents/models/ppo-rh-residual)",
         args=("ppo-rh-residual",),
     ),
+    "gain-schedule": NamedPolicy(
+        "agents.gain_schedule:load_gain_schedule",
+        "the shipped learned gain schedule: the RH-LF law (14) with margins from "
+        "a network distilled from rhlf-rh and tuned on J (agents/models/"
+        "gain-schedule)",
+        args=("gain-schedule",),
+    ),
 }
 """Every policy ``resolve_policy`` knows by name: the baselines, then the
 trained agents that ship with the package."""

@@ -95,10 +95,10 @@ def main() -> None:
         )
         top.set_ylabel("J on paper (held out)")
         bottom.plot(
-            x, [e["validation_median_ratio"] for e in curve], "o-", ms=3, color="C0"
+            x, [e["validation_ratio"] for e in curve], "o-", ms=3, color="C0"
         )
         bottom.axhline(1.0, color="C1", ls="--", lw=1)
-        bottom.set_ylabel("validation median J / J_rhlf-rh")
+        bottom.set_ylabel("validation: worst group's median J / J_rhlf-rh")
         bottom.set_xlabel(label)
     axes[0, 1].legend(loc="center left", bbox_to_anchor=(1.02, 0.5), fontsize=8)
     with atomic_path(args.out / "learning_curve.png") as tmp:
