@@ -39,11 +39,17 @@ LEARNED_LEFT_OUT = missing(*LEARNED_NEEDS)
 
 
 def _default_compared() -> tuple[str, ...]:
-    """The baselines, and the shipped PPO agents where the rl extra is installed."""
+    """The policies ``formation run`` compares by default.
+
+    The baselines, the learned gain schedule (numpy and safetensors: no
+    torch) and the shipped PPO agents, each where what it needs is installed.
+    """
     baselines = ("rhlf", "rhlf-rh", "kanayama")
-    if LEARNED_LEFT_OUT:
+    if missing("safetensors"):
         return baselines
-    return (*baselines, "ppo", "ppo-residual")
+    if LEARNED_LEFT_OUT:
+        return (*baselines, "gain-schedule")
+    return (*baselines, "gain-schedule", "ppo", "ppo-residual")
 
 
 COMPARED = _default_compared()
