@@ -277,7 +277,7 @@ def load_gain_schedule(path: str | Path) -> GainSchedulePolicy:
     from safetensors import SafetensorError
     from safetensors.numpy import load_file
 
-    from .policy import resolve_model_dir
+    from .policy import read_head, resolve_model_dir
 
     directory = resolve_model_dir(path)
     head_file, weights_file = directory / HEAD_FILE, directory / WEIGHTS_FILE
@@ -286,20 +286,7 @@ def load_gain_schedule(path: str | Path) -> GainSchedulePolicy:
             raise FileNotFoundError(
                 f"{directory} is not a {KIND} agent: no {file.name}"
             )
-    allowed = sorted(GainHead.__dataclass_fields__)
-    try:
-        raw = json.loads(head_file.read_text())
-        if not isinstance(raw, dict):
-            raise ValueError(f"it must hold a JSON object with the keys {allowed}")
-        unknown = sorted(set(raw) - set(allowed))
-        if unknown:
-            raise ValueError(f"unknown key(s) {unknown}; the keys are {allowed}")
-        values: dict[str, Any] = {
-            k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()
-        }
-        head = GainHead(**values)
-    except (json.JSONDecodeError, UnicodeDecodeError, TypeError, ValueError) as e:
-        raise ValueError(f"{head_file} is not a valid {KIND} policy file: {e}") from e
+    head = read_head(head_file, GainHead, f"{KIND} policy file")
     try:
         tensors = load_file(str(weights_file))
         layers = len(head.hidden) + 1

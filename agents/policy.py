@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
@@ -29,6 +29,9 @@ from .network import ACTOR_FILE, ActorNetwork, actor_from_model_zip
 if TYPE_CHECKING:
     from .onnx_policy import OnnxPolicy
     from .rllib.loading import RLlibPolicy
+
+Head = TypeVar("Head")
+"""A head dataclass read by ``read_head``."""
 
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 """Where the shipped models live (``agents/models/NAME``)."""
@@ -192,6 +195,31 @@ class TrainedPolicy:
         return f"TrainedPolicy({self.head.kind}, {self.path!r})"
 
 
+def read_head(path: str | Path, head_type: type[Head], label: str) -> Head:
+    """A head dataclass from its JSON file (``policy.json``), fields checked.
+
+    Lists become tuples. A file that is not a JSON object, or has an unknown
+    or wrong field, is refused naming the file and what was wrong.
+
+    Raises:
+        ValueError: ``"{path} is not a valid {label}: ..."``.
+    """
+    allowed = sorted(vars(head_type)["__dataclass_fields__"])
+    try:
+        raw = json.loads(Path(path).read_text())
+        if not isinstance(raw, dict):
+            raise ValueError(f"it must hold a JSON object with the keys {allowed}")
+        unknown = sorted(set(raw) - set(allowed))
+        if unknown:
+            raise ValueError(f"unknown key(s) {unknown}; the keys are {allowed}")
+        fields: dict[str, Any] = {
+            k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()
+        }
+        return head_type(**fields)
+    except (json.JSONDecodeError, UnicodeDecodeError, TypeError, ValueError) as error:
+        raise ValueError(f"{path} is not a valid {label}: {error}") from error
+
+
 def save_head(directory: Path, head: PolicyHead) -> None:
     """Write ``policy.json`` (atomically: a temporary file, then a rename)."""
     atomic_write_text(Path(directory) / POLICY_FILE, json.dumps(asdict(head), indent=2))
@@ -278,20 +306,7 @@ def load_policy(
         raise FileNotFoundError(
             f"{directory} is not a trained agent: no {ACTOR_FILE} (nor {MODEL_FILE})"
         )
-    allowed = sorted(PolicyHead.__dataclass_fields__)
-    try:
-        raw = json.loads(head_file.read_text())
-        if not isinstance(raw, dict):
-            raise ValueError(f"it must hold a JSON object with the keys {allowed}")
-        unknown = sorted(set(raw) - set(allowed))
-        if unknown:
-            raise ValueError(f"unknown key(s) {unknown}; the keys are {allowed}")
-        fields: dict[str, Any] = {
-            k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()
-        }
-        head = PolicyHead(**fields)
-    except (json.JSONDecodeError, UnicodeDecodeError, TypeError, ValueError) as error:
-        raise ValueError(f"{head_file} is not a valid policy file: {error}") from error
+    head = read_head(head_file, PolicyHead, "policy file")
     if actor_file.is_file():
         actor = ActorNetwork.load(actor_file)
     else:

@@ -40,6 +40,7 @@ from .policy import (
     POLICY_FILE,
     check_normalization,
     normalize_observations,
+    read_head,
     resolve_model_dir,
 )
 
@@ -116,20 +117,7 @@ class RHResidualHead:
     @classmethod
     def load(cls, path: str | Path) -> RHResidualHead:
         """Read ``policy.json``; a wrong or unknown field is refused, naming it."""
-        allowed = sorted(cls.__dataclass_fields__)
-        try:
-            raw = json.loads(Path(path).read_text())
-            if not isinstance(raw, dict):
-                raise ValueError(f"it must hold a JSON object with the keys {allowed}")
-            unknown = sorted(set(raw) - set(allowed))
-            if unknown:
-                raise ValueError(f"unknown key(s) {unknown}; the keys are {allowed}")
-            values: dict[str, Any] = {
-                k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()
-            }
-            return cls(**values)
-        except (json.JSONDecodeError, UnicodeDecodeError, TypeError, ValueError) as e:
-            raise ValueError(f"{path} is not a valid {KIND} policy file: {e}") from e
+        return read_head(path, cls, f"{KIND} policy file")
 
 
 class RHResidualPolicy:
