@@ -1,22 +1,26 @@
-"""Golden episodes: what the env publishes, digested bit for bit.
+"""Golden episodes: what the env publishes, step by step, recorded.
 
 Each case runs one configuration (a scenario, options, a policy, a seed)
 through the public API only (``formation_env.parallel_env`` or
-``BatchedFormationEnv``) and digests every published array, step by step:
-observations, rewards, terminations, truncations and every info entry. The
-digests of the recorded code are in ``golden.json``; ``tests/test_golden.py``
-holds the current code to them exactly, so a refactor that changes one bit
-of one published number fails, and says which case, which field and from
-which chunk of steps.
+``BatchedFormationEnv``) and records every published array, step by step:
+observations, rewards, terminations, truncations and every info entry.
+``golden.npz`` holds the recorded code's streams in the form of
+``golden/store.py`` (exact digests for flags, names and counts; fingerprints
+and snapshots for floats), and ``tests/test_golden.py`` holds the current
+code to them within the tolerances of ``golden/tolerances.py``, so that
+they hold on any machine: a refactor that changes a published number by
+more than that fails, naming the case, the field, the step, both values
+and the tolerance. Bit for bit is a claim for one machine and one set of
+library versions: ``tests/test_golden.py`` checks it by running cases twice
+in two processes.
 
-Record (only when a behaviour change is intended and reviewed):
-``python -m tests.golden.episodes``.
+Record (only when a behaviour change is intended and reviewed), from the
+repository root: ``python -m tests.golden.episodes``.
 """
 
 from __future__ import annotations
 
 import hashlib
-import json
 import sys
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -25,9 +29,10 @@ from typing import Any
 
 import numpy as np
 
-GOLDEN_FILE = Path(__file__).with_name("golden.json")
-CHUNK = 64
-"""Steps per chunk digest (a mismatch is reported from its first chunk)."""
+from .store import Recorded, Stream, save, summarize
+from .tolerances import described
+
+GOLDEN_FILE = Path(__file__).with_name("golden.npz")
 
 RANDOM_SEEDS = tuple(range(10))
 POLICIES = ("rhlf", "rhlf-rh", "kanayama", "ppo")
@@ -54,58 +59,21 @@ def make_policy(name: str) -> Any:
     raise ValueError(name)
 
 
-class Digest:
-    """sha256 of a stream of arrays, overall and per chunk of steps."""
-
-    def __init__(self) -> None:
-        self.total = hashlib.sha256()
-        self.chunk = hashlib.sha256()
-        self.chunks: list[str] = []
-        self.steps = 0
-
-    def add(self, value: Any) -> None:
-        array = np.ascontiguousarray(np.asarray(value))
-        token = f"{array.dtype.str}{array.shape}".encode()
-        self.total.update(token)
-        self.total.update(array.tobytes())
-        self.chunk.update(token)
-        self.chunk.update(array.tobytes())
-
-    def end_step(self) -> None:
-        self.steps += 1
-        if self.steps % CHUNK == 0:
-            self.chunks.append(self.chunk.hexdigest()[:16])
-            self.chunk = hashlib.sha256()
-
-    def result(self) -> dict[str, Any]:
-        chunks = list(self.chunks)
-        if self.steps % CHUNK:
-            chunks.append(self.chunk.hexdigest()[:16])
-        return {"sha256": self.total.hexdigest(), "chunks": chunks}
-
-
 @dataclass
 class Record:
-    """The digests of one case."""
+    """The streams of one case: every published array, step by step."""
 
-    fields: dict[str, Digest] = field(default_factory=dict)
+    fields: dict[str, Stream] = field(default_factory=dict)
     sums: dict[str, float] = field(default_factory=dict)
     steps: int = 0
 
     def add(self, name: str, value: Any) -> None:
-        self.fields.setdefault(name, Digest()).add(value)
+        stream = self.fields.setdefault(name, Stream([], []))
+        stream.steps.append(self.steps)
+        stream.arrays.append(np.array(value, copy=True))
 
     def end_step(self) -> None:
         self.steps += 1
-        for digest in self.fields.values():
-            digest.end_step()
-
-    def result(self) -> dict[str, Any]:
-        return {
-            "steps": self.steps,
-            "sums": {k: float(v) for k, v in sorted(self.sums.items())},
-            "fields": {k: d.result() for k, d in sorted(self.fields.items())},
-        }
 
 
 def _publish(
@@ -129,7 +97,7 @@ def parallel_case(
     policy: str | None,
     seed: int,
     action_seed: int | None = None,
-) -> dict[str, Any]:
+) -> Record:
     """One episode of ``parallel_env``: the policy's actions, or random ones.
 
     With ``policy=None`` the actions are drawn from ``action_seed`` in a box
@@ -171,7 +139,7 @@ def parallel_case(
         record.end_step()
     record.sums["J"] = cost
     env.close()
-    return record.result()
+    return record
 
 
 def batched_case(
@@ -181,7 +149,7 @@ def batched_case(
     seed: int,
     options: dict[str, Any],
     policy: str | None = "rhlf",
-) -> dict[str, Any]:
+) -> Record:
     """``BatchedFormationEnv`` with auto-reset, driven by a policy or at random."""
     from formation_env.batch import BatchedFormationEnv
 
@@ -209,7 +177,7 @@ def batched_case(
         record.end_step()
     record.sums["J"] = total
     env.close()
-    return record.result()
+    return record
 
 
 REALISM = {
@@ -223,7 +191,7 @@ REALISM = {
 }
 
 
-def cases() -> Iterator[tuple[str, Callable[[], dict[str, Any]]]]:
+def cases() -> Iterator[tuple[str, Callable[[], Record]]]:
     """Every golden case: a name and the function that runs it."""
     for policy in POLICIES:
         yield f"paper/{policy}", lambda p=policy: parallel_case("paper", {}, p, 0)
@@ -286,14 +254,45 @@ def cases() -> Iterator[tuple[str, Callable[[], dict[str, Any]]]]:
     )
 
 
-def record_all(path: Path = GOLDEN_FILE) -> None:
-    """Run every case and write the digests."""
-    results = {}
-    for name, run in cases():
-        results[name] = run()
-        print(f"{name}: {results[name]['steps']} steps, {results[name]['sums']}")
-    path.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
+def run_case(name: str) -> Record:
+    """Run the golden case called ``name``."""
+    table = dict(cases())
+    if name not in table:
+        raise KeyError(f"no golden case {name!r}; the cases: {sorted(table)}")
+    return table[name]()
+
+
+def recorded_form(record: Record) -> Recorded:
+    """A run in its stored form (``golden/store.py``)."""
+    meta, arrays = summarize(record.fields)
+    return Recorded(record.steps, dict(record.sums), meta, arrays)
+
+
+def record(path: Path = GOLDEN_FILE, names: list[str] | None = None) -> None:
+    """Run the cases (all, or ``names``) and write their stored form to ``path``."""
+    chosen = names if names is not None else [name for name, _ in cases()]
+    recordings = {}
+    for name in chosen:
+        run = run_case(name)
+        recordings[name] = recorded_form(run)
+        print(f"{name}: {run.steps} steps, {run.sums}", flush=True)
+    save(path, recordings, described())
+
+
+def bit_digest(record: Record) -> str:
+    """sha256 of every published array of a run, bit for bit (one machine)."""
+    digest = hashlib.sha256()
+    for name in sorted(record.fields):
+        stream = record.fields[name]
+        for step, array in zip(stream.steps, stream.arrays, strict=True):
+            value = np.ascontiguousarray(array)
+            digest.update(f"{name}{step}{value.dtype.str}{value.shape}".encode())
+            digest.update(value.tobytes())
+    digest.update(repr(sorted(record.sums.items())).encode())
+    return digest.hexdigest()
 
 
 if __name__ == "__main__":
-    record_all(Path(sys.argv[1]) if len(sys.argv) > 1 else GOLDEN_FILE)
+    record(
+        Path(sys.argv[1]) if len(sys.argv) > 1 else GOLDEN_FILE, sys.argv[2:] or None
+    )
