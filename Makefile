@@ -1,6 +1,8 @@
 # Two entry points, each doing its own set-up on a fresh machine:
 #   make paper   -- the paper scenario: RH-LF rollout, figures, metrics, comparison
-#   make test    -- lint, type check, the docs site and the whole test suite, in both venvs
+#   make test    -- lint, type check, the docs site and the whole test suite, in both venvs,
+#                   and the golden episodes again under another CPU's kernels; every part
+#                   runs even when one fails, and the last lines say which failed
 # Ray RLlib pins gymnasium 1.2.x, so it has a venv of its own (.venv-rllib),
 # where the whole suite runs again, with every extra: the project is tested
 # under the main venv's gymnasium and under RLlib's.
@@ -12,7 +14,7 @@ RLLIB_VENV ?= .venv-rllib
 RLLIB_PY := $(RLLIB_VENV)/bin/python
 RLLIB_STAMP := $(RLLIB_VENV)/.installed
 
-.PHONY: paper test test-main test-rllib lint docs bench clean \
+.PHONY: paper test test-main test-emulated test-rllib lint docs bench clean \
 	example-benchmarl example-agilerl example-tianshou
 
 $(STAMP): pyproject.toml
@@ -43,6 +45,14 @@ test-main: $(STAMP)
 test-rllib: $(RLLIB_STAMP)
 	MPLBACKEND=Agg $(RLLIB_PY) -m pytest -q
 
+# The golden episodes and the reproducibility tests again, as another computer
+# would compute them: conservative BLAS, numpy, libm, numba and MKL kernels and one
+# thread (tests/golden/emulation.py says which variables and why). The recording
+# was made with this machine's own kernels, so this is the cross-machine check.
+EMULATED_TESTS := tests/test_golden.py tests/test_reproducibility.py tests/test_pipeline.py
+test-emulated: $(STAMP)
+	env $$($(PY) tests/golden/emulation.py) MPLBACKEND=Agg $(PY) -m pytest -q $(EMULATED_TESTS)
+
 # The docs site (mkdocs.yml, docs/): built strictly, so a broken link, a page
 # missing from the nav or a public name without a docstring fails; `make docs`
 # installs the docs extra on first use. `.venv/bin/mkdocs serve` serves it.
@@ -53,7 +63,14 @@ $(VENV)/.docs-installed: $(STAMP)
 docs: $(VENV)/.docs-installed
 	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict
 
-test: lint docs test-main test-rllib
+TEST_PARTS := lint docs test-main test-emulated test-rllib
+test:
+	@failed=""; for part in $(TEST_PARTS); do \
+	  echo "== make $$part"; \
+	  $(MAKE) --no-print-directory $$part || failed="$$failed $$part"; \
+	done; \
+	if [ -n "$$failed" ]; then echo "make test: FAILED:$$failed (of $(TEST_PARTS))"; exit 1; fi; \
+	echo "make test: every part passed ($(TEST_PARTS))"
 
 # The peers (MPE2, VMAS) are the optional `bench` extra, installed on first use.
 $(VENV)/.bench-installed: $(STAMP)

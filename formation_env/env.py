@@ -246,7 +246,12 @@ class FormationEnv(OptionsView, ParallelEnv):
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
-        """Start an episode; ``seed`` makes it reproducible bit for bit."""
+        """Start an episode; ``seed`` makes it reproducible.
+
+        Bit for bit on one machine with one set of library versions; across
+        machines the floats agree to about 1e-6 relative (docs: Layout,
+        golden episodes).
+        """
         first = self.batch.reset(seed=seed)[0]
         self._step_count = 0
         self.agents = list(self.possible_agents)

@@ -169,7 +169,11 @@ class FollowerEnv(gymnasium.Env[NDArray[np.float32], NDArray[np.float32]]):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[NDArray[np.float32], dict[str, Any]]:
-        """Start an episode; ``seed`` makes it reproducible bit for bit."""
+        """Start an episode; ``seed`` makes it reproducible.
+
+        Bit for bit on one machine with one set of library versions; across
+        machines the floats agree to about 1e-6 relative.
+        """
         super().reset(seed=seed)
         observations, infos = self.formation.reset(seed=seed, options=options)
         self.others.reset()
