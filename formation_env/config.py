@@ -29,6 +29,23 @@ LEADER_MODES = ("rhlf", "ideal", "agent")
 MAX_EPISODE_STEPS = 1_000_000
 """The most control steps an episode may have (``duration / dt``, ``max_cycles``)."""
 
+MAX_DT = 1.0
+"""The longest control period accepted, s (the env's ``dt`` is in ``(0, MAX_DT]``)."""
+
+
+def check_dt(dt: Any, name: str = "dt") -> float:
+    """A control period in ``(0, MAX_DT]`` s, or an error naming ``name``."""
+    if not (
+        isinstance(dt, (int, float, np.integer, np.floating))
+        and not isinstance(dt, (bool, np.bool_))
+        and math.isfinite(dt)
+        and 0 < dt <= MAX_DT
+    ):
+        raise ValueError(
+            f"{name} must be a number of seconds in (0, {MAX_DT:g}], got {dt!r}"
+        )
+    return float(dt)
+
 
 class EnvOption(NamedTuple):
     """One env option: its default and what it means."""
@@ -203,14 +220,7 @@ class EnvConfig:
         leader = values["leader"]
         if not isinstance(leader, str) or leader not in LEADER_MODES:
             raise ValueError(f"leader must be one of {LEADER_MODES}, got {leader!r}")
-        dt = values["dt"]
-        if not (
-            isinstance(dt, (int, float, np.integer, np.floating))
-            and not isinstance(dt, (bool, np.bool_))
-            and math.isfinite(dt)
-            and 0 < dt <= 1.0
-        ):
-            raise ValueError(f"dt must be a number of seconds in (0, 1], got {dt!r}")
+        dt = check_dt(values["dt"])
         max_cycles = values["max_cycles"]
         if max_cycles is not None and not (
             isinstance(max_cycles, (int, np.integer))

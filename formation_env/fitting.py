@@ -27,6 +27,7 @@ import dataclasses
 
 import numpy as np
 
+from .config import MAX_EPISODE_STEPS
 from .path import LeaderPath, PiecewiseLinear
 from .reference import LimitViolation, check_reference_limits, robot_velocities
 from .scenario import Scenario
@@ -41,6 +42,9 @@ MARGIN = 0.95
 
 _TIME_TRIES = 20
 """Slow-downs by a further ``MARGIN`` before giving up (grid effects)."""
+
+_CHUNK = 100_000
+"""Times of the fine grid of ``time_factor`` evaluated at once (bounded memory)."""
 
 
 def _scaled_profile(
@@ -116,18 +120,47 @@ def time_factor(
 ) -> float:
     """The ``c <= 1`` that brings the largest reference velocity to ``margin`` of (22).
 
-    The peaks are taken on a grid four times finer than the env's.
+    The peaks are taken on a grid four times finer than the env's, a chunk
+    of ``_CHUNK`` times at a time.
     """
-    times = np.arange(int(np.ceil(4 * scenario.duration / dt)) + 1) * (dt / 4)
-    velocities = robot_velocities(
-        scenario.path.rates(times), scenario.schedule.offsets(times)
+    count = int(np.ceil(4 * scenario.duration / dt)) + 1
+    ratio = 0.0
+    for first in range(0, count, _CHUNK):
+        times = np.arange(first, min(first + _CHUNK, count)) * (dt / 4)
+        velocities = robot_velocities(
+            scenario.path.rates(times), scenario.schedule.offsets(times)
+        )
+        ratio = max(
+            ratio,
+            float(velocities.v_r.max()) / limits.v_max,
+            float(velocities.omega_r.max()) / limits.omega_max,
+            float(velocities.omega_r.min()) / limits.omega_min,
+        )
+    return min(1.0, margin / ratio)
+
+
+def check_fitted_length(
+    scenario: Scenario, space: float, time: float, dt: float
+) -> None:
+    """Refuse a stretch by ``space, time`` beyond ``MAX_EPISODE_STEPS`` on ``dt``.
+
+    Checked before the stretched scenario is built or sampled, so a formation
+    far too wide for its path is refused at once, not after gigabytes.
+
+    Raises:
+        LimitViolation: the stretched episode's steps and the limit.
+    """
+    duration = scenario.duration * space / time
+    steps = duration / dt
+    if np.isfinite(steps) and steps <= MAX_EPISODE_STEPS:
+        return
+    raise LimitViolation(
+        f"{scenario.name}: fitting it to the input limits (22) needs its path "
+        f"{space:.3g} times larger and {1 / time:.3g} times slower, "
+        f"{duration:.3g} s: {steps:,.0f} control steps of {dt:g} s, above the "
+        f"limit of {MAX_EPISODE_STEPS:,}; narrow the formation (spacing, "
+        "n_robots) or widen the path's turns"
     )
-    ratios = [
-        float(velocities.v_r.max()) / limits.v_max,
-        float(velocities.omega_r.max()) / limits.omega_max,
-        float(velocities.omega_r.min()) / limits.omega_min,
-    ]
-    return min(1.0, margin / max(ratios))
 
 
 def fit_to_limits(scenario: Scenario, dt: float, limits: InputLimits) -> Scenario:
@@ -137,8 +170,9 @@ def fit_to_limits(scenario: Scenario, dt: float, limits: InputLimits) -> Scenari
     reference does, the scenario is refused.
 
     Raises:
-        LimitViolation: the leader's reference breaks (22), or no stretch
-            respects (22) (the last violation).
+        LimitViolation: the leader's reference breaks (22), no stretch
+            respects (22) (the last violation), or the stretch needs more
+            than ``MAX_EPISODE_STEPS`` steps.
     """
     try:
         scenario.reference(dt, limits)
@@ -147,12 +181,17 @@ def fit_to_limits(scenario: Scenario, dt: float, limits: InputLimits) -> Scenari
         # The leader's own reference beyond (22) is the path's fault, not
         # the formation's: refused, not fitted.
         table = scenario.reference(dt, limits, check=False)
-        leader = table._replace(v_r=table.v_r[:, :1], omega_r=table.omega_r[:, :1])
+        leader = table._replace(
+            pose=table.pose[:, :1], v_r=table.v_r[:, :1], omega_r=table.omega_r[:, :1]
+        )
         check_reference_limits(leader, limits, scenario.name)
-    larger = stretched(scenario, space_factor(scenario), 1.0)
+    space = space_factor(scenario)
+    check_fitted_length(scenario, space, 1.0, dt)
+    larger = stretched(scenario, space, 1.0)
     slower = time_factor(larger, dt, limits)
     error: LimitViolation | None = None
     for _ in range(_TIME_TRIES):
+        check_fitted_length(scenario, space, slower, dt)
         fitted = stretched(larger, 1.0, slower)
         try:
             fitted.reference(dt, limits)

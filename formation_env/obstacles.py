@@ -29,27 +29,52 @@ FAR = 1e6
 """Distance (m) reported to a padded (absent) obstacle: finite, beyond any scene."""
 
 
+def _is_number(value: Any) -> bool:
+    """Whether ``value`` is a real number (not a bool, a string or an object)."""
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
+        value, (bool, np.bool_)
+    )
+
+
+def _all_numbers(vertices: Any) -> bool:
+    """Whether every coordinate of ``vertices`` (lists or an array) is a number."""
+    if isinstance(vertices, np.ndarray):
+        return vertices.dtype.kind in "iuf"
+    if isinstance(vertices, (str, bytes)) or not isinstance(vertices, Sequence):
+        return _is_number(vertices)
+    return all(_all_numbers(v) for v in vertices)
+
+
 def as_polygon(vertices: Any, name: str = "obstacle") -> FloatArray:
-    """Check one polygon: a finite ``(m, 2)`` array, ``m >= 3``, of nonzero area.
+    """Check one polygon: an ``(m, 2)`` array of numbers, ``m >= 3``, of nonzero area.
+
+    Every coordinate is a number (not a bool or a string) within ``FAR`` of
+    the origin.
 
     Raises:
         ValueError: naming ``name``, what was wrong and what is allowed.
     """
+    allowed = (
+        f"{name} must be a list of (x, y) vertices, numbers in m, e.g. "
+        "[[0, 0], [1, 0], [1, 1]]"
+    )
+    if not _all_numbers(vertices):
+        raise ValueError(f"{allowed}; got {vertices!r}")
     try:
         array = np.array(vertices, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ValueError(
-            f"{name} must be a list of (x, y) vertices in m, e.g. "
-            f"[[0, 0], [1, 0], [1, 1]], got {vertices!r}"
-        ) from None
+        raise ValueError(f"{allowed}; got {vertices!r}") from None
     if array.ndim != 2 or array.shape[1] != 2 or array.shape[0] < 3:
         raise ValueError(
             f"{name} must be a list of at least 3 (x, y) vertices in m, got an "
             f"array of shape {array.shape}"
         )
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name}'s vertices must be finite, got {array.tolist()}")
-    if abs(polygon_area(array)) <= 1e-12:
+    if not np.all(np.abs(array) <= FAR):
+        raise ValueError(
+            f"{name}'s vertices must be finite and within {FAR:g} m of the origin, "
+            f"got {array.tolist()}"
+        )
+    if not abs(polygon_area(array)) > 1e-12:
         raise ValueError(f"{name} has zero area: {array.tolist()}")
     array.setflags(write=False)
     return array

@@ -133,14 +133,16 @@ def check_range(
     integer: bool = False,
     units: str = "",
     optional: bool = True,
+    high: float = math.inf,
 ) -> tuple[float, float] | None:
-    """A ``(lo, hi)`` range with ``low <= lo <= hi``, finite (or None: off)."""
+    """A ``(lo, hi)`` range with ``low <= lo <= hi <= high``, finite (or None: off)."""
     if value is None and optional:
         return None
     kind = "integers" if integer else "numbers"
+    top = f" <= {high:g}" if high != math.inf else ""
     allowed = (
         f"{name} must be {'None or ' if optional else ''}two {kind} (lo, hi) with "
-        f"{low:g} <= lo <= hi{' in ' + units if units else ''}"
+        f"{low:g} <= lo <= hi{top}{' in ' + units if units else ''}"
     )
     if (
         isinstance(value, (str, bytes))
@@ -152,7 +154,7 @@ def check_range(
     lo, hi = (float(v) for v in value)
     if integer and not (lo.is_integer() and hi.is_integer()):
         raise ValueError(f"{allowed}; got {value!r}")
-    if not (math.isfinite(lo) and math.isfinite(hi) and low <= lo <= hi):
+    if not (math.isfinite(lo) and math.isfinite(hi) and low <= lo <= hi <= high):
         raise ValueError(f"{allowed}; got {value!r}")
     return lo, hi
 

@@ -266,7 +266,8 @@ def path_reference_table(
 
     With ``limits``, the robots' reference velocities are checked against
     them (``check_reference_limits``) before the leader's position is
-    integrated, so a refused path costs little.
+    integrated, so a refused path costs little; then every step's
+    displacement.
 
     Raises:
         LimitViolation: as ``check_reference_limits``.
@@ -276,7 +277,10 @@ def path_reference_table(
     velocities = robot_velocities(rates, offsets)
     if limits is not None:
         _check_limits(time, velocities.v_r, velocities.omega_r, limits, scenario)
-    return _formation_table(path.pose(time), offsets, velocities, graph, time)
+    table = _formation_table(path.pose(time), offsets, velocities, graph, time)
+    if limits is not None:
+        _check_steps(table.time, table.pose, limits, scenario)
+    return table
 
 
 def _formation_table(
@@ -327,12 +331,18 @@ def check_reference_limits(
 ) -> None:
     """Refuse references that a unicycle within ``limits`` cannot follow.
 
+    The velocities are checked on the grid, and so is every step's
+    displacement: a reference point that moves more than ``v_max dt`` in one
+    step (a formation switch shorter than a step, say) breaks (22) between
+    the grid's times, where its velocities are not seen.
+
     Raises:
         LimitViolation: naming the robot, the time and by how much the
             reference leaves the limits (the paper, section 3.2: otherwise the
             terminal region (19) does not exist).
     """
     _check_limits(table.time, table.v_r, table.omega_r, limits, scenario)
+    _check_steps(table.time, table.pose, limits, scenario)
 
 
 def _check_limits(
@@ -372,6 +382,41 @@ def _check_limits(
             f"[{limits.omega_min}, {limits.omega_max}] rad/s, and a reference "
             f"needs v_r >= {MIN_REFERENCE_SPEED} m/s"
         )
+
+
+STEP_ROUND_OFF = 1e-9
+"""The relative slack on ``v_max dt`` of ``_check_steps`` (round-off only)."""
+
+
+def _check_steps(
+    time: FloatArray, pose: FloatArray, limits: InputLimits, scenario: str
+) -> None:
+    """Refuse a reference that moves further in one step than ``v_max`` allows.
+
+    The reference velocities are seen on the grid only; between two times
+    a reference point can still jump (a switch of shape within one step),
+    which no unicycle within (22) follows: it covers at most ``v_max dt``.
+
+    Raises:
+        LimitViolation: naming the robot, the step and the distance.
+    """
+    if len(time) < 2:
+        return
+    gap = np.diff(pose[..., :2], axis=0)  # (T - 1, n, 2)
+    reach = limits.v_max * np.diff(time)[:, None] * (1.0 + STEP_ROUND_OFF)
+    excess = np.hypot(gap[..., 0], gap[..., 1]) - reach
+    if not excess.max(initial=-np.inf) > 0:
+        return
+    k, j = np.unravel_index(np.argmax(excess), excess.shape)
+    dt = time[k + 1] - time[k]
+    moved = float(np.hypot(*gap[k, j]))
+    raise LimitViolation(
+        f"{scenario}: robot R{j + 1}'s reference moves {moved:.4f} m from t = "
+        f"{time[k]:.2f} s to {time[k + 1]:.2f} s, {moved / (limits.v_max * dt):.1f} "
+        f"times v_max dt = {limits.v_max * dt:.4f} m: no unicycle within the "
+        "input limits (22) follows it (is a formation switch or a turn shorter "
+        f"than a few steps of {dt:g} s?)"
+    )
 
 
 def _extremes(values: FloatArray) -> tuple[float, float]:

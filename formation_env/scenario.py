@@ -17,10 +17,10 @@ from typing import Any
 
 import numpy as np
 
-from .config import MAX_EPISODE_STEPS
-from .obstacles import as_polygons
+from .config import MAX_EPISODE_STEPS, check_dt
+from .obstacles import as_polygons, robot_distances
 from .path import LeaderPath
-from .realism import RealismDraw
+from .realism import MAX_NOISE_STD, RealismDraw
 from .reference import (
     InteractionGraph,
     ReferenceTable,
@@ -32,6 +32,10 @@ from .unicycle import PAPER_LIMITS, FloatArray, InputLimits, wrap_angle
 
 MAX_COORDINATE = 1e6
 """The largest start coordinate accepted, m (observations are float32)."""
+
+MIN_START_DISTANCE = 0.01
+"""The least distance between two robots' given start positions, m: closer,
+they are on each other (whatever their size)."""
 
 GraphSpec = Sequence[Sequence[int]] | str | None
 """Leaders of ``R_2 .. R_n``, numbered from 1 as in the paper (``[[1], [1, 2]]``),
@@ -144,16 +148,24 @@ class Scenario:
                     f"{MAX_COORDINATE:g} m (and rad) of the origin, got "
                     f"{np.abs(poses).max():g}"
                 )
+            check_start_distance(poses, f"{self.name}: initial_poses")
+        start = np.asarray(self.path.start, dtype=np.float64)
+        if not np.abs(start).max() <= MAX_COORDINATE:
+            raise ValueError(
+                f"{self.name}: the path's start must lie within {MAX_COORDINATE:g} "
+                f"m (and rad) of the origin, got {self.path.start}"
+            )
         noise = np.asarray(self.initial_noise, dtype=object)
         if (
             noise.shape != (2,)
             or not all(isinstance(v, (int, float, np.number)) for v in noise)
             or not np.isfinite(noise.astype(float)).all()
             or min(noise) < 0
+            or max(noise) > MAX_NOISE_STD
         ):
             raise ValueError(
-                f"{self.name}: initial_noise must be two finite stds >= 0 (m, rad), "
-                f"got {self.initial_noise}"
+                f"{self.name}: initial_noise must be two finite stds from 0 to "
+                f"{MAX_NOISE_STD:g} (m, rad), got {self.initial_noise}"
             )
         object.__setattr__(
             self, "obstacles", as_polygons(self.obstacles, f"{self.name}: obstacles")
@@ -173,7 +185,8 @@ class Scenario:
     ) -> ReferenceTable:
         """The reference table on the grid ``t_k = k dt``, checked against (22).
 
-        The table is built once per ``dt`` and kept (read-only) on the
+        The table is built once per ``dt`` (in ``(0, MAX_DT]`` s,
+        ``formation_env.config.check_dt``) and kept (read-only) on the
         scenario, so a builder that checked it does not pay for it twice;
         nor is it checked twice against the same limits.
         """
@@ -184,6 +197,7 @@ class Scenario:
                 check_reference_limits(table, limits, self.name)
                 self._checked.add((key, limits))
             return table
+        check_dt(dt)
         steps = self.num_steps(dt)
         if steps > MAX_EPISODE_STEPS:  # before anything is allocated
             raise ValueError(
@@ -259,6 +273,21 @@ def graph_of(graph: GraphSpec, n: int) -> InteractionGraph:
     return InteractionGraph(((),) + tuple(leaders))
 
 
+def check_start_distance(poses: FloatArray, name: str) -> None:
+    """Refuse start poses of two robots closer than ``MIN_START_DISTANCE``.
+
+    Raises:
+        ValueError: naming the two robots, their distance and the least allowed.
+    """
+    distance = robot_distances(poses)
+    i, j = np.unravel_index(np.argmin(distance), distance.shape)
+    if distance[i, j] < MIN_START_DISTANCE * (1.0 - 1e-9):  # round-off spared
+        raise ValueError(
+            f"{name} put R{i + 1} and R{j + 1} {distance[i, j]:.3g} m apart: robots "
+            f"must start at least {MIN_START_DISTANCE:g} m apart (not on each other)"
+        )
+
+
 def robot_number(value: Any) -> int:
     """A robot number (an integer, not a bool); ``TypeError`` otherwise."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
@@ -266,17 +295,23 @@ def robot_number(value: Any) -> int:
     return int(value)
 
 
-def positive_number(value: Any, name: str, units: str, zero: bool = False) -> float:
-    """A finite number > 0 (>= 0 with ``zero``), or an error saying so."""
+def positive_number(
+    value: Any, name: str, units: str, zero: bool = False, high: float = np.inf
+) -> float:
+    """A finite number > 0 (>= 0 with ``zero``), ``<= high``, or an error saying so."""
     ok = (
         isinstance(value, (int, float, np.integer, np.floating))
         and not isinstance(value, (bool, np.bool_))
         and np.isfinite(value)
         and (value >= 0 if zero else value > 0)
+        and value <= high
     )
     if not ok:
         bound = ">= 0" if zero else "> 0"
-        raise ValueError(f"{name} must be a number {bound} ({units}), got {value!r}")
+        top = f" and at most {high:g}" if high != np.inf else ""
+        raise ValueError(
+            f"{name} must be a number {bound} ({units}){top}, got {value!r}"
+        )
     return float(value)
 
 

@@ -24,9 +24,16 @@ import numpy as np
 from .fitting import fit_to_limits
 from .obstacles import as_polygons
 from .path import LeaderPath, PiecewiseLinear, ramped_turn_rate
-from .realism import MAX_DELAY
+from .realism import MAX_DELAY, MAX_NOISE_STD
 from .reference import InteractionGraph
-from .scenario import NAMED_GRAPHS, RealismRanges, Scenario, graph_of
+from .scenario import (
+    MAX_COORDINATE,
+    NAMED_GRAPHS,
+    RealismRanges,
+    Scenario,
+    check_start_distance,
+    graph_of,
+)
 from .shapes import SHAPES, FormationSchedule, ShapeSwitch, make_shape
 from .unicycle import PAPER_LIMITS, FloatArray, InputLimits, wrap_angle
 
@@ -157,18 +164,25 @@ class _Field:
     # -- scalars
 
     def number(
-        self, low: float = -math.inf, units: str = "", strict: bool = False
+        self,
+        low: float = -math.inf,
+        units: str = "",
+        strict: bool = False,
+        high: float = math.inf,
     ) -> float:
-        """A finite number ``>= low`` (``> low`` with ``strict``)."""
+        """A finite number ``>= low`` (``> low`` with ``strict``) and ``<= high``."""
         value = self.value
         ok = (
             isinstance(value, (int, float))
             and not isinstance(value, bool)
             and math.isfinite(value)
             and (value > low if strict else value >= low)
+            and value <= high
         )
         if not ok:
             bound = "" if low == -math.inf else f" {'>' if strict else '>='} {low:g}"
+            if high != math.inf:
+                bound += f"{' and' if bound else ''} <= {high:g}"
             raise self.error(
                 f"must be a finite number{bound}{' ' + units if units else ''}"
             )
@@ -204,8 +218,11 @@ class _Field:
         return self.value
 
     def point(self, size: int, units: str) -> list[float]:
-        """A list of ``size`` finite numbers."""
-        return [f.number(units=units) for f in self.items(exactly=size)]
+        """A list of ``size`` numbers within ``MAX_COORDINATE`` of 0."""
+        return [
+            f.number(-MAX_COORDINATE, units, high=MAX_COORDINATE)
+            for f in self.items(exactly=size)
+        ]
 
     def checked(self, build: Callable[[Any], Any]) -> Any:
         """``build(value)``, its ``ValueError`` reported at this field."""
@@ -347,7 +364,7 @@ def _waypoint_pieces(
         turn = (side * (heading - theta)) % (2 * math.pi)
         if turn > 2 * math.pi - _TINY:
             turn = 0.0
-        if turn * radius > _TINY:
+        if turn > _TINY:
             pieces.append((point, side * rate, turn / rate))
         leg = math.sqrt(dist**2 - radius**2)
         if leg > _TINY:
@@ -380,7 +397,7 @@ def _schedule(shapes: _Field, formation: _Field | None, n: int) -> FormationSche
         else:
             family = keys["family"].word(sorted(SHAPES))
             spacing = (
-                keys["spacing"].number(0.0, "m", strict=True)
+                keys["spacing"].number(0.0, "m", strict=True, high=MAX_COORDINATE)
                 if "spacing" in keys
                 else 1.0
             )
@@ -425,13 +442,14 @@ def _realism(field: _Field) -> RealismRanges | None:
     ranges: dict[str, tuple[float, float]] = {}
     for name, spec in keys.items():
         low = 1e-3 if name == "limit_scale" else 0.0
+        high = MAX_NOISE_STD if name.endswith("noise") else math.inf
         unit = units.get(name, "")
         if isinstance(spec.value, list):
-            lo, hi = (f.number(low, unit) for f in spec.items(exactly=2))
+            lo, hi = (f.number(low, unit, high=high) for f in spec.items(exactly=2))
             if hi < lo:
                 raise spec.error("must be [lo, hi] with lo <= hi")
         else:
-            lo = hi = spec.number(low, unit)
+            lo = hi = spec.number(low, unit, high=high)
         if name == "delay" and not (
             lo.is_integer() and hi.is_integer() and hi <= MAX_DELAY
         ):
@@ -461,10 +479,11 @@ def _start(
             raise keys["poses"].error(f"must list the {n} robots' (x, y, heading deg)")
         poses = np.array(rows, dtype=np.float64)
         poses[:, 2] = wrap_angle(np.deg2rad(poses[:, 2]))
+        keys["poses"].checked(lambda _: check_start_distance(poses, "they"))
     noise = (0.0, 0.0)
     if "noise" in keys:
         pos, heading = (
-            f.number(0.0, u)
+            f.number(0.0, u, high=MAX_NOISE_STD)
             for f, u in zip(keys["noise"].items(exactly=2), ("m", "deg"), strict=True)
         )
         noise = (pos, float(np.deg2rad(heading)))

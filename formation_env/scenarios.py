@@ -21,9 +21,10 @@ import numpy as np
 from .fitting import fit_to_limits
 from .obstacles import as_polygons
 from .path import LeaderPath, PiecewiseLinear, ramped_turn_rate
-from .realism import MAX_DELAY, check_range
+from .realism import MAX_DELAY, MAX_NOISE_STD, check_range
 from .reference import InteractionGraph
 from .scenario import (
+    MAX_COORDINATE,
     GraphSpec,
     RealismRanges,
     Scenario,
@@ -168,7 +169,7 @@ def straight(
         limits: The env's input limits (22) (those the fit must respect).
     """
     n = check_n_robots(n_robots)
-    spacing = positive_number(spacing, "spacing", "m")
+    spacing = positive_number(spacing, "spacing", "m", high=MAX_COORDINATE)
     speed = positive_number(speed, "speed", "m/s", zero=True)
     duration = positive_number(duration, "duration", "s")
     path = LeaderPath(
@@ -224,9 +225,9 @@ def circle(
         limits: The env's input limits (22) (those the fit must respect).
     """
     n = check_n_robots(n_robots)
-    spacing = positive_number(spacing, "spacing", "m")
+    spacing = positive_number(spacing, "spacing", "m", high=MAX_COORDINATE)
     speed = positive_number(speed, "speed", "m/s")
-    radius = positive_number(radius, "radius", "m")
+    radius = positive_number(radius, "radius", "m", high=MAX_COORDINATE)
     laps = positive_number(laps, "laps", "turns")
     omega = speed / radius
     lead_in = 5.0
@@ -281,9 +282,9 @@ def s_curve(
         limits: The env's input limits (22) (those the fit must respect).
     """
     n = check_n_robots(n_robots)
-    spacing = positive_number(spacing, "spacing", "m")
+    spacing = positive_number(spacing, "spacing", "m", high=MAX_COORDINATE)
     speed = positive_number(speed, "speed", "m/s")
-    radius = positive_number(radius, "radius", "m")
+    radius = positive_number(radius, "radius", "m", high=MAX_COORDINATE)
     omega = speed / radius
     arc = 0.5 * np.pi / omega
     t1, t2, t3 = 5.0, 5.0 + arc, 5.0 + 2 * arc
@@ -382,9 +383,13 @@ def random(
         ):
             bound = "a positive" if name == "max_tries" else "a non-negative"
             raise ValueError(f"{name} must be {bound} integer, got {count!r}")
-    noise = check_range(noise_range, "noise_range", 0.0, units="m")
+    noise = check_range(noise_range, "noise_range", 0.0, units="m", high=MAX_NOISE_STD)
     actuator = check_range(
-        actuator_noise_range, "actuator_noise_range", 0.0, units="m/s"
+        actuator_noise_range,
+        "actuator_noise_range",
+        0.0,
+        units="m/s",
+        high=MAX_NOISE_STD,
     )
     delays = check_range(delay_range, "delay_range", 0.0, integer=True, units="steps")
     if delays is not None and delays[1] > MAX_DELAY:

@@ -1,7 +1,8 @@
 """Every follower's desired pose moves continuously when its leaders do.
 
 Along RH-LF (feedback) episodes of every scenario and size, from the usual,
-stacked (all robots on one pose) and collinear starts, with the default
+stacked (all robots in a row ``MIN_START_DISTANCE`` apart, the closest start
+a scenario accepts) and collinear starts, with the default
 (``star``) and the ``chain`` graphs: the desired position of every follower
 moves in one step by at most ``BOUND`` times the motion of what it is
 computed from (its leaders' displacements, the first leader's turn times
@@ -26,6 +27,7 @@ import pytest
 from formation_env.evaluation.rollout import run_episode
 from formation_env.geometry import COINCIDENT_BAND
 from formation_env.policy import resolve_policy
+from formation_env.scenario import MIN_START_DISTANCE
 from formation_env.shapes import SHAPES
 
 BOUND = 6.0
@@ -68,7 +70,7 @@ def worst_ratio(scenario: str, seed: int = 0, **options) -> tuple[float, str]:
 def _starts(n: int) -> dict[str, list[list[float]] | None]:
     return {
         "usual": None,
-        "stacked": [[0.0, 0.0, 0.0]] * n,
+        "stacked": [[MIN_START_DISTANCE * k, 0.0, 0.0] for k in range(n)],
         "collinear": [[-0.5 * k, 0.0, 0.0] for k in range(n)],
     }
 

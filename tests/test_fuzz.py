@@ -43,8 +43,8 @@ def scenario_options(draw: Any, name: str) -> dict[str, Any]:
     options: dict[str, Any] = {}
     if name == "paper":
         start = draw(st.sampled_from(["paper", "stacked", "collinear"]))
-        if start == "stacked":  # every robot on the same spot
-            options["initial_poses"] = [[1.0, 1.0, 0.0]] * 3
+        if start == "stacked":  # every robot within 2 cm (the closest accepted)
+            options["initial_poses"] = [[1, 1, 0], [1.01, 1, 0], [1, 1.01, 0]]
         elif start == "collinear":  # R1, R2, R3 on a line, R3's leaders aligned
             options["initial_poses"] = [[1, 1, 0], [2, 1, 0], [3, 1, np.pi]]
         return options

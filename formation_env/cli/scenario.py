@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from ..config import check_dt
 from ..files import atomic_path
 from ..reference import ReferenceTable
 from ..scenario import Scenario
@@ -113,8 +114,10 @@ def summary(scenario: Scenario, dt: float, limits: InputLimits = PAPER_LIMITS) -
 
 def scenario_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """Run ``formation scenario check|show``."""
-    if not args.dt > 0:
-        parser.error(f"--dt must be > 0 s, got {args.dt}")
+    try:
+        check_dt(args.dt, "--dt")
+    except ValueError as error:
+        parser.error(str(error))
     try:
         scenario_type(args.file)
         scenario = build(args.file, args.dt, args.seed)
