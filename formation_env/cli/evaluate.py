@@ -128,6 +128,9 @@ def evaluate_command(args: argparse.Namespace, parser: argparse.ArgumentParser) 
             result, summary, written = _evaluate_into(args, policies, seeds, stage)
     except OSError as error:  # a read-only or full disk, a lock held
         parser.error(f"cannot write --out {args.out}: {error}")
+    except EveryEpisodeFailed as failed:  # nothing to score: --out left as it was
+        print(f"formation evaluate: error: {failed}", file=sys.stderr)
+        return 1
     written = [args.out / p.relative_to(stage) for p in written]
     for scenario in args.scenarios:
         env = FormationEnv(scenario, **dict(args.options))
@@ -158,10 +161,26 @@ def evaluate_command(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     return 1 if result.failures else 0
 
 
+class EveryEpisodeFailed(Exception):
+    """No episode ran to its end: the first one's error, for one line."""
+
+    def __init__(self, failures: list[dict[str, Any]]) -> None:
+        first = failures[0]
+        cause = str(first["error"]).splitlines()[0] if first["error"] else "?"
+        super().__init__(
+            f"every episode failed ({len(failures)}), nothing to score; the first, "
+            f"{first['policy']} on {first['scenario']} seed {first['seed']}: {cause}"
+        )
+
+
 def _evaluate_into(
     args: argparse.Namespace, policies: dict[str, Any], seeds: range, out: Path
 ) -> tuple[Any, list[dict[str, Any]], list[Path]]:
-    """Run the episodes and write every file into ``out`` (the staging directory)."""
+    """Run the episodes and write every file into ``out`` (the staging directory).
+
+    Raises:
+        EveryEpisodeFailed: no episode ran to its end (then nothing is written).
+    """
     result = evaluate(
         policies,
         args.scenarios,
@@ -173,6 +192,8 @@ def _evaluate_into(
         progress=args.progress,
         keep_going=True,
     )
+    if not result.rows:
+        raise EveryEpisodeFailed(result.failures)
     summary = result.summary()
     for row in summary:
         row["ms/step"] = result.step_ms[row["policy"]]

@@ -57,7 +57,7 @@ def format_table(
     columns: Sequence[str],
     digits: int = 4,
 ) -> str:
-    """A plain-text table of ``rows`` with the given columns."""
+    """A plain-text table of ``rows`` with the given columns (no rows: the header)."""
 
     def cell(value: Any) -> str:
         if isinstance(value, float):
@@ -65,7 +65,7 @@ def format_table(
         return str(value)
 
     body = [[cell(row.get(c, "")) for c in columns] for row in rows]
-    widths = [max(len(c), *(len(r[i]) for r in body)) for i, c in enumerate(columns)]
+    widths = [max([len(c)] + [len(r[i]) for r in body]) for i, c in enumerate(columns)]
     lines = ["  ".join(c.ljust(w) for c, w in zip(columns, widths, strict=True))]
     lines.append("  ".join("-" * w for w in widths))
     lines.extend(
