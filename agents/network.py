@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +39,47 @@ METADATA_KEY = "formation_env"
 """The metadata entry: ``{"format", "activation", "net_arch"}`` as JSON."""
 
 OBS_DIM, ACTION_DIM = 5, 2
+
+THREADS_VARIABLE = "FORMATION_TORCH_THREADS"
+"""The environment variable of torch's threads for inference (default 1; 0:
+torch's own setting, left as it is)."""
+
+
+def inference_threads() -> int:
+    """The torch threads a policy loaded for inference sets (``THREADS_VARIABLE``).
+
+    Raises:
+        ValueError: the variable is not an integer >= 0.
+    """
+    text = os.environ.get(THREADS_VARIABLE, "").strip()
+    if not text:
+        return 1
+    if not (text.isascii() and text.isdigit()):
+        raise ValueError(
+            f"{THREADS_VARIABLE} must be an integer >= 0 (torch threads for "
+            f"inference; 0 leaves torch's own setting), got {text!r}"
+        )
+    return int(text)
+
+
+def set_inference_threads() -> None:
+    """Set torch's intra-op threads for inference: one unless asked otherwise.
+
+    A control step runs a tiny MLP; torch's default (a thread per core)
+    spends more time handing it between threads than computing it, and on
+    a busy machine waits for the cores: ten times slower, or worse, than on
+    one thread. ``FORMATION_TORCH_THREADS=N`` sets ``N``
+    threads, ``0`` leaves torch's setting as it is. The setting is torch's,
+    for the whole process.
+
+    Raises:
+        ValueError: ``FORMATION_TORCH_THREADS`` is not an integer >= 0.
+    """
+    threads = inference_threads()
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
 
 
 def _layer_keys(count: int) -> list[tuple[str, str]]:
@@ -129,13 +171,18 @@ class ActorNetwork:
     def load(cls, path: str | Path) -> ActorNetwork:
         """Read ``policy.safetensors`` (no code runs: raw tensors and JSON).
 
+        Loading it for inference sets torch's threads
+        (``set_inference_threads``).
+
         Raises:
-            ValueError: the file is not an actor file, naming it.
+            ValueError: the file is not an actor file, naming it, or
+                ``FORMATION_TORCH_THREADS`` is not an integer >= 0.
         """
         try:
             require("rl", "torch", "safetensors", what=f"reading {path}")
         except ImportError as error:
             raise ValueError(str(error)) from error
+        set_inference_threads()
         from safetensors import safe_open
 
         try:
@@ -228,10 +275,14 @@ def actor_from_model_zip(path: str | Path) -> ActorNetwork:
     refused); ``data`` is read as JSON only to refuse a non-tanh activation
     (a serialized ``activation_fn`` is never deserialized).
 
+    Loading it for inference sets torch's threads (``set_inference_threads``).
+
     Raises:
         ValueError: the archive is not an SB3 model, naming the file.
     """
     import torch
+
+    set_inference_threads()
 
     try:
         with zipfile.ZipFile(path) as archive:

@@ -289,8 +289,9 @@ def load_policy(
         if not trust_pickles:
             raise ValueError(
                 f"{directory} is an RLlib agent: its checkpoint is a pickle, which "
-                "runs code when loaded; load it only if you made it, with "
-                "agents.load_policy(path, trust_pickles=True)"
+                "runs code when loaded; load it only if you made it: add "
+                "--trust-pickles to the command (in Python, "
+                "agents.load_policy(path, trust_pickles=True))"
             )
         from .rllib.loading import load_rllib_policy
 

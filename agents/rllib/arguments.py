@@ -174,6 +174,7 @@ def run_rllib_training(
     print(
         f"trained {result.iterations} iterations ({result.agent_steps} agent steps) "
         f"in {result.seconds:.1f} s ({per_iteration:.2f} s/iteration); wrote "
-        f"{result.out} (evaluate with: formation evaluate --policy {result.out})"
+        f"{result.out} (evaluate with: formation evaluate --policy {result.out} "
+        "--trust-pickles: its checkpoint is a pickle, yours)"
     )
     return 0

@@ -24,6 +24,7 @@ from formation_env import actions as env_actions
 from formation_env.policy import check_observation
 from formation_env.unicycle import PAPER_LIMITS, FloatArray, InputLimits
 
+from ..network import set_inference_threads
 from .env import env_order, is_agent_name, require_rllib
 from .record import (
     RLLIB_CHECKPOINT_FILE,
@@ -241,6 +242,10 @@ def load_rllib_policy(path: str | Path) -> RLlibPolicy:
     ``rllib_policy.json`` beside it (the format ``train_rllib`` writes).
     Needs Ray RLlib (not a running Ray instance).
 
+    Like every policy loaded for inference it sets torch's threads
+    (``agents.network.set_inference_threads``: one, unless
+    ``FORMATION_TORCH_THREADS`` says otherwise).
+
     Raises:
         ImportError: Ray RLlib is not installed (the ``rllib`` extra).
         FileNotFoundError: ``path`` is not a directory of either kind.
@@ -254,6 +259,7 @@ def load_rllib_policy(path: str | Path) -> RLlibPolicy:
             f"RLlib algorithm checkpoint (with {RLLIB_CHECKPOINT_FILE})"
         )
     require_rllib()
+    set_inference_threads()
     from ray.rllib.core.rl_module.rl_module import RLModule
 
     record = read_record(directory)
