@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +25,9 @@ def add_optimum_parser(commands: Any) -> None:
         '({"J": {agent: value}, "total", "steps", "dt", "seconds"}), '
         "actions.npy ((T, m, 2), agents in possible_agents order: replaying it "
         "in the env reset with --seed gives J) and solver.json (every IPOPT "
-        "solve: status, iterations, final infeasibilities, replayed J).",
+        "solve: status, iterations, final infeasibilities, replayed J). Every "
+        "solve is reported on stderr with a guess of the time left; a large "
+        "episode is warned of, one above 100,000 follower-steps refused.",
     )
     op.add_argument(
         "--scenario",
@@ -58,6 +61,11 @@ def add_optimum_parser(commands: Any) -> None:
     )
 
 
+def _progress(line: str) -> None:
+    """A progress line of ``episode_optimum``, on stderr at once."""
+    print(f"formation optimum: {line}", file=sys.stderr, flush=True)
+
+
 def optimum_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """``formation optimum``."""
     check_out(parser, args.out)
@@ -65,7 +73,11 @@ def optimum_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -
     check_options(parser, [args.scenario], options)
     try:
         result = episode_optimum(
-            args.scenario, args.seed, options, starts=list(dict.fromkeys(args.starts))
+            args.scenario,
+            args.seed,
+            options,
+            starts=list(dict.fromkeys(args.starts)),
+            progress=_progress,
         )
     except (ValueError, ImportError) as error:
         parser.error(str(error))

@@ -35,7 +35,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -68,6 +68,17 @@ DEFAULT_SMOOTHING = (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 3e-4, 1e-4)
 
 TOLERANCE = 1e-10
 """IPOPT's ``tol`` (scaled KKT error) for every solve."""
+
+LARGE_PROBLEM = 3_000
+"""Followers times steps above which the solves take minutes: a warning first
+(7 followers over 600 steps took about 3 minutes on a 2-core machine)."""
+
+MAX_PROBLEM = 100_000
+"""Followers times steps above which ``J*`` is refused (hours of IPOPT and
+gigabytes for the joint problem): shorten the episode (``max_cycles``)."""
+
+Report = Callable[[str], None]
+"""Where the progress lines go (one line each), e.g. ``print``."""
 
 
 @dataclass(frozen=True)
@@ -333,13 +344,16 @@ def _bounds(motion: EpisodeMotion, robots: Sequence[int]) -> tuple[Any, Any]:
 
 
 def graph_order(
-    motion: EpisodeMotion, starts: Mapping[str, FloatArray]
+    motion: EpisodeMotion,
+    starts: Mapping[str, FloatArray],
+    on_solve: Callable[[SolveRecord], None] | None = None,
 ) -> tuple[FloatArray, list[SolveRecord]]:
     """Stage 1: each follower in index order, its leaders' optimal motion fixed.
 
     Args:
         motion: The episode.
         starts: Name to ``(T, m, 2)`` starting inputs.
+        on_solve: Called with every solve's record as it ends.
 
     Returns:
         ``(T, m, 2)`` the best inputs found, and every solve's record.
@@ -371,6 +385,8 @@ def graph_order(
                 start=name,
             )
             records.append(record)
+            if on_solve is not None:
+                on_solve(record)
             solution = np.asarray(result["x"]).reshape(-1)[: 2 * steps]
             solution = solution.reshape(steps, 2).clip(motion.low[j], motion.high[j])
             if best is None or record.objective < best[0]:
@@ -489,8 +505,11 @@ def joint_refinement(
     motion: EpisodeMotion,
     actions: FloatArray,
     smoothing: Sequence[float] = DEFAULT_SMOOTHING,
+    on_solve: Callable[[SolveRecord], None] | None = None,
 ) -> tuple[list[tuple[float, FloatArray]], list[SolveRecord]]:
     """Stage 2: all followers together, from ``actions``, the SSOC smoothed.
+
+    ``on_solve`` is called with every solve's record as it ends.
 
     Returns:
         ``(eps, (T, m, 2) inputs)`` after every homotopy stage, and the records.
@@ -519,6 +538,8 @@ def joint_refinement(
             start="previous stage",
         )
         records.append(record)
+        if on_solve is not None:
+            on_solve(record)
         x0 = np.asarray(result["x"]).reshape(-1)
         found = np.empty_like(actions)
         for index, j in enumerate(order):
@@ -536,6 +557,74 @@ def _coupled(motion: EpisodeMotion) -> bool:
         or (motion.ssoc[j] and int(motion.second[j]) in followers)
         for j in motion.robots
     )
+
+
+def check_problem_size(motion: EpisodeMotion) -> str | None:
+    """Refuse an episode too large to optimize; a warning for a large one.
+
+    Returns:
+        A warning line above ``LARGE_PROBLEM`` followers times steps, else None.
+
+    Raises:
+        ValueError: above ``MAX_PROBLEM`` followers times steps.
+    """
+    followers, steps = len(motion.agents), motion.steps
+    size = followers * steps
+    what = f"{followers} followers over {steps} steps ({size:,} follower-steps)"
+    if size > MAX_PROBLEM:
+        raise ValueError(
+            f"J* of {what} is too large to optimize: at most {MAX_PROBLEM:,} "
+            "follower-steps; shorten the episode (--option max_cycles=N) or use "
+            "fewer robots"
+        )
+    if size > LARGE_PROBLEM:
+        return (
+            f"warning: J* of {what} takes minutes (7 followers over 600 steps: "
+            "about 3 minutes on 2 cores), the joint problem most; --option "
+            "max_cycles=N shortens it"
+        )
+    return None
+
+
+@dataclass
+class _Progress:
+    """Progress lines of ``episode_optimum``: every solve, and the time left.
+
+    The time left is a guess from the solves so far: the graph-order
+    solves' mean for the rest of them, and for each joint solve (all
+    followers at once) the followers times that mean until one has run.
+    """
+
+    report: Report
+    graph_solves: int
+    joint_solves: int
+    followers: int
+    graph_seconds: list[float] = field(default_factory=list)
+    joint_seconds: list[float] = field(default_factory=list)
+
+    def solved(self, record: SolveRecord) -> None:
+        """Report one solve and the estimate of the solves left."""
+        joint = record.robot == "all"
+        (self.joint_seconds if joint else self.graph_seconds).append(record.seconds)
+        done = len(self.graph_seconds) + len(self.joint_seconds)
+        total = self.graph_solves + self.joint_solves
+        who = "all followers" if joint else f"{record.robot} from {record.start}"
+        self.report(
+            f"solve {done}/{total} ({record.stage}, {who}): {record.seconds:.1f} s, "
+            f"{record.status}; {self._left()}"
+        )
+
+    def _left(self) -> str:
+        graph = float(np.mean(self.graph_seconds))
+        joint = (
+            float(np.mean(self.joint_seconds))
+            if self.joint_seconds
+            else graph * self.followers
+        )
+        left = (self.graph_solves - len(self.graph_seconds)) * graph + (
+            self.joint_solves - len(self.joint_seconds)
+        ) * joint
+        return "done" if left == 0 else f"about {left:.0f} s of solves left"
 
 
 @dataclass(frozen=True)
@@ -571,6 +660,7 @@ def episode_optimum(
     *,
     starts: Sequence[str] = DEFAULT_STARTS,
     smoothing: Sequence[float] = DEFAULT_SMOOTHING,
+    progress: Report | None = None,
 ) -> Optimum:
     """``J*`` of an episode: the followers' optimal inputs for the whole episode.
 
@@ -581,9 +671,12 @@ def episode_optimum(
         starts: Starting inputs of the graph-order stage: policy specs, or
             ``hold``.
         smoothing: The joint refinement's ``eps`` schedule (empty: skip it).
+        progress: Gets a line for every stage and solve, with a guess of the
+            time left, and a warning for a large episode (``LARGE_PROBLEM``).
 
     Raises:
-        ValueError: for a non-ideal env or bad arguments.
+        ValueError: for a non-ideal env, bad arguments or an episode above
+            ``MAX_PROBLEM`` followers times steps.
         ImportError: without CasADi (the ``mpc`` extra).
     """
     from baselines.symbolic import require_casadi
@@ -593,16 +686,34 @@ def episode_optimum(
         raise ValueError("starts must name at least one start (a policy or 'hold')")
     if any(not (np.isfinite(e) and e > 0) for e in smoothing):
         raise ValueError(f"smoothing must be numbers eps > 0, got {tuple(smoothing)}")
+    report = progress or (lambda line: None)
     began = time.perf_counter()
     motion = record_motion(scenario, seed, options)
-    guesses = {name: policy_actions(motion, name) for name in starts}
-    actions, records = graph_order(motion, guesses)
+    warning = check_problem_size(motion)
+    if warning:
+        report(warning)
+    joint = len(smoothing) if smoothing and _coupled(motion) else 0
+    names = list(dict.fromkeys(starts))
+    tracker = _Progress(
+        report, len(motion.agents) * len(names), joint, len(motion.agents)
+    )
+    report(
+        f"J* of {scenario} seed {seed}: {len(motion.agents)} followers, "
+        f"{motion.steps} steps; {tracker.graph_solves} graph-order solves"
+        + (f", then {joint} joint ones" if joint else "")
+        + f"; starting inputs from {', '.join(names)}"
+    )
+    guesses = {name: policy_actions(motion, name) for name in names}
+    actions, records = graph_order(motion, guesses, tracker.solved)
     replay = episode_cost(scenario, seed, actions, motion.options)
     candidates = [("graph order", actions, replay)]
     for record in records:
         record.replayed = {}
-    if smoothing and _coupled(motion):
-        refined, joint_records = joint_refinement(motion, actions, smoothing)
+    if joint:
+        report(f"building the joint problem of {len(motion.agents)} followers")
+        refined, joint_records = joint_refinement(
+            motion, actions, smoothing, tracker.solved
+        )
         for (eps, found), record in zip(refined, joint_records, strict=True):
             record.replayed = episode_cost(scenario, seed, found, motion.options)
             candidates.append((f"joint, eps={eps:g}", found, record.replayed))
