@@ -404,7 +404,7 @@ def _check_steps(
         return
     gap = np.diff(pose[..., :2], axis=0)  # (T - 1, n, 2)
     reach = limits.v_max * np.diff(time)[:, None] * (1.0 + STEP_ROUND_OFF)
-    excess = np.hypot(gap[..., 0], gap[..., 1]) - reach
+    excess = gap[..., 0] ** 2 + gap[..., 1] ** 2 - reach**2  # squares: no root
     if not excess.max(initial=-np.inf) > 0:
         return
     k, j = np.unravel_index(np.argmax(excess), excess.shape)
