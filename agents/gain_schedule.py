@@ -36,7 +36,10 @@ from numba import njit
 from formation_env.control import PAPER_GAINS, RHLFGains, margin_law_row
 from formation_env.files import atomic_path, atomic_write_text
 from formation_env.policy import check_observation
+from formation_env.reading import check_regular_file
 from formation_env.unicycle import FloatArray
+
+from .network import MAX_WEIGHTS_BYTES
 
 KIND = "gain-schedule"
 """The ``kind`` of ``policy.json``."""
@@ -49,6 +52,9 @@ OBS_SCALE = np.array([0.5, 0.5, math.pi, 0.5, 0.5])
 
 FEATURE_CLIP = 5.0
 """Scaled observations are clipped to ``+-FEATURE_CLIP``."""
+
+WEIGHT_DTYPES = (np.float32, np.float64)
+"""The dtypes a network's tensors may have (read as float64)."""
 
 M_LOW, M_HIGH = 0.05, 30.0
 """The margins' range: ``rhlf-rh``'s candidates (0.1 .. 5) lie inside it."""
@@ -260,11 +266,9 @@ def save_gain_schedule(directory: str | Path, network: GainNetwork) -> None:
 
 def is_gain_schedule(directory: str | Path) -> bool:
     """Whether ``directory/policy.json`` names this kind of agent."""
-    try:
-        raw = json.loads((Path(directory) / HEAD_FILE).read_text())
-    except (OSError, ValueError):
-        return False
-    return isinstance(raw, dict) and raw.get("kind") == KIND
+    from .policy import head_kind
+
+    return head_kind(directory) == KIND
 
 
 def load_gain_schedule(path: str | Path) -> GainSchedulePolicy:
@@ -282,11 +286,12 @@ def load_gain_schedule(path: str | Path) -> GainSchedulePolicy:
     directory = resolve_model_dir(path)
     head_file, weights_file = directory / HEAD_FILE, directory / WEIGHTS_FILE
     for file in (head_file, weights_file):
-        if not file.is_file():
+        if not file.exists():  # a FIFO or device is refused when read
             raise FileNotFoundError(
                 f"{directory} is not a {KIND} agent: no {file.name}"
             )
     head = read_head(head_file, GainHead, f"{KIND} policy file")
+    check_regular_file(weights_file, f"{KIND} network", MAX_WEIGHTS_BYTES)
     try:
         tensors = load_file(str(weights_file))
         layers = len(head.hidden) + 1
@@ -295,6 +300,12 @@ def load_gain_schedule(path: str | Path) -> GainSchedulePolicy:
         }
         if set(tensors) != expected:
             raise ValueError(f"it must hold exactly the arrays {sorted(expected)}")
+        for key in sorted(expected):
+            if tensors[key].dtype not in WEIGHT_DTYPES:
+                raise ValueError(
+                    f"the tensor {key} is {tensors[key].dtype}; allowed dtypes: "
+                    + ", ".join(str(np.dtype(d)) for d in WEIGHT_DTYPES)
+                )
         network = GainNetwork(
             tuple(
                 tensors[f"layers.{i}.weight"].astype(np.float64) for i in range(layers)

@@ -37,10 +37,10 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
-import yaml
 
 from formation_env.batch import BatchedFormationEnv
 from formation_env.files import atomic_write_text, exclusive_lock
+from formation_env.reading import shorten
 
 from .gain_schedule import (
     HEAD_FILE,
@@ -55,7 +55,13 @@ from .gain_schedule import (
     save_gain_schedule,
 )
 from .rh_residual import VALIDATION_SEED_START
-from .training import CONFIG_DIR, TrainResult
+from .training import (
+    CONFIG_DIR,
+    MAX_FORMATIONS,
+    TrainResult,
+    check_layer_widths,
+    read_recipe,
+)
 
 CONFIG_FILE = CONFIG_DIR / "gain-schedule.yaml"
 """The recipe's hyperparameters."""
@@ -65,6 +71,10 @@ TRAIN_SEED_STRIDE = 10_000_000
 
 MAX_RUN_SEED = VALIDATION_SEED_START // TRAIN_SEED_STRIDE - 1
 """The largest run seed whose training seeds stay below the validation seeds."""
+
+MAX_LABELLED_EPISODES = 4096
+"""The most episodes whose states distillation keeps (``bc_episodes +
+dagger_rounds * dagger_episodes``; a 3-robot episode is about 110 kB)."""
 
 
 @dataclass(frozen=True)
@@ -133,7 +143,7 @@ class GainScheduleConfig:
             low = 0 if name in zeros else 1
             if not isinstance(value, int) or isinstance(value, bool) or value < low:
                 raise ValueError(
-                    f"config {name} must be an integer >= {low}, got {value!r}"
+                    f"config {name} must be an integer >= {low}, got {shorten(value)}"
                 )
         if self.es_population % 2:
             raise ValueError(
@@ -150,33 +160,48 @@ class GainScheduleConfig:
             ):
                 bound = ">= 0" if zero else "> 0"
                 raise ValueError(
-                    f"config {name} must be a number {bound}, got {value!r}"
+                    f"config {name} must be a number {bound}, got {shorten(value)}"
                 )
-        if not self.hidden or not all(
-            isinstance(h, int) and not isinstance(h, bool) and h > 0
-            for h in self.hidden
-        ):
-            raise ValueError(
-                f"config hidden must be positive widths, got {self.hidden}"
-            )
+        check_layer_widths("hidden", self.hidden)
         if not self.scenario_options or not all(
             isinstance(o, dict) for o in self.scenario_options
         ):
             raise ValueError(
                 "config scenario_options must be a list of option mappings, got "
-                f"{self.scenario_options!r}"
+                f"{shorten(self.scenario_options)}"
             )
+        groups = len(self.scenario_options)
+        sizes = (
+            (
+                "bc_episodes + dagger_rounds * dagger_episodes",
+                self.bc_episodes + self.dagger_rounds * self.dagger_episodes,
+                MAX_LABELLED_EPISODES,
+                "episodes whose states are kept in memory",
+            ),
+            (
+                "es_population * es_episodes",
+                self.es_population * max(self.es_episodes, groups),
+                MAX_FORMATIONS,
+                "formations stepped at once",
+            ),
+            (
+                "validation_seeds * len(scenario_options)",
+                self.validation_seeds * groups,
+                MAX_FORMATIONS,
+                "formations stepped at once",
+            ),
+        )
+        for name, size, limit, what in sizes:
+            if size > limit:
+                raise ValueError(
+                    f"config {name} must be at most {limit:,} ({what}), got {size:,}"
+                )
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> GainScheduleConfig:
-        """Read the recipe (``yaml.safe_load``); unknown keys are refused."""
+        """Read the recipe (``read_recipe``); unknown keys are refused."""
         path = Path(path)
-        try:
-            raw = yaml.safe_load(path.read_text()) or {}
-        except (OSError, yaml.YAMLError) as error:
-            raise ValueError(f"cannot read the config {path}: {error}") from error
-        if not isinstance(raw, dict):
-            raise ValueError(f"{path} must hold a mapping of hyperparameters")
+        raw = read_recipe(path)
         allowed = {f.name for f in fields(cls)}
         unknown = sorted(set(raw) - allowed)
         if unknown:
@@ -361,6 +386,7 @@ def train(
     seed: int = 0,
     config: str | Path | None = None,
     resume: bool = False,
+    trust_pickles: bool = False,
     overwrite: bool = False,
     progress: bool = True,
     kind: str | None = KIND,

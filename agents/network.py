@@ -27,6 +27,7 @@ import numpy as np
 
 from formation_env.extras import require
 from formation_env.files import atomic_path
+from formation_env.reading import check_regular_file, check_zip_sizes
 
 ACTOR_FILE = "policy.safetensors"
 """The actor's weights in an agent's directory."""
@@ -38,6 +39,14 @@ METADATA_KEY = "formation_env"
 """The metadata entry: ``{"format", "activation", "net_arch"}`` as JSON."""
 
 OBS_DIM, ACTION_DIM = 5, 2
+
+MAX_WEIGHTS_BYTES = 1 << 26
+"""The largest weights file read (``policy.safetensors``, an ONNX graph), bytes
+(64 MiB; the shipped ones have 20 kB)."""
+
+MAX_MODEL_ZIP_BYTES = 1 << 28
+"""The most a ``model.zip`` read for its actor may hold uncompressed, bytes
+(256 MiB, summed over the zip directory before anything is extracted)."""
 
 
 def _layer_keys(count: int) -> list[tuple[str, str]]:
@@ -138,6 +147,7 @@ class ActorNetwork:
             raise ValueError(str(error)) from error
         from safetensors import safe_open
 
+        check_regular_file(path, "actor file", MAX_WEIGHTS_BYTES)
         try:
             with safe_open(str(path), framework="pt") as handle:
                 metadata = handle.metadata() or {}
@@ -223,7 +233,9 @@ class ActorNetwork:
 def actor_from_model_zip(path: str | Path) -> ActorNetwork:
     """The actor of an SB3 ``model.zip``, read without unpickling its entries.
 
-    The weights come from the archive's ``policy.pth`` by
+    The archive's directory is checked first (``MAX_MODEL_ZIP_BYTES``
+    uncompressed in all: a zip bomb is refused unread). The weights come
+    from the archive's ``policy.pth`` by
     ``torch.load(weights_only=True)`` (tensors only; a pickled object is
     refused); ``data`` is read as JSON only to refuse a non-tanh activation
     (a serialized ``activation_fn`` is never deserialized).
@@ -233,8 +245,10 @@ def actor_from_model_zip(path: str | Path) -> ActorNetwork:
     """
     import torch
 
+    check_regular_file(path, "model", MAX_MODEL_ZIP_BYTES)
     try:
         with zipfile.ZipFile(path) as archive:
+            check_zip_sizes(archive, str(path), MAX_MODEL_ZIP_BYTES)
             data = json.loads(archive.read("data"))
             state = torch.load(
                 io.BytesIO(archive.read("policy.pth")),

@@ -5,9 +5,12 @@ trained ``ppo`` agent as one ONNX graph: the observation normalization of
 training (``(obs - mean) / sqrt(var + eps)``, clipped), the actor network
 (``tanh`` hidden layers, a linear output), the output bounded to ``[-1, 1]``
 and mapped affinely onto the input limits (22), then clipped to them. A
-robot runs it with onnxruntime alone (``OnnxPolicy``, or
+robot runs it with onnxruntime (``OnnxPolicy``, or
 ``agents.load_policy("FILE.onnx")``): no torch, no stable-baselines3, and
-nothing in the file is executed but the graph's operators.
+nothing in the file is executed but the graph's operators, which must be
+those of a feed-forward network (``ALLOWED_OPERATORS``: no control flow, no
+operator that makes tensors of any size), checked with onnx when the file is
+loaded; the output's shape is checked on every run.
 
 Residual agents (``ppo-residual``, ``ppo-rh-residual``) add a classical law
 to the network's output; the graph does not hold that law, so they are
@@ -25,7 +28,10 @@ from formation_env.actions import ActionMap
 from formation_env.extras import require
 from formation_env.files import atomic_path
 from formation_env.policy import ArrayPolicy
+from formation_env.reading import read_bytes, shorten
 from formation_env.unicycle import PAPER_LIMITS, FloatArray, InputLimits
+
+from .network import MAX_WEIGHTS_BYTES
 
 OPSET = 17
 """The ONNX operator set of the exported graph."""
@@ -142,11 +148,116 @@ def _array(tensor: Any) -> np.ndarray:
     return np.ascontiguousarray(np.asarray(value, dtype=np.float32))
 
 
+ALLOWED_OPERATORS = frozenset(
+    {
+        "Abs",
+        "Add",
+        "Cast",
+        "Clip",
+        "Concat",
+        "Constant",
+        "Cos",
+        "Div",
+        "Elu",
+        "Exp",
+        "Flatten",
+        "Gather",
+        "Gemm",
+        "HardSigmoid",
+        "Identity",
+        "LeakyRelu",
+        "Log",
+        "MatMul",
+        "Max",
+        "Min",
+        "Mul",
+        "Neg",
+        "Relu",
+        "Reshape",
+        "Selu",
+        "Shape",
+        "Sigmoid",
+        "Sin",
+        "Slice",
+        "Softplus",
+        "Softsign",
+        "Sqrt",
+        "Squeeze",
+        "Sub",
+        "Tanh",
+        "Transpose",
+        "Unsqueeze",
+    }
+)
+"""The operators an ONNX policy may use (the default ``ai.onnx`` domain): the
+arithmetic, activations and reshaping of an MLP. Each does work bounded by
+the sizes of its inputs; control flow (``Loop``, ``If``, ``Scan``: a graph
+that runs for ever), operators that make tensors of any size (``Expand``,
+``Tile``, ``ConstantOfShape``, ``Range``, ``Pad``, ``Resize``), custom domains
+and model-local functions are refused."""
+
+PROBE = np.array(
+    [[0.1, -0.2, 0.3, 0.3, 0.0], [2.0, 1.0, -3.0, 0.5, 0.4], [0.0, 0.0, 0.0, 0.0, 0.0]]
+)
+"""Observations a graph is run on when loaded, to check its output's shape."""
+
+
+def check_graph(data: bytes, file: Path) -> None:
+    """Refuse an ONNX model that is not a plain feed-forward graph.
+
+    Every node of the graph must be one of ``ALLOWED_OPERATORS`` in the
+    default domain (no subgraph, hence no control flow), the model must
+    have no local functions and no tensor may keep its data outside the
+    file (external data).
+
+    Raises:
+        ValueError: naming the file and what is not allowed.
+    """
+    import onnx
+    from onnx.external_data_helper import uses_external_data
+
+    try:
+        model = onnx.load_model_from_string(data)
+    except Exception as error:  # protobuf raises its own kinds
+        raise ValueError(f"{file} is not a valid ONNX model: {error}") from None
+    if len(model.functions):
+        raise ValueError(
+            f"{file}: model-local functions are not allowed in an ONNX policy"
+        )
+    graph = model.graph
+    tensors = list(graph.initializer)
+    for node in graph.node:
+        if node.domain not in ("", "ai.onnx") or node.op_type not in ALLOWED_OPERATORS:
+            where = f"{node.domain}:" if node.domain else ""
+            raise ValueError(
+                f"{file}: the operator {where}{node.op_type} is not allowed in an "
+                "ONNX policy (control flow, unbounded sizes or custom operators); "
+                f"allowed: {', '.join(sorted(ALLOWED_OPERATORS))}"
+            )
+        tensors += [a.t for a in node.attribute if a.HasField("t")]
+    for tensor in tensors:
+        if uses_external_data(tensor):
+            raise ValueError(
+                f"{file}: the tensor {tensor.name!r} keeps its data in another "
+                "file (external data), which an ONNX policy may not read"
+            )
+
+
+def _onnx_error(error: Exception) -> str:
+    """The first line of an onnxruntime error, shortened."""
+    lines = str(error).strip().splitlines() or [type(error).__name__]
+    return lines[0][:300]
+
+
 class OnnxPolicy(ArrayPolicy):
     """An exported follower, run with onnxruntime (the common policy interface).
 
     ``act`` on arrays; the PettingZoo dict form and ``reset`` are
-    ``ArrayPolicy``'s.
+    ``ArrayPolicy``'s. The file is read once (a regular file of at most
+    ``agents.network.MAX_WEIGHTS_BYTES``), its graph checked
+    (``check_graph``: no control flow) and run on ``PROBE``: its output
+    must be ``(N, 2)`` float32 for ``N`` observations, as at every later
+    ``act``.
 
     Args:
         path: The ``.onnx`` file of ``export_onnx``.
@@ -154,35 +265,64 @@ class OnnxPolicy(ArrayPolicy):
     Raises:
         FileNotFoundError: no such file.
         ValueError: the file is not an exported follower.
-        ImportError: onnxruntime is not installed (the onnx extra).
+        ImportError: onnx or onnxruntime is not installed (the onnx extra).
     """
 
     def __init__(self, path: str | Path) -> None:
-        require("onnx", "onnxruntime", what="an ONNX policy")
+        require("onnx", "onnx", "onnxruntime", what="an ONNX policy")
         import onnxruntime
 
         file = Path(path)
-        if not file.is_file():
+        if not file.exists():  # a FIFO or device is refused by read_bytes
             raise FileNotFoundError(f"no ONNX policy at {str(path)!r}")
+        data = read_bytes(file, "ONNX policy", MAX_WEIGHTS_BYTES)
+        check_graph(data, file)
         options = onnxruntime.SessionOptions()
         options.intra_op_num_threads = 1
         options.inter_op_num_threads = 1
         try:
             self._session = onnxruntime.InferenceSession(
-                str(file), options, providers=["CPUExecutionProvider"]
+                data, options, providers=["CPUExecutionProvider"]
             )
         except Exception as error:  # onnxruntime raises its own kinds
-            raise ValueError(f"{file} is not a valid ONNX model: {error}") from error
+            raise ValueError(
+                f"{file} is not a valid ONNX model: {_onnx_error(error)}"
+            ) from None
         inputs = [(i.name, i.shape) for i in self._session.get_inputs()]
         outputs = [(o.name, o.shape) for o in self._session.get_outputs()]
         if [n for n, _ in inputs] != [INPUT] or [n for n, _ in outputs] != [OUTPUT]:
             raise ValueError(
                 f"{file} is not an exported follower: it needs one input "
                 f"{INPUT!r} (N, 5) and one output {OUTPUT!r} (N, 2), got inputs "
-                f"{inputs} and outputs {outputs}"
+                f"{shorten(inputs)} and outputs {shorten(outputs)}"
             )
         self.path = str(file)
         self.name = file.stem
+        for rows in (1, len(PROBE)):
+            self._run(PROBE[:rows].astype(np.float32))
+
+    def _run(self, flat: np.ndarray) -> np.ndarray:
+        """The graph's actions ``(N, 2)`` for ``(N, 5)`` float32 observations.
+
+        Raises:
+            ValueError: onnxruntime fails, or the output is not ``(N, 2)``
+                float32 (never reshaped into it).
+        """
+        try:
+            (action,) = self._session.run([OUTPUT], {INPUT: flat})
+        except Exception as error:  # onnxruntime raises its own kinds
+            raise ValueError(
+                f"{self.path}: onnxruntime failed on {len(flat)} observations: "
+                f"{_onnx_error(error)}"
+            ) from None
+        action = np.asarray(action)
+        if action.shape != (len(flat), 2) or action.dtype != np.float32:
+            raise ValueError(
+                f"{self.path}: the output {OUTPUT!r} must be float32 of shape "
+                f"(N, 2) for N observations, got {action.dtype} {action.shape} for "
+                f"N = {len(flat)}"
+            )
+        return action
 
     def act(self, obs: Any) -> FloatArray:
         """Actions ``(..., 2)`` for observations ``(..., 5)``."""
@@ -192,10 +332,10 @@ class OnnxPolicy(ArrayPolicy):
                 f"observations must have shape (..., 5), got {array.shape}"
             )
         if not np.all(np.isfinite(array)):
-            raise ValueError(f"observations must be finite, got {array}")
+            raise ValueError(f"observations must be finite, got {shorten(array)}")
         flat = array.reshape(-1, 5).astype(np.float32)
-        (action,) = self._session.run([OUTPUT], {INPUT: flat})
-        return np.asarray(action, dtype=np.float64).reshape(array.shape[:-1] + (2,))
+        action = self._run(flat)
+        return action.astype(np.float64).reshape(array.shape[:-1] + (2,))
 
     def __repr__(self) -> str:
         return f"OnnxPolicy({self.path!r})"

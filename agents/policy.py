@@ -22,6 +22,13 @@ import numpy as np
 from formation_env.actions import ActionMap
 from formation_env.control import PAPER_GAINS, RHLFGains, rhlf_feedback
 from formation_env.files import atomic_write_text
+from formation_env.reading import (
+    InputFileError,
+    load_json,
+    parse_json,
+    read_text,
+    shorten,
+)
 from formation_env.unicycle import PAPER_LIMITS, FloatArray, InputLimits
 
 from .network import ACTOR_FILE, ActorNetwork, actor_from_model_zip
@@ -198,26 +205,45 @@ class TrainedPolicy:
 def read_head(path: str | Path, head_type: type[Head], label: str) -> Head:
     """A head dataclass from its JSON file (``policy.json``), fields checked.
 
-    Lists become tuples. A file that is not a JSON object, or has an unknown
-    or wrong field, is refused naming the file and what was wrong.
+    The file is read by ``formation_env.reading``'s rules (a regular file of
+    at most 1 MiB, no key twice, bounded nesting and integers). Lists become
+    tuples. A file that is not a JSON object, or has an unknown or wrong
+    field, is refused naming the file and what was wrong.
 
     Raises:
-        ValueError: ``"{path} is not a valid {label}: ..."``.
+        ValueError: ``"{path} is not a valid {label}: ..."``, or the file is
+            not a regular file.
     """
     allowed = sorted(vars(head_type)["__dataclass_fields__"])
+    raw = parse_json(read_text(path, label), f"{path} is not a valid {label}")
     try:
-        raw = json.loads(Path(path).read_text())
         if not isinstance(raw, dict):
             raise ValueError(f"it must hold a JSON object with the keys {allowed}")
         unknown = sorted(set(raw) - set(allowed))
         if unknown:
-            raise ValueError(f"unknown key(s) {unknown}; the keys are {allowed}")
+            raise ValueError(
+                f"unknown key(s) {shorten(unknown)}; the keys are {allowed}"
+            )
         fields: dict[str, Any] = {
             k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()
         }
         return head_type(**fields)
-    except (json.JSONDecodeError, UnicodeDecodeError, TypeError, ValueError) as error:
+    except (TypeError, ValueError) as error:
         raise ValueError(f"{path} is not a valid {label}: {error}") from error
+
+
+def head_kind(directory: str | Path) -> str | None:
+    """The ``kind`` that ``DIRECTORY/policy.json`` names, or None.
+
+    None when the file is missing, cannot be read (``formation_env.reading``'s
+    rules: a FIFO or device is not read) or names no kind.
+    """
+    try:
+        raw = load_json(Path(directory) / POLICY_FILE, "policy file")
+    except InputFileError:
+        return None
+    kind = raw.get("kind") if isinstance(raw, dict) else None
+    return kind if isinstance(kind, str) else None
 
 
 def save_head(directory: Path, head: PolicyHead) -> None:
@@ -300,7 +326,7 @@ def load_policy(
             raise ValueError(f"{directory} is an RLlib agent: {error}") from error
     head_file, model_file = directory / POLICY_FILE, directory / MODEL_FILE
     actor_file = directory / ACTOR_FILE
-    if not head_file.is_file():
+    if not head_file.exists():  # a FIFO or device is refused by read_head
         raise FileNotFoundError(f"{directory} is not a trained agent: no {POLICY_FILE}")
     if not (actor_file.is_file() or model_file.is_file()):
         raise FileNotFoundError(

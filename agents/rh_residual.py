@@ -39,6 +39,7 @@ from .network import ACTOR_FILE, ActorNetwork
 from .policy import (
     POLICY_FILE,
     check_normalization,
+    head_kind,
     normalize_observations,
     read_head,
     resolve_model_dir,
@@ -176,12 +177,7 @@ def save_rh_residual(
 
 def is_rh_residual(directory: str | Path) -> bool:
     """Whether ``directory/policy.json`` names this kind of agent."""
-    head_file = Path(directory) / POLICY_FILE
-    try:
-        raw = json.loads(head_file.read_text())
-    except (OSError, ValueError):
-        return False
-    return isinstance(raw, dict) and raw.get("kind") == KIND
+    return head_kind(directory) == KIND
 
 
 def load_rh_residual(path: str | Path) -> RHResidualPolicy:

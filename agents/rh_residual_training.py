@@ -33,11 +33,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from formation_env.batch import BatchedFormationEnv
 from formation_env.config import split_options
 from formation_env.files import atomic_path, atomic_write_text, exclusive_lock
+from formation_env.reading import shorten
 
 from .network import ACTOR_FILE, ActorNetwork
 from .policy import MODEL_FILE, POLICY_FILE
@@ -48,7 +48,15 @@ from .rh_residual import (
     receding_horizon_base,
     save_rh_residual,
 )
-from .training import CONFIG_DIR, TrainConfig, TrainResult, make_vec_env, new_model
+from .training import (
+    CONFIG_DIR,
+    MAX_FORMATIONS,
+    TrainConfig,
+    TrainResult,
+    make_vec_env,
+    new_model,
+    read_recipe,
+)
 
 CONFIG_FILE = CONFIG_DIR / "rh-residual.yaml"
 """The recipe's hyperparameters."""
@@ -81,18 +89,18 @@ class RHResidualConfig:
             low = 0 if name == "critic_warmup" else 1
             if not isinstance(value, int) or isinstance(value, bool) or value < low:
                 kind = "an integer >= 0" if low == 0 else "a positive integer"
-                raise ValueError(f"config {name} must be {kind}, got {value!r}")
+                raise ValueError(f"config {name} must be {kind}, got {shorten(value)}")
+        if self.validation_seeds > MAX_FORMATIONS:
+            raise ValueError(
+                f"config validation_seeds must be at most {MAX_FORMATIONS:,} (an "
+                f"episode each, stepped at once), got {self.validation_seeds:,}"
+            )
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> RHResidualConfig:
-        """Read the recipe (``yaml.safe_load``); unknown keys are refused."""
+        """Read the recipe (``read_recipe``); unknown keys are refused."""
         path = Path(path)
-        try:
-            raw = yaml.safe_load(path.read_text()) or {}
-        except (OSError, yaml.YAMLError) as error:
-            raise ValueError(f"cannot read the config {path}: {error}") from error
-        if not isinstance(raw, dict):
-            raise ValueError(f"{path} must hold a mapping of hyperparameters")
+        raw = read_recipe(path)
         own = {f.name for f in fields(cls)} - {"ppo"}
         ppo_keys = {f.name for f in fields(TrainConfig)} - {"kind"}
         unknown = sorted(set(raw) - own - ppo_keys)
@@ -179,6 +187,7 @@ def train(
     seed: int = 0,
     config: str | Path | None = None,
     resume: bool = False,
+    trust_pickles: bool = False,
     overwrite: bool = False,
     progress: bool = True,
     kind: str | None = KIND,

@@ -26,8 +26,6 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from formation_env.config import split_options
 from formation_env.files import (
     atomic_path,
@@ -35,6 +33,7 @@ from formation_env.files import (
     exclusive_lock,
     remove_stale_temporaries,
 )
+from formation_env.reading import InputFileError, parse_yaml, read_text, shorten
 
 from .checkpoints import (
     RUN_FILE,
@@ -46,11 +45,31 @@ from .checkpoints import (
 from .network import ACTOR_FILE, ActorNetwork
 from .policy import MODEL_FILE, POLICY_FILE, PolicyHead, save_head
 
+RESUME_NEEDS_TRUST = (
+    "--resume loads the run's checkpoints (checkpoints/step_*.zip, .pkl, "
+    ".state.pkl), which are pickles: they run code when loaded. Resume only a "
+    "run you made, with --trust-pickles (train(..., resume=True, "
+    "trust_pickles=True))"
+)
+"""The refusal of ``resume`` without ``trust_pickles``."""
+
 OUTPUTS = (MODEL_FILE, POLICY_FILE, ACTOR_FILE, "train.json")
 """The trained agent's files in ``out``."""
 
 CONFIG_DIR = Path(__file__).resolve().parent / "config"
 """Hyperparameter files, one per scenario family (``config/NAME.yaml``)."""
+
+MAX_ROLLOUT = 1 << 18
+"""The most formation steps of a PPO rollout (``n_steps * num_formations``):
+the rollout buffer holds a row per follower of each (at most 11 followers,
+about 150 MB)."""
+
+MAX_FORMATIONS = 1 << 16
+"""The most formations a recipe steps at once (``num_formations``, a batch of
+validation or evolution-strategies episodes)."""
+
+MAX_LAYERS, MAX_WIDTH = 8, 1024
+"""The most hidden layers of a network, and the widest one."""
 
 
 @dataclass(frozen=True)
@@ -90,7 +109,7 @@ class TrainConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
                 raise ValueError(
-                    f"config {name} must be a positive integer, got {value!r}"
+                    f"config {name} must be a positive integer, got {shorten(value)}"
                 )
         for name, low, high, closed in (
             ("learning_rate", 0.0, math.inf, False),
@@ -117,36 +136,39 @@ class TrainConfig:
                 hint = " (YAML reads 3e-4 as text: write 3.0e-4)" * isinstance(
                     value, str
                 )
-                raise ValueError(f"config {name} must be {bounds}, got {value!r}{hint}")
+                raise ValueError(
+                    f"config {name} must be {bounds}, got {shorten(value)}{hint}"
+                )
         for flag in ("norm_reward", "prefetch"):
             if not isinstance(getattr(self, flag), bool):
                 raise ValueError(
-                    f"config {flag} must be true or false, got {getattr(self, flag)!r}"
+                    f"config {flag} must be true or false, got "
+                    f"{shorten(getattr(self, flag))}"
                 )
-        if not self.net_arch or not all(
-            isinstance(w, int) and not isinstance(w, bool) and w > 0
-            for w in self.net_arch
-        ):
+        if self.num_formations > MAX_FORMATIONS:
             raise ValueError(
-                "config net_arch must be a list of positive layer widths, e.g. "
-                f"[64, 64], got {list(self.net_arch)!r}"
+                f"config num_formations must be at most {MAX_FORMATIONS:,}, got "
+                f"{self.num_formations:,}"
             )
+        rollout = self.n_steps * self.num_formations
+        if rollout > MAX_ROLLOUT:
+            raise ValueError(
+                f"config n_steps * num_formations must be at most {MAX_ROLLOUT:,} "
+                "(formation steps per rollout, each a row per follower in memory), "
+                f"got {self.n_steps:,} * {self.num_formations:,} = {rollout:,}"
+            )
+        check_layer_widths("net_arch", self.net_arch)
         if not isinstance(self.scenario_options, dict):
             raise ValueError(
                 "config scenario_options must be a mapping of scenario options, got "
-                f"{self.scenario_options!r}"
+                f"{shorten(self.scenario_options)}"
             )
 
     @classmethod
     def from_yaml(cls, path: str | Path, **overrides: Any) -> TrainConfig:
-        """Read a config file (``yaml.safe_load``); unknown keys are refused."""
+        """Read a config file (``read_recipe``); unknown keys are refused."""
         path = Path(path)
-        try:
-            raw = yaml.load(path.read_text(), Loader=_UniqueKeyLoader) or {}
-        except (OSError, yaml.YAMLError) as error:
-            raise ValueError(f"cannot read the config {path}: {error}") from error
-        if not isinstance(raw, dict):
-            raise ValueError(f"{path} must hold a mapping of hyperparameters")
+        raw = read_recipe(path)
         raw.update({k: v for k, v in overrides.items() if v is not None})
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(raw) - known)
@@ -159,7 +181,7 @@ class TrainConfig:
             if not isinstance(arch, list):
                 raise ValueError(
                     f"{path}: net_arch must be a list of layer widths, e.g. [64, 64], "
-                    f"got {arch!r}"
+                    f"got {shorten(arch)}"
                 )
             raw["net_arch"] = tuple(arch)
         try:
@@ -168,22 +190,45 @@ class TrainConfig:
             raise ValueError(f"{path}: {error}") from None
 
 
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """``yaml.safe_load`` that refuses a key given twice (it would keep the last)."""
+def read_recipe(path: Path) -> dict[str, Any]:
+    """The mapping of a hyperparameter file (an empty file: no keys).
 
-    def construct_mapping(self, node: Any, deep: bool = False) -> Any:
-        seen: set[Any] = set()
-        for key_node, _ in node.value:
-            key = self.construct_object(key_node, deep=deep)
-            if key in seen:
-                raise yaml.constructor.ConstructorError(
-                    None,
-                    None,
-                    f"the key {key!r} is given twice",
-                    key_node.start_mark,
-                )
-            seen.add(key)
-        return super().construct_mapping(node, deep=deep)
+    Read by ``formation_env.reading``'s rules: a regular file of at most
+    1 MiB, ``yaml.safe_load``'s rules, no aliases or anchors, no key twice,
+    bounded nesting and integers.
+
+    Raises:
+        ValueError: the file cannot be read or does not hold a mapping.
+    """
+    try:
+        raw = parse_yaml(read_text(path, "config"), f"cannot read the config {path}")
+    except InputFileError as error:
+        raise ValueError(str(error)) from None
+    if raw is None:
+        return {}
+    if not isinstance(raw, dict):
+        raise ValueError(f"{path} must hold a mapping of hyperparameters")
+    return raw
+
+
+def check_layer_widths(name: str, widths: Any) -> None:
+    """Refuse widths other than 1 to ``MAX_LAYERS`` integers in 1..``MAX_WIDTH``.
+
+    Raises:
+        ValueError: ``"config {name} must be ..."``.
+    """
+    if not (
+        isinstance(widths, (list, tuple))
+        and 1 <= len(widths) <= MAX_LAYERS
+        and all(
+            isinstance(w, int) and not isinstance(w, bool) and 0 < w <= MAX_WIDTH
+            for w in widths
+        )
+    ):
+        raise ValueError(
+            f"config {name} must be a list of 1 to {MAX_LAYERS} positive layer "
+            f"widths of at most {MAX_WIDTH}, e.g. [64, 64], got {shorten(widths)}"
+        )
 
 
 def config_for(scenario: str, config: str | Path | None = None) -> Path:
@@ -389,6 +434,7 @@ def train(
     seed: int = 0,
     config: str | Path | None = None,
     resume: bool = False,
+    trust_pickles: bool = False,
     overwrite: bool = False,
     progress: bool = True,
     kind: str | None = None,
@@ -408,6 +454,10 @@ def train(
         config: A hyperparameter YAML file (default ``agents/config/SCENARIO.yaml``).
         resume: Carry on from the newest checkpoint in ``out`` that loads;
             the set-up must be the checkpoints' (``checkpoints/run.json``).
+            Checkpoints are pickles (code runs when they load): ``resume``
+            needs ``trust_pickles``.
+        trust_pickles: Let ``resume`` load the checkpoints (``--trust-pickles``):
+            only for a run one made oneself.
         overwrite: Start over, deleting an earlier run's files in ``out``.
         progress: Show a progress bar.
         kind: Override the config's ``kind`` (``ppo`` or ``ppo-residual``).
@@ -420,7 +470,8 @@ def train(
         FileExistsError: ``out`` holds a run (without ``resume``/``overwrite``)
             or another run holds its lock.
         FileNotFoundError: ``resume`` and no checkpoint loads.
-        ValueError: a bad config, or ``resume`` with another set-up.
+        ValueError: a bad config, ``resume`` without ``trust_pickles``, or
+            ``resume`` with another set-up.
         TrainingInterrupted: Ctrl-C or SIGTERM (the last checkpoint stays).
     """
     import torch
@@ -432,6 +483,8 @@ def train(
         raise ValueError(f"timesteps must be a positive integer, got {timesteps!r}")
     if resume and overwrite:
         raise ValueError("--resume carries a run on, --overwrite starts over: not both")
+    if resume and not trust_pickles:
+        raise ValueError(RESUME_NEEDS_TRUST)
     say = log or (lambda line: print(line, file=sys.stderr))
     cfg = TrainConfig.from_yaml(config_for(scenario, config), kind=kind)
     extra = dict(scenario_options or {})

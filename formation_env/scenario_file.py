@@ -1,7 +1,9 @@
 """Scenario files: a formation task written in YAML, read into a ``Scenario``.
 
-``load_scenario(FILE)`` reads the file with ``yaml.safe_load`` rules (no
-tags, no code), refuses duplicate keys, checks every field and builds the
+``load_scenario(FILE)`` reads the file by ``formation_env.reading``'s rules
+(a regular file of at most 1 MiB; ``yaml.safe_load``'s rules, no tags, no
+code; no aliases or anchors, no key twice, bounded nesting and integers),
+checks every field and builds the
 scenario only when all of them are right, so a bad file builds nothing. An
 error names the file, the YAML line, the field and what is allowed. The
 reference is then checked against the input limits (22) as for the built-in
@@ -14,6 +16,7 @@ lengths in m, times in s, speeds in m/s.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from pathlib import Path
@@ -24,6 +27,7 @@ import numpy as np
 from .fitting import fit_to_limits
 from .obstacles import as_polygons
 from .path import LeaderPath, PiecewiseLinear, ramped_turn_rate
+from .reading import InputFileError, parse_yaml, read_text, shorten, strict_loader
 from .realism import MAX_DELAY
 from .reference import InteractionGraph
 from .scenario import NAMED_GRAPHS, RealismRanges, Scenario, graph_of
@@ -32,6 +36,9 @@ from .unicycle import PAPER_LIMITS, FloatArray, InputLimits, wrap_angle
 
 SCENARIO_FILES = Path(__file__).with_name("scenario_files")
 """The scenario files shipped with the package."""
+
+MAX_NAME_LENGTH = 80
+"""The longest scenario or shape name, characters (names go in titles and legends)."""
 
 _TINY = 1e-9
 """Turns (rad) and lengths (m) of a waypoint leg below this are dropped."""
@@ -55,49 +62,24 @@ class _Seq(list[Any]):
     lines: list[int]
 
 
-def _yaml() -> Any:
-    """The ``yaml`` module (pyyaml, a core dependency)."""
-    import yaml
+@functools.cache
+def _line_loader() -> type:
+    """The strict YAML loader (``formation_env.reading``), keeping lines."""
 
-    return yaml
+    class Loader(strict_loader()):  # type: ignore[misc]
+        def finish_mapping(
+            self, node: Any, mapping: dict[str, Any], lines: dict[str, int]
+        ) -> _Map:
+            out = _Map(mapping)
+            out.line, out.lines = node.start_mark.line + 1, lines
+            return out
 
+        def finish_sequence(self, node: Any, items: list[Any]) -> _Seq:
+            out = _Seq(items)
+            out.line = node.start_mark.line + 1
+            out.lines = [item.start_mark.line + 1 for item in node.value]
+            return out
 
-def _loader(name: str) -> Any:
-    """A safe YAML loader that keeps lines and refuses duplicate keys."""
-    yaml = _yaml()
-
-    class Loader(yaml.SafeLoader):  # type: ignore[name-defined]
-        pass
-
-    def mapping(loader: Any, node: Any) -> _Map:
-        loader.flatten_mapping(node)
-        out = _Map()
-        out.line, out.lines = node.start_mark.line + 1, {}
-        for key_node, value_node in node.value:
-            key = loader.construct_object(key_node, deep=True)
-            line = key_node.start_mark.line + 1
-            if not isinstance(key, str):
-                raise ScenarioFileError(
-                    f"{name}, line {line}: keys must be strings, got {key!r}"
-                )
-            if key in out:
-                raise ScenarioFileError(
-                    f"{name}, line {line}: duplicate key {key!r} (first on line "
-                    f"{out.lines[key]})"
-                )
-            out[key] = loader.construct_object(value_node, deep=True)
-            out.lines[key] = line
-        return out
-
-    def sequence(loader: Any, node: Any) -> _Seq:
-        out = _Seq(loader.construct_object(item, deep=True) for item in node.value)
-        out.line = node.start_mark.line + 1
-        out.lines = [item.start_mark.line + 1 for item in node.value]
-        return out
-
-    resolver = yaml.resolver.BaseResolver
-    Loader.add_constructor(resolver.DEFAULT_MAPPING_TAG, mapping)
-    Loader.add_constructor(resolver.DEFAULT_SEQUENCE_TAG, sequence)
     return Loader
 
 
@@ -110,7 +92,8 @@ class _Field:
     def error(self, what: str) -> ScenarioFileError:
         """An error naming the file, the line and the field."""
         return ScenarioFileError(
-            f"{self.file}, line {self.line}: {self.name}: {what}; got {self.value!r}"
+            f"{self.file}, line {self.line}: {self.name}: {what}; got "
+            f"{shorten(self.value)}"
         )
 
     def child(self, key: Any, value: Any, line: int) -> _Field:
@@ -124,8 +107,8 @@ class _Field:
         self, required: tuple[str, ...] = (), optional: tuple[str, ...] = ()
     ) -> dict[str, _Field]:
         """The fields of a mapping with these keys (unknown or missing: error)."""
+        keys = ", ".join(dict.fromkeys(required + optional))
         if not isinstance(self.value, dict):
-            keys = ", ".join(required + optional)
             raise self.error(f"must be a mapping with the keys {keys}")
         lines = getattr(self.value, "lines", {})
         unknown = sorted(set(self.value) - set(required) - set(optional))
@@ -133,7 +116,7 @@ class _Field:
             raise _Field(
                 self.file, self.name, unknown, lines.get(unknown[0], self.line)
             ).error(
-                f"unknown key(s); allowed: {', '.join(required + optional)} "
+                f"unknown key(s); allowed: {keys} "
                 f"(required: {', '.join(required) or 'none'})"
             )
         missing = [k for k in required if k not in self.value]
@@ -192,10 +175,19 @@ class _Field:
         return self.value
 
     def text(self) -> str:
-        """A non-empty string."""
-        if not isinstance(self.value, str) or not self.value.strip():
-            raise self.error("must be a non-empty string")
-        return self.value
+        """A name: a non-empty line of at most ``MAX_NAME_LENGTH`` characters."""
+        value = self.value
+        if (
+            not isinstance(value, str)
+            or not value.strip()
+            or len(value) > MAX_NAME_LENGTH
+            or not value.isprintable()
+        ):
+            raise self.error(
+                f"must be a non-empty line of at most {MAX_NAME_LENGTH} printable "
+                "characters"
+            )
+        return value
 
     def flag(self) -> bool:
         """``true`` or ``false``."""
@@ -365,6 +357,7 @@ def _schedule(shapes: _Field, formation: _Field | None, n: int) -> FormationSche
         raise shapes.error("must map at least one shape name to its offsets")
     table: dict[str, FloatArray] = {}
     for name, spec in shapes.mapping(optional=tuple(shapes.value)).items():
+        _Field(shapes.file, f"{spec.name} (a shape name)", name, spec.line).text()
         keys = spec.mapping(optional=("family", "spacing", "offsets"))
         if ("family" in keys) == ("offsets" in keys):
             raise spec.error("needs exactly one of family or offsets")
@@ -490,27 +483,17 @@ TOP_KEYS = (
 
 
 def read_scenario_file(path: str | Path) -> tuple[Any, str]:
-    """The parsed YAML of a scenario file, and its name for errors."""
-    file = Path(path)
-    name = str(file)
+    """The parsed YAML of a scenario file, and its name for errors.
+
+    Read by ``formation_env.reading``'s rules: a regular file of at most
+    1 MiB, no aliases or anchors, no key twice, bounded nesting and integers.
+    """
+    name = str(Path(path))
     try:
-        text = file.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as error:
-        raise ScenarioFileError(
-            f"cannot read the scenario file {name}: {error}"
-        ) from None
-    yaml = _yaml()
-    try:
-        data = yaml.load(text, Loader=_loader(name))  # noqa: S506 (a SafeLoader)
-    except yaml.MarkedYAMLError as error:
-        mark = error.problem_mark or error.context_mark
-        line = f", line {mark.line + 1}" if mark is not None else ""
-        raise ScenarioFileError(
-            f"{name}{line}: not valid YAML: {error.problem}"
-        ) from None
-    except yaml.YAMLError as error:
-        raise ScenarioFileError(f"{name}: not valid YAML: {error}") from None
-    return data, name
+        text = read_text(path, "scenario file")
+        return parse_yaml(text, name, _line_loader()), name
+    except InputFileError as error:
+        raise ScenarioFileError(str(error)) from None
 
 
 def load_scenario(

@@ -50,7 +50,7 @@ def command(out, config, resume):
         "--out",
         str(out),
         "--no-progress",
-    ] + ["--resume"] * resume
+    ] + ["--resume", "--trust-pickles"] * resume
 
 
 def start(out, config, tmpdir, resume):

@@ -269,7 +269,7 @@ def test_a_config_with_a_key_given_twice_is_refused(tmp_path):
 
     path = tmp_path / "twice.yaml"
     path.write_text("n_steps: 16\nn_epochs: 1\nn_steps: 32\n")
-    with pytest.raises(ValueError, match="the key 'n_steps' is given twice"):
+    with pytest.raises(ValueError, match="duplicate key 'n_steps'"):
         TrainConfig.from_yaml(path)
 
 

@@ -15,6 +15,9 @@ import formation_env  # noqa: E402
 from agents.policy import PolicyHead, load_policy  # noqa: E402
 from agents.training import TrainConfig, latest_checkpoint, train  # noqa: E402
 
+RESUME = {"resume": True, "trust_pickles": True}
+"""Resume a run made here (its checkpoints are pickles: --trust-pickles)."""
+
 TINY = {"num_formations": 4, "n_steps": 32, "batch_size": 64, "n_epochs": 1}
 
 
@@ -82,7 +85,7 @@ def test_resume_reaches_the_same_total(tmp_path):
         out,
         seed=1,
         config=cfg,
-        resume=True,
+        **RESUME,
         progress=False,
     )
     assert resumed.timesteps == 6 * steps_per_rollout
@@ -125,7 +128,7 @@ def test_resume_without_checkpoint_is_refused(tmp_path):
             256,
             tmp_path / "none",
             config=tiny_config(tmp_path),
-            resume=True,
+            **RESUME,
             progress=False,
         )
 

@@ -27,6 +27,8 @@ TINY = (
     "num_formations: 4\nn_steps: 32\nbatch_size: 64\nn_epochs: 1\ncheckpoint_every: 1\n"
 )
 ROLLOUT = 4 * 2 * 32  # steps per rollout
+RESUME = {"resume": True, "trust_pickles": True}
+"""Resume a run made here (its checkpoints are pickles: --trust-pickles)."""
 
 
 @pytest.fixture
@@ -106,16 +108,16 @@ def test_resume_refuses_another_setup_and_keeps_the_commands(tmp_path, config):
     other = tmp_path / "other.yaml"
     other.write_text(TINY.replace("n_epochs: 1", "n_epochs: 2"))
     with pytest.raises(ValueError, match="n_epochs"):
-        train("random", 6 * ROLLOUT, out, seed=1, config=other, resume=True)
+        train("random", 6 * ROLLOUT, out, seed=1, config=other, **RESUME)
     with pytest.raises(ValueError, match="seed was 1, now 2"):
-        train("random", 6 * ROLLOUT, out, seed=2, config=config, resume=True)
+        train("random", 6 * ROLLOUT, out, seed=2, config=config, **RESUME)
     result = train(
         "random",
         4 * ROLLOUT,
         out,
         seed=1,
         config=config,
-        resume=True,
+        **RESUME,
         progress=False,
         command="second",
     )
@@ -151,7 +153,7 @@ def test_corrupt_checkpoint_files_fall_back_to_one_that_loads(tmp_path, config):
             out,
             seed=1,
             config=config,
-            resume=True,
+            **RESUME,
             progress=False,
             log=notes.append,
         )
@@ -163,9 +165,7 @@ def test_corrupt_checkpoint_files_fall_back_to_one_that_loads(tmp_path, config):
     # a model whose own step count is not its name's is skipped, named
     shutil.copy(found[2][1].with_suffix(".zip"), found[1][1].with_suffix(".zip"))
     zipped.unlink()
-    train(
-        "random", 3 * ROLLOUT, out, seed=1, config=config, resume=True, log=notes.append
-    )
+    train("random", 3 * ROLLOUT, out, seed=1, config=config, **RESUME, log=notes.append)
     assert any("the model is at step 256, its name says 512" in n for n in notes), notes
 
 
@@ -232,9 +232,7 @@ def test_stale_temporary_files_are_removed_at_the_next_start(tmp_path, config):
     stale = [out / ".model.zip.abc123.tmp.zip", out / "checkpoints" / ".x.tmp.pkl"]
     for path in stale:
         path.write_bytes(b"half")
-    train(
-        "random", 3 * ROLLOUT, out, seed=1, config=config, resume=True, progress=False
-    )
+    train("random", 3 * ROLLOUT, out, seed=1, config=config, **RESUME, progress=False)
     assert not any(path.exists() for path in stale)
 
 

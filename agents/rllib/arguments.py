@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from formation_env.cli.arguments import add_option_argument
+from formation_env.reading import load_yaml
 
 from .config import RLlibPPOConfig
 from .env import POLICY_LAYOUTS
@@ -99,10 +100,8 @@ def default_env_options(scenario: str) -> dict[str, Any]:
     path = SCENARIO_CONFIG_DIR / f"{scenario}.yaml"
     if not path.is_file():
         return {}
-    import yaml
-
-    raw = yaml.safe_load(path.read_text()) or {}
-    options = raw.get("scenario_options") or {}
+    raw = load_yaml(path, "config") or {}
+    options = raw.get("scenario_options") if isinstance(raw, dict) else None
     return dict(options) if isinstance(options, dict) else {}
 
 

@@ -9,8 +9,10 @@ from typing import Any
 from ..comparison import DEFAULT_POLICIES, HELD_OUT_SEED_START, compare, update_readme
 from ..files import staged_directory
 from ..policy import POLICY_SPEC_HELP
+from ..reading import shorten
 from .arguments import integer_type
 from .common import add_trust_argument, check_out, print_files, resolve
+from .evaluate import MAX_SEEDS
 
 
 def add_compare_parser(commands: Any) -> None:
@@ -94,8 +96,10 @@ def paper_optimum(parser: argparse.ArgumentParser, directory: Path) -> dict[str,
 
 def compare_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """``formation compare``."""
-    if args.seeds < 1:
-        parser.error(f"--seeds must be >= 1, got {args.seeds}")
+    if not 1 <= args.seeds <= MAX_SEEDS:
+        parser.error(
+            f"--seeds must be >= 1 and <= {MAX_SEEDS:,}, got {shorten(args.seeds)}"
+        )
     check_out(parser, args.out)
     specs = list(dict.fromkeys(args.policies))
     if "rhlf" not in specs:

@@ -22,6 +22,7 @@ from ..reference import ReferenceTable
 from ..scenario import Scenario
 from ..scenarios import SCENARIOS, get_scenario, is_scenario_file
 from ..unicycle import PAPER_LIMITS, InputLimits
+from .arguments import integer_type
 
 SCENARIO_HELP = f"a scenario: one of {', '.join(SCENARIOS)}, or a scenario file (.yaml)"
 
@@ -31,7 +32,7 @@ def scenario_type(text: str) -> str:
     if text in SCENARIOS:
         return text
     if is_scenario_file(text):
-        if not Path(text).is_file():
+        if not Path(text).exists():  # a FIFO or device: refused when read
             raise argparse.ArgumentTypeError(f"no scenario file {text!r}")
         return text
     raise argparse.ArgumentTypeError(
@@ -64,7 +65,10 @@ def add_scenario_parser(commands: Any) -> None:
             "--dt", type=float, default=0.1, help="control period, s (default 0.1)"
         )
         sub.add_argument(
-            "--seed", type=int, default=0, help="seed of a randomized scenario"
+            "--seed",
+            type=integer_type(0),
+            default=0,
+            help="seed of a randomized scenario",
         )
         if action == "show":
             sub.add_argument(

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from ..extras import install_hint
+from ..reading import shorten
 from .arguments import add_option_argument, integer_type
 from .common import check_options
 from .scenario import SCENARIO_HELP, scenario_type
@@ -36,6 +37,9 @@ GAIN_SCHEDULE_TRAINING = "agents.gain_schedule_training:train"
 """Trains ``--kind gain-schedule`` (the learned gain schedule of the RH-LF law:
 distilled from ``rhlf-rh``, tuned on ``J`` by evolution strategies); the same
 arguments and result as ``SB3_TRAINING``."""
+
+MAX_TIMESTEPS = 10**12
+"""The largest ``--timesteps`` (about a year of the fastest training)."""
 
 TRAINERS = {
     "ppo-rh-residual": RH_RESIDUAL_TRAINING,
@@ -121,6 +125,12 @@ def add_train_parser(commands: Any) -> None:
         help="carry on from the newest checkpoint in --out",
     )
     tr.add_argument(
+        "--trust-pickles",
+        action="store_true",
+        help="let --resume load the run's checkpoints: they are pickles, which "
+        "run code when loaded; only for runs you made",
+    )
+    tr.add_argument(
         "--overwrite",
         action="store_true",
         help="start over, deleting the run already in --out (default: refuse)",
@@ -170,8 +180,11 @@ def train_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
         return exit_code
     if args.timesteps is None:
         parser.error("--timesteps is required (for --backend sb3)")
-    if args.timesteps <= 0:
-        parser.error(f"--timesteps must be a positive integer, got {args.timesteps}")
+    if not 0 < args.timesteps <= MAX_TIMESTEPS:
+        parser.error(
+            f"--timesteps must be a positive integer of at most {MAX_TIMESTEPS:,}, "
+            f"got {shorten(args.timesteps)}"
+        )
     ignored = rllib_only_flags(args, parser)
     if ignored:
         parser.error(f"{', '.join(ignored)}: for --backend rllib only")
@@ -180,9 +193,7 @@ def train_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
     try:
         train = load_attribute(TRAINERS.get(args.kind, SB3_TRAINING))
     except ImportError as error:
-        parser.error(
-            f"training needs the rl extra ({install_hint('rl')}): {error}"
-        )
+        parser.error(f"training needs the rl extra ({install_hint('rl')}): {error}")
     command = args.command_line
     try:
         result = train(
@@ -192,6 +203,7 @@ def train_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
             seed=args.seed,
             config=args.config,
             resume=args.resume,
+            trust_pickles=args.trust_pickles,
             overwrite=args.overwrite,
             progress=args.progress,
             kind=args.kind,
