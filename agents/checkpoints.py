@@ -14,8 +14,10 @@ boundary (before a rollout's first step) and is three files:
 So a run resumed from any checkpoint takes exactly the steps of one that was
 never stopped, and ends in the same model bit for bit. ``latest.json`` names
 the newest; ``run.json`` holds the run's set-up (checked on ``--resume``)
-and the commands that ran it. All three are pickles: resume only from
-checkpoints you made (README, "What is safe to load").
+and the commands that ran it. The three files of a checkpoint are pickles:
+``formation train --resume`` loads them only with ``--trust-pickles``, for
+a run one made (README, "What is safe to load"); the JSON files are read by
+``formation_env.reading``'s rules.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from formation_env.files import atomic_path, atomic_write_text
+from formation_env.reading import InputFileError, load_json, shorten
 
 KEEP_CHECKPOINTS = 3
 """How many of the newest checkpoints a run keeps."""
@@ -73,15 +76,16 @@ def read_latest(directory: Path) -> tuple[int | None, str | None]:
     if not marker.is_file():
         return None, f"no {marker}"
     try:
-        info = json.loads(marker.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        return None, f"{marker} is not JSON: {error}"
+        info = load_json(marker, "checkpoint marker")
+    except InputFileError as error:
+        return None, str(error)
     if not isinstance(info, dict) or not isinstance(info.get("stem"), str):
-        return None, f"{marker} must be an object with a 'stem', got {info!r}"
+        return None, f"{marker} must be an object with a 'stem', got {shorten(info)}"
     steps = _steps_of(info["stem"])
     if steps is None or info.get("steps") != steps:
         return None, (
-            f"{marker}: stem {info['stem']!r} and steps {info.get('steps')!r} do "
+            f"{marker}: stem {shorten(info['stem'])} and steps "
+            f"{shorten(info.get('steps'))} do "
             "not name a checkpoint (step_NNNNNNNNNN and its step count)"
         )
     return steps, None
@@ -126,10 +130,7 @@ class RunRecord:
         path = directory / RUN_FILE
         if not path.is_file():
             return None
-        try:
-            raw = json.loads(path.read_text())
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-            raise ValueError(f"{path} is not JSON: {error}") from None
+        raw = load_json(path, "run record")  # an InputFileError is a ValueError
         if not (
             isinstance(raw, dict)
             and isinstance(raw.get("setup"), dict)

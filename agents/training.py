@@ -226,8 +226,9 @@ def check_layer_widths(name: str, widths: Any) -> None:
         )
     ):
         raise ValueError(
-            f"config {name} must be a list of 1 to {MAX_LAYERS} positive layer "
-            f"widths of at most {MAX_WIDTH}, e.g. [64, 64], got {shorten(widths)}"
+            f"config {name} must be a list of positive layer widths (1 to "
+            f"{MAX_LAYERS} layers of at most {MAX_WIDTH}), e.g. [64, 64], got "
+            f"{shorten(widths)}"
         )
 
 

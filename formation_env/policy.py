@@ -42,6 +42,7 @@ from numpy.typing import ArrayLike
 
 from .actions import agent_name
 from .extras import install_hint
+from .reading import read_text
 from .unicycle import FloatArray, wrap_angle
 
 Observations = Mapping[str, Any]
@@ -425,6 +426,71 @@ def _takes_no_arguments(obj: Callable[..., Any]) -> bool:
     )
 
 
+def _home(obj: Any) -> str:
+    """The module that defines ``obj`` (a function's or class's, else its type's)."""
+    if inspect.ismethod(obj):
+        obj = obj.__func__
+    if inspect.isfunction(obj) or inspect.isclass(obj):
+        return str(getattr(obj, "__module__", ""))
+    return str(getattr(type(obj), "__module__", ""))
+
+
+def _same_package(home: str, module_name: str) -> bool:
+    """Whether module ``home`` is ``module_name`` or in the same top-level package."""
+    return home.split(".")[0] == module_name.split(".")[0]
+
+
+def _check_target(target: Any, module: Any, spec: str) -> None:
+    """Refuse what is not a policy before anything of it is called.
+
+    Allowed: a class with ``act`` or ``__call__`` (made with no arguments);
+    an object with ``act``; a Python function, or another callable object,
+    defined in the package of the module the spec names (a function of no
+    arguments is a factory, one of one argument the dict form). A built-in
+    function or one imported from elsewhere (``os:system``, a name
+    re-exported from another package) is refused uncalled.
+
+    Raises:
+        ValueError: naming the spec and what is allowed.
+    """
+    allowed = (
+        "--policy module:attribute takes a policy class (with act or __call__), "
+        "an object with act, or a function defined in that module (a factory "
+        "of no arguments, or the dict form {agent: obs} -> {agent: action})"
+    )
+    if inspect.isclass(target):
+        if not (
+            callable(getattr(target, "act", None))
+            or any("__call__" in vars(k) for k in target.__mro__[:-1])
+        ):
+            raise ValueError(
+                f"policy spec {spec!r}: the class {target.__name__} has neither act "
+                f"nor __call__; {allowed}"
+            )
+        return
+    if callable(getattr(target, "act", None)) and not inspect.isroutine(target):
+        return
+    if inspect.isroutine(target) and not inspect.isfunction(
+        getattr(target, "__func__", target)
+    ):
+        raise ValueError(
+            f"policy spec {spec!r} names a built-in function, never called as a "
+            f"policy; {allowed}"
+        )
+    if callable(target) and not _same_package(_home(target), module.__name__):
+        raise ValueError(
+            f"policy spec {spec!r} names a callable of {_home(target) or 'unknown'}, "
+            f"not one defined in {module.__name__}; it is not called. {allowed}"
+        )
+
+
+def _standard_library(module_part: str) -> bool:
+    """Whether ``module_part`` (not a ``.py`` file) is in Python's standard library."""
+    if module_part.endswith(".py"):
+        return False
+    return module_part.split(".")[0] in sys.stdlib_module_names
+
+
 def load_attribute_policy(spec: str) -> Any:
     """The policy named by ``module:attribute`` (or ``file.py:attribute``).
 
@@ -432,11 +498,22 @@ def load_attribute_policy(spec: str) -> Any:
     or a function that takes no arguments is a factory and is called first.
     A function of one argument is the dict form ``{agent: obs} -> {agent:
     action}``. Attributes may be dotted (``module:obj.attr``).
+
+    Nothing that is not a policy is called (``_check_target``): a module of
+    the standard library is not imported, and a built-in function, a
+    function imported from elsewhere or a class without ``act`` or
+    ``__call__`` is refused (``os:system``, ``shutil:rmtree``).
     """
     module_part, _, attribute = spec.rpartition(":")
     if not module_part or not attribute:
         raise ValueError(f"policy spec {spec!r} is not module:attribute")
-    target: Any = _import_target(module_part)
+    if _standard_library(module_part):
+        raise ValueError(
+            f"policy spec {spec!r}: {module_part} is part of Python's standard "
+            "library, which holds no policy; name one in your own module or file "
+            "(module:attribute, path/to/file.py:attribute)"
+        )
+    module = target = _import_target(module_part)
     for part in attribute.split("."):
         try:
             target = getattr(target, part)
@@ -445,6 +522,7 @@ def load_attribute_policy(spec: str) -> Any:
                 f"module {module_part!r} has no attribute {attribute!r} "
                 f"(policy spec {spec!r})"
             ) from None
+    _check_target(target, module, spec)
     if inspect.isclass(target) or (
         callable(target)
         and not callable(getattr(target, "act", None))
@@ -496,8 +574,8 @@ def _attribute_hint(spec: str) -> str:
     """
     base = f"policy {spec!r} is a Python file: name the policy in it, file.py:attribute"
     try:
-        tree = ast.parse(Path(spec).read_text(), filename=spec)
-    except (OSError, SyntaxError, ValueError) as error:
+        tree = ast.parse(read_text(spec, "policy file"), filename=spec)
+    except (SyntaxError, ValueError, RecursionError, MemoryError) as error:
         return f"{base} ({spec} cannot be read: {error})"
     names = [
         node.name

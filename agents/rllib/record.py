@@ -9,10 +9,11 @@ to import or to read.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
+
+from formation_env.reading import parse_json, read_text
 
 from .config import RLlibPPOConfig
 from .env import policy_mapping
@@ -133,12 +134,10 @@ def read_record(directory: Path) -> dict[str, Any] | None:
     marker = directory / RLLIB_POLICY_FILE
     if not marker.is_file():
         return None
-    try:
-        record = json.loads(marker.read_text())
-    except (OSError, json.JSONDecodeError) as error:
-        raise ValueError(
-            f"{marker} is not a valid RLlib policy file: {error}"
-        ) from error
+    record = parse_json(
+        read_text(marker, "RLlib policy file"),
+        f"{marker} is not a valid RLlib policy file",
+    )
     if not isinstance(record, dict) or record.get("format") != FORMAT:
         raise ValueError(f"{marker} is not a {FORMAT} file")
     missing = [k for k in ("policy_mapping", "modules", "action") if k not in record]

@@ -21,8 +21,12 @@ from typing import Any
 import numpy as np
 
 from ..files import atomic_open, atomic_write_text
+from ..reading import parse_json, read_text
 from ..realism import REALISM_DEFAULTS, RealismOptions
 from ..unicycle import FloatArray, InputLimits
+
+MAX_LOG_BYTES = 1 << 30
+"""The largest episode log ``load_log`` reads, bytes (1 GiB)."""
 
 STATE_ARRAYS = (
     "time",
@@ -263,15 +267,17 @@ def save_log(log: EpisodeLog, path_stem: str | Path) -> tuple[Path, Path]:
 def load_log(path: str | Path) -> EpisodeLog:
     """Read an episode log written by ``save_log`` (its JSON file).
 
+    Read by ``formation_env.reading``'s rules: a regular file of at most
+    ``MAX_LOG_BYTES``, no key twice, bounded nesting and integers.
+
     Raises:
         ValueError: the file is not valid JSON or not an episode log.
     """
     path = Path(path)
+    text = read_text(path, "episode log", MAX_LOG_BYTES)
+    data = parse_json(text, f"{path} is not a JSON episode log")
     try:
-        data = json.loads(path.read_text())
         return EpisodeLog.from_json(data)
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise ValueError(f"{path} is not a JSON episode log: {error}") from error
     except (KeyError, TypeError, ValueError, AttributeError) as error:
         raise ValueError(
             f"{path} is not an episode log written by save_log: {error!r}"
