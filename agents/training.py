@@ -351,7 +351,7 @@ class TrainingInterrupted(KeyboardInterrupt):
 
     def __init__(self, steps: int, checkpoint: Path | None) -> None:
         where = (
-            f"checkpoint at {checkpoint}; continue with --resume"
+            f"checkpoint at {checkpoint}; continue with --resume --trust-pickles"
             if checkpoint is not None
             else "no checkpoint yet; start again"
         )

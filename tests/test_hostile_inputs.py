@@ -314,7 +314,7 @@ HUGE = "1" + "0" * 399
 @pytest.mark.parametrize(
     ("name", "text", "read"),
     [
-        ("scenario.yaml", SCENARIO.replace("robots: 3", f"robots: {HUGE}"), "scenario"),
+        ("scenario.yaml", SCENARIO.replace("speed: 0.3", f"speed: {HUGE}"), "scenario"),
         ("config.yaml", f"learning_rate: {HUGE}\n", "config"),
         ("policy.json", None, "agent"),
     ],
@@ -406,7 +406,12 @@ def test_a_policy_spec_naming_os_system_is_refused_uncalled(
     tmp_path, capsys, monkeypatch
 ):
     calls = []
-    monkeypatch.setattr(os, "system", lambda *args: calls.append(args) or 0)
+
+    def system(command):  # os.system's signature: the dict form, called per step
+        calls.append(command)
+        return 0
+
+    monkeypatch.setattr(os, "system", system)
     argv = ["evaluate", "--policy", "os:system", "--seeds", "1", "--out", str(tmp_path)]
     cli_error(capsys, argv, "os is part of Python's standard library")
     assert calls == []
