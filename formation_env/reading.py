@@ -252,7 +252,7 @@ def _strict_loader() -> type:
     """``StrictLoader``: ``yaml.SafeLoader`` with the rules of this module."""
     yaml = _yaml()
 
-    class StrictLoader(yaml.SafeLoader):  # type: ignore[name-defined,misc]
+    class StrictLoader(yaml.SafeLoader):  # type: ignore[name-defined]
         """``yaml.SafeLoader`` with the rules of ``formation_env.reading``.
 
         No aliases or anchors, deep nesting, keys other than strings, a key
