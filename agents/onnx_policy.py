@@ -225,7 +225,7 @@ def check_graph(data: bytes, file: Path) -> None:
             f"{file}: model-local functions are not allowed in an ONNX policy"
         )
     graph = model.graph
-    tensors = list(graph.initializer)
+    tensors = list(graph.initializer) + [t.values for t in graph.sparse_initializer]
     for node in graph.node:
         if node.domain not in ("", "ai.onnx") or node.op_type not in ALLOWED_OPERATORS:
             where = f"{node.domain}:" if node.domain else ""
@@ -235,6 +235,11 @@ def check_graph(data: bytes, file: Path) -> None:
                 f"allowed: {', '.join(sorted(ALLOWED_OPERATORS))}"
             )
         tensors += [a.t for a in node.attribute if a.HasField("t")]
+        tensors += [
+            a.sparse_tensor.values
+            for a in node.attribute
+            if a.HasField("sparse_tensor")
+        ]
     for tensor in tensors:
         if uses_external_data(tensor):
             raise ValueError(

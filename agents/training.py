@@ -48,8 +48,7 @@ from .policy import MODEL_FILE, POLICY_FILE, PolicyHead, save_head
 RESUME_NEEDS_TRUST = (
     "--resume loads the run's checkpoints (checkpoints/step_*.zip, .pkl, "
     ".state.pkl), which are pickles: they run code when loaded. Resume only a "
-    "run you made, with --trust-pickles (train(..., resume=True, "
-    "trust_pickles=True))"
+    "run you made, with --trust-pickles (trust_pickles=True in Python)"
 )
 """The refusal of ``resume`` without ``trust_pickles``."""
 

@@ -27,6 +27,7 @@ short.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import reprlib
@@ -248,8 +249,12 @@ class _Refusal(Exception):
         self.problem, self.mark = problem, mark
 
 
-def _strict_loader() -> type:
-    """``StrictLoader``: ``yaml.SafeLoader`` with the rules of this module."""
+@functools.cache
+def strict_loader() -> type:
+    """The strict YAML loader class (made once; subclass it to keep lines).
+
+    ``StrictLoader``: ``yaml.SafeLoader`` with the rules of this module.
+    """
     yaml = _yaml()
 
     class StrictLoader(yaml.SafeLoader):  # type: ignore[name-defined]
@@ -342,16 +347,6 @@ def _strict_loader() -> type:
     StrictLoader.add_constructor(f"{tags}seq", StrictLoader.construct_list)
     StrictLoader.add_constructor(f"{tags}int", StrictLoader.construct_bounded_int)
     return StrictLoader
-
-
-_LOADERS: dict[str, type] = {}
-
-
-def strict_loader() -> type:
-    """The strict YAML loader class (made once; subclass it to keep lines)."""
-    if "strict" not in _LOADERS:
-        _LOADERS["strict"] = _strict_loader()
-    return _LOADERS["strict"]
 
 
 def parse_yaml(text: str, name: str, loader: type | None = None) -> Any:
