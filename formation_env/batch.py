@@ -21,6 +21,7 @@ numpy and the compiled kernels (``formation_env.kernels``), no torch.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -30,6 +31,7 @@ from . import kernels
 from .actions import ActionMap, agent_name, agent_rows
 from .config import EnvConfig, OptionsView
 from .episodes import EpisodeSource
+from .layout import OBS_POSITION, OBS_SIZE
 from .prefetch import EpisodePrefetcher, PrefetchError
 from .realism import EpisodeRealism, RealismDraw, episode_realism, sim_realism
 from .reference import ReferenceTable
@@ -235,6 +237,19 @@ class BatchedFormationEnv(OptionsView):
         """The upper bounds of an agent's observation."""
         self._prefetch = self._prefetcher(prefetch)
 
+    @property
+    def max_cycles(self) -> int | None:
+        """An upper bound on the episode's steps (None: the scenario's end).
+
+        Settable; it applies from each formation's next episode.
+        """
+        return self.config.max_cycles
+
+    @max_cycles.setter
+    def max_cycles(self, value: int | None) -> None:
+        checked = EnvConfig.from_options(max_cycles=value).max_cycles
+        self._config = replace(self.config, max_cycles=checked)
+
     # ------------------------------------------------------------------ API
 
     def seed(self, seed: SeedLike = None) -> list[int | None]:
@@ -308,8 +323,8 @@ class BatchedFormationEnv(OptionsView):
 
         The checks of a wrong shape are skipped (``FormationEnv`` made the
         array); a non-finite action still raises, with the state unchanged.
-        With ``info`` ``(B, m, len(kernels.INFO_ROWS))``, each agent's info
-        rows of the step are written into it.
+        With ``info`` ``(B, m, layout.INFO_SIZE)``, each agent's info block of
+        the step (``layout.INFO_FIELDS``) is written into it.
         """
         if self._waiting and self._needs_reset.any():
             raise RuntimeError(
@@ -328,7 +343,7 @@ class BatchedFormationEnv(OptionsView):
         sim = self.sim
         clipped = sim.advance(command)
         batch, agents = self.num_formations, self.n_agents
-        obs = np.empty((batch, agents, 5), dtype=np.float32)
+        obs = np.empty((batch, agents, OBS_SIZE), dtype=np.float32)
         reward = np.empty((batch, agents))
         agent_clipped = np.empty((batch, agents), dtype=bool)
         done = np.empty(batch, dtype=bool)
@@ -379,7 +394,8 @@ class BatchedFormationEnv(OptionsView):
         """``observation (..., 5)``, ``x_e, y_e`` clipped to the bound (in place)."""
         if self._bound != np.inf:
             bound = np.float32(self._bound)
-            np.clip(observation[..., :2], -bound, bound, out=observation[..., :2])
+            position = observation[..., OBS_POSITION]
+            np.clip(position, -bound, bound, out=position)
         return observation
 
     @property

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import Any
 
 import gymnasium
@@ -11,7 +10,7 @@ from pettingzoo import ParallelEnv
 
 from .batch import BatchedFormationEnv
 from .config import ENV_OPTION_NAMES, EnvConfig, OptionsView, split_options
-from .kernels import INFO_ROWS
+from .layout import INFO_SIZE, OBS_OMEGA_R, OBS_V_R, info_block, info_dict
 from .scenario import Scenario
 from .scenarios import get_scenario
 from .simulator import FormationSimulator
@@ -167,7 +166,14 @@ class FormationEnv(OptionsView, ParallelEnv):
             batch.scenarios[0].obstacles
         )
         self._report_avoidance = real.avoidance
-        self._extras = self._report_safety or self._report_avoidance
+        extra_keys = []
+        if self._report_safety:
+            extra_keys += ["robot_distance", "contact"]
+        if self._report_obstacles:
+            extra_keys.append("obstacle_distance")
+        if self._report_avoidance:
+            extra_keys.append("avoiding")
+        self._extra_keys = tuple(extra_keys)
 
         limits = self.limits
         low, high = limits.low.astype(np.float32), limits.high.astype(np.float32)
@@ -215,8 +221,17 @@ class FormationEnv(OptionsView, ParallelEnv):
 
     @max_cycles.setter
     def max_cycles(self, value: int | None) -> None:
-        checked = EnvConfig.from_options(max_cycles=value).max_cycles
-        self.batch._config = replace(self.batch.config, max_cycles=checked)
+        self.batch.max_cycles = value
+
+    @property
+    def extra_info_keys(self) -> tuple[str, ...]:
+        """The realism entries of every agent's info, beyond ``layout.INFO_KEYS``.
+
+        ``robot_distance`` and ``contact`` with ``safety_radius``, and
+        ``obstacle_distance`` where the scenario has obstacles; ``avoiding``
+        with ``avoidance``. Empty without realism.
+        """
+        return self._extra_keys
 
     @property
     def sim(self) -> FormationSimulator | None:
@@ -258,7 +273,7 @@ class FormationEnv(OptionsView, ParallelEnv):
         self._clipped = np.zeros(len(self.agents), dtype=bool)
         sim = self.batch.sim
         self._history = [sim.poses[0].copy()] if self.render_mode else []
-        info = np.take(sim.state[:, 0, self._sel], INFO_ROWS, axis=0).T
+        info = info_block(sim.state[:, 0, self._sel])
         observations = dict(zip(self.agents, first, strict=True))
         return observations, self._infos(sim, info, None)
 
@@ -274,7 +289,7 @@ class FormationEnv(OptionsView, ParallelEnv):
         """Apply every live agent's action for one control period ``dt``."""
         if not self.agents:
             raise RuntimeError("the episode is over (or not started): call reset()")
-        info = np.empty((1, len(self.agents), len(INFO_ROWS)))
+        info = np.empty((1, len(self.agents), INFO_SIZE))
         try:
             out = self.batch.step_finite(self._actions(actions)[None], info)
         except ValueError:  # a non-finite action: name the agent as the env does
@@ -308,7 +323,12 @@ class FormationEnv(OptionsView, ParallelEnv):
         tracking = sim.tracking
         obs = tracking.observation[0]
         return np.concatenate(
-            (sim.poses[0].ravel(), tracking.error[0].ravel(), obs[:, 3], obs[:, 4])
+            (
+                sim.poses[0].ravel(),
+                tracking.error[0].ravel(),
+                obs[:, OBS_V_R],
+                obs[:, OBS_OMEGA_R],
+            )
         ).astype(np.float32)
 
     def render(self, mode: str | None = None) -> np.ndarray | None:
@@ -435,30 +455,23 @@ class FormationEnv(OptionsView, ParallelEnv):
     def _infos(
         self, sim: FormationSimulator, info: FloatArray, out: Any
     ) -> dict[str, dict[str, Any]]:
-        """Every agent's info, from its rows ``info (m, len(INFO_ROWS))``.
+        """Every agent's info, from its row of the info block ``(m, INFO_SIZE)``.
 
-        The arrays are views of ``info``, a fresh block per step.
+        The entries ``layout.INFO_FIELDS`` (arrays: views of ``info``, a
+        fresh block per step), ``clipped`` and the ``extra_info_keys``.
         """
-        scalars = info[:, 16:19].tolist()  # v_r, omega_r, cost
         clipped = self._clipped.tolist()
-        extra = self._extra_infos(sim, out) if self._extras else {}
-        return {
-            agent: {
-                "desired_pose": row[0:3],
-                "reference_pose": row[3:6],
-                "v_r": v_r,
-                "omega_r": omega_r,
-                "formation": row[6:10],
-                "formation_desired": row[10:14],
-                "cost": cost,
-                "action_applied": row[14:16],
-                "clipped": flag,
-                **{key: values[i] for key, values in extra.items()},
-            }
-            for i, (agent, row, (v_r, omega_r, cost), flag) in enumerate(
-                zip(self.agents, info, scalars, clipped, strict=True)
-            )
-        }
+        extra = self._extra_infos(sim, out) if self._extra_keys else {}
+        infos = {}
+        for i, (agent, row, flag) in enumerate(
+            zip(self.agents, info, clipped, strict=True)
+        ):
+            entry = info_dict(row)
+            entry["clipped"] = flag
+            for key, values in extra.items():
+                entry[key] = values[i]
+            infos[agent] = entry
+        return infos
 
     def _extra_infos(self, sim: FormationSimulator, out: Any) -> dict[str, list[Any]]:
         """The realism entries of the infos (distances, contacts, avoidance)."""

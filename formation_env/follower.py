@@ -42,7 +42,7 @@ from .batch import BatchedFormationEnv
 from .config import split_options
 from .control import rhlf_action
 from .env import FormationEnv
-from .kernels import INFO_ROWS
+from .layout import INFO_SIZE, info_arrays, info_block
 from .policy import resolve_policy
 from .unicycle import FloatArray
 
@@ -266,8 +266,7 @@ class FollowerVectorEnv(VectorEnv):
         self.single_action_space = single.action_space
         self.observation_space = batch_space(single.observation_space, self.num_envs)
         self.action_space = batch_space(single.action_space, self.num_envs)
-        self._extra_keys = single.formation._extras
-        self._single = single.formation
+        self._extra_keys = single.formation.extra_info_keys
         self._obs: NDArray[np.float32] | None = None
 
     def reset(
@@ -298,7 +297,7 @@ class FollowerVectorEnv(VectorEnv):
         if self._other.size:
             own = self._obs[:, self._other].astype(np.float64)
             full[:, self._other] = self.others.act(own)
-        rows = np.empty((self.num_envs, batch.n_agents, len(INFO_ROWS)))
+        rows = np.empty((self.num_envs, batch.n_agents, INFO_SIZE))
         out = batch.step_finite(full, rows) if np.isfinite(value).all() else None
         if out is None:
             bad = int(np.flatnonzero(~np.isfinite(value).all(axis=1))[0])
@@ -334,9 +333,9 @@ class FollowerVectorEnv(VectorEnv):
     # ------------------------------------------------------------- helpers
 
     def _reset_rows(self, where: NDArray[np.intp] | None) -> FloatArray:
-        """``(N, len(INFO_ROWS))`` the learner's info rows of the current state."""
+        """``(N, INFO_SIZE)`` the learner's info block of the current state."""
         robot = int(self.batch.agent_rows[self._index])
-        return np.take(self.batch.sim.state[:, :, robot], INFO_ROWS, axis=0).T
+        return info_block(self.batch.sim.state[:, :, robot])
 
     def _infos(
         self,
@@ -352,17 +351,8 @@ class FollowerVectorEnv(VectorEnv):
             if out is None or where is not None
             else out.clipped[:, self._index].copy()
         )
-        infos: dict[str, Any] = {
-            "desired_pose": rows[:, 0:3].copy(),
-            "reference_pose": rows[:, 3:6].copy(),
-            "v_r": rows[:, 16].copy(),
-            "omega_r": rows[:, 17].copy(),
-            "formation": rows[:, 6:10].copy(),
-            "formation_desired": rows[:, 10:14].copy(),
-            "cost": rows[:, 18].copy(),
-            "action_applied": rows[:, 14:16].copy(),
-            "clipped": clipped,
-        }
+        infos: dict[str, Any] = info_arrays(rows)
+        infos["clipped"] = clipped
         if self._extra_keys:
             infos.update(self._extra_infos(out, final, where))
         for key in list(infos):
@@ -374,9 +364,9 @@ class FollowerVectorEnv(VectorEnv):
     ) -> dict[str, Any]:
         """The realism entries (distances, contacts, avoidance) of the learner."""
         robot = int(self.batch.agent_rows[self._index])
-        sim, single, n = self.batch.sim, self._single, self.num_envs
+        sim, keys, n = self.batch.sim, self._extra_keys, self.num_envs
         extra: dict[str, Any] = {}
-        if single._report_safety:
+        if "robot_distance" in keys:
             safety = sim.safety
             if out is not None and out.robot_distance is not None and where is None:
                 distance, contact = out.robot_distance, out.contact
@@ -387,9 +377,9 @@ class FollowerVectorEnv(VectorEnv):
                 obstacle = safety.obstacle_distance
             extra["robot_distance"] = distance[:, robot].copy()
             extra["contact"] = contact[:, robot].copy()
-            if single._report_obstacles:
+            if "obstacle_distance" in keys:
                 extra["obstacle_distance"] = obstacle[:, robot].copy()
-        if single._report_avoidance:
+        if "avoiding" in keys:
             if out is None or out.avoiding is None or where is not None:
                 extra["avoiding"] = np.zeros(n, dtype=bool)
             else:

@@ -3,7 +3,7 @@
 ``FormationSimulator`` steps ``B`` formations of ``n`` robots with these
 kernels over component-first arrays (``(3, B, n)`` poses, ``(2, B, n)``
 actions, ``(F, B, n)`` reference rows in the columns of
-``reference_store.TABLE_FIELDS``):
+``layout.ROW_FIELDS``; every row and column named in ``formation_env.layout``):
 
 - ``step``: a whole ideal step: the input limits (22), the group leader,
   the exact step, the next reference rows and the tracking state;
@@ -38,13 +38,48 @@ from numpy.typing import NDArray
 
 from .control import law_row
 from .geometry import ssoc_point_row
+from .layout import (
+    CLOCK_LAST,
+    CLOCK_STEP,
+    CLOCK_TABLE,
+    GRAPH_FIRST,
+    GRAPH_SECOND,
+    GRAPH_SSOC,
+    INFO_ROWS,
+    OBS_OMEGA_R,
+    OBS_SIZE,
+    OBS_THETA_E,
+    OBS_V_R,
+    OBS_X_E,
+    OBS_Y_E,
+    PARAM_DT,
+    PARAM_HIGH,
+    PARAM_LAW,
+    PARAM_LOW,
+    PARAM_TOLERANCE,
+    PARAM_WEIGHTS,
+    REF_BEARING,
+    REF_DEVIATION,
+    REF_OMEGA_R,
+    REF_SEPARATION,
+    REF_SEPARATION2,
+    REF_THETA,
+    REF_V_R,
+    REF_X,
+    REF_Y,
+    ROW_SIZE,
+    STATE_ACTION,
+    STATE_COST,
+    STATE_DESIRED,
+    STATE_FORMATION,
+    STATE_OBSERVATION,
+    STATE_POSE,
+    STATE_ROWS,
+)
 from .unicycle import FloatArray, step_row, wrap_row
 
 BoolArray = NDArray[np.bool_]
 IndexArray = NDArray[np.intp]
-
-# Columns of the reference rows (reference_store.TABLE_FIELDS).
-_X, _Y, _THETA, _V_R, _OMEGA_R, _SEP, _BEAR, _DEV, _SEP2 = range(9)  # then side
 
 
 _wrap = wrap_row
@@ -129,7 +164,7 @@ def track(
 
     Args:
         pose: ``(3, B, n)`` actual poses.
-        rows: ``(F, B, n)`` reference rows (``TABLE_FIELDS``).
+        rows: ``(F, B, n)`` reference rows (``layout.ROW_FIELDS``).
         first: ``(B, n)`` index of each robot's first leader.
         second: ``(B, n)`` index of each robot's second leader.
         ssoc: ``(B, n)`` whether the robot uses SSOC.
@@ -161,19 +196,19 @@ def _track_formation(
     q1, q2, q3 = weights[0], weights[1], weights[2]
     for j in range(pose.shape[2]):
         if j == 0:
-            xd = rows[_X, b, 0]
-            yd = rows[_Y, b, 0]
-            td = rows[_THETA, b, 0]
+            xd = rows[REF_X, b, 0]
+            yd = rows[REF_Y, b, 0]
+            td = rows[REF_THETA, b, 0]
         else:
             i = first[b, j]
             xi = pose[0, b, i]
             yi = pose[1, b, i]
             ti = pose[2, b, i]
-            separation = rows[_SEP, b, j]
-            direction = ti + rows[_BEAR, b, j]
+            separation = rows[REF_SEPARATION, b, j]
+            direction = ti + rows[REF_BEARING, b, j]
             xd = xi + separation * math.cos(direction)
             yd = yi + separation * math.sin(direction)
-            td = _wrap(ti - rows[_DEV, b, j])
+            td = _wrap(ti - rows[REF_DEVIATION, b, j])
             if ssoc[b, j]:
                 k = second[b, j]
                 xd, yd = ssoc_point_row(
@@ -182,7 +217,7 @@ def _track_formation(
                     pose[0, b, k],
                     pose[1, b, k],
                     separation,
-                    rows[_SEP2, b, j],
+                    rows[REF_SEPARATION2, b, j],
                     xd,
                     yd,
                 )
@@ -199,41 +234,17 @@ def _track_formation(
         y_e = cos_t * dy
         y_e -= sin_t * dx
         theta_e = _wrap(td - theta)
-        observation[0, b, j] = x_e
-        observation[1, b, j] = y_e
-        observation[2, b, j] = theta_e
-        observation[3, b, j] = rows[_V_R, b, j]
-        observation[4, b, j] = rows[_OMEGA_R, b, j]
+        observation[OBS_X_E, b, j] = x_e
+        observation[OBS_Y_E, b, j] = y_e
+        observation[OBS_THETA_E, b, j] = theta_e
+        observation[OBS_V_R, b, j] = rows[REF_V_R, b, j]
+        observation[OBS_OMEGA_R, b, j] = rows[REF_OMEGA_R, b, j]
         cost[b, j] = q1 * (x_e * x_e) + q2 * (y_e * y_e) + q3 * (theta_e * theta_e)
 
 
 LEADER_AGENT, LEADER_LAW, LEADER_IDEAL = 0, 2, 3
 """How ``step`` moves robot 0: as commanded, by the RH-LF law on its
 observation, or exactly on its reference."""
-
-# The step's state block (K, B, n), component first: named rows.
-STATE_POSE = slice(0, 3)  # x, y, theta (true)
-STATE_ACTION = slice(3, 5)  # v, omega applied in the step that led here
-STATE_ROWS = slice(5, 15)  # the reference rows (TABLE_FIELDS) of this step
-STATE_DESIRED = slice(15, 18)  # desired poses
-STATE_OBSERVATION = slice(18, 23)  # x_e, y_e, theta_e, v_r, omega_r
-STATE_COST = 23  # stage cost L (13)
-STATE_FORMATION = slice(24, 28)  # actual l_ij, psi_ij, beta_ij, l_kj (if kept)
-STATE_SIZE = 28
-STATE_SIZE_NO_FORMATION = 24  # the block of a simulator that keeps no formation
-
-# The step's parameters (P,): named entries.
-PARAM_LOW = slice(0, 2)  # v_min, omega_min (22)
-PARAM_HIGH = slice(2, 4)  # v_max, omega_max (22)
-PARAM_TOLERANCE = 4  # actions beyond the limits by at most this are not flagged
-PARAM_DT = 5  # control period, s
-PARAM_WEIGHTS = slice(6, 9)  # q1, q2, q3 (13)
-PARAM_LAW = slice(9, 20)  # control.law_parameters of the leader's law
-PARAM_SIZE = 20
-
-# Per-formation integers: the graph block (3, B, n) and the clock (3, B).
-GRAPH_FIRST, GRAPH_SECOND, GRAPH_SSOC = 0, 1, 2
-CLOCK_TABLE, CLOCK_STEP, CLOCK_LAST = 0, 1, 2
 
 
 @njit(cache=True)
@@ -296,10 +307,10 @@ def step(
     (14) on its observation in ``state`` (``LEADER_LAW``), or its reference
     velocities (``LEADER_IDEAL``, then it is put on its next reference pose);
     *advance*: the exact step (1); *reference rows*: the clock's step
-    advanced (up to its last step) and the rows of ``store (S, T, F, n)``
-    gathered; *tracking*: desired poses, observations and costs (as
-    ``track``), and with ``with_formation`` the actual formation parameters
-    (as ``formation``).
+    advanced (up to its last step) and the ``ROW_FIELDS`` columns of its
+    row of ``store (S, T, F, n)`` gathered; *tracking*: desired poses,
+    observations and costs (as ``track``), and with ``with_formation`` the
+    actual formation parameters (as ``formation``).
 
     Args:
         state: ``(K, B, n)`` the current state block (read only): ``K`` is
@@ -333,7 +344,6 @@ def step(
     first = graph[GRAPH_FIRST]
     second = graph[GRAPH_SECOND]
     ssoc = graph[GRAPH_SSOC]
-    fields = store.shape[2]
     n = store.shape[3]
     for b in range(pose.shape[1]):
         _clip_formation(b, wanted, low, high, tolerance, act, clipped)
@@ -341,29 +351,29 @@ def step(
             clipped[b, 0] = False
             if leader_mode == LEADER_LAW:
                 v, omega, _, _, _, _, _ = law_row(
-                    previous[0, b, 0],
-                    previous[1, b, 0],
-                    previous[2, b, 0],
-                    previous[3, b, 0],
-                    previous[4, b, 0],
+                    previous[OBS_X_E, b, 0],
+                    previous[OBS_Y_E, b, 0],
+                    previous[OBS_THETA_E, b, 0],
+                    previous[OBS_V_R, b, 0],
+                    previous[OBS_OMEGA_R, b, 0],
                     law,
                 )
                 act[0, b, 0] = v
                 act[1, b, 0] = omega
             else:
-                act[0, b, 0] = previous[3, b, 0]
-                act[1, b, 0] = previous[4, b, 0]
+                act[0, b, 0] = previous[OBS_V_R, b, 0]
+                act[1, b, 0] = previous[OBS_OMEGA_R, b, 0]
         _advance_formation(b, pose, act, dt, new_pose)
         k = min(clock[CLOCK_STEP, b] + 1, clock[CLOCK_LAST, b])
         clock[CLOCK_STEP, b] = k
         table = clock[CLOCK_TABLE, b]
-        for f in range(fields):
+        for f in range(ROW_SIZE):
             for j in range(n):
                 rows[f, b, j] = store[table, k, f, j]
         if leader_mode == LEADER_IDEAL:
-            new_pose[0, b, 0] = rows[_X, b, 0]
-            new_pose[1, b, 0] = rows[_Y, b, 0]
-            new_pose[2, b, 0] = rows[_THETA, b, 0]
+            new_pose[0, b, 0] = rows[REF_X, b, 0]
+            new_pose[1, b, 0] = rows[REF_Y, b, 0]
+            new_pose[2, b, 0] = rows[REF_THETA, b, 0]
         _track_formation(
             b, new_pose, rows, first, second, ssoc, weights, desired, observation, cost
         )
@@ -413,16 +423,6 @@ def agent_command(
     return -1
 
 
-INFO_ROWS = np.array(
-    [*range(15, 18), *range(5, 8), *range(24, 28), *range(10, 14), *range(3, 5)]
-    + [21, 22, 23],
-    dtype=np.intp,
-)
-"""State rows of an agent's info block, in order: desired pose (3), reference
-pose (3), actual formation (4), desired formation (4), applied action (2),
-``v_r``, ``omega_r`` (as observed), stage cost."""
-
-
 @njit(cache=True)
 def agent_outputs(
     state: FloatArray,
@@ -442,8 +442,9 @@ def agent_outputs(
     """Per agent: float32 observation, reward ``-L dt``, clipped; the episode clock.
 
     Every formation's ``step_count`` advances by one, and ``done`` says where
-    it reached ``episode_steps``. With a non-empty ``info`` ``(B, m, I)``, the
-    state rows ``INFO_ROWS`` of each agent's robot are copied into it.
+    it reached ``episode_steps``. With a non-empty ``info`` ``(B, m,
+    INFO_SIZE)``, the state rows ``layout.INFO_ROWS`` of each agent's robot
+    are copied into it (the fields ``layout.INFO_FIELDS``).
 
     Args:
         state: ``(STATE_SIZE, B, n)`` the state block after the step.
@@ -454,11 +455,11 @@ def agent_outputs(
         bound: ``x_e, y_e`` are observed clipped to ``[-bound, bound]`` (inf: not).
         step_count: ``(B,)`` steps taken in the episode (advanced here).
         episode_steps: ``(B,)`` the episode's length in steps.
-        agent_observation: ``(B, m, 5)`` out.
+        agent_observation: ``(B, m, OBS_SIZE)`` out.
         reward: ``(B, m)`` out.
         agent_clipped: ``(B, m)`` out.
         done: ``(B,)`` out.
-        info: ``(B, m, len(INFO_ROWS))`` out, or ``(0, 0, 0)``: no infos.
+        info: ``(B, m, INFO_SIZE)`` out, or ``(0, 0, 0)``: no infos.
 
     Returns:
         The number of formations whose episode reached its end.
@@ -467,6 +468,7 @@ def agent_outputs(
     ended = 0
     infos = info.shape[0] > 0
     rows = INFO_ROWS
+    observation = state[STATE_OBSERVATION]
     for b in range(batch):
         count = step_count[b] + 1
         step_count[b] = count
@@ -476,9 +478,9 @@ def agent_outputs(
             ended += 1
         for a in range(agent_rows.shape[0]):
             j = agent_rows[a]
-            for c in range(5):
-                value = state[18 + c, b, j]
-                if c < 2:
+            for c in range(OBS_SIZE):
+                value = observation[c, b, j]
+                if c == OBS_X_E or c == OBS_Y_E:
                     value = max(min(value, bound), -bound)
                 agent_observation[b, a, c] = np.float32(value)
             reward[b, a] = state[STATE_COST, b, j] * -dt

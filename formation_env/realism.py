@@ -40,6 +40,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from .layout import NOISE_WIDTH
 from .unicycle import FloatArray, InputLimits, wrap_angle
 
 NOISE_CHUNK = 32
@@ -47,9 +48,6 @@ NOISE_CHUNK = 32
 
 MAX_DELAY = 1000
 """The longest measurement delay accepted, in control steps."""
-
-NOISE_WIDTH = 5
-"""Draws per robot and step: ``(x, y, theta)`` measurement, ``(v, omega)`` actuators."""
 
 
 def _number(value: Any) -> bool:

@@ -2,10 +2,11 @@
 
 ``S`` reference tables (``formation_env.reference.ReferenceTable``) of ``n``
 robots, each with its interaction graph and obstacles, packed into one
-array ``(S, T, F, n)`` of the columns ``TABLE_FIELDS``: a formation's
-reference row of a step is one contiguous block. Tables shorter than the
-longest are padded with their last row. A table can be replaced (a
-randomized scenario draws a new one every episode).
+array ``(S, T, F, n)`` of the columns ``layout.TABLE_FIELDS``: a
+formation's reference row of a step is one contiguous block, and its first
+``layout.ROW_SIZE`` columns (``ROW_FIELDS``) are what a step reads. Tables
+shorter than the longest are padded with their last row. A table can be
+replaced (a randomized scenario draws a new one every episode).
 """
 
 from __future__ import annotations
@@ -16,32 +17,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .layout import REF_POSE, REF_V_R, ROW_SIZE, TABLE_FIELDS
 from .obstacles import FAR, pack_polygons
 from .reference import InteractionGraph, ReferenceTable
 from .unicycle import FloatArray
-
-TABLE_FIELDS = (
-    "x",
-    "y",
-    "theta",
-    "v_r",
-    "omega_r",
-    "separation",
-    "bearing",
-    "deviation",
-    "separation2",
-    "side",
-)
-"""The per-robot columns of the packed store, in order."""
-
-POSE = slice(0, 3)
-"""Columns of the reference pose."""
-VELOCITY = slice(3, 5)
-"""Columns of ``v_r, omega_r``."""
-FORMATION = slice(5, 9)
-"""Columns of the desired ``(l_ij, psi_ij, beta_ij, l_kj)``."""
-COLUMN = {name: k for k, name in enumerate(TABLE_FIELDS)}
-"""Column of each field."""
 
 
 def _grown(a: NDArray[Any], axis: int) -> NDArray[Any]:
@@ -125,19 +104,22 @@ class ReferenceStore:
     def rows(
         self, table_index: NDArray[np.intp], step_index: NDArray[np.intp]
     ) -> FloatArray:
-        """``(F, k, n)`` the rows of steps ``step_index`` of tables ``table_index``."""
+        """``(ROW_SIZE, k, n)`` the rows of steps ``step_index`` of ``table_index``.
+
+        The columns ``layout.ROW_FIELDS``: what a step reads into its state.
+        """
         tables, length, fields, n = self.data.shape
         flat = self.data.reshape(tables * length, fields, n)  # a view
         rows = flat.take(table_index * length + step_index, axis=0)  # (k, F, n)
-        return np.ascontiguousarray(rows.transpose(1, 0, 2))
+        return np.ascontiguousarray(rows[:, :ROW_SIZE].transpose(1, 0, 2))
 
     def stacked(self) -> ReferenceTable:
         """The tables as one ``ReferenceTable`` ``(S, T_max, ...)`` (views)."""
         p = self.data
         return ReferenceTable(
             self.time,
-            p[:, :, POSE].transpose(0, 1, 3, 2),
-            *(p[:, :, k] for k in range(3, len(TABLE_FIELDS))),
+            p[:, :, REF_POSE].transpose(0, 1, 3, 2),
+            *(p[:, :, k] for k in range(REF_V_R, len(TABLE_FIELDS))),
         )
 
     # ------------------------------------------------------------- helpers
@@ -160,8 +142,8 @@ class ReferenceStore:
                 (self.time, np.repeat(self.time[:, -1:], extra, axis=1)), axis=1
             )
         store = self.data[index]  # (T, F, n) view
-        store[:rows, POSE] = table.pose.transpose(0, 2, 1)
-        for column, name in enumerate(TABLE_FIELDS[3:], start=3):
+        store[:rows, REF_POSE] = table.pose.transpose(0, 2, 1)
+        for column, name in enumerate(TABLE_FIELDS[REF_V_R:], start=REF_V_R):
             store[:rows, column] = getattr(table, name)
         store[rows:] = store[rows - 1 : rows]
         self.time[index, :rows] = table.time

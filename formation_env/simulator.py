@@ -25,10 +25,10 @@ A stage whose option is off does nothing. With every realism stage off
 ``kernels.step``, its fast implementation; ``step_pipeline`` runs the
 stages one by one, and the tests hold the two equal bit for bit.
 
-The state is one block ``(kernels.STATE_SIZE, B, n)`` (without the last
+The state is one block ``(layout.STATE_SIZE, B, n)`` (without the last
 four rows, the actual formation, unless ``with_formation``), component first
-(``kernels.STATE_*`` name its rows): poses, applied actions, reference
-rows, desired poses, observations, costs and the actual formation
+(``formation_env.layout.STATE_*`` name its rows): poses, applied actions,
+reference rows, desired poses, observations, costs and the actual formation
 parameters. Each step makes a new block, so the previous step's arrays stay
 valid.
 """
@@ -42,13 +42,27 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import kernels
 from .config import LEADER_MODES
-from .control import PAPER_GAINS, RHLFGains, law_parameters, rhlf_action
-from .kernels import (
+from .control import PAPER_GAINS, RHLFGains, law_parameters
+from .layout import (
     CLOCK_LAST,
+    CLOCK_SIZE,
     CLOCK_STEP,
     CLOCK_TABLE,
+    COLUMN,
     GRAPH_FIRST,
     GRAPH_SECOND,
+    GRAPH_SIZE,
+    OBS_ERROR,
+    PARAM_DT,
+    PARAM_HIGH,
+    PARAM_LAW,
+    PARAM_LOW,
+    PARAM_SIZE,
+    PARAM_TOLERANCE,
+    PARAM_WEIGHTS,
+    REF_FORMATION,
+    REF_POSE,
+    ROW_SIZE,
     STATE_ACTION,
     STATE_COST,
     STATE_FORMATION,
@@ -60,7 +74,7 @@ from .kernels import (
 )
 from .realism import DelayLine, EpisodeRealism, NoiseStream, SimRealism
 from .reference import InteractionGraph, ReferenceTable
-from .reference_store import COLUMN, FORMATION, POSE, ReferenceStore
+from .reference_store import ReferenceStore
 from .stages import CLIP_TOLERANCE, PipelineStages, Safety, Tracking
 from .tracking import PAPER_WEIGHTS, CostWeights
 from .unicycle import PAPER_LIMITS, FloatArray, InputLimits
@@ -120,13 +134,13 @@ class FormationSimulator(PipelineStages):
         self.store = ReferenceStore(n)
         for k, (table, graph) in enumerate(zip(tables, graphs, strict=True)):
             self.store.add(table, graph, () if obstacles is None else obstacles[k])
-        params = np.zeros(kernels.PARAM_SIZE)
-        params[kernels.PARAM_LOW] = limits.low
-        params[kernels.PARAM_HIGH] = limits.high
-        params[kernels.PARAM_TOLERANCE] = CLIP_TOLERANCE
-        params[kernels.PARAM_DT] = self.dt
-        params[kernels.PARAM_WEIGHTS] = weights.as_array()
-        params[kernels.PARAM_LAW] = law_parameters(leader_gains)
+        params = np.zeros(PARAM_SIZE)
+        params[PARAM_LOW] = limits.low
+        params[PARAM_HIGH] = limits.high
+        params[PARAM_TOLERANCE] = CLIP_TOLERANCE
+        params[PARAM_DT] = self.dt
+        params[PARAM_WEIGHTS] = weights.as_array()
+        params[PARAM_LAW] = law_parameters(leader_gains)
         params.flags.writeable = False
         self._params = params
         self._leader_kernel = _LEADER_KERNEL[leader]
@@ -135,8 +149,8 @@ class FormationSimulator(PipelineStages):
         self.avoiding: NDArray[np.bool_] | None = None
         self._size = STATE_SIZE if self.with_formation else STATE_SIZE_NO_FORMATION
         self._state = np.zeros((self._size, 0, n))
-        self._graph = np.zeros((3, 0, n), dtype=np.intp)
-        self._clock = np.zeros((3, 0), dtype=np.intp)
+        self._graph = np.zeros((GRAPH_SIZE, 0, n), dtype=np.intp)
+        self._clock = np.zeros((CLOCK_SIZE, 0), dtype=np.intp)
         self._low = np.zeros((2, 0, n))  # each robot's limits (22), per episode
         self._high = np.zeros((2, 0, n))
         self._pose_std = np.zeros((3, 0, 1))
@@ -148,7 +162,7 @@ class FormationSimulator(PipelineStages):
             if realism is not None and realism.max_delay
             else None
         )
-        self._error = self._state[STATE_OBSERVATION][:3]
+        self._error = self._state[STATE_OBSERVATION][OBS_ERROR]
         self._tracking: Tracking | None = None
 
     # ------------------------------------------------------------- tables
@@ -157,15 +171,6 @@ class FormationSimulator(PipelineStages):
     def n_tables(self) -> int:
         """Number of reference tables ``S``."""
         return self.store.size
-
-    def add_table(
-        self,
-        table: ReferenceTable,
-        graph: InteractionGraph,
-        obstacles: Sequence[FloatArray] = (),
-    ) -> int:
-        """Append a reference table (with its obstacles); returns its index."""
-        return self.store.add(table, graph, obstacles)
 
     def set_table(
         self,
@@ -198,8 +203,15 @@ class FormationSimulator(PipelineStages):
 
     @property
     def state(self) -> FloatArray:
-        """``(K, B, n)`` the state block, rows ``kernels.STATE_*`` (read only)."""
+        """``(K, B, n)`` the state block, rows ``layout.STATE_*`` (read only)."""
         return self._state
+
+    @property
+    def graph(self) -> NDArray[np.intp]:
+        """``(3, B, n)`` the robots' leaders, rows ``layout.GRAPH_*`` (read only)."""
+        view = self._graph.view()
+        view.flags.writeable = False
+        return view
 
     @property
     def poses(self) -> FloatArray:
@@ -227,28 +239,29 @@ class FormationSimulator(PipelineStages):
         return self._clock[CLOCK_LAST]
 
     @property
-    def observation_soa(self) -> FloatArray:
-        """``(5, B, n)`` the observations, component first (``tracking`` is a view)."""
-        return self._state[STATE_OBSERVATION]
-
-    @property
     def cost(self) -> FloatArray:
         """``(B, n)`` the stage costs (13) of the current step (true error)."""
         return self._state[STATE_COST]
 
     @property
     def current_rows(self) -> FloatArray:
-        """``(B, n, F)`` the reference rows ``TABLE_FIELDS`` of the current step."""
+        """``(B, n, ROW_SIZE)`` the reference rows ``layout.ROW_FIELDS`` of the step."""
         return self._state[STATE_ROWS].transpose(1, 2, 0)
 
     def row(self, name: str) -> FloatArray:
-        """Field ``name`` of the reference table at each formation's step."""
+        """Field ``name`` of the reference table at each formation's step.
+
+        ``"pose"``, ``"time"`` or a column of ``layout.TABLE_FIELDS``.
+        """
         rows = self._state[STATE_ROWS]
         if name == "pose":
-            return rows[POSE].transpose(1, 2, 0)
+            return rows[REF_POSE].transpose(1, 2, 0)
         if name == "time":
             return self.time
-        return rows[COLUMN[name]]
+        column = COLUMN[name]
+        if column >= ROW_SIZE:  # in the tables only (side): not in the state
+            return self.store.data[self.table_index, self.step_index, column]
+        return rows[column]
 
     @property
     def input_limits(self) -> tuple[FloatArray, FloatArray]:
@@ -273,7 +286,7 @@ class FormationSimulator(PipelineStages):
             )
         return (
             actual.transpose(1, 2, 0),
-            self._state[STATE_ROWS][FORMATION].transpose(1, 2, 0),
+            self._state[STATE_ROWS][REF_FORMATION].transpose(1, 2, 0),
         )
 
     # ------------------------------------------------------------- resets
@@ -301,8 +314,8 @@ class FormationSimulator(PipelineStages):
         self._tracking = None
         self._state = self._error = np.zeros((self._size, 0, n))
         self._state = np.zeros((self._size, batch, n))
-        self._graph = np.zeros((3, batch, n), dtype=np.intp)
-        self._clock = np.zeros((3, batch), dtype=np.intp)
+        self._graph = np.zeros((GRAPH_SIZE, batch, n), dtype=np.intp)
+        self._clock = np.zeros((CLOCK_SIZE, batch), dtype=np.intp)
         # Each robot's limits: (22) for all (read-only views), or per episode.
         self._low = np.broadcast_to(self.limits.low[:, None, None], (2, batch, n))
         self._high = np.broadcast_to(self.limits.high[:, None, None], (2, batch, n))
@@ -363,7 +376,7 @@ class FormationSimulator(PipelineStages):
         state = self._state
         rows = store.rows(table_index, np.zeros(slots.size, dtype=np.intp))
         if self.leader == "ideal":
-            soa[:, :, 0] = rows[POSE, :, 0]
+            soa[:, :, 0] = rows[REF_POSE, :, 0]
         state[STATE_POSE, where] = soa
         state[STATE_ACTION, where] = 0.0
         state[STATE_ROWS, where] = rows
@@ -426,10 +439,6 @@ class FormationSimulator(PipelineStages):
         return self._step_stages(wanted)
 
     # ------------------------------------------------------------ helpers
-
-    def leader_action(self) -> FloatArray:
-        """``(B, 2)`` the RH-LF law's action for ``R_1`` on its own observation."""
-        return rhlf_action(self.tracking.observation[:, 0], self.leader_gains)
 
     def _check_poses(self, poses: ArrayLike) -> FloatArray:
         """Start poses ``(k, n, 3)`` as a new ``(3, k, n)`` array."""

@@ -4,7 +4,7 @@
 a realism stage is on (``step_pipeline`` runs them always): command ->
 limits -> avoidance -> actuator noise -> advance -> reference rows ->
 tracking -> measurement -> publish. Each reads and writes the simulator's
-state block (``kernels.STATE_*`` rows) and does nothing when its option is
+state block (rows ``formation_env.layout.STATE_*``) and does nothing when its option is
 off; the compiled kernel ``kernels.step`` is the same pipeline with every
 realism stage off, fused.
 """
@@ -19,13 +19,20 @@ from numpy.typing import NDArray
 from . import kernels
 from .avoidance import avoidance_override
 from .control import RHLFGains, rhlf_action
-from .kernels import (
+from .layout import (
     CLOCK_LAST,
     CLOCK_STEP,
     CLOCK_TABLE,
     GRAPH_FIRST,
     GRAPH_SECOND,
     GRAPH_SSOC,
+    NOISE_ACTUATOR,
+    NOISE_POSE,
+    OBS_ERROR,
+    OBS_SIZE,
+    PARAM_WEIGHTS,
+    REF_POSE,
+    REF_VELOCITY,
     STATE_ACTION,
     STATE_COST,
     STATE_DESIRED,
@@ -36,7 +43,7 @@ from .kernels import (
 )
 from .obstacles import FAR, contacts, nearest_obstacle, nearest_robot
 from .realism import DelayLine, NoiseStream, SimRealism, measured_poses
-from .reference_store import POSE, VELOCITY, ReferenceStore
+from .reference_store import ReferenceStore
 from .unicycle import FloatArray
 
 CLIP_TOLERANCE = 1e-6
@@ -157,14 +164,14 @@ class PipelineStages:
         """Stage 4: Gaussian noise on ``act``, clipped again (in place)."""
         if self._noise is None or not self._real or not self._real.noise:
             return
-        act += self._act_std * self._noise.rows(self._clock[CLOCK_STEP])[3:]
+        act += self._act_std * self._noise.rows(self._clock[CLOCK_STEP])[NOISE_ACTUATOR]
         np.minimum(act, self._high, out=act)
         np.maximum(act, self._low, out=act)
 
     def _advance(self, act: FloatArray, state: FloatArray) -> None:
         """Stage 5: the exact step (1) of ``act`` into ``state``'s poses."""
         if self.leader == "ideal":
-            act[:, :, 0] = self._state[STATE_ROWS][VELOCITY, :, 0]
+            act[:, :, 0] = self._state[STATE_ROWS][REF_VELOCITY, :, 0]
         state[STATE_ACTION] = act
         kernels.advance(self._state[STATE_POSE], act, self.dt, state[STATE_POSE])
 
@@ -176,7 +183,7 @@ class PipelineStages:
         rows = self.store.rows(clock[CLOCK_TABLE], clock[CLOCK_STEP])
         state[STATE_ROWS] = rows
         if self.leader == "ideal":
-            state[STATE_POSE][:, :, 0] = rows[POSE, :, 0]
+            state[STATE_POSE][:, :, 0] = rows[REF_POSE, :, 0]
 
     def _track(self, slots: NDArray[np.intp] | None) -> None:
         """Stage 7: desired poses, true observations, costs (of ``slots``)."""
@@ -190,7 +197,7 @@ class PipelineStages:
             graph = self._graph[:, slots]
             pose, rows = state[STATE_POSE][:, slots], state[STATE_ROWS][:, slots]
             shape = pose.shape[1:]
-            desired, observation = np.empty((3,) + shape), np.empty((5,) + shape)
+            desired, observation = np.empty((3,) + shape), np.empty((OBS_SIZE,) + shape)
             cost = np.empty(shape)
             actual = np.empty((4,) + shape) if self.with_formation else None
         self._track_into(pose, rows, graph, (desired, observation, cost))
@@ -203,7 +210,7 @@ class PipelineStages:
             if actual is not None:
                 state[STATE_FORMATION, slots] = actual
         if self._real is not None:
-            self._error = state[STATE_OBSERVATION][:3].copy()
+            self._error = state[STATE_OBSERVATION][OBS_ERROR].copy()
 
     def _measure(self, restarted: NDArray[np.intp] | None) -> None:
         """Stage 8: what the robots observe: measured (noise), then delayed.
@@ -219,7 +226,9 @@ class PipelineStages:
         observed = state[STATE_OBSERVATION]
         if real.noise and self._noise is not None:
             noise = self._noise.rows(self._clock[CLOCK_STEP])
-            measured = measured_poses(state[STATE_POSE], self._pose_std, noise[:3])
+            measured = measured_poses(
+                state[STATE_POSE], self._pose_std, noise[NOISE_POSE]
+            )
             observed = self._observe_from(measured)
         if self._delay_line is not None:
             if restarted is not None:
@@ -246,7 +255,7 @@ class PipelineStages:
         state = self._state
         observation = state[STATE_OBSERVATION].transpose(1, 2, 0)
         error = (
-            observation[..., :3]
+            observation[..., OBS_ERROR]
             if self._real is None
             else self._error.transpose(1, 2, 0)
         )
@@ -261,7 +270,7 @@ class PipelineStages:
     def _observe_from(self, measured: FloatArray) -> FloatArray:
         """The observations ``(5, B, n)`` seen from measured poses ``(3, B, n)``."""
         shape = measured.shape[1:]
-        observation = np.empty((5,) + shape)
+        observation = np.empty((OBS_SIZE,) + shape)
         self._track_into(
             measured,
             self._state[STATE_ROWS],
@@ -284,7 +293,7 @@ class PipelineStages:
             graph[GRAPH_FIRST],
             graph[GRAPH_SECOND],
             graph[GRAPH_SSOC].astype(bool),
-            self._params[kernels.PARAM_WEIGHTS],
+            self._params[PARAM_WEIGHTS],
             *out,
         )
 

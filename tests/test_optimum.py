@@ -19,7 +19,7 @@ from formation_env.evaluation.optimum import (
     rollout,
 )
 from formation_env.geometry import ssoc_desired_position
-from formation_env.kernels import STATE_DESIRED
+from formation_env.layout import STATE_DESIRED
 from formation_env.policy import resolve_policy
 
 ca = pytest.importorskip("casadi")

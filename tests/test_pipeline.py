@@ -15,6 +15,7 @@ import pytest
 import formation_env as fe
 from formation_env.batch import BatchedFormationEnv
 from formation_env.config import ENV_OPTION_NAMES, EnvConfig, options_table
+from formation_env.layout import STATE_SIZE_NO_FORMATION
 from formation_env.simulator import FormationSimulator
 
 
@@ -39,7 +40,8 @@ def test_fused_kernel_equals_the_stages(scenario, leader):
         (tracking_b, *rest_b) = staged.step_pipeline(actions)
         for x, y in zip([*tracking_a, *rest_a], [*tracking_b, *rest_b], strict=True):
             np.testing.assert_array_equal(x, y)
-        np.testing.assert_array_equal(fused.state[:24], staged.state[:24])
+        rows = STATE_SIZE_NO_FORMATION
+        np.testing.assert_array_equal(fused.state[:rows], staged.state[:rows])
         np.testing.assert_array_equal(fused.step_index, staged.step_index)
         if k == 60:  # restart one formation mid-episode, in both
             poses = fused.poses[1:2] + 0.1

@@ -52,12 +52,18 @@ from ..geometry import (
     sboc_desired_pose,
     ssoc_desired_position,
 )
-from ..kernels import STATE_ROWS
+from ..layout import (
+    GRAPH_FIRST,
+    GRAPH_SECOND,
+    GRAPH_SSOC,
+    REF_BEARING,
+    REF_DEVIATION,
+    REF_SEPARATION,
+    REF_SEPARATION2,
+    STATE_ROWS,
+)
 from ..policy import resolve_policy
 from ..unicycle import FloatArray, unicycle_step
-
-# Columns of the reference rows (reference_store.TABLE_FIELDS).
-_SEP, _BEAR, _DEV, _SEP2 = 5, 6, 7, 8
 
 DEFAULT_STARTS = ("rhlf", "rhlf-rh", "kanayama", "hold")
 """Starting inputs of the graph-order solves: the rollouts of these policies
@@ -82,7 +88,8 @@ class EpisodeMotion:
         robots: Each agent's robot index (``robot_j`` is ``j - 1``).
         start: ``(n, 3)`` start poses.
         leader: ``(T + 1, 3)`` the poses of ``R_1`` at every step.
-        rows: ``(T + 1, F, n)`` the reference rows at every step.
+        rows: ``(T + 1, F, n)`` the reference rows at every step
+            (``layout.ROW_FIELDS``).
         first: ``(n,)`` each robot's first leader.
         second: ``(n,)`` its second leader (SSOC).
         ssoc: ``(n,)`` whether it uses SSOC.
@@ -153,7 +160,7 @@ def record_motion(
         env.step(hold)
         leader.append(sim.poses[0, 0].copy())
         rows.append(sim.state[STATE_ROWS, 0].copy())
-    graph = sim._graph[:, 0]
+    graph = sim.graph[:, 0]
     low, high = sim.input_limits
     weights = sim.weights
     return EpisodeMotion(
@@ -165,9 +172,9 @@ def record_motion(
         start=start,
         leader=np.array(leader),
         rows=np.array(rows),
-        first=graph[0].copy(),
-        second=graph[1].copy(),
-        ssoc=graph[2].astype(bool),
+        first=graph[GRAPH_FIRST].copy(),
+        second=graph[GRAPH_SECOND].copy(),
+        ssoc=graph[GRAPH_SSOC].astype(bool),
         low=low[0].copy(),
         high=high[0].copy(),
         weights=(weights.q1, weights.q2, weights.q3),
@@ -245,13 +252,15 @@ def desired_poses(motion: EpisodeMotion, poses: FloatArray, j: int) -> FloatArra
     """
     rows = motion.rows[1:, :, j]
     lead = poses[1:, motion.first[j]]
-    sboc = sboc_desired_pose(lead, rows[:, _SEP], rows[:, _BEAR], rows[:, _DEV])
+    sboc = sboc_desired_pose(
+        lead, rows[:, REF_SEPARATION], rows[:, REF_BEARING], rows[:, REF_DEVIATION]
+    )
     if motion.ssoc[j]:
         sboc[:, :2] = ssoc_desired_position(
             lead,
             poses[1:, motion.second[j]],
-            rows[:, _SEP],
-            rows[:, _SEP2],
+            rows[:, REF_SEPARATION],
+            rows[:, REF_SEPARATION2],
             sboc,
         )
     return sboc
@@ -458,21 +467,21 @@ def _joint_solver(motion: EpisodeMotion) -> Any:
             raise ValueError(f"robot {j + 1}'s leader is neither R1 nor an agent")
         for t in range(steps):
             heading = lead[2, t]
-            direction = heading + rows[t, _BEAR]
-            x_d = lead[0, t] + rows[t, _SEP] * ca.cos(direction)
-            y_d = lead[1, t] + rows[t, _SEP] * ca.sin(direction)
+            direction = heading + rows[t, REF_BEARING]
+            x_d = lead[0, t] + rows[t, REF_SEPARATION] * ca.cos(direction)
+            y_d = lead[1, t] + rows[t, REF_SEPARATION] * ca.sin(direction)
             if motion.ssoc[j]:
                 second = pose_of(int(motion.second[j]))
                 point = _smoothed_ssoc(
                     lead[:, t],
                     second[:, t],
-                    rows[t, _SEP],
-                    rows[t, _SEP2],
+                    rows[t, REF_SEPARATION],
+                    rows[t, REF_SEPARATION2],
                     (x_d, y_d),
                     eps,
                 )
                 x_d, y_d = point[0], point[1]
-            desired = ca.vertcat(x_d, y_d, heading - rows[t, _DEV])
+            desired = ca.vertcat(x_d, y_d, heading - rows[t, REF_DEVIATION])
             cost += cost_of(poses[j][:, t], desired) * dt
     nlp = {
         "x": ca.vertcat(
