@@ -177,10 +177,6 @@ class PiecewiseLinear:
         """The knots as an array."""
         return self._t
 
-    def max_abs(self) -> float:
-        """The largest ``|f|`` anywhere."""
-        return float(np.max(np.abs(self._f)))
-
 
 class LeaderRates(NamedTuple):
     """The leader's reference velocities at a set of times (each ``(T,)``)."""

@@ -1,7 +1,7 @@
 """The time-limit flag in the infos, for clients that read it there.
 
 Every episode of the formation env ends by truncation at the scenario's end
-(README, "Observation, action, reward"): the error is not zero there, and a
+(docs/env.md, "Observation, action, reward"): the error is not zero there, and a
 learner should bootstrap the value of the last state rather than take it as
 terminal. PettingZoo says so with ``truncations``; Stable-Baselines3 reads
 ``info["TimeLimit.truncated"]`` (with ``info["terminal_observation"]``)
