@@ -2,32 +2,53 @@
 
 No real measuring here: ``timed_loop`` is replaced by a constant rate, so these
 tests take well under a second and need neither mpe2 nor vmas (the parts that
-load the real peers are skipped when they are absent).
+load the real peers are skipped when they are absent). The script runs the
+sections of ``scripts/bench/``, a module per measured thing.
 """
 
 from __future__ import annotations
 
-import importlib.util
+import importlib
 import re
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
-SCRIPT = Path(__file__).resolve().parent.parent / "scripts" / "benchmark.py"
+SCRIPTS = Path(__file__).resolve().parent.parent / "scripts"
+SCRIPT = SCRIPTS / "benchmark.py"
+PARTS = sorted((SCRIPTS / "bench").glob("*.py"))
 TARGET_15X = "FormationEnv 'paper' >= 15x MPE2 simple_spread steps/s"
+
+
+def _benchmark_modules() -> list[str]:
+    return [n for n in sys.modules if n in ("benchmark", "bench") or n[:6] == "bench."]
 
 
 @pytest.fixture()
 def bench(monkeypatch):
-    spec = importlib.util.spec_from_file_location("benchmark_under_test", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, spec.name, module)  # for its dataclasses
-    spec.loader.exec_module(module)
+    """The script and its parts, imported afresh, with no real measuring."""
+    monkeypatch.syspath_prepend(str(SCRIPTS))
+    for name in _benchmark_modules():
+        monkeypatch.delitem(sys.modules, name)
+    script = importlib.import_module("benchmark")
+    measuring = importlib.import_module("bench.measuring")
+    peers = importlib.import_module("bench.peers")
+    targets = importlib.import_module("bench.targets")
     # No real measuring: every loop is built, none is run.
-    monkeypatch.setattr(module, "timed_loop", lambda step, seconds, min_iters=3: 1e3)
-    return module
+    monkeypatch.setattr(measuring, "timed_loop", lambda step, seconds, min_iters=3: 1e3)
+    yield SimpleNamespace(
+        main=script.main,
+        NotMeasured=measuring.NotMeasured,
+        Figure=measuring.Figure,
+        paired_ratio=measuring.paired_ratio,
+        load_mpe2=peers.load_mpe2,
+        load_vmas=peers.load_vmas,
+        Target=targets.Target,
+    )
+    for name in _benchmark_modules():  # this test's imports go with it
+        sys.modules.pop(name, None)
 
 
 def block(monkeypatch, *names):
@@ -45,12 +66,40 @@ def target_row(out: str, label: str) -> str:
     return rows[0]
 
 
-def test_no_stored_peer_figure_in_the_script():
-    source = SCRIPT.read_text()
+@pytest.mark.parametrize("path", [SCRIPT, *PARTS], ids=lambda p: p.name)
+def test_no_stored_peer_figure_in_the_script(path):
+    source = path.read_text()
     assert "REFERENCE" not in source
     assert "the issue's figure" not in source
     # No number bound to a name about a peer (a stand-in for a measurement).
     assert not re.search(r"^(MPE2|VMAS|MPE|PEER)\w*\s*=\s*[\d_.]+", source, re.M)
+
+
+def test_every_section_is_a_module_of_its_own(bench):
+    script = sys.modules["benchmark"]
+    names = [module.__name__ for module in (*script.TIMED, *script.UNTIMED)]
+    assert names == [
+        f"bench.{name}"
+        for name in (
+            "single",
+            "batched",
+            "follower_vector",
+            "rhlf",
+            "ppo",
+            "memory",
+            "soak",
+        )
+    ]
+    assert script.SECTIONS == (
+        "single",
+        "batched",
+        "gymnasium",
+        "rhlf",
+        "ppo",
+        "memory",
+        "soak",
+    )
+    assert len(SCRIPT.read_text().splitlines()) < 300
 
 
 def test_loader_reports_mpe2_missing(bench, monkeypatch):
