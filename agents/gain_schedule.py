@@ -264,13 +264,6 @@ def save_gain_schedule(directory: str | Path, network: GainNetwork) -> None:
     atomic_write_text(directory / HEAD_FILE, json.dumps(asdict(head), indent=2))
 
 
-def is_gain_schedule(directory: str | Path) -> bool:
-    """Whether ``directory/policy.json`` names this kind of agent."""
-    from .policy import head_kind
-
-    return head_kind(directory) == KIND
-
-
 def load_gain_schedule(path: str | Path) -> GainSchedulePolicy:
     """Load an agent: a directory, or the shipped name ``"gain-schedule"``.
 

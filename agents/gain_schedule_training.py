@@ -34,11 +34,12 @@ import sys
 import time
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
 from formation_env.batch import BatchedFormationEnv
+from formation_env.batch_rollout import batch_rollout
 from formation_env.files import atomic_write_text, exclusive_lock
 from formation_env.reading import shorten
 
@@ -54,7 +55,6 @@ from .gain_schedule import (
     law_with_margins,
     save_gain_schedule,
 )
-from .rh_residual import VALIDATION_SEED_START
 from .training import (
     CONFIG_DIR,
     MAX_FORMATIONS,
@@ -65,6 +65,11 @@ from .training import (
 
 CONFIG_FILE = CONFIG_DIR / "gain-schedule.yaml"
 """The recipe's hyperparameters."""
+
+VALIDATION_SEED_START = 500_000_000
+"""Validation seeds of ``random`` are ``VALIDATION_SEED_START + k``: far above
+the training seeds and below the held-out seeds of the comparison
+(``formation_env.comparison.HELD_OUT_SEED_START``)."""
 
 TRAIN_SEED_STRIDE = 10_000_000
 """Training episodes of run seed ``s`` are seeds ``s * TRAIN_SEED_STRIDE + k``."""
@@ -239,52 +244,6 @@ def _seed_options(
         seeds += [first + g * per_group + k for k in range(per_group)]
         options += [opts] * per_group
     return seeds, options
-
-
-class Rollout(NamedTuple):
-    """What ``rollout`` measured, per formation."""
-
-    cost: np.ndarray  # (B,) the paper's J (9) of the episode
-    late_cost: np.ndarray  # (B,) its part from late_after s on
-    states: np.ndarray | None  # (steps * B * m, 5) every observation, if recorded
-    steps: int  # env steps taken (one per follower and control step)
-
-
-def rollout(
-    act: Any,
-    env: BatchedFormationEnv,
-    seeds: list[int],
-    record: bool = False,
-    late_after: float = 20.0,
-) -> Rollout:
-    """``J`` per formation of ``act`` (``(N, 5) -> (N, 2)``) from ``seeds``.
-
-    Also the part of ``J`` from ``late_after`` s on, and with ``record``
-    every observation seen.
-    """
-    late_step = round(late_after / env.dt)
-    obs = env.reset(seed=list(seeds))
-    total = np.zeros(env.num_formations)
-    late = np.zeros(env.num_formations)
-    seen = []
-    count = 0
-    while True:
-        flat = np.asarray(obs, dtype=np.float64).reshape(-1, 5)
-        if record:
-            seen.append(flat)
-        out = env.step(np.asarray(act(flat)).reshape(obs.shape[:-1] + (2,)))
-        count += 1
-        cost = -out.reward.sum(axis=1)
-        total += cost
-        if count > late_step:
-            late += cost
-        ended = out.truncated | out.terminated
-        if ended.all():
-            states = np.concatenate(seen) if record else None
-            return Rollout(total, late, states, count * flat.shape[0])
-        if ended.any():
-            raise ValueError("the training episodes end at different steps")
-        obs = out.observation
 
 
 def teacher_log_margins(obs: np.ndarray) -> np.ndarray:
@@ -466,11 +425,11 @@ def _train(
         len(val_seeds), "random", val_options, auto_reset=False
     )
     teacher = RHLFPolicy(mode="receding-horizon")
-    base = rollout(teacher.act, val_env, val_seeds, late_after=cfg.late_after)
+    base = batch_rollout(teacher.act, val_env, val_seeds, late_after=cfg.late_after)
 
     def validate(network: GainNetwork) -> tuple[list[float], float]:
         """Per group the median J / J_rhlf-rh; the median late ratio of all."""
-        mine = rollout(
+        mine = batch_rollout(
             GainSchedulePolicy(network).act,
             val_env,
             val_seeds,
@@ -488,7 +447,7 @@ def _train(
     )
     next_seed += len(seeds)
     env = BatchedFormationEnv(len(seeds), "random", options, auto_reset=False)
-    states = rollout(teacher.act, env, seeds, record=True).states
+    states = batch_rollout(teacher.act, env, seeds, record=True).states
     assert states is not None
     labels = teacher_log_margins(states)
     network = fit(states, labels, cfg, seed, None)
@@ -524,7 +483,7 @@ def _train(
         )
         next_seed += len(seeds)
         env = BatchedFormationEnv(len(seeds), "random", options, auto_reset=False)
-        visited = rollout(
+        visited = batch_rollout(
             GainSchedulePolicy(network).act, env, seeds, record=True
         ).states
         assert visited is not None
@@ -555,7 +514,7 @@ def _train(
         )
         seeds = [next_seed + k for k in range(len(seeds0))]
         next_seed += len(seeds0)
-        result = rollout(
+        result = batch_rollout(
             population_act(vectors, hidden, len(seeds0) * env.n_agents),
             env,
             [s for _ in range(pop) for s in seeds],

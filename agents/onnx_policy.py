@@ -12,9 +12,9 @@ those of a feed-forward network (``ALLOWED_OPERATORS``: no control flow, no
 operator that makes tensors of any size), checked with onnx when the file is
 loaded; the output's shape is checked on every run.
 
-Residual agents (``ppo-residual``, ``ppo-rh-residual``) add a classical law
-to the network's output; the graph does not hold that law, so they are
-refused.
+A ``ppo-residual`` agent adds the RH-LF law to the network's output; the
+graph does not hold that law, so it is refused (which kinds export is the
+table ``agents.kinds.KINDS``).
 """
 
 from __future__ import annotations

@@ -5,9 +5,11 @@ weights: raw tensors, no code; ``agents.network``), ``policy.json`` (what the
 network's output means and the observation normalization statistics),
 ``model.zip`` (the stable-baselines3 PPO model with its optimizer, for
 resuming training only) and, from training, ``train.json`` (the command, seed
-and budget that made it). ``load_policy(path)`` returns a policy with
-``act(obs (..., 5)) -> (..., 2)`` and ``policy({agent: obs}) -> {agent: action}``;
-it executes nothing from the agent's files (README, "What is safe to load").
+and budget that made it). ``load_ppo(path)`` reads a ``ppo`` or
+``ppo-residual`` agent (``agents.load_policy`` reads every kind): a policy
+with ``act(obs (..., 5)) -> (..., 2)`` and ``policy({agent: obs}) -> {agent:
+action}``; it executes nothing from the agent's files (README, "What is safe
+to load").
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -32,10 +34,6 @@ from formation_env.reading import (
 from formation_env.unicycle import PAPER_LIMITS, FloatArray, InputLimits
 
 from .network import ACTOR_FILE, ActorNetwork, actor_from_model_zip
-
-if TYPE_CHECKING:
-    from .onnx_policy import OnnxPolicy
-    from .rllib.loading import RLlibPolicy
 
 Head = TypeVar("Head")
 """A head dataclass read by ``read_head``."""
@@ -277,54 +275,20 @@ def resolve_model_dir(path: str | Path) -> Path:
     )
 
 
-def load_policy(
-    path: str | Path, *, trust_pickles: bool = False
-) -> TrainedPolicy | RLlibPolicy | OnnxPolicy:
-    """Load a trained agent: a directory of ``formation train``, ``"ppo"``, a ``.onnx``.
-
-    A ``.onnx`` file (``formation export DIR --onnx FILE``) is run with
-    onnxruntime (``agents.onnx_policy.OnnxPolicy``), without torch.
+def load_ppo(path: str | Path) -> TrainedPolicy:
+    """Load a ``ppo`` or ``ppo-residual`` agent: a directory or a shipped name.
 
     Nothing from the agent's files is executed: the actor comes from
     ``policy.safetensors`` (or, for an agent without one, from the tensors of
     its ``model.zip``'s ``policy.pth``, read with ``weights_only=True``, the
     pickled entries of ``data`` never deserialized), the head from
-    ``policy.json``.
-
-    A directory from ``formation train --backend rllib`` (``rllib_policy.json``)
-    or a bare RLlib checkpoint (``rllib_checkpoint.json``) holds pickles that
-    run code when loaded: it loads (with ``agents.rllib.load_rllib_policy``)
-    only with ``trust_pickles=True``, for an agent one made oneself.
+    ``policy.json``. ``agents.load_policy`` loads every kind (``agents.kinds``).
 
     Raises:
         FileNotFoundError: the directory or one of its files is missing.
-        ValueError: a file is there but not a valid agent, an RLlib agent
-            without ``trust_pickles``, or without Ray RLlib installed.
+        ValueError: a file is there but not a valid agent.
     """
-    from .rllib.record import is_rllib_checkpoint
-
-    if str(path).endswith(".onnx"):  # an exported follower: onnxruntime, no torch
-        from .onnx_policy import load_onnx_policy
-
-        try:
-            return load_onnx_policy(path)
-        except ImportError as error:
-            raise ValueError(f"{path} is an ONNX policy: {error}") from error
     directory = resolve_model_dir(path)
-    if is_rllib_checkpoint(directory):
-        if not trust_pickles:
-            raise ValueError(
-                f"{directory} is an RLlib agent: its checkpoint is a pickle, which "
-                "runs code when loaded; load it only if you made it: add "
-                "--trust-pickles to the command (in Python, "
-                "agents.load_policy(path, trust_pickles=True))"
-            )
-        from .rllib.loading import load_rllib_policy
-
-        try:
-            return load_rllib_policy(directory)
-        except ImportError as error:
-            raise ValueError(f"{directory} is an RLlib agent: {error}") from error
     head_file, model_file = directory / POLICY_FILE, directory / MODEL_FILE
     actor_file = directory / ACTOR_FILE
     if not head_file.exists():  # a FIFO or device is refused by read_head

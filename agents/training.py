@@ -245,6 +245,21 @@ def config_for(scenario: str, config: str | Path | None = None) -> Path:
     return path
 
 
+def scenario_defaults(scenario: str) -> dict[str, Any]:
+    """The ``scenario_options`` of ``agents/config/SCENARIO.yaml`` ({} if none).
+
+    The RLlib backend trains with them too, so that agents of both backends
+    compare; the file is read and checked as ``formation train`` reads it.
+
+    Raises:
+        ValueError: the file is there but not a valid recipe.
+    """
+    path = CONFIG_DIR / f"{scenario}.yaml"
+    if not path.is_file():
+        return {}
+    return dict(TrainConfig.from_yaml(path).scenario_options)
+
+
 def latest_checkpoint(directory: Path) -> tuple[int, Path] | None:
     """The step count and path stem of the newest complete checkpoint, if any.
 

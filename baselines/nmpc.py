@@ -28,16 +28,15 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from formation_env.policy import ArrayPolicy, check_observation
-from formation_env.tracking import PAPER_WEIGHTS, CostWeights
-from formation_env.unicycle import PAPER_LIMITS, FloatArray, InputLimits
-
-from .symbolic import (
+from formation_env.symbolic import (
     exact_step,
     require_casadi,
     stage_cost,
     terminal_cost,
     tracking_error,
 )
+from formation_env.tracking import PAPER_WEIGHTS, CostWeights
+from formation_env.unicycle import PAPER_LIMITS, FloatArray, InputLimits
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from agents.kinds import KINDS
+
 from .evaluation import evaluate, summarize, write_rows
 from .files import atomic_write_text
 
@@ -24,16 +26,9 @@ HELD_OUT_SEED_START = 1_000_000_000
 formations with ``seed + b`` (``b`` < the number of formations, plus the step
 count on resume), far below this."""
 
-DEFAULT_POLICIES = (
-    "rhlf",
-    "rhlf-rh",
-    "kanayama",
-    "ppo",
-    "ppo-residual",
-    "ppo-rh-residual",
-    "gain-schedule",
-)
-"""What ``formation compare`` runs by default (``ppo*`` are the shipped agents)."""
+DEFAULT_POLICIES = ("rhlf", "rhlf-rh", "kanayama", *KINDS)
+"""What ``formation compare`` runs by default: the baselines but ``nmpc`` (slow),
+and the shipped agent of every kind (``agents.kinds.KINDS``)."""
 
 README_START = "<!-- comparison:start -->"
 README_END = "<!-- comparison:end -->"

@@ -3,7 +3,7 @@
 ``FollowerEnv`` is ``formation_env/Follower-v0``: the formation of
 ``FormationEnv`` where one follower (the *learner*) is driven by the caller
 and every other robot by a policy (the RH-LF law (14)/(23) by default, or
-any ``--policy`` spec). Observation, action, reward, episode end and options
+any policy object). Observation, action, reward, episode end and options
 are those of the learner in ``FormationEnv``; its info is the learner's
 info dict there.
 
@@ -43,7 +43,6 @@ from .config import split_options
 from .control import rhlf_action
 from .env import FormationEnv
 from .layout import INFO_SIZE, info_arrays, info_block
-from .policy import resolve_policy
 from .unicycle import FloatArray
 
 ENV_ID = "formation_env/Follower-v0"
@@ -57,8 +56,9 @@ class OtherRobots:
     """The policy that drives every robot but the learner, on arrays.
 
     ``"rhlf"`` is the RH-LF feedback law (14) with the gains (23) and the
-    env's own law parameters (``formation_env.control``); any other spec is
-    resolved as ``--policy`` is (``formation_env.policy.resolve_policy``).
+    env's own law parameters (``formation_env.control``); anything else must
+    be a policy object with ``act`` (a ``--policy`` spec is resolved by the
+    tools first: ``formation_env.evaluation.resolve_policy``).
     """
 
     def __init__(self, spec: Any, gains: Any) -> None:
@@ -87,14 +87,18 @@ class OtherRobots:
 
 
 def _policy_of(spec: Any) -> Any:
-    """A policy object from a spec (a ``--policy`` string, or an object)."""
-    if isinstance(spec, str):
-        return resolve_policy(spec)
+    """The policy object ``spec``, or an error saying what ``others`` takes."""
     if callable(getattr(spec, "act", None)):
         return spec
+    hint = ""
+    if isinstance(spec, str):
+        hint = (
+            "; the env resolves no --policy spec: pass the policy, e.g. "
+            f"others=formation_env.evaluation.resolve_policy({spec!r})"
+        )
     raise ValueError(
-        f"others must be a policy spec (a --policy string such as 'rhlf', "
-        f"'kanayama', 'module:attribute') or an object with act(), got {spec!r}"
+        f"others must be {DEFAULT_OTHERS!r} (the RH-LF law) or a policy object "
+        f"with act(obs (..., 5)) -> (..., 2), got {spec!r}{hint}"
     )
 
 
@@ -134,7 +138,9 @@ class FollowerEnv(gymnasium.Env[NDArray[np.float32], NDArray[np.float32]]):
     * ``learner``: the agent the caller drives (default the first follower,
       ``"robot_2"``).
     * ``others``: the policy of every other robot: ``"rhlf"`` (default, the
-      RH-LF feedback law), any ``--policy`` spec, or an object with ``act``.
+      RH-LF feedback law) or a policy object with ``act`` (such as
+      ``baselines.KanayamaPolicy()``, or a ``--policy`` spec resolved by
+      ``formation_env.evaluation.resolve_policy``).
     * the env options of ``formation_env.config.ENV_OPTIONS`` and the
       scenario's options, as for ``FormationEnv``.
 

@@ -1,12 +1,14 @@
-"""The learning curve of a ``ppo-rh-residual`` run: J on ``paper`` by steps and time.
+"""The learning curve of a training run: J on ``paper`` by env steps and time.
 
 ``python scripts/learning_curve.py RUN --out docs/learned_follower`` loads
-every validated snapshot of the run (``RUN/checkpoints/snapshots/step_N``,
-listed with its step and wall time in ``RUN/train.json``), scores each on
-``paper`` (seed 0; only evaluated, never trained on) and writes
-``learning_curve.png`` (J on paper and the validation median J / J_rhlf-rh,
-against env steps and against wall seconds, with the classical controllers
-and the episode optimum J* as lines) and ``learning_curve.json``.
+every validated snapshot of a run that keeps them (``gain-schedule``:
+``RUN/checkpoints/STAGE_N``, listed with its env steps, wall time and
+validation ratio in ``RUN/train.json``) with ``agents.load_policy``, scores
+each on ``paper`` (seed 0; only evaluated, never trained on nor selected on;
+``formation_env.batch_rollout.episode_costs``) and writes
+``learning_curve.png`` (J on paper and the validation median J / J_rhlf-rh
+against env steps and against wall seconds, the classical controllers as
+lines) and ``learning_curve.json``.
 """
 
 from __future__ import annotations
@@ -20,28 +22,33 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from agents.rh_residual import load_rh_residual  # noqa: E402
-from agents.rh_residual_training import episode_costs  # noqa: E402
+from agents import load_policy  # noqa: E402
+from agents.kinds import kind_of  # noqa: E402
+from formation_env.batch_rollout import episode_costs  # noqa: E402
+from formation_env.evaluation import resolve_policy  # noqa: E402
 from formation_env.files import atomic_path, atomic_write_text  # noqa: E402
-from formation_env.policy import resolve_policy  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-OPTIMUM = ROOT / "docs" / "optimum" / "paper" / "optimum.json"
 CLASSICAL = ("rhlf-rh", "kanayama", "nmpc")
 
 
 def main() -> None:
     """Score the snapshots and draw the figure."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("run", type=Path, help="a ppo-rh-residual run directory")
+    parser.add_argument(
+        "run", type=Path, help="a run directory with validated snapshots"
+    )
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "learned_follower")
     args = parser.parse_args()
     record = json.loads((args.run / "train.json").read_text())
+    if "curve" not in record.get("validation", {}):
+        parser.error(f"{args.run}/train.json has no validation curve of snapshots")
+    kind = kind_of(args.run).name
     curve = record["validation"]["curve"]
     for entry in curve:
-        policy = load_rh_residual(args.run / entry["snapshot"])
+        policy = load_policy(args.run / entry["snapshot"])
         entry["paper_J"] = round(float(episode_costs(policy.act, [0], "paper")[0]), 6)
-        print(f"step {entry['step']}: J on paper {entry['paper_J']:.4f}")
+        print(f"{entry['snapshot']}: J on paper {entry['paper_J']:.4f}")
     lines = {}
     for name in CLASSICAL:
         try:
@@ -50,19 +57,17 @@ def main() -> None:
             print(f"{name}: left out ({error})")
             continue
         lines[name] = round(float(episode_costs(policy.act, [0], "paper")[0]), 6)
-    optimum = json.loads(OPTIMUM.read_text())["total"]
     args.out.mkdir(parents=True, exist_ok=True)
+    chosen = record["validation"]["chosen"]
     atomic_write_text(
         args.out / "learning_curve.json",
         json.dumps(
             {
                 "command": record["command"],
-                "chosen_step": record["validation"]["chosen_step"],
-                "curve": [
-                    {k: v for k, v in e.items() if k != "snapshot"} for e in curve
-                ],
+                "train_seconds": record["train_seconds"],
+                "chosen": chosen,
+                "curve": curve,
                 "paper_J": lines,
-                "paper_J_optimum": optimum,
             },
             indent=2,
         ),
@@ -71,29 +76,35 @@ def main() -> None:
         2, 2, figsize=(10, 6.5), sharey="row", constrained_layout=True
     )
     for column, (key, label) in enumerate(
-        (("step", "env steps"), ("seconds", "wall time (s, with validation)"))
+        (("env_steps", "env steps"), ("seconds", "wall time (s, with validation)"))
     ):
         x = [e[key] for e in curve]
         top, bottom = axes[0, column], axes[1, column]
         top.plot(
-            x, [e["paper_J"] for e in curve], "o-", color="C0", label="ppo-rh-residual"
+            x,
+            [e["paper_J"] for e in curve],
+            "o-",
+            ms=3,
+            color="C0",
+            label=kind,
         )
         for i, (name, value) in enumerate(lines.items()):
             top.axhline(value, color=f"C{i + 1}", ls="--", lw=1, label=name)
-        top.axhline(optimum, color="k", ls=":", lw=1, label="J* (episode optimum)")
-        chosen = [e for e in curve if e["step"] == record["validation"]["chosen_step"]]
+        kept = [e for e in curve if e["snapshot"] == chosen]
         top.plot(
-            [c[key] for c in chosen],
-            [c["paper_J"] for c in chosen],
+            [c[key] for c in kept],
+            [c["paper_J"] for c in kept],
             "*",
             ms=14,
             color="C0",
             label="kept (best on validation)",
         )
         top.set_ylabel("J on paper (held out)")
-        bottom.plot(x, [e["median_ratio"] for e in curve], "o-", color="C0")
+        bottom.plot(
+            x, [e["validation_ratio"] for e in curve], "o-", ms=3, color="C0"
+        )
         bottom.axhline(1.0, color="C1", ls="--", lw=1)
-        bottom.set_ylabel("validation median J / J_rhlf-rh")
+        bottom.set_ylabel("validation: worst group's median J / J_rhlf-rh")
         bottom.set_xlabel(label)
     axes[0, 1].legend(loc="center left", bbox_to_anchor=(1.02, 0.5), fontsize=8)
     with atomic_path(args.out / "learning_curve.png") as tmp:

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 import formation_env
-from formation_env.policy import resolve_policy
+from formation_env.evaluation import resolve_policy
 
 
 def position_errors(policy: object | None, actions: np.ndarray | None) -> np.ndarray:

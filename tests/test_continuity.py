@@ -24,9 +24,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from formation_env.evaluation import resolve_policy
 from formation_env.evaluation.rollout import run_episode
 from formation_env.geometry import COINCIDENT_BAND
-from formation_env.policy import resolve_policy
 from formation_env.scenario import MIN_START_DISTANCE
 from formation_env.shapes import SHAPES
 

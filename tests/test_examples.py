@@ -19,8 +19,7 @@ import numpy as np
 import pytest
 
 import formation_env
-from formation_env.evaluation import episode_metrics, run_episode
-from formation_env.policy import resolve_policy
+from formation_env.evaluation import episode_metrics, resolve_policy, run_episode
 from formation_env.time_limit_info import TIME_LIMIT_KEY, TimeLimitInfo
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"

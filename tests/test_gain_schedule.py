@@ -19,6 +19,8 @@ import pytest
 pytest.importorskip("torch")
 pytest.importorskip("safetensors")
 
+from agents.rh_residual import VALIDATION_SEED_START  # noqa: E402
+
 from agents.gain_schedule import (  # noqa: E402
     HEAD_FILE,
     KIND,
@@ -30,10 +32,9 @@ from agents.gain_schedule import (  # noqa: E402
     load_gain_schedule,
 )
 from agents.gain_schedule_training import GainScheduleConfig  # noqa: E402
-from agents.rh_residual import VALIDATION_SEED_START  # noqa: E402
 from formation_env.comparison import HELD_OUT_SEED_START  # noqa: E402
 from formation_env.control import margin_law_row, rhlf_action  # noqa: E402
-from formation_env.policy import resolve_policy  # noqa: E402
+from formation_env.evaluation import resolve_policy  # noqa: E402
 
 TINY = """\
 hidden: [8]

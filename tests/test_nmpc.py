@@ -9,9 +9,9 @@ import pytest
 
 import formation_env
 from baselines import NMPCConfig, NMPCPolicy, RecedingHorizonConfig, plan
-from baselines.symbolic import require_casadi
 from formation_env.control import RHLFGains
-from formation_env.policy import resolve_policy
+from formation_env.evaluation import resolve_policy
+from formation_env.symbolic import require_casadi
 from formation_env.tracking import PAPER_WEIGHTS, error_dynamics
 
 ca = pytest.importorskip("casadi")

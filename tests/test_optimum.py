@@ -10,6 +10,7 @@ import pytest
 import formation_env
 from formation_env.cli import main
 from formation_env.comparison import HELD_OUT_SEED_START, optimum_lines
+from formation_env.evaluation import resolve_policy
 from formation_env.evaluation.optimum import (
     _smoothed_ssoc,
     desired_poses,
@@ -20,7 +21,6 @@ from formation_env.evaluation.optimum import (
 )
 from formation_env.geometry import ssoc_desired_position
 from formation_env.layout import STATE_DESIRED
-from formation_env.policy import resolve_policy
 
 ca = pytest.importorskip("casadi")
 

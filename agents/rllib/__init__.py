@@ -7,19 +7,15 @@
 * ``agents.rllib.record``: ``rllib_policy.json``, the description of a
   trained agent beside RLlib's checkpoint;
 * ``agents.rllib.loading``: ``load_rllib_policy``, a trained agent with the
-  common policy interface;
-* ``agents.rllib.arguments``: ``formation train --backend rllib``.
+  common policy interface.
 
 Ray is imported inside the functions only: importing this package needs no
 Ray, and every entry point raises an ``ImportError`` naming the ``rllib``
-extra when it is absent. The command-line names (``add_rllib_arguments``,
-``default_env_options``, ``run_rllib_training``) load on first use, so that
-the env and the policies (Ray workers among their users) do without the CLI.
+extra when it is absent. ``formation train --backend rllib`` (its options and
+the call of ``train_rllib``) is the CLI's, ``formation_env.cli.rllib``.
 """
 
 from __future__ import annotations
-
-from typing import TYPE_CHECKING, Any
 
 from .config import RLlibPPOConfig, build_ppo_config
 from .env import (
@@ -44,19 +40,6 @@ from .record import (
 )
 from .training import PROGRESS_FILE, RLlibTrainResult, train_rllib
 
-if TYPE_CHECKING:
-    from .arguments import (
-        add_rllib_arguments,
-        default_env_options,
-        run_rllib_training,
-    )
-
-_COMMAND_LINE_NAMES = (
-    "add_rllib_arguments",
-    "default_env_options",
-    "run_rllib_training",
-)
-
 __all__ = [
     "ENV_NAME",
     "FORMAT",
@@ -71,9 +54,7 @@ __all__ = [
     "RLlibPPOConfig",
     "RLlibPolicy",
     "RLlibTrainResult",
-    "add_rllib_arguments",
     "build_ppo_config",
-    "default_env_options",
     "env_order",
     "is_rllib_checkpoint",
     "load_rllib_policy",
@@ -81,16 +62,7 @@ __all__ = [
     "per_agent_policy_mapping",
     "policy_mapping",
     "require_rllib",
-    "run_rllib_training",
     "shared_policy_mapping",
     "train_rllib",
 ]
 
-
-def __getattr__(name: str) -> Any:
-    # The command-line names import formation_env.cli: loaded on first use.
-    if name in _COMMAND_LINE_NAMES:
-        from . import arguments
-
-        return getattr(arguments, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -8,7 +8,7 @@ import sys
 from collections.abc import Sequence
 
 from .. import __version__
-from ..policy import BUILTIN_POLICIES
+from ..evaluation import BUILTIN_POLICIES
 from ..scenarios import SCENARIOS
 from .compare import add_compare_parser, compare_command
 from .evaluate import add_evaluate_parser, evaluate_command

@@ -8,8 +8,12 @@ from pathlib import Path
 from typing import Any
 
 from ..env import FormationEnv
-from ..evaluation import DEFAULT_SETTLE_TIME, DEFAULT_TOLERANCE, SAFETY_METRICS
-from ..policy import resolve_policy
+from ..evaluation import (
+    DEFAULT_SETTLE_TIME,
+    DEFAULT_TOLERANCE,
+    SAFETY_METRICS,
+    resolve_policy,
+)
 from .arguments import add_option_argument, number_type
 
 

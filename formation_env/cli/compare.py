@@ -7,8 +7,8 @@ from pathlib import Path
 from typing import Any
 
 from ..comparison import DEFAULT_POLICIES, HELD_OUT_SEED_START, compare, update_readme
+from ..evaluation import POLICY_SPEC_HELP
 from ..files import staged_directory
-from ..policy import POLICY_SPEC_HELP
 from ..reading import shorten
 from .arguments import integer_type
 from .common import add_trust_argument, check_out, print_files, resolve

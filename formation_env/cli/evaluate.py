@@ -9,9 +9,15 @@ from pathlib import Path
 from typing import Any
 
 from ..env import FormationEnv
-from ..evaluation import evaluate, format_table, save_log, time_per_step, write_rows
+from ..evaluation import (
+    POLICY_SPEC_HELP,
+    evaluate,
+    format_table,
+    save_log,
+    time_per_step,
+    write_rows,
+)
 from ..files import atomic_write_text, staged_directory
-from ..policy import POLICY_SPEC_HELP
 from .arguments import integer_type
 from .common import (
     add_episode_arguments,

@@ -1,8 +1,8 @@
 """``formation export DIR --onnx FILE``: a trained follower for a robot, as ONNX.
 
-The exporter lives in the ``agents`` package; this module names it by a
-``module:attribute`` string and imports it when the command runs (the
-``formation`` tools import no agent at module level).
+Which kinds export, and how, is the table ``agents.kinds.KINDS``
+(``agents.kinds.export_agent``); the exporter is imported when the command
+runs.
 """
 
 from __future__ import annotations
@@ -11,22 +11,19 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from ..extras import install_hint
-from .train import load_attribute
+from agents.kinds import KINDS, export_agent
 
-LOAD_POLICY = "agents:load_policy"
-"""Loads the trained agent to export (no code from its files runs)."""
-
-EXPORT_ONNX = "agents.onnx_policy:export_onnx"
-"""Writes the agent's deterministic policy as one ONNX graph."""
+EXPORTING = [kind.name for kind in KINDS.values() if kind.export is not None]
+"""The kinds ``formation export`` writes."""
 
 
 def add_export_parser(commands: Any) -> None:
     """Add ``formation export``."""
     ex = commands.add_parser(
         "export",
-        help="write a trained PPO follower as ONNX (runs with onnxruntime, no torch)",
-        description="Write the deterministic policy of a trained ppo agent "
+        help="write a trained follower as ONNX (runs with onnxruntime, no torch)",
+        description="Write the deterministic policy of a trained agent of kind "
+        f"{', '.join(EXPORTING)} "
         "(normalization, network, the map onto the limits (22)) as one ONNX "
         "graph; agents.load_policy('FILE.onnx') runs it with onnxruntime.",
     )
@@ -45,12 +42,7 @@ def export_command(args: argparse.Namespace, parser: argparse.ArgumentParser) ->
     if args.onnx.exists() and args.onnx.is_dir():
         parser.error(f"--onnx {args.onnx} is a directory; give a file name")
     try:
-        load, export = load_attribute(LOAD_POLICY), load_attribute(EXPORT_ONNX)
-    except ImportError as error:
-        parser.error(f"export needs the rl extra ({install_hint('rl')}): {error}")
-    try:
-        policy = load(args.agent)
-        path = export(policy, args.onnx)
+        path = export_agent(args.agent, args.onnx)
     except (OSError, ValueError, ImportError) as error:
         parser.error(f"cannot export {args.agent!r}: {error}")
     print(f"{args.agent} -> {path} (run it with agents.load_policy({str(path)!r}))")

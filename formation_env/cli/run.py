@@ -8,7 +8,10 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+from agents.kinds import KINDS
+
 from ..evaluation import (
+    POLICY_SPEC_HELP,
     EpisodeLog,
     episode_metrics,
     format_table,
@@ -18,7 +21,6 @@ from ..evaluation import (
 )
 from ..extras import install_hint, missing, require
 from ..files import atomic_write_text, staged_directory
-from ..policy import POLICY_SPEC_HELP
 from .arguments import integer_type
 from .common import (
     add_episode_arguments,
@@ -31,25 +33,33 @@ from .common import (
 )
 from .scenario import SCENARIO_HELP, scenario_label, scenario_type
 
-LEARNED_NEEDS = ("torch", "safetensors")
-"""What the shipped agents need for inference (the rl extra)."""
+BASELINES_COMPARED = ("rhlf", "rhlf-rh", "kanayama")
+"""The baselines ``formation run`` compares by default (``nmpc`` is slow)."""
 
-LEARNED_LEFT_OUT = missing(*LEARNED_NEEDS)
-"""The modules missing here for the shipped agents (then not compared)."""
+LEFT_OUT = {
+    kind.name: kind for kind in KINDS.values() if missing(*kind.needs)
+}
+"""The shipped agents whose needs are missing here (then not compared)."""
 
 
 def _default_compared() -> tuple[str, ...]:
     """The policies ``formation run`` compares by default.
 
-    The baselines, the learned gain schedule (numpy and safetensors: no
-    torch) and the shipped PPO agents, each where what it needs is installed.
+    The baselines and the shipped agent of every kind (``agents.kinds``)
+    whose needs are installed.
     """
-    baselines = ("rhlf", "rhlf-rh", "kanayama")
-    if missing("safetensors"):
-        return baselines
-    if LEARNED_LEFT_OUT:
-        return (*baselines, "gain-schedule")
-    return (*baselines, "gain-schedule", "ppo", "ppo-residual")
+    return (*BASELINES_COMPARED, *(name for name in KINDS if name not in LEFT_OUT))
+
+
+def left_out_note() -> str:
+    """The line that says which shipped agents are not compared, and why."""
+    modules = sorted({m for kind in LEFT_OUT.values() for m in missing(*kind.needs)})
+    extras = sorted({kind.extra for kind in LEFT_OUT.values()})
+    return (
+        f"the shipped agents {', '.join(LEFT_OUT)} are left out of the comparison: "
+        f"they need {', '.join(modules)} (the {', '.join(extras)} extra): "
+        + "; ".join(install_hint(extra) for extra in extras)
+    )
 
 
 COMPARED = _default_compared()
@@ -164,12 +174,8 @@ def run_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
                 f"--figures-dir {args.figures_dir} is a file; give a directory"
             )
     policy = resolve(parser, args.policy, args.trust_pickles)
-    if LEARNED_LEFT_OUT and args.compare == list(COMPARED):
-        print(
-            "the shipped agents ppo, ppo-residual are left out of the comparison: "
-            f"they need {', '.join(LEARNED_LEFT_OUT)} (the rl extra): "
-            f"{install_hint('rl')}"
-        )
+    if LEFT_OUT and args.compare == list(COMPARED):
+        print(left_out_note())
     specs = [args.policy] + [p for p in args.compare if p != args.policy]
     compared = {spec: resolve(parser, spec, args.trust_pickles) for spec in specs[1:]}
     logs: dict[str, EpisodeLog] = {}

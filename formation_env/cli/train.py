@@ -1,71 +1,52 @@
-"""``formation train``: PPO followers, by stable-baselines3 or Ray RLlib.
+"""``formation train``: trained followers, by stable-baselines3 or Ray RLlib.
 
-The trainers live in the ``agents`` package, which imports the core (and
-``formation_env.cli.arguments``); this module names them by ``module:attribute``
-strings and imports them only when the command is built or run, so the
-``formation`` tools never import ``agents`` at module level.
+The kinds of agent (``--kind``), their trainers and what each needs are the
+table ``agents.kinds.KINDS``; a trainer's module (and torch) is imported
+when the command runs. ``--backend rllib`` is ``formation_env.cli.rllib``.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 from pathlib import Path
 from typing import Any
 
-from ..extras import install_hint
+from agents.kinds import KINDS, get_kind
+
 from ..reading import shorten
 from .arguments import add_option_argument, integer_type
 from .common import check_options
+from .rllib import add_rllib_arguments, run_rllib_training
 from .scenario import SCENARIO_HELP, scenario_type
-
-RLLIB_ARGUMENTS = "agents.rllib:add_rllib_arguments"
-"""Adds the RLlib backend's options to the ``train`` parser."""
-
-RLLIB_TRAINING = "agents.rllib:run_rllib_training"
-"""Runs ``formation train --backend rllib``: ``(args, parser) -> exit code``."""
-
-SB3_TRAINING = "agents.training:train"
-"""Trains with stable-baselines3 (``--backend sb3``); returns a training result."""
-
-RH_RESIDUAL_TRAINING = "agents.rh_residual_training:train"
-"""Trains ``--kind ppo-rh-residual`` (the residual over ``rhlf-rh``); the same
-arguments and result as ``SB3_TRAINING``."""
-
-GAIN_SCHEDULE_TRAINING = "agents.gain_schedule_training:train"
-"""Trains ``--kind gain-schedule`` (the learned gain schedule of the RH-LF law:
-distilled from ``rhlf-rh``, tuned on ``J`` by evolution strategies); the same
-arguments and result as ``SB3_TRAINING``."""
 
 MAX_TIMESTEPS = 10**12
 """The largest ``--timesteps`` (about a year of the fastest training)."""
 
-TRAINERS = {
-    "ppo-rh-residual": RH_RESIDUAL_TRAINING,
-    "gain-schedule": GAIN_SCHEDULE_TRAINING,
-}
-"""The ``--kind``s with a trainer of their own (the others: ``SB3_TRAINING``)."""
 
-
-def load_attribute(target: str) -> Any:
-    """The attribute named by ``module:attribute``, its module imported now."""
-    module_name, _, attribute = target.partition(":")
-    return getattr(importlib.import_module(module_name), attribute)
+def kind_help() -> str:
+    """What ``--kind`` takes: every kind of ``agents.kinds.KINDS``."""
+    kinds = "; ".join(
+        f"{kind.name}: {kind.summary}"
+        + (f" (its recipe agents/config/{kind.recipe})" if kind.recipe else "")
+        for kind in KINDS.values()
+    )
+    return f"{kinds} (default: the recipe's kind, else ppo)"
 
 
 def add_train_parser(commands: Any) -> None:
     """Add ``formation train`` (with the RLlib backend's options)."""
     tr = commands.add_parser(
         "train",
-        help="train PPO followers (stable-baselines3) on the batched env",
-        description="Train one PPO policy shared by every follower on the batched "
-        "vector env. Writes to --out: model.zip and policy.json (load with "
-        "--policy DIR or agents.load_policy), train.json (the command, seed and "
-        "budget), checkpoints/ (every checkpoint_every steps: model with its "
-        "optimizer, normalization statistics) and tensorboard/. --resume carries a "
-        "killed run on from its last checkpoint to the same total. Hyperparameters "
-        "come from agents/config/SCENARIO.yaml or --config.",
+        help="train a learned follower (--kind) on the batched env",
+        description="Train one policy shared by every follower on the batched "
+        f"env, of a kind of agent ({', '.join(KINDS)}). Writes to --out: "
+        "policy.safetensors and policy.json (load with --policy DIR or "
+        "agents.load_policy), train.json (the command, seed and budget) and "
+        "checkpoints/; for PPO also model.zip (the model with its optimizer) and "
+        "tensorboard/, and --resume carries a killed run on from its last "
+        "checkpoint to the same total. Hyperparameters come from --config, else "
+        "the kind's recipe or agents/config/SCENARIO.yaml.",
     )
     tr.add_argument(
         "--algo", choices=("ppo",), default="ppo", help="the algorithm (default ppo)"
@@ -79,16 +60,7 @@ def add_train_parser(commands: Any) -> None:
         "(default sb3)",
     )
     tr.add_argument(
-        "--kind",
-        choices=("ppo", "ppo-residual", "ppo-rh-residual", "gain-schedule"),
-        default=None,
-        help="ppo: the network's output is the action; ppo-residual: a correction "
-        "added to the RH-LF law; ppo-rh-residual: a correction added to rhlf-rh, "
-        "the best validated snapshot kept (its config agents/config/"
-        "rh-residual.yaml); gain-schedule: the RH-LF law with margins from a "
-        "network distilled from rhlf-rh and tuned on J by evolution strategies, "
-        "--timesteps capping its env steps (agents/config/gain-schedule.yaml) "
-        "(default: the config's kind)",
+        "--kind", choices=tuple(KINDS), default=None, help=kind_help()
     )
     tr.add_argument(
         "--scenario",
@@ -104,7 +76,8 @@ def add_train_parser(commands: Any) -> None:
         default=None,
         metavar="N",
         help="total env steps (one per follower slot and control step); required "
-        "for sb3; for rllib, agent steps (or use --iterations)",
+        "for sb3 (for gain-schedule, the cap of its evolution strategies' steps); "
+        "for rllib, agent steps (or use --iterations)",
     )
     tr.add_argument(
         "--out", type=Path, required=True, metavar="DIR", help="output directory"
@@ -146,7 +119,7 @@ def add_train_parser(commands: Any) -> None:
         "an env or scenario option for training, over the config's "
         "scenario_options, e.g. n_robots=4 or pose_noise=0.1 (repeatable)",
     )
-    load_attribute(RLLIB_ARGUMENTS)(tr)
+    add_rllib_arguments(tr)
 
 
 RLLIB_ONLY = (
@@ -176,8 +149,7 @@ def rllib_only_flags(
 def train_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """``formation train``."""
     if args.backend == "rllib":
-        exit_code: int = load_attribute(RLLIB_TRAINING)(args, parser)
-        return exit_code
+        return run_rllib_training(args, parser)
     if args.timesteps is None:
         parser.error("--timesteps is required (for --backend sb3)")
     if not 0 < args.timesteps <= MAX_TIMESTEPS:
@@ -191,9 +163,9 @@ def train_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
     options = dict(args.options)
     check_options(parser, [args.scenario], options)
     try:
-        train = load_attribute(TRAINERS.get(args.kind, SB3_TRAINING))
+        train = get_kind(args.kind or "ppo").trainer()
     except ImportError as error:
-        parser.error(f"training needs the rl extra ({install_hint('rl')}): {error}")
+        parser.error(str(error))
     command = args.command_line
     try:
         result = train(

@@ -10,7 +10,9 @@ A tool on top of the core (the env, the scenarios, the policy interface):
   that module), ``summarize`` (means over seeds);
 * ``tables``: rows of metrics as CSV/JSON (``write_rows``) and text
   (``format_table``);
-* ``progress``: progress bars and ``time_per_step``.
+* ``progress``: progress bars and ``time_per_step``;
+* ``policies``: the ``--policy`` resolver, ``resolve_policy`` (names of
+  baselines and shipped agents, trained agents by path, ``module:attribute``).
 
 Every public name is importable from here: ``from formation_env.evaluation
 import run_episode``. The same seeds give the same numbers (the env and the
@@ -40,29 +42,49 @@ from .metrics import (
     settling_time,
     summarize,
 )
+from .policies import (
+    BUILTIN_POLICIES,
+    NAMED_POLICIES,
+    POLICY_SPEC_HELP,
+    SHIPPED_AGENTS,
+    NamedPolicy,
+    builtin_policy,
+    load_attribute_policy,
+    load_trained_policy,
+    resolve_policy,
+)
 from .progress import progress_bar, time_per_step
 from .rollout import Evaluation, evaluate, policy_name, run_episode
 from .tables import format_table, write_rows
 
 __all__ = [
+    "BUILTIN_POLICIES",
     "DEFAULT_SETTLE_TIME",
     "DEFAULT_TOLERANCE",
     "METRICS",
+    "NAMED_POLICIES",
+    "POLICY_SPEC_HELP",
     "SAFETY_METRICS",
+    "SHIPPED_AGENTS",
     "STATE_ARRAYS",
     "STEP_ARRAYS",
     "EpisodeLog",
     "Evaluation",
+    "NamedPolicy",
+    "builtin_policy",
     "episode_metrics",
     "evaluate",
     "format_table",
     "formation_labels",
+    "load_attribute_policy",
     "load_log",
+    "load_trained_policy",
     "on_limit",
     "pair_label",
     "policy_name",
     "progress_bar",
     "realism_record",
+    "resolve_policy",
     "run_episode",
     "save_log",
     "settling_time",

@@ -62,8 +62,9 @@ from ..layout import (
     REF_SEPARATION2,
     STATE_ROWS,
 )
-from ..policy import resolve_policy
+from ..symbolic import cost_function, require_casadi, step_function
 from ..unicycle import FloatArray, unicycle_step
+from .policies import resolve_policy
 
 DEFAULT_STARTS = ("rhlf", "rhlf-rh", "kanayama", "hold")
 """Starting inputs of the graph-order solves: the rollouts of these policies
@@ -326,8 +327,6 @@ def _tracking_solver(steps: int, dt: float, weights: tuple[float, float, float])
     Decision ``(U (2, T), X (3, T))``, parameters ``(start (3), D (3, T))``:
     ``X_t = F(X_{t-1}, U_t)`` (exact (1)), cost ``sum_t L(X_t, D_t) dt``.
     """
-    from baselines.symbolic import cost_function, require_casadi, step_function
-
     ca = require_casadi()
     inputs, poses = ca.SX.sym("U", 2, steps), ca.SX.sym("X", 3, steps)
     start, desired = ca.SX.sym("start", 3), ca.SX.sym("D", 3, steps)
@@ -418,8 +417,6 @@ def _smoothed_ssoc(
     blend into ``guess`` of near-coincident leaders), which is continuous
     already. As ``eps -> 0`` it is the env's point.
     """
-    from baselines.symbolic import require_casadi
-
     ca = require_casadi()
     r_i, r_k = float(r_i), float(r_k)
 
@@ -457,8 +454,6 @@ def _smoothed_ssoc(
 
 def _joint_solver(motion: EpisodeMotion) -> Any:
     """The NLP of all followers at once, SSOC smoothed by the parameter ``eps``."""
-    from baselines.symbolic import cost_function, require_casadi, step_function
-
     ca = require_casadi()
     steps, dt = motion.steps, motion.dt
     order = sorted(motion.robots)
@@ -688,8 +683,6 @@ def episode_optimum(
             ``MAX_PROBLEM`` followers times steps.
         ImportError: without CasADi (the ``mpc`` extra).
     """
-    from baselines.symbolic import require_casadi
-
     require_casadi()
     if not starts:
         raise ValueError("starts must name at least one start (a policy or 'hold')")

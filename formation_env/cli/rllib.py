@@ -1,25 +1,20 @@
 """``formation train --backend rllib``: its options and the run from parsed arguments.
 
-The CLI (``formation_env.cli``) adds ``add_rllib_arguments`` to its train
-parser and calls ``run_rllib_training``. This is the one module of
-``agents`` that imports from the CLI (its leaf ``formation_env.cli.arguments``).
+``formation train`` adds ``add_rllib_arguments`` to its parser and calls
+``run_rllib_training``, which hands the parsed values to
+``agents.rllib.train_rllib`` (Ray is imported there, on use).
 """
 
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
-from typing import Any
 
-from formation_env.cli.arguments import add_option_argument
-from formation_env.reading import load_yaml
+from agents.rllib.config import RLlibPPOConfig
+from agents.rllib.env import POLICY_LAYOUTS
+from agents.rllib.training import train_rllib
+from agents.training import scenario_defaults
 
-from .config import RLlibPPOConfig
-from .env import POLICY_LAYOUTS
-from .training import train_rllib
-
-SCENARIO_CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
-"""``agents/config``, the SB3 backend's files (``agents.training.CONFIG_DIR``)."""
+from .arguments import add_option_argument
 
 
 def add_rllib_arguments(parser: argparse.ArgumentParser) -> None:
@@ -92,19 +87,6 @@ def add_rllib_arguments(parser: argparse.ArgumentParser) -> None:
         )
 
 
-def default_env_options(scenario: str) -> dict[str, Any]:
-    """The ``scenario_options`` of ``agents/config/SCENARIO.yaml``, if there is one.
-
-    The same training set-up as the SB3 backend, so agents of both compare.
-    """
-    path = SCENARIO_CONFIG_DIR / f"{scenario}.yaml"
-    if not path.is_file():
-        return {}
-    raw = load_yaml(path, "config") or {}
-    options = raw.get("scenario_options") if isinstance(raw, dict) else None
-    return dict(options) if isinstance(options, dict) else {}
-
-
 def run_rllib_training(
     args: argparse.Namespace, parser: argparse.ArgumentParser | None = None
 ) -> int:
@@ -144,7 +126,7 @@ def run_rllib_training(
             minibatch_size=min(RLlibPPOConfig.minibatch_size, batch),
         )
         options = {
-            **default_env_options(scenario),
+            **scenario_defaults(scenario),
             **dict(getattr(args, "options", None) or []),
         }
         result = train_rllib(
