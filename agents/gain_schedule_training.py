@@ -32,7 +32,7 @@ import shlex
 import shutil
 import sys
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -55,13 +55,8 @@ from .gain_schedule import (
     law_with_margins,
     save_gain_schedule,
 )
-from .training import (
-    CONFIG_DIR,
-    MAX_FORMATIONS,
-    TrainResult,
-    check_layer_widths,
-    read_recipe,
-)
+from .recipe import CONFIG_DIR, MAX_FORMATIONS, Recipe, check_layer_widths
+from .training import TrainResult
 
 CONFIG_FILE = CONFIG_DIR / "gain-schedule.yaml"
 """The recipe's hyperparameters."""
@@ -83,8 +78,8 @@ dagger_rounds * dagger_episodes``; a 3-robot episode is about 110 kB)."""
 
 
 @dataclass(frozen=True)
-class GainScheduleConfig:
-    """The recipe.
+class GainScheduleConfig(Recipe):
+    """The recipe (``GainScheduleConfig.from_yaml(path)``, ``agents.recipe``).
 
     Attributes:
         hidden: The network's hidden layer widths.
@@ -201,27 +196,6 @@ class GainScheduleConfig:
                 raise ValueError(
                     f"config {name} must be at most {limit:,} ({what}), got {size:,}"
                 )
-
-    @classmethod
-    def from_yaml(cls, path: str | Path) -> GainScheduleConfig:
-        """Read the recipe (``read_recipe``); unknown keys are refused."""
-        path = Path(path)
-        raw = read_recipe(path)
-        allowed = {f.name for f in fields(cls)}
-        unknown = sorted(set(raw) - allowed)
-        if unknown:
-            raise ValueError(
-                f"{path}: unknown key(s) {unknown}; the keys are {sorted(allowed)}"
-            )
-        for key in ("hidden", "scenario_options"):
-            if key in raw:
-                if not isinstance(raw[key], list):
-                    raise ValueError(f"{path}: {key} must be a list")
-                raw[key] = tuple(raw[key])
-        try:
-            return cls(**raw)
-        except (TypeError, ValueError) as error:
-            raise ValueError(f"{path}: {error}") from None
 
     def record(self) -> dict[str, Any]:
         """The recipe as JSON-ready values."""

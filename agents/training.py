@@ -22,7 +22,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +33,7 @@ from formation_env.files import (
     exclusive_lock,
     remove_stale_temporaries,
 )
-from formation_env.reading import InputFileError, parse_yaml, read_text, shorten
+from formation_env.reading import shorten
 
 from .checkpoints import (
     RUN_FILE,
@@ -44,6 +44,7 @@ from .checkpoints import (
 )
 from .network import ACTOR_FILE, ActorNetwork
 from .policy import MODEL_FILE, POLICY_FILE, PolicyHead, save_head
+from .recipe import CONFIG_DIR, MAX_FORMATIONS, Recipe, check_layer_widths
 
 RESUME_NEEDS_TRUST = (
     "--resume loads the run's checkpoints (checkpoints/step_*.zip, .pkl, "
@@ -55,25 +56,19 @@ RESUME_NEEDS_TRUST = (
 OUTPUTS = (MODEL_FILE, POLICY_FILE, ACTOR_FILE, "train.json")
 """The trained agent's files in ``out``."""
 
-CONFIG_DIR = Path(__file__).resolve().parent / "config"
-"""Hyperparameter files, one per scenario family (``config/NAME.yaml``)."""
-
 MAX_ROLLOUT = 1 << 18
 """The most formation steps of a PPO rollout (``n_steps * num_formations``):
 the rollout buffer holds a row per follower of each (at most 11 followers,
 about 150 MB)."""
 
-MAX_FORMATIONS = 1 << 16
-"""The most formations a recipe steps at once (``num_formations``, a batch of
-validation or evolution-strategies episodes)."""
-
-MAX_LAYERS, MAX_WIDTH = 8, 1024
-"""The most hidden layers of a network, and the widest one."""
 
 
 @dataclass(frozen=True)
-class TrainConfig:
-    """PPO hyperparameters and the training set-up (one YAML file per family)."""
+class TrainConfig(Recipe):
+    """PPO hyperparameters and the training set-up (one YAML file per family).
+
+    ``TrainConfig.from_yaml(path, kind=...)`` reads one (``agents.recipe``).
+    """
 
     kind: str = "ppo"
     residual_scale: float = 0.3
@@ -162,73 +157,6 @@ class TrainConfig:
                 "config scenario_options must be a mapping of scenario options, got "
                 f"{shorten(self.scenario_options)}"
             )
-
-    @classmethod
-    def from_yaml(cls, path: str | Path, **overrides: Any) -> TrainConfig:
-        """Read a config file (``read_recipe``); unknown keys are refused."""
-        path = Path(path)
-        raw = read_recipe(path)
-        raw.update({k: v for k, v in overrides.items() if v is not None})
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(raw) - known)
-        if unknown:
-            raise ValueError(
-                f"{path}: unknown key(s) {unknown}; the keys are {sorted(known)}"
-            )
-        if "net_arch" in raw:
-            arch = raw["net_arch"]
-            if not isinstance(arch, list):
-                raise ValueError(
-                    f"{path}: net_arch must be a list of layer widths, e.g. [64, 64], "
-                    f"got {shorten(arch)}"
-                )
-            raw["net_arch"] = tuple(arch)
-        try:
-            return cls(**raw)
-        except ValueError as error:
-            raise ValueError(f"{path}: {error}") from None
-
-
-def read_recipe(path: Path) -> dict[str, Any]:
-    """The mapping of a hyperparameter file (an empty file: no keys).
-
-    Read by ``formation_env.reading``'s rules: a regular file of at most
-    1 MiB, ``yaml.safe_load``'s rules, no aliases or anchors, no key twice,
-    bounded nesting and integers.
-
-    Raises:
-        ValueError: the file cannot be read or does not hold a mapping.
-    """
-    try:
-        raw = parse_yaml(read_text(path, "config"), f"cannot read the config {path}")
-    except InputFileError as error:
-        raise ValueError(str(error)) from None
-    if raw is None:
-        return {}
-    if not isinstance(raw, dict):
-        raise ValueError(f"{path} must hold a mapping of hyperparameters")
-    return raw
-
-
-def check_layer_widths(name: str, widths: Any) -> None:
-    """Refuse widths other than 1 to ``MAX_LAYERS`` integers in 1..``MAX_WIDTH``.
-
-    Raises:
-        ValueError: ``"config {name} must be ..."``.
-    """
-    if not (
-        isinstance(widths, (list, tuple))
-        and 1 <= len(widths) <= MAX_LAYERS
-        and all(
-            isinstance(w, int) and not isinstance(w, bool) and 0 < w <= MAX_WIDTH
-            for w in widths
-        )
-    ):
-        raise ValueError(
-            f"config {name} must be a list of positive layer widths (1 to "
-            f"{MAX_LAYERS} layers of at most {MAX_WIDTH}), e.g. [64, 64], got "
-            f"{shorten(widths)}"
-        )
 
 
 def config_for(scenario: str, config: str | Path | None = None) -> Path:

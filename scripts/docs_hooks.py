@@ -23,8 +23,10 @@ API_MODULES = (
     "formation_env.config",
     "formation_env.actions",
     "formation_env.policy",
+    "formation_env.evaluation.policies",
     "baselines",
     "agents",
+    "agents.kinds",
 )
 """The modules of the API reference (``docs/api/``)."""
 

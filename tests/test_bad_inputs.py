@@ -189,7 +189,7 @@ def test_corrupt_policy_files_are_refused(tmp_path):
         "not json": ("{not json", None, "is not a valid policy file"),
         "a list": ("[1, 2]", None, "must hold a JSON object"),
         "unknown key": ('{"kind": "ppo", "gain": 3}', None, "unknown key"),
-        "bad kind": ('{"kind": "dqn"}', None, "policy kind must be 'ppo' or"),
+        "bad kind": ('{"kind": "dqn"}', None, "unknown agent kind 'dqn'; the kinds"),
         "nan stats": ('{"obs_var": [1, 1, NaN, 1, 1]}', None, "must be finite"),
         "negative var": ('{"obs_var": [1, 1, -1, 1, 1]}', None, "obs_var must be"),
         "short stats": ('{"obs_mean": [0, 0]}', None, "must have 5 entries"),
@@ -208,7 +208,7 @@ def test_corrupt_policy_files_are_refused(tmp_path):
         with pytest.raises(ValueError, match=message):
             load_policy(directory)
         with pytest.raises(ValueError, match="cannot load the trained agent"):
-            fe.policy.resolve_policy(str(directory))
+            fe.evaluation.resolve_policy(str(directory))
     (tmp_path / "missing").mkdir()
     with pytest.raises(FileNotFoundError, match="is not a trained agent: no"):
         load_policy(tmp_path / "missing")
@@ -223,7 +223,7 @@ def test_corrupt_policy_files_are_refused(tmp_path):
         ("learning_rate: 3e-4\n", r"learning_rate must be a number > 0.*3\.0e-4"),
         ("gamma: 1.5\n", "gamma must be a number > 0 and <= 1"),
         ("n_steps: 0\n", "n_steps must be a positive integer"),
-        ("net_arch: 64\n", "net_arch must be a list of layer widths"),
+        ("net_arch: 64\n", r"net_arch must be a list, e\.g\. \[64, 64\], got 64"),
         ("net_arch: [64, -1]\n", "net_arch must be a list of positive layer widths"),
         ("norm_reward: maybe\n", "norm_reward must be true or false"),
         ("scenario_options: [1]\n", "scenario_options must be a mapping"),
@@ -280,7 +280,8 @@ def test_unwritable_rows_and_logs_leave_the_old_files(tmp_path):
     with pytest.raises(TypeError):
         write_rows([{"J": object()}], stem)  # not JSON: refused before writing
     assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
-    log = run_episode(fe.policy.builtin_policy("rhlf"), env_options={"max_cycles": 5})
+    rhlf = fe.evaluation.builtin_policy("rhlf")
+    log = run_episode(rhlf, env_options={"max_cycles": 5})
     save_log(log, tmp_path / "log")
     saved = (tmp_path / "log.json").read_bytes()
     log.realism = {"bad": object()}

@@ -6,7 +6,6 @@ import importlib
 import json
 import subprocess
 import sys
-import types
 from pathlib import Path
 
 import numpy as np
@@ -14,14 +13,13 @@ import pytest
 
 from baselines import KanayamaPolicy, RHLFPolicy
 from formation_env.cli import COMPARED, main
-from formation_env.policy import (
+from formation_env.evaluation import (
     BUILTIN_POLICIES,
     NAMED_POLICIES,
     SHIPPED_AGENTS,
-    Policy,
-    as_policy,
     resolve_policy,
 )
+from formation_env.policy import Policy, as_policy
 
 ROOT = Path(__file__).resolve().parent.parent
 SHORT = ["--option", "max_cycles=40"]
@@ -106,25 +104,23 @@ def test_bad_policies_list_what_is_allowed(in_repo, spec, message):
 
 
 def test_a_path_is_a_trained_agent(tmp_path, monkeypatch):
-    fake = types.ModuleType("agents")
-    monkeypatch.setitem(sys.modules, "agents", fake)
-    with pytest.raises(ValueError, match="no load_policy"):
-        resolve_policy(str(tmp_path))
+    from formation_env.evaluation import policies
+
     loaded = []
 
-    def load_policy(path):
-        loaded.append(path)
+    def load_policy(path, trust_pickles):
+        loaded.append((path, trust_pickles))
         return KanayamaPolicy()
 
-    fake.load_policy = load_policy  # type: ignore[attr-defined]
+    monkeypatch.setattr(policies, "load_agent", load_policy)
     policy = resolve_policy(str(tmp_path))
-    assert loaded == [str(tmp_path)]
+    assert loaded == [(str(tmp_path), False)]
     np.testing.assert_allclose(policy.act(np.array([0, 0, 0, 0.3, 0.1])), [0.3, 0.1])
 
-    def broken(path):
+    def broken(path, trust_pickles):
         raise FileNotFoundError(f"{path} is not a trained agent: no policy.json")
 
-    fake.load_policy = broken  # type: ignore[attr-defined]
+    monkeypatch.setattr(policies, "load_agent", broken)
     with pytest.raises(ValueError, match="cannot load the trained agent"):
         resolve_policy(str(tmp_path))
 
@@ -291,12 +287,14 @@ def test_python_m_runs_the_command():
     assert "--save-logs" in result.stdout
 
 
-def test_train_names_its_trainers_by_module_attribute():
-    pytest.importorskip("yaml")  # agents.training
-    from formation_env.cli import train
+def test_every_kind_names_an_importable_loader_trainer_and_exporter():
+    # The table is module:attribute strings: no import statement checks them.
+    from agents.kinds import KINDS, _attribute
 
-    for target in (train.RLLIB_ARGUMENTS, train.RLLIB_TRAINING, train.SB3_TRAINING):
-        assert callable(train.load_attribute(target)), target
+    for kind in KINDS.values():
+        for target in (kind.load, kind.train, kind.export):
+            if target is not None:
+                assert callable(_attribute(target)), f"{kind.name}: {target}"
 
 
 def test_version(capsys):

@@ -9,6 +9,7 @@ from gymnasium.utils.env_checker import check_env, data_equivalence
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import formation_env
+from baselines import KanayamaPolicy
 from formation_env.follower import ENV_ID, FollowerEnv, FollowerVectorEnv
 
 
@@ -60,8 +61,11 @@ def test_the_learner_is_a_formation_env_agent():
 def test_bad_options_are_refused():
     with pytest.raises(ValueError, match="learner must be one of"):
         FollowerEnv(learner="robot_9")
-    with pytest.raises(ValueError, match="others must be a policy spec"):
+    with pytest.raises(ValueError, match="others must be 'rhlf' .* or a policy object"):
         FollowerEnv(others=3)
+    # the env resolves no --policy spec: the tools do (resolve_policy)
+    with pytest.raises(ValueError, match=r"resolve_policy\('kanayama'\)"):
+        FollowerEnv(others="kanayama")
     with pytest.raises(ValueError, match="unknown option"):
         FollowerEnv(bogus=1)
 
@@ -97,7 +101,7 @@ def test_vector_env_equals_sync_vector_env_with_realism_and_other_policy():
         2,
         60,
         scenario="paper",
-        others="kanayama",
+        others=KanayamaPolicy(),
         learner="robot_3",
         safety_radius=0.2,
         terminate_on_contact=True,

@@ -19,8 +19,6 @@ import pytest
 pytest.importorskip("torch")
 pytest.importorskip("safetensors")
 
-from agents.rh_residual import VALIDATION_SEED_START  # noqa: E402
-
 from agents.gain_schedule import (  # noqa: E402
     HEAD_FILE,
     KIND,
@@ -31,7 +29,10 @@ from agents.gain_schedule import (  # noqa: E402
     law_with_margins,
     load_gain_schedule,
 )
-from agents.gain_schedule_training import GainScheduleConfig  # noqa: E402
+from agents.gain_schedule_training import (  # noqa: E402
+    VALIDATION_SEED_START,
+    GainScheduleConfig,
+)
 from formation_env.comparison import HELD_OUT_SEED_START  # noqa: E402
 from formation_env.control import margin_law_row, rhlf_action  # noqa: E402
 from formation_env.evaluation import resolve_policy  # noqa: E402

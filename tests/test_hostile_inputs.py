@@ -28,6 +28,7 @@ import pytest
 
 import formation_env as fe
 from formation_env import cli
+from formation_env.evaluation import resolve_policy
 
 pytest.importorskip("stable_baselines3")
 
@@ -420,7 +421,7 @@ def test_a_policy_spec_naming_os_system_is_refused_uncalled(
     module.write_text("from shutil import rmtree\nfrom os import getpid\n")
     for name in ("rmtree", "getpid"):
         with pytest.raises(ValueError, match="not one defined in|built-in function"):
-            fe.policy.resolve_policy(f"{module}:{name}")
+            resolve_policy(f"{module}:{name}")
 
 
 # --------------------------------------------------- 6. wrong results accepted

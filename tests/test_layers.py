@@ -1,21 +1,25 @@
-"""The layers run one way: the core imports no tool, no baseline and no agent.
+"""The layers run one way: core, then ``baselines``, then ``agents``, then the tools.
 
 The core is every module of ``formation_env`` but the tools: the math, the
-paths, shapes and references, the scenarios, the simulator and the env
-adapters. The tools (the evaluation harness, comparison, plotting and the
-``formation`` command) sit on top and may import everything; ``baselines``
-and ``agents`` import the core (``agents`` may import tools too). Every
-``import`` statement counts: at module level, inside functions and under
-``TYPE_CHECKING`` (each edge of a report says which). The policies the core
-names by ``module:attribute`` strings (``NAMED_POLICIES`` of
-``formation_env.policy``) and the trainers ``formation train`` names so are
-imported on use, not by an import statement. The import graph of the three
-packages has no cycle.
+paths, shapes and references, the scenarios, the simulator, the env
+adapters and the policy interface. ``baselines`` import the core only;
+``agents`` the core and ``baselines``; the tools (the evaluation harness
+with the ``--policy`` resolver, comparison, plotting and the ``formation``
+command) sit on top and may import everything. ``docs/layout.md`` names the
+same core and tools (``test_the_layout_page_names_the_core_and_the_tools``).
+
+Every way of naming a module counts (each edge of a report says which): an
+``import`` statement at module level, inside a function or under
+``TYPE_CHECKING``, and a string: ``"module:attribute"`` or a dotted module
+path (the tables of ``agents.kinds`` and of the ``--policy`` resolver, entry
+points), or any constant given to ``importlib.import_module`` or
+``__import__``. The import graph of the three packages has no cycle.
 """
 
 from __future__ import annotations
 
 import ast
+import re
 import subprocess
 import sys
 from collections.abc import Iterable, Iterator, Mapping
@@ -81,8 +85,15 @@ def _ancestors(name: str) -> list[str]:
     return [".".join(parts[:end]) for end in range(1, len(parts))]
 
 
-CONTEXTS = ("module level", "in a function", "under TYPE_CHECKING")
-"""Where an import statement runs: on import, on a call, or only for mypy."""
+CONTEXTS = ("module level", "in a function", "under TYPE_CHECKING", "by a string")
+"""Where an import runs: on import, on a call, only for mypy, or when a string
+naming the module is imported (``importlib``), on use."""
+
+DOTTED = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*(:[A-Za-z_][\w.]*)?$")
+"""A module path, with an optional ``:attribute``."""
+
+IMPORTERS = ("import_module", "__import__", "find_spec")
+"""Functions whose constant argument names a module to import."""
 
 
 def _is_type_checking(test: ast.expr) -> bool:
@@ -129,13 +140,59 @@ def imported_names(
     return found
 
 
+def _documentation(tree: ast.AST) -> set[int]:
+    """The ids of the string constants that are documentation (bare statements)."""
+    return {
+        id(node.value)
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant)
+    }
+
+
+def _imported_by_call(tree: ast.AST) -> set[int]:
+    """The ids of the constants given to ``importlib.import_module`` and the like."""
+    found = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call):
+            function = node.func
+            name = getattr(function, "attr", None) or getattr(function, "id", "")
+            if name in IMPORTERS:
+                found.update(id(a) for a in node.args if isinstance(a, ast.Constant))
+    return found
+
+
+def string_names(tree: ast.AST, modules: Mapping[str, object]) -> list[tuple[str, int]]:
+    """The project modules strings of ``tree`` name: the name and the line.
+
+    A string counts if it is ``module:attribute``, a dotted module path, or
+    any name given to ``import_module``/``__import__``/``find_spec``, and its
+    module is a project module; documentation strings do not.
+    """
+    skip = _documentation(tree)
+    by_call = _imported_by_call(tree)
+    found = []
+    for node in ast.walk(tree):
+        if not (isinstance(node, ast.Constant) and isinstance(node.value, str)):
+            continue
+        text = node.value
+        if id(node) in skip or not DOTTED.match(text):
+            continue
+        if ":" not in text and "." not in text and id(node) not in by_call:
+            continue  # a bare word ("agents") is not a module path
+        module = text.partition(":")[0]
+        if _project_module(module, modules) is not None:
+            found.append((module, node.lineno))
+    return found
+
+
 def import_graph(modules: Mapping[str, list[Path]], root: Path) -> list[Edge]:
     """The project's import edges (an import of ``a.b.c`` runs ``a`` and ``a.b``).
 
     The packages a module enters by an import (the target's ancestors that
-    are not its own) are edges too; a module's own package is not. Of several
-    imports of one target, the edge keeps the one that runs first (module
-    level, then in a function, then under ``TYPE_CHECKING``).
+    are not its own) are edges too; a module's own package is not. Strings
+    that name a module (``string_names``) are edges too. Of several imports
+    of one target, the edge keeps the one that runs first (module level, in
+    a function, under ``TYPE_CHECKING``, then by a string).
     """
     edges: dict[tuple[str, str], Edge] = {}
     for source, files in modules.items():
@@ -144,7 +201,8 @@ def import_graph(modules: Mapping[str, list[Path]], root: Path) -> list[Edge]:
             tree = ast.parse(file.read_text(), str(file))
             is_package = file.name == "__init__.py"
             where = file.relative_to(root).as_posix()
-            for name, line, context in imported_names(tree, source, is_package):
+            named = [(n, line, CONTEXTS[3]) for n, line in string_names(tree, modules)]
+            for name, line, context in imported_names(tree, source, is_package) + named:
                 target = _project_module(name, modules)
                 if target is None:
                     continue
@@ -234,14 +292,22 @@ def is_core(module: str) -> bool:
     return top == "formation_env" and not is_tool(module)
 
 
+LAYERS = ("the core", "baselines", "agents", "the tools")
+"""The layers, bottom up: each may import those below it, never one above."""
+
+
+def layer(module: str) -> int:
+    """The index in ``LAYERS`` of ``module``'s layer."""
+    if is_core(module):
+        return 0
+    if is_tool(module):
+        return 3
+    return LAYERS.index(module.partition(".")[0])
+
+
 def layer_violations(edges: Iterable[Edge]) -> list[Edge]:
-    """The edges from a core module to a tool, ``baselines`` or ``agents``."""
-    return [
-        e
-        for e in edges
-        if is_core(e.source)
-        and (is_tool(e.target) or e.target.partition(".")[0] != "formation_env")
-    ]
+    """The edges from a module to one of a layer above its own."""
+    return [e for e in edges if layer(e.target) > layer(e.source)]
 
 
 def _report(title: str, lines: Iterable[str]) -> str:
@@ -259,6 +325,12 @@ def test_the_checker_resolves_imports_and_finds_cycles(tmp_path):
         "pkg/tool/__init__.py": "",
         "pkg/tool/run.py": "from ..core import f\nfrom . import helper\n",
         "pkg/tool/helper.py": "from pkg import core\n",
+        "pkg/named.py": (
+            '"""Names pkg.tool.run:main in its documentation only."""\n'
+            'TABLE = {"run": "pkg.tool.run:main", "word": "pkg"}\n'
+            "def load():\n"
+            '    return importlib.import_module("pkg")\n'
+        ),
     }
     for name, text in files.items():
         (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
@@ -267,6 +339,7 @@ def test_the_checker_resolves_imports_and_finds_cycles(tmp_path):
     assert sorted(modules) == [
         "pkg",
         "pkg.core",
+        "pkg.named",
         "pkg.tool",
         "pkg.tool.helper",
         "pkg.tool.run",
@@ -277,6 +350,9 @@ def test_the_checker_resolves_imports_and_finds_cycles(tmp_path):
         ("pkg", "pkg.core"),
         ("pkg.core", "pkg.tool"),  # entering the package runs its __init__
         ("pkg.core", "pkg.tool.run"),  # inside a function: counted
+        ("pkg.named", "pkg"),  # the constant given to import_module
+        ("pkg.named", "pkg.tool"),  # "pkg.tool.run:main" enters the package
+        ("pkg.named", "pkg.tool.run"),  # "module:attribute"
         ("pkg.tool.helper", "pkg.core"),
         ("pkg.tool.run", "pkg.core"),
         ("pkg.tool.run", "pkg.tool.helper"),
@@ -291,6 +367,11 @@ def test_the_checker_resolves_imports_and_finds_cycles(tmp_path):
     assert "pkg/core.py:4, in a function" in str(cycle[0])
     typed = [e for e in edges if e.source == "pkg.typed"]
     assert {e.context for e in typed} == {"under TYPE_CHECKING"}
+    named = [e for e in edges if e.source == "pkg.named"]
+    assert {e.context for e in named} == {"by a string"}
+    assert "pkg/named.py:2, by a string" in str(
+        next(e for e in named if e.target == "pkg.tool.run")
+    )
 
 
 def test_the_project_graph_is_found():
@@ -316,10 +397,54 @@ def test_no_import_cycles():
 
 
 def test_the_core_imports_no_tool_baseline_or_agent():
+    violations = [
+        e
+        for e in layer_violations(import_graph(discover(ROOT, PACKAGES), ROOT))
+        if is_core(e.source)
+    ]
+    assert not violations, _report(
+        "core modules importing (or naming) tools, baselines or agents:",
+        (str(e) for e in violations),
+    )
+
+
+def test_each_layer_imports_only_the_layers_below():
     violations = layer_violations(import_graph(discover(ROOT, PACKAGES), ROOT))
     assert not violations, _report(
-        "core modules importing tools, baselines or agents:",
-        (str(e) for e in violations),
+        f"imports of a layer above (the layers, bottom up: {', '.join(LAYERS)}):",
+        (
+            f"{e}: {LAYERS[layer(e.source)]} -> {LAYERS[layer(e.target)]}"
+            for e in violations
+        ),
+    )
+
+
+def _named_modules(text: str, start: str, end: str) -> set[str]:
+    """The ``formation_env`` modules named in backquotes between two bullets."""
+    part = text[text.index(start) : text.index(end)]
+    names = set(re.findall(r"`(\w+)`", part))
+    return {
+        f"formation_env.{name}"
+        for name in names
+        if (ROOT / "formation_env" / f"{name}.py").is_file()
+        or (ROOT / "formation_env" / name / "__init__.py").is_file()
+    }
+
+
+def test_the_layout_page_names_the_core_and_the_tools():
+    text = (ROOT / "docs" / "layout.md").read_text()
+    core = _named_modules(text, "- `formation_env/`, the core:", "the tools on top")
+    tools = _named_modules(text, "the tools on top", "- `baselines/`")
+    modules = {
+        name
+        for name in discover(ROOT, ["formation_env"])
+        if name.count(".") == 1 and not name.startswith("formation_env.__")
+    }
+    assert tools == set(TOOLS), "docs/layout.md's tools are not the test's TOOLS"
+    assert core == {m for m in modules if is_core(m)}, (
+        "docs/layout.md's core is not the test's: "
+        f"not named {sorted({m for m in modules if is_core(m)} - core)}, "
+        f"named but not core {sorted(core - {m for m in modules if is_core(m)})}"
     )
 
 

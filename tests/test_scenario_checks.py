@@ -9,7 +9,6 @@ next-step commands they print work).
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 import sys
 import textwrap
@@ -261,12 +260,13 @@ def torch_threads():
 
 
 def test_torch_inference_runs_on_one_thread_unless_asked(torch_threads, monkeypatch):
-    from formation_env.policy import resolve_policy
+    from formation_env.evaluation import resolve_policy
 
     monkeypatch.delenv("FORMATION_TORCH_THREADS", raising=False)
     resolve_policy("ppo")
     assert torch_threads.get_num_threads() == 1
-    resolve_policy("ppo-rh-residual")
+    torch_threads.set_num_threads(2)
+    resolve_policy("ppo-residual")
     assert torch_threads.get_num_threads() == 1
     torch_threads.set_num_threads(2)
     monkeypatch.setenv("FORMATION_TORCH_THREADS", "0")  # torch's own setting
@@ -280,15 +280,6 @@ def test_torch_inference_runs_on_one_thread_unless_asked(torch_threads, monkeypa
         resolve_policy("ppo")
 
 
-def test_the_printed_evaluate_command_loads_a_ppo_rh_residual_dir(tmp_path, capsys):
-    agent = tmp_path / "rh"  # what formation train --kind ppo-rh-residual writes
-    shutil.copytree(ROOT / "agents" / "models" / "ppo-rh-residual", agent)
-    argv = ["evaluate", "--policy", str(agent), "--scenarios", "straight"]
-    argv += ["--option", "max_cycles=5", "--out", str(tmp_path / "e")]
-    assert cli.main(argv) == 0
-    assert f"{agent}  straight  total" in capsys.readouterr().out
-
-
 def test_an_rllib_agent_is_refused_naming_the_flag(tmp_path, monkeypatch, capsys):
     agent = tmp_path / "rllib"
     agent.mkdir()
@@ -300,7 +291,7 @@ def test_an_rllib_agent_is_refused_naming_the_flag(tmp_path, monkeypatch, capsys
     # The command the RLlib trainer prints has the flag, and parses.
     from types import SimpleNamespace
 
-    import agents.rllib.arguments as arguments
+    import formation_env.cli.rllib as arguments
 
     done = SimpleNamespace(out=agent, iterations=1, agent_steps=2, seconds=1.0)
     monkeypatch.setattr(arguments, "train_rllib", lambda **_: done)

@@ -12,7 +12,8 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 import formation_env  # noqa: E402
-from agents.policy import PolicyHead, load_policy  # noqa: E402
+from agents import load_policy  # noqa: E402
+from agents.policy import PolicyHead  # noqa: E402
 from agents.training import TrainConfig, latest_checkpoint, train  # noqa: E402
 
 RESUME = {"resume": True, "trust_pickles": True}
@@ -178,19 +179,17 @@ def test_residual_actions_hand_the_wrapped_env_normalized_actions():
 
 
 def test_import_agents_loads_neither_ray_nor_the_cli():
-    """``agents`` loads RLlib and the CLI on first use only."""
+    """``agents`` (its kinds, its RLlib backend) loads no Ray and no tool."""
     code = (
-        "import sys, agents, agents.rllib\n"
+        "import sys, agents, agents.kinds, agents.rllib, agents.training\n"
         "heavy = ('ray', 'formation_env.cli', 'formation_env.evaluation',\n"
-        "         'formation_env.comparison')\n"
+        "         'formation_env.comparison', 'torch', 'stable_baselines3')\n"
         "print(sorted(m for m in sys.modules if m.startswith(heavy)))\n"
-        "assert callable(agents.rllib.add_rllib_arguments)\n"
-        "print('formation_env.cli' in sys.modules)\n"
     )
     run = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True
     )
-    assert run.stdout.split("\n")[:2] == ["[]", "True"], run.stdout + run.stderr
+    assert run.stdout.split("\n")[0] == "[]", run.stdout + run.stderr
 
 
 def test_load_policy_errors(tmp_path):

@@ -15,10 +15,10 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-import formation_env as fe  # noqa: E402
 from agents import load_policy  # noqa: E402
 from agents.network import ACTOR_FILE, ActorNetwork  # noqa: E402
 from agents.policy import MODELS_DIR, resolve_model_dir  # noqa: E402
+from formation_env.evaluation import resolve_policy  # noqa: E402
 
 
 class Payload:
@@ -73,7 +73,7 @@ def test_a_poisoned_model_zip_runs_nothing_and_the_agent_acts_as_shipped(tmp_pat
     np.testing.assert_array_equal(policy.act(OBS), load_policy("ppo").act(OBS))
     assert not marker.exists()
     # the same through the CLI's resolver and a short evaluation
-    resolved = fe.policy.resolve_policy(str(directory))
+    resolved = resolve_policy(str(directory))
     resolved.act(OBS)
     assert not marker.exists()
 
@@ -130,4 +130,4 @@ def test_a_local_folder_does_not_shadow_a_shipped_agent(tmp_path, monkeypatch):
     # the folder is reached by a path
     assert resolve_model_dir("./ppo") == local.relative_to(tmp_path)
     assert load_policy("./ppo").head.kind == "ppo-residual"
-    assert fe.policy.resolve_policy("ppo").head.kind == "ppo"
+    assert resolve_policy("ppo").head.kind == "ppo"

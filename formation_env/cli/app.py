@@ -8,7 +8,7 @@ import sys
 from collections.abc import Sequence
 
 from .. import __version__
-from ..evaluation import BUILTIN_POLICIES
+from ..evaluation import BUILTIN_POLICIES, SHIPPED_AGENTS
 from ..scenarios import SCENARIOS
 from .compare import add_compare_parser, compare_command
 from .evaluate import add_evaluate_parser, evaluate_command
@@ -37,12 +37,14 @@ def build_parser() -> argparse.ArgumentParser:
         for n, s in SCENARIOS.items()
     )
     policies = "; ".join(f"{n}: {d}" for n, d in BUILTIN_POLICIES.items())
+    agents = "; ".join(f"{n}: {d}" for n, d in SHIPPED_AGENTS.items())
     parser = argparse.ArgumentParser(
         prog="formation",
         description="Leader-follower formation control (Chen, Sun, Yang, IFAC "
         "2008): run the RH-LF controller and other policies, draw the paper's "
         "figures, and evaluate policies on scenarios and seeds.",
-        epilog=f"Policies -- {policies}. Scenarios -- {scenarios}.",
+        epilog=f"Policies -- {policies}. Shipped agents -- {agents}. Scenarios -- "
+        f"{scenarios}.",
     )
     parser.add_argument(
         "--version", action="version", version=f"formation {__version__}"
