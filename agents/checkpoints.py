@@ -20,10 +20,13 @@ checkpoints you made (README, "What is safe to load").
 
 from __future__ import annotations
 
+import contextlib
 import json
 import pickle
 import random
 import re
+import shutil
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,6 +34,8 @@ from typing import Any
 import numpy as np
 
 from formation_env.files import atomic_path, atomic_write_text
+from formation_env.output_folder import claimed_output
+from formation_env.scenarios import is_scenario_file
 
 KEEP_CHECKPOINTS = 3
 """How many of the newest checkpoints a run keeps."""
@@ -39,6 +44,58 @@ LATEST_FILE = "latest.json"
 RUN_FILE = "run.json"
 STEM = re.compile(r"^step_(\d{10})$")
 SUFFIXES = (".zip", ".pkl", ".state.pkl")
+
+
+TRAIN_COMMAND = "formation train"
+"""The command that marks a training run's folder (every trainer's)."""
+
+
+@contextlib.contextmanager
+def training_folder(
+    out: Path, scenario: str, config: str | Path | None = None
+) -> Iterator[str]:
+    """Hold ``out``'s lock for a training run, and mark it as ``formation train``'s.
+
+    ``out`` must be absent, empty or an earlier run's folder (marked), and
+    apart from the scenario file and the config; the block gets which of
+    ``"absent"``, ``"empty"`` and ``"ours"`` it was (``claimed_output``).
+
+    Raises:
+        formation_env.output_folder.OutputRefused: another folder, or another
+            command holds its lock.
+    """
+    inputs = [("--config", config)] if config is not None else []
+    if is_scenario_file(scenario):
+        inputs.append(("scenario file", scenario))
+    with claimed_output(out, TRAIN_COMMAND, inputs) as state:
+        yield state
+
+
+def clear_earlier_run(
+    out: Path, outputs: list[Path], overwrite: bool, resumable: bool = False
+) -> None:
+    """Refuse to start over an earlier run's ``outputs``; remove them if asked.
+
+    Only those of ``outputs`` that exist (the trainer's own files) go:
+    anything else in ``out`` stays.
+
+    Raises:
+        FileExistsError: some of ``outputs`` exist, and not ``overwrite``.
+    """
+    old = [path for path in outputs if path.exists()]
+    if not old:
+        return
+    if not overwrite:
+        how = "--resume to carry it on, " if resumable else ""
+        raise FileExistsError(
+            f"{out} already holds a run ({', '.join(p.name for p in old)}); use "
+            f"{how}--overwrite to start over, or another --out"
+        )
+    for path in old:
+        if path.is_dir():
+            shutil.rmtree(path)
+        else:
+            path.unlink()
 
 
 def stem_name(steps: int) -> str:

@@ -40,8 +40,9 @@ import numpy as np
 import yaml
 
 from formation_env.batch import BatchedFormationEnv
-from formation_env.files import atomic_write_text, exclusive_lock
+from formation_env.files import atomic_write_text
 
+from .checkpoints import clear_earlier_run, training_folder
 from .gain_schedule import (
     HEAD_FILE,
     KIND,
@@ -397,19 +398,10 @@ def train(
     say = log or (lambda line: print(line, file=sys.stderr))
     cfg = GainScheduleConfig.from_yaml(config if config is not None else CONFIG_FILE)
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise FileExistsError(f"--out {out} is a file; give a directory")
     record_command = command or " ".join(shlex.quote(a) for a in sys.argv)
     outputs = [out / n for n in (WEIGHTS_FILE, HEAD_FILE, "train.json", "checkpoints")]
-    with exclusive_lock(out, "formation train"):
-        old = [p for p in outputs if p.exists()]
-        if old and not overwrite:
-            raise FileExistsError(
-                f"{out} already holds a run ({', '.join(p.name for p in old)}); use "
-                "--overwrite to start over, or another --out"
-            )
-        for path in old:
-            shutil.rmtree(path) if path.is_dir() else path.unlink()
+    with training_folder(out, scenario, config):
+        clear_earlier_run(out, outputs, overwrite)
         return _train(
             cfg, out, timesteps, seed, dict(scenario_options or {}), record_command, say
         )

@@ -37,8 +37,9 @@ import yaml
 
 from formation_env.batch import BatchedFormationEnv
 from formation_env.config import split_options
-from formation_env.files import atomic_path, atomic_write_text, exclusive_lock
+from formation_env.files import atomic_path, atomic_write_text
 
+from .checkpoints import clear_earlier_run, training_folder
 from .network import ACTOR_FILE, ActorNetwork
 from .policy import MODEL_FILE, POLICY_FILE
 from .rh_residual import (
@@ -215,19 +216,10 @@ def train(
     ppo_cfg = cfg.ppo
     extra = dict(scenario_options or {})
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise FileExistsError(f"--out {out} is a file; give a directory")
     record_command = command or " ".join(shlex.quote(a) for a in sys.argv)
-    outputs = [out / n for n in (ACTOR_FILE, POLICY_FILE, MODEL_FILE, "train.json")]
-    with exclusive_lock(out, "formation train"):
-        old = [p for p in [*outputs, out / "checkpoints"] if p.exists()]
-        if old and not overwrite:
-            raise FileExistsError(
-                f"{out} already holds a run ({', '.join(p.name for p in old)}); use "
-                "--overwrite to start over, or another --out"
-            )
-        for path in old:
-            shutil.rmtree(path) if path.is_dir() else path.unlink()
+    names = (ACTOR_FILE, POLICY_FILE, MODEL_FILE, "train.json", "checkpoints")
+    with training_folder(out, scenario, config):
+        clear_earlier_run(out, [out / n for n in names], overwrite)
         torch.set_num_threads(1)
         base = receding_horizon_base()
         seeds = [VALIDATION_SEED_START + k for k in range(cfg.validation_seeds)]

@@ -16,7 +16,6 @@ import contextlib
 import json
 import math
 import shlex
-import shutil
 import signal
 import sys
 import threading
@@ -32,7 +31,6 @@ from formation_env.config import split_options
 from formation_env.files import (
     atomic_path,
     atomic_write_text,
-    exclusive_lock,
     remove_stale_temporaries,
 )
 
@@ -40,8 +38,10 @@ from .checkpoints import (
     RUN_FILE,
     RunRecord,
     candidates,
+    clear_earlier_run,
     load_checkpoint,
     save_checkpoint,
+    training_folder,
 )
 from .network import ACTOR_FILE, ActorNetwork
 from .policy import MODEL_FILE, POLICY_FILE, PolicyHead, save_head
@@ -367,18 +367,8 @@ def _prepare_out(out: Path, checkpoints: Path, resume: bool, overwrite: bool) ->
         p.name != RUN_FILE for p in checkpoints.iterdir()
     ):  # a run.json alone: a run killed before it saved anything
         old.append(checkpoints)
-    if resume or not old:
-        return
-    if not overwrite:
-        raise FileExistsError(
-            f"{out} already holds a run ({', '.join(p.name for p in old)}); use "
-            "--resume to carry it on, --overwrite to start over, or another --out"
-        )
-    for path in old:
-        if path.is_dir():
-            shutil.rmtree(path)
-        else:
-            path.unlink()
+    if not resume:
+        clear_earlier_run(out, old, overwrite, resumable=True)
 
 
 def train(
@@ -403,7 +393,8 @@ def train(
         timesteps: Total env steps (agent-slot steps) of the run.
         out: Output directory: ``policy.safetensors`` and ``policy.json`` (the
             agent), ``model.zip`` (for training on), ``train.json``,
-            ``checkpoints/``, ``tensorboard/``. The run holds ``out/.lock``.
+            ``checkpoints/``, ``tensorboard/``. It must be absent, empty or
+            an earlier run's folder (``agents.checkpoints.training_folder``).
         seed: Seeds PPO and the envs.
         config: A hyperparameter YAML file (default ``agents/config/SCENARIO.yaml``).
         resume: Carry on from the newest checkpoint in ``out`` that loads;
@@ -417,8 +408,9 @@ def train(
         log: Called with a line for what a resume skipped (default: stderr).
 
     Raises:
-        FileExistsError: ``out`` holds a run (without ``resume``/``overwrite``)
-            or another run holds its lock.
+        FileExistsError: ``out`` holds a run (without ``resume``/``overwrite``).
+        formation_env.output_folder.OutputRefused: ``out`` is not a training
+            run's folder, or another command holds its lock.
         FileNotFoundError: ``resume`` and no checkpoint loads.
         ValueError: a bad config, or ``resume`` with another set-up.
         TrainingInterrupted: Ctrl-C or SIGTERM (the last checkpoint stays).
@@ -444,11 +436,9 @@ def train(
         "config": _config_record(cfg, ignore=("checkpoint_every", "prefetch")),
     }
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise FileExistsError(f"--out {out} is a file; give a directory")
     checkpoints = out / "checkpoints"
     record_command = command or " ".join(shlex.quote(a) for a in sys.argv)
-    with exclusive_lock(out, "formation train"):
+    with training_folder(out, scenario, config):
         for folder in (out, checkpoints):
             remove_stale_temporaries(folder)
         previous = RunRecord.read(checkpoints) if resume else None

@@ -6,7 +6,8 @@ that a crash, a full disk or a bad value half-way through a write never
 leaves a half-written file, and never destroys the previous version: the
 target is replaced (``os.replace``, atomic on POSIX and Windows) only once
 the new content is complete and flushed to the disk (``fsync`` of the file,
-then of its directory after the rename).
+then of its directory after the rename). Where a command may write a folder,
+and its lock, are ``formation_env.output_folder``'s.
 """
 
 from __future__ import annotations
@@ -14,7 +15,6 @@ from __future__ import annotations
 import contextlib
 import os
 import re
-import shutil
 import tempfile
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -134,92 +134,6 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
     with atomic_open(path, "wb") as file:
         file.write(data)
     return Path(path)
-
-
-LOCK_FILE = ".lock"
-"""The lock file a run holds in its output directory."""
-
-
-class DirectoryBusyError(FileExistsError):
-    """Another process holds the directory's lock."""
-
-
-@contextlib.contextmanager
-def exclusive_lock(
-    directory: str | os.PathLike[str], what: str, name: str = LOCK_FILE
-) -> Iterator[Path]:
-    """Hold ``DIRECTORY/NAME`` (``.lock``) exclusively for the block (one writer).
-
-    The lock is the operating system's (``flock``): it ends with the process,
-    however the process ends, so a killed run leaves no stale lock.
-
-    Args:
-        directory: The output directory (made if missing).
-        what: What writes there, for the error (``"formation train"``).
-        name: The lock file's name in ``directory``.
-
-    Raises:
-        DirectoryBusyError: another process holds the lock.
-    """
-    folder = Path(directory)
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / name
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666 & ~_UMASK)
-    try:
-        try:
-            import fcntl
-        except ImportError:  # pragma: no cover - Windows: no advisory lock
-            fcntl = None  # type: ignore[assignment]
-        if fcntl is not None:
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
-                raise DirectoryBusyError(
-                    f"{folder} is in use by another {what} (it holds {path}); wait "
-                    "for it to end or give another --out"
-                ) from None
-        yield path
-    finally:
-        os.close(fd)
-
-
-@contextlib.contextmanager
-def staged_directory(out: str | os.PathLike[str], what: str) -> Iterator[Path]:
-    """A fresh directory for a run's outputs, put in place of ``out`` whole at the end.
-
-    The block writes into the staging directory (beside ``out``, so the
-    renames are atomic); when it ends normally, the old ``out`` (a previous
-    run's files) is replaced by it; when it raises, ``out`` is left as it
-    was and the staging directory removed. For the block's length the run
-    holds ``.OUT.lock`` beside ``out``: a second run on the same ``out`` is
-    refused, not interleaved. Staging directories a killed run left are
-    removed at the next start.
-
-    Raises:
-        DirectoryBusyError: another run holds the lock.
-    """
-    target = Path(out)
-    parent = target.parent
-    with exclusive_lock(parent, what, f".{target.name}.lock"):
-        for stale in parent.glob(f".{target.name}.staging-*"):
-            shutil.rmtree(stale, ignore_errors=True)
-        for stale in parent.glob(f".{target.name}.old-*"):
-            shutil.rmtree(stale, ignore_errors=True)
-        stage = Path(tempfile.mkdtemp(prefix=f".{target.name}.staging-", dir=parent))
-        os.chmod(stage, 0o777 & ~_UMASK)
-        try:
-            yield stage
-        except BaseException:
-            shutil.rmtree(stage, ignore_errors=True)
-            raise
-        old = None
-        if target.exists():
-            old = parent / f".{target.name}.old-{os.getpid()}"
-            os.replace(target, old)
-        os.replace(stage, target)
-        _fsync_directory(parent)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
 
 
 UNSAFE = re.compile(r"[^A-Za-z0-9_-]+")

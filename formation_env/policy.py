@@ -488,6 +488,21 @@ def resolve_policy(spec: str, trust_pickles: bool = False) -> Any:
     )
 
 
+def policy_paths(spec: str) -> list[Path]:
+    """The files and folders a ``--policy`` spec reads, as ``resolve_policy`` does.
+
+    A trained agent's path, or the file of ``path/file.py:attribute``; none
+    for a name (the shipped agents' folders are outputs of ``formation
+    train``, marked so) or an importable module.
+    """
+    if spec in NAMED_POLICIES:
+        return []
+    if os.path.exists(spec):
+        return [Path(spec)]
+    module_part = spec.rpartition(":")[0]
+    return [Path(module_part)] if module_part.endswith(".py") else []
+
+
 def _attribute_hint(spec: str) -> str:
     """What to write for a ``file.py`` given without its ``:attribute``.
 

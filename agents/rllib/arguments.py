@@ -168,6 +168,10 @@ def run_rllib_training(
         if parser is None:
             raise
         parser.error(str(error))
+    except OSError as error:  # a read-only or full disk
+        if parser is None:
+            raise
+        parser.error(f"cannot write --out {getattr(args, 'out', None)}: {error}")
     per_iteration = (
         result.seconds / result.iterations if result.iterations else float("nan")
     )

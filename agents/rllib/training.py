@@ -24,6 +24,7 @@ import numpy as np
 
 from formation_env.files import atomic_write_text
 
+from ..checkpoints import training_folder
 from .config import RLlibPPOConfig, build_ppo_config
 from .env import ENV_NAME, POLICY_LAYOUTS, env_order, make_rllib_env, require_rllib
 from .record import RLLIB_POLICY_FILE, describe_agent
@@ -355,7 +356,9 @@ def train_rllib(
 
     Raises:
         ImportError: Ray RLlib is not installed (the ``rllib`` extra).
-        ValueError: a bad budget, layout or option.
+        ValueError: a bad budget, layout or option; an ``out`` that is not
+            absent, empty or a training run's folder, or that another command
+            holds (``formation_env.output_folder.OutputRefused``).
         FileExistsError: ``out`` already holds a trained RLlib agent.
     """
     require_rllib()
@@ -374,19 +377,32 @@ def train_rllib(
         command=command,
     )
 
+    with training_folder(setup.out, scenario):
+        return _train(setup, iterations, timesteps, checkpoint_every, num_cpus, log)
+
+
+def _train(
+    setup: TrainingSetup,
+    iterations: int | None,
+    timesteps: int | None,
+    checkpoint_every: int | None,
+    num_cpus: int | None,
+    log: Callable[[str], None] | None,
+) -> RLlibTrainResult:
+    """The run of ``train_rllib``, its output folder locked and checked."""
     import ray
     from ray.tune.registry import register_env
 
-    started = start_ray(address, num_cpus)
+    started = start_ray(setup.address, num_cpus)
     algo = None
     try:
         register_env(ENV_NAME, make_rllib_env)
         config = build_ppo_config(
             setup.env_config,
             setup.agents,
-            policies=policies,
-            num_env_runners=num_env_runners,
-            seed=seed,
+            policies=setup.policies,
+            num_env_runners=setup.num_env_runners,
+            seed=setup.seed,
             ppo=setup.ppo,
         )
         algo = config.build_algo()

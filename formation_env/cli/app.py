@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import shlex
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from typing import Any
 
 from .. import __version__
 from ..policy import BUILTIN_POLICIES
@@ -58,8 +61,71 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class ClosedPipeStdout:
+    """``sys.stdout`` that goes quiet once its reader is gone (``| head -1``).
+
+    A write or flush that meets a closed pipe is dropped, and the standard
+    output is pointed at the null device (so the interpreter's last flush
+    finds nowhere closed either): the command goes on, writes its files and
+    ends normally, without a traceback.
+    """
+
+    def __init__(self, stream: Any) -> None:
+        self.stream = stream
+        self.gone = False
+
+    def write(self, text: str) -> int:
+        """Write ``text``, unless the reader has gone."""
+        if not self.gone:
+            try:
+                self.stream.write(text)
+            except BrokenPipeError:
+                self._silence()
+        return len(text)
+
+    def flush(self) -> None:
+        """Flush, unless the reader has gone."""
+        if not self.gone:
+            try:
+                self.stream.flush()
+            except BrokenPipeError:
+                self._silence()
+
+    def _silence(self) -> None:
+        self.gone = True
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, self.stream.fileno())
+            os.close(devnull)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.stream, name)
+
+
+@contextlib.contextmanager
+def quiet_on_a_closed_pipe() -> Iterator[None]:
+    """``sys.stdout`` as a ``ClosedPipeStdout`` for the block."""
+    stream = sys.stdout
+    if stream is None:
+        yield
+        return
+    quiet = ClosedPipeStdout(stream)
+    sys.stdout = quiet
+    try:
+        yield
+    finally:
+        quiet.flush()  # here, not at the interpreter's exit, where it would print
+        sys.stdout = stream
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``formation`` console script."""
+    with quiet_on_a_closed_pipe():
+        return _main(argv)
+
+
+def _main(argv: Sequence[str] | None) -> int:
+    """Parse ``argv`` and run the command."""
     parser = build_parser()
     words = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(words)

@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import argparse
-from collections.abc import Sequence
+import contextlib
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 from ..env import FormationEnv
 from ..evaluation import DEFAULT_SETTLE_TIME, DEFAULT_TOLERANCE, SAFETY_METRICS
-from ..policy import resolve_policy
+from ..output_folder import Inputs, OutputRefused, check_output, staged_output
+from ..policy import policy_paths, resolve_policy
+from ..scenarios import is_scenario_file
 from .arguments import add_option_argument, number_type
 
 
@@ -24,10 +27,41 @@ def check_options(
             parser.error(f"--option on scenario {scenario}: {error}")
 
 
-def check_out(parser: argparse.ArgumentParser, out: Path) -> None:
-    """Refuse an ``--out`` that is a file (a new or existing directory is fine)."""
-    if out.exists() and not out.is_dir():
-        parser.error(f"--out {out} is a file; give a directory (new or existing)")
+def check_out(
+    parser: argparse.ArgumentParser, out: Path, command: str, inputs: Inputs = ()
+) -> None:
+    """Refuse, before anything runs, an ``--out`` the command may not write.
+
+    It must be absent, empty or an earlier output of ``command``, and apart
+    from the inputs (``formation_env.output_folder``).
+    """
+    try:
+        check_output(out, command, inputs)
+    except OutputRefused as error:
+        parser.error(str(error))
+
+
+@contextlib.contextmanager
+def staged_out(
+    parser: argparse.ArgumentParser, out: Path, command: str, inputs: Inputs = ()
+) -> Iterator[Path]:
+    """``staged_output`` of ``out``; a refusal or a failed write is one line."""
+    try:
+        with staged_output(out, command, inputs) as stage:
+            yield stage
+    except OutputRefused as error:
+        parser.error(str(error))
+    except OSError as error:  # a read-only or full disk
+        parser.error(f"cannot write --out {out}: {error}")
+
+
+def inputs_of(
+    policies: Iterable[str] = (), scenarios: Iterable[str] = ()
+) -> list[tuple[str, Path]]:
+    """The paths the policy specs and scenarios read (an ``--out`` stays apart)."""
+    found = [("policy", path) for spec in policies for path in policy_paths(spec)]
+    found += [("scenario file", Path(s)) for s in scenarios if is_scenario_file(s)]
+    return found
 
 
 def resolve(

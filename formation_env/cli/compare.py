@@ -7,10 +7,20 @@ from pathlib import Path
 from typing import Any
 
 from ..comparison import DEFAULT_POLICIES, HELD_OUT_SEED_START, compare, update_readme
-from ..files import staged_directory
 from ..policy import POLICY_SPEC_HELP
 from .arguments import integer_type
-from .common import add_trust_argument, check_out, print_files, resolve
+from .common import (
+    add_trust_argument,
+    check_out,
+    inputs_of,
+    print_files,
+    resolve,
+    staged_out,
+)
+from .optimum import OPTIMUM_COMMAND
+
+COMPARE_COMMAND = "formation compare"
+"""The command that marks ``formation compare``'s outputs."""
 
 
 def add_compare_parser(commands: Any) -> None:
@@ -80,12 +90,12 @@ def paper_optimum(parser: argparse.ArgumentParser, directory: Path) -> dict[str,
     """``J*`` per agent on ``paper`` seed 0, from ``directory`` or computed into it."""
     from ..evaluation.optimum import episode_optimum, load_optimum, write_optimum
 
-    check_out(parser, directory)
     if not (directory / "optimum.json").is_file():
-        try:
-            write_optimum(episode_optimum("paper", 0), directory)
-        except ImportError as error:
-            parser.error(f"--optimum: {error}")
+        with staged_out(parser, directory, OPTIMUM_COMMAND) as stage:
+            try:
+                write_optimum(episode_optimum("paper", 0), stage)
+            except ImportError as error:
+                parser.error(f"--optimum: {error}")
     try:
         return {k: float(v) for k, v in load_optimum(directory)["J"].items()}
     except (OSError, ValueError, KeyError, TypeError) as error:
@@ -96,32 +106,27 @@ def compare_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -
     """``formation compare``."""
     if args.seeds < 1:
         parser.error(f"--seeds must be >= 1, got {args.seeds}")
-    check_out(parser, args.out)
     specs = list(dict.fromkeys(args.policies))
     if "rhlf" not in specs:
         specs.insert(0, "rhlf")
+    inputs = inputs_of(specs)
+    if args.optimum is not None:
+        inputs.append(("optimum", args.optimum))
+    if args.readme is not None:
+        inputs.append(("--readme", args.readme))
+    check_out(parser, args.out, COMPARE_COMMAND, inputs)
     policies = {spec: resolve(parser, spec, args.trust_pickles) for spec in specs}
-    if args.optimum is not None and args.out.resolve() in (
-        args.optimum.resolve(),
-        *args.optimum.resolve().parents,
-    ):
-        parser.error(
-            f"--optimum {args.optimum} is inside --out {args.out}, which compare "
-            "replaces whole: keep the optimum's directory elsewhere"
-        )
     optimum = None if args.optimum is None else paper_optimum(parser, args.optimum)
-    try:  # holds --out's lock for its length, and replaces it whole
-        with staged_directory(args.out, "formation compare") as stage:
-            result = compare(
-                policies,
-                stage,
-                n_seeds=args.seeds,
-                seed_start=args.seed_start,
-                progress=args.progress,
-                optimum=optimum,
-            )
-    except OSError as error:  # a read-only or full disk, a lock held
-        parser.error(f"cannot write --out {args.out}: {error}")
+    # holds --out's lock for its length, and replaces it whole
+    with staged_out(parser, args.out, COMPARE_COMMAND, inputs) as stage:
+        result = compare(
+            policies,
+            stage,
+            n_seeds=args.seeds,
+            seed_start=args.seed_start,
+            progress=args.progress,
+            optimum=optimum,
+        )
     result.files[:] = [args.out / Path(p).relative_to(stage) for p in result.files]
     print(result.markdown)
     if args.readme is not None:

@@ -10,23 +10,28 @@ from typing import Any
 
 from ..env import FormationEnv
 from ..evaluation import evaluate, format_table, save_log, time_per_step, write_rows
-from ..files import atomic_write_text, staged_directory
+from ..files import atomic_write_text
 from ..policy import POLICY_SPEC_HELP
 from .arguments import integer_type
 from .common import (
     add_episode_arguments,
     check_options,
     check_out,
+    inputs_of,
     print_files,
     resolve,
     safety_columns,
     settle_note,
+    staged_out,
 )
 from .outputs import distinct_names, write_manifest
 from .scenario import SCENARIO_HELP, scenario_type
 
 MAX_SEEDS = 1_000_000
 """The most seeds ``formation evaluate`` runs per scenario."""
+
+EVALUATE_COMMAND = "formation evaluate"
+"""The command that marks ``formation evaluate``'s outputs."""
 
 SUMMARY_COLUMNS = (
     "policy",
@@ -108,7 +113,8 @@ def evaluate_command(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     """``formation evaluate``."""
     if not 1 <= args.seeds <= MAX_SEEDS:
         parser.error(f"--seeds must be >= 1 and <= {MAX_SEEDS:,}, got {args.seeds}")
-    check_out(parser, args.out)
+    inputs = inputs_of(args.policies, args.scenarios)
+    check_out(parser, args.out, EVALUATE_COMMAND, inputs)
     check_options(parser, args.scenarios, dict(args.options))
     policies = {
         spec: resolve(parser, spec, args.trust_pickles)
@@ -123,11 +129,9 @@ def evaluate_command(args: argparse.Namespace, parser: argparse.ArgumentParser) 
                     f"start, scenario or noise): its {args.seeds} seeds run the "
                     "same episode (for a deterministic policy)"
                 )
-    try:  # holds --out's lock for its length, and replaces it whole
-        with staged_directory(args.out, "formation evaluate") as stage:
-            result, summary, written = _evaluate_into(args, policies, seeds, stage)
-    except OSError as error:  # a read-only or full disk, a lock held
-        parser.error(f"cannot write --out {args.out}: {error}")
+    # holds --out's lock for its length, and replaces it whole
+    with staged_out(parser, args.out, EVALUATE_COMMAND, inputs) as stage:
+        result, summary, written = _evaluate_into(args, policies, seeds, stage)
     written = [args.out / p.relative_to(stage) for p in written]
     for scenario in args.scenarios:
         env = FormationEnv(scenario, **dict(args.options))

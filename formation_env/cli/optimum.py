@@ -9,7 +9,10 @@ from typing import Any
 from ..evaluation.optimum import DEFAULT_STARTS, episode_optimum, write_optimum
 from ..scenarios import list_scenarios
 from .arguments import add_option_argument, integer_type
-from .common import check_options, check_out, print_files
+from .common import check_options, check_out, inputs_of, print_files, staged_out
+
+OPTIMUM_COMMAND = "formation optimum"
+"""The command that marks ``formation optimum``'s outputs."""
 
 
 def add_optimum_parser(commands: Any) -> None:
@@ -60,16 +63,20 @@ def add_optimum_parser(commands: Any) -> None:
 
 def optimum_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """``formation optimum``."""
-    check_out(parser, args.out)
+    starts = list(dict.fromkeys(args.starts))
+    inputs = inputs_of(starts)
+    check_out(parser, args.out, OPTIMUM_COMMAND, inputs)
     options = dict(args.options)
     check_options(parser, [args.scenario], options)
-    try:
-        result = episode_optimum(
-            args.scenario, args.seed, options, starts=list(dict.fromkeys(args.starts))
-        )
-    except (ValueError, ImportError) as error:
-        parser.error(str(error))
-    files = write_optimum(result, args.out)
+    # the lock and the staging folder first: a place that cannot be written is
+    # refused before the solve, not after it
+    with staged_out(parser, args.out, OPTIMUM_COMMAND, inputs) as stage:
+        try:
+            result = episode_optimum(args.scenario, args.seed, options, starts=starts)
+        except (ValueError, ImportError) as error:
+            parser.error(str(error))
+        written = write_optimum(result, stage)
+    files = [args.out / Path(p).relative_to(stage) for p in written]
     cells = ", ".join(f"{agent} {value:.6f}" for agent, value in result.J.items())
     print(
         f"J* on {args.scenario} seed {args.seed}: total {result.total:.6f} ({cells}); "

@@ -17,17 +17,19 @@ from ..evaluation import (
     write_rows,
 )
 from ..extras import install_hint, missing, require
-from ..files import atomic_write_text, staged_directory
+from ..files import atomic_write_text
 from ..policy import POLICY_SPEC_HELP
 from .arguments import integer_type
 from .common import (
     add_episode_arguments,
     check_options,
     check_out,
+    inputs_of,
     print_files,
     resolve,
     safety_columns,
     settle_note,
+    staged_out,
 )
 from .scenario import SCENARIO_HELP, scenario_label, scenario_type
 
@@ -51,6 +53,9 @@ def _default_compared() -> tuple[str, ...]:
         return (*baselines, "gain-schedule")
     return (*baselines, "gain-schedule", "ppo", "ppo-residual")
 
+
+RUN_COMMAND = "formation run"
+"""The command that marks ``formation run``'s outputs."""
 
 COMPARED = _default_compared()
 """The policies ``formation run`` compares by default."""
@@ -155,14 +160,13 @@ def run_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
     """``formation run``."""
     out: Path = args.out or Path("runs") / scenario_label(args.scenario)
     options = dict(args.options)
-    check_out(parser, out)
+    specs = [args.policy] + [p for p in args.compare if p != args.policy]
+    inputs = inputs_of(specs, [args.scenario])
+    check_out(parser, out, RUN_COMMAND, inputs)
     check_options(parser, [args.scenario], options)
     check_run_extras(parser, args.animation)
-    if args.figures_dir is not None and args.figures_dir.exists():
-        if not args.figures_dir.is_dir():
-            parser.error(
-                f"--figures-dir {args.figures_dir} is a file; give a directory"
-            )
+    if args.figures_dir is not None:
+        check_figures_dir(parser, args.figures_dir, out)
     policy = resolve(parser, args.policy, args.trust_pickles)
     if LEARNED_LEFT_OUT and args.compare == list(COMPARED):
         print(
@@ -170,37 +174,63 @@ def run_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
             f"they need {', '.join(LEARNED_LEFT_OUT)} (the rl extra): "
             f"{install_hint('rl')}"
         )
-    specs = [args.policy] + [p for p in args.compare if p != args.policy]
     compared = {spec: resolve(parser, spec, args.trust_pickles) for spec in specs[1:]}
     logs: dict[str, EpisodeLog] = {}
-    try:  # the run holds --out's lock for its length, and replaces it whole
-        with staged_directory(out, "formation run") as stage:
-            for spec in specs:
-                try:
-                    logs[spec] = run_episode(
-                        policy if spec == args.policy else compared[spec],
-                        args.scenario,
-                        args.seed,
-                        options,
-                        name=spec,
-                        progress=args.progress,
-                    )
-                except ValueError as error:  # a bad action, named by the checks
-                    parser.error(
-                        f"{spec} on {args.scenario} seed {args.seed} failed: {error}"
-                    )
-            written = _write_run(args, logs, stage)
-    except OSError as error:  # a read-only or full disk, a lock held
-        parser.error(f"cannot write --out {out}: {error}")
+    # the run holds --out's lock for its length, and replaces it whole
+    with staged_out(parser, out, RUN_COMMAND, inputs) as stage:
+        for spec in specs:
+            try:
+                logs[spec] = run_episode(
+                    policy if spec == args.policy else compared[spec],
+                    args.scenario,
+                    args.seed,
+                    options,
+                    name=spec,
+                    progress=args.progress,
+                )
+            except ValueError as error:  # a bad action, named by the checks
+                parser.error(
+                    f"{spec} on {args.scenario} seed {args.seed} failed: {error}"
+                )
+        written = _write_run(args, logs, stage)
     shown = [out / p.relative_to(stage) for p in written]
     if args.figures_dir is not None:
-        from ..plotting import FIGURE_FILES
-
-        args.figures_dir.mkdir(parents=True, exist_ok=True)
-        for name in FIGURE_FILES.values():
-            shown.append(Path(shutil.copyfile(out / name, args.figures_dir / name)))
+        shown += copy_figures(parser, out, args.figures_dir)
     print_files(shown)
     return 0
+
+
+def check_figures_dir(
+    parser: argparse.ArgumentParser, figures: Path, out: Path
+) -> None:
+    """Refuse a ``--figures-dir`` that is a file, or ``--out`` or inside it."""
+    if figures.exists() and not figures.is_dir():
+        parser.error(f"--figures-dir {figures} is a file; give a directory")
+    where = figures.resolve()
+    if where == out.resolve() or out.resolve() in where.parents:
+        parser.error(
+            f"--figures-dir {figures} is --out {out} or inside it, which holds "
+            "the figures already; give another folder, or leave it out"
+        )
+
+
+def copy_figures(
+    parser: argparse.ArgumentParser, out: Path, figures: Path
+) -> list[Path]:
+    """Copy the three figures of ``out`` into ``figures``; the copies."""
+    from ..plotting import FIGURE_FILES
+
+    try:
+        figures.mkdir(parents=True, exist_ok=True)
+        return [
+            Path(shutil.copyfile(out / name, figures / name))
+            for name in FIGURE_FILES.values()
+        ]
+    except OSError as error:
+        parser.error(
+            f"wrote --out {out}, but cannot copy its figures to --figures-dir "
+            f"{figures}: {error}"
+        )
 
 
 def _write_run(

@@ -22,6 +22,10 @@ from ..reference import ReferenceTable
 from ..scenario import Scenario
 from ..scenarios import SCENARIOS, get_scenario, is_scenario_file
 from ..unicycle import PAPER_LIMITS, InputLimits
+from .common import check_out, inputs_of, staged_out
+
+SHOW_COMMAND = "formation scenario show"
+"""The command that marks ``formation scenario show``'s outputs."""
 
 SCENARIO_HELP = f"a scenario: one of {', '.join(SCENARIOS)}, or a scenario file (.yaml)"
 
@@ -121,10 +125,15 @@ def scenario_command(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     except (ValueError, argparse.ArgumentTypeError) as error:
         print(f"formation scenario {args.action}: {error}")
         return 2
+    if args.action == "show":
+        inputs = inputs_of(scenarios=[args.file])
+        check_out(parser, args.out, SHOW_COMMAND, inputs)
     print(summary(scenario, args.dt))
     if args.action == "show":
-        for path in save_scenario_figures(scenario, args.dt, args.out):
-            print(f"wrote {path}")
+        with staged_out(parser, args.out, SHOW_COMMAND, inputs) as stage:
+            written = save_scenario_figures(scenario, args.dt, stage)
+        for path in written:
+            print(f"wrote {args.out / path.relative_to(stage)}")
     return 0
 
 

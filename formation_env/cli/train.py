@@ -123,7 +123,8 @@ def add_train_parser(commands: Any) -> None:
     tr.add_argument(
         "--overwrite",
         action="store_true",
-        help="start over, deleting the run already in --out (default: refuse)",
+        help="start over, deleting the files of the earlier run in --out (a folder "
+        "formation train wrote; default: refuse)",
     )
     tr.add_argument(
         "--no-progress",
@@ -203,6 +204,8 @@ def train_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
         return 130
     except (ValueError, FileExistsError, FileNotFoundError) as error:
         parser.error(str(error))
+    except OSError as error:  # a read-only or full disk
+        parser.error(f"cannot write --out {args.out}: {error}")
     print(
         f"trained {result.steps_this_run} steps in {result.seconds:.1f} s "
         f"({result.steps_this_run / max(result.seconds, 1e-9):,.0f} steps/s; "
