@@ -76,7 +76,7 @@ def _overlap(a: Path, b: Path) -> bool:
 
 def _check_name(target: Path, label: str) -> None:
     """Refuse a folder name too long for the names written beside it."""
-    ancestor = next(p for p in (target, *target.parents) if p.exists())
+    ancestor = next((p for p in target.parents if p.exists()), target)
     try:
         limit = int(os.pathconf(ancestor, "PC_NAME_MAX"))
     except (OSError, ValueError, AttributeError):  # no pathconf (Windows)
@@ -102,10 +102,16 @@ def output_target(out: str | os.PathLike[str], inputs: Inputs = ()) -> Path:
     label = shown(out)
     try:
         target = Path(out).resolve()
+        _check_name(target, label)
         if target.exists() and not target.is_dir():
             raise OutputRefused(
                 f"--out {label} is a file; give a folder (new, empty, or an "
                 "earlier output of this command)"
+            )
+        nearest = next((p for p in target.parents if p.exists()), target)
+        if not nearest.is_dir():
+            raise OutputRefused(
+                f"--out {label} is inside a file ({shown(nearest)}); give a folder"
             )
         here = Path.cwd().resolve()
         if target == here or target in here.parents:
@@ -113,7 +119,6 @@ def output_target(out: str | os.PathLike[str], inputs: Inputs = ()) -> Path:
                 f"--out {label} is the working directory or holds it; give a "
                 "folder of its own, e.g. runs/NAME"
             )
-        _check_name(target, label)
         for what, path in inputs:
             if _overlap(target, Path(path).resolve()):
                 raise OutputRefused(
@@ -185,14 +190,14 @@ def output_state(folder: Path, command: str, label: str | None = None) -> str:
     label = label or shown(folder)
     if not folder.exists():
         return ABSENT
-    entries = folder_entries(folder)
     marker = read_marker(folder)
     if marker is None:
-        if not entries:
+        names = os.listdir(folder)  # the top level tells: no walk of a home folder
+        if not names:
             return EMPTY
         raise OutputRefused(
             f"--out {label} holds files that {command} did not write "
-            f"({_few(entries)}); give a new or empty folder, or move them away"
+            f"({_few(names)}); give a new or empty folder, or move them away"
         )
     if marker["command"] != command:
         raise OutputRefused(
@@ -200,7 +205,9 @@ def output_state(folder: Path, command: str, label: str | None = None) -> str:
             "give another --out"
         )
     listed = marker.get("files")
-    extra = set() if listed is None else entries - {MARKER} - set(listed)
+    extra = set()
+    if listed is not None:
+        extra = folder_entries(folder) - {MARKER} - set(listed)
     if extra:
         raise OutputRefused(
             f"--out {label} is an earlier output of {command} but also holds files "
@@ -214,20 +221,28 @@ def check_output(
 ) -> Path:
     """Refuse, before any work, an ``out`` that ``command`` may not write into.
 
-    The same checks as ``staged_output`` and ``claimed_output`` (which make
-    them again under the lock), without the lock.
+    The checks of ``staged_output`` and ``claimed_output`` (which make them
+    again for their length): the lock is taken and let go at once, so a
+    folder another command holds, or a place where no lock can be made (a
+    read-only disk), is refused now, not after the work.
 
     Returns:
         The folder, as ``output_target`` gives it.
 
     Raises:
-        OutputRefused: as ``output_target`` and ``output_state``.
+        OutputRefused: as ``output_target`` and ``output_state``; another
+            command holds the lock; the lock cannot be made.
     """
     target = output_target(out, inputs)
+    label = shown(out)
     try:
-        output_state(target, command, shown(out))
+        if not target.parent.is_dir():  # nothing there yet: no one holds it
+            return target
+        with folder_lock(target, command):
+            output_state(target, command, label)
     except OSError as error:
-        raise OutputRefused(f"cannot read --out {shown(out)}: {error}") from None
+        why = error.strerror or error
+        raise OutputRefused(f"cannot write --out {label}: {why}") from None
     return target
 
 
@@ -250,6 +265,7 @@ def folder_lock(folder: Path, command: str) -> Iterator[Path]:
     Raises:
         DirectoryBusyError: another process holds the lock.
     """
+    folder = Path(folder).resolve()
     path = lock_path(folder)
     fd = _acquire(path, folder, command)
     try:

@@ -161,16 +161,19 @@ def test_bad_cli_arguments_say_what_is_allowed(capsys, argv, message):
 
 
 def test_a_refused_cli_run_writes_nothing_and_keeps_what_was_there(tmp_path, capsys):
+    from formation_env.output_folder import MARKER, write_marker
+
     out = tmp_path / "run"
     out.mkdir()
     (out / "metrics.json").write_text("previous results")
+    write_marker(out, "formation run", ["metrics.json"])  # an earlier run's
     err = cli_error(
         capsys,
         ["run", "--out", str(out), "--option", "pose_noise=-1", "--no-compare"],
     )
     assert "pose_noise must be" in err
     assert (out / "metrics.json").read_text() == "previous results"
-    assert sorted(os.listdir(out)) == ["metrics.json"]
+    assert sorted(os.listdir(out)) == [MARKER, "metrics.json"]
     afile = tmp_path / "file"
     afile.write_text("x")
     assert "is a file" in cli_error(capsys, ["run", "--out", str(afile)])

@@ -55,8 +55,7 @@ def test_evaluate_writes_one_log_per_episode_under_out(tmp_path, monkeypatch, ca
     )
     assert code == 0
     written = files_outside(tmp_path, before)
-    lock = out.parent / f".{out.name}.lock"  # the lock held beside --out
-    assert all(out in p.parents or p in (out, lock) for p in written), written
+    assert all(out in p.parents or p == out for p in written), written  # no lock left
     manifest = json.loads((out / "logs" / "manifest.json").read_text())
     assert len(manifest) == 2 * 2 * 3
     assert len({entry["csv"] for entry in manifest}) == 12
@@ -189,14 +188,13 @@ RUN += ["--animation", "none", "--no-progress", "--option", "max_cycles=5"]
 def test_a_run_replaces_an_earlier_runs_files_whole(tmp_path):
     pytest.importorskip("matplotlib")
     out = tmp_path / "out"
-    out.mkdir()
-    for stale in ("animation.gif", "comparison.csv", "metrics.csv"):
-        (out / stale).write_text("an earlier run's")
+    first = [w for w in RUN if w != "--no-compare"] + ["--compare", "kanayama"]
+    assert main([*first, "--out", str(out)]) == 0
+    assert (out / "comparison.csv").is_file()
     assert main([*RUN, "--out", str(out)]) == 0
-    assert not (out / "animation.gif").exists()
-    assert not (out / "comparison.csv").exists()
+    assert not (out / "comparison.csv").exists()  # no mixing with the earlier run
     assert "rhlf" in (out / "metrics.csv").read_text()
-    assert sorted(p.name for p in tmp_path.iterdir()) == [".out.lock", "out"]
+    assert [p.name for p in tmp_path.iterdir()] == ["out"]  # no lock, no staging
 
 
 def test_a_late_failure_leaves_out_as_it_was(tmp_path, monkeypatch):
@@ -204,8 +202,8 @@ def test_a_late_failure_leaves_out_as_it_was(tmp_path, monkeypatch):
     import formation_env.plotting as plotting
 
     out = tmp_path / "out"
-    out.mkdir()
-    (out / "metrics.csv").write_text("the earlier run's")
+    assert main([*RUN, "--out", str(out)]) == 0
+    before = {p: p.read_bytes() for p in out.iterdir()}
 
     def broken(*args, **kwargs):
         raise OSError("disk full")
@@ -213,20 +211,19 @@ def test_a_late_failure_leaves_out_as_it_was(tmp_path, monkeypatch):
     monkeypatch.setattr(plotting, "save_figures", broken)
     with pytest.raises(SystemExit):
         main([*RUN, "--out", str(out)])
-    assert [p.name for p in out.iterdir()] == ["metrics.csv"]
-    assert (out / "metrics.csv").read_text() == "the earlier run's"
-    assert sorted(p.name for p in tmp_path.iterdir()) == [".out.lock", "out"]
+    assert {p: p.read_bytes() for p in out.iterdir()} == before
+    assert [p.name for p in tmp_path.iterdir()] == ["out"]
 
 
 def test_a_second_run_on_the_same_out_is_refused(tmp_path, capsys):
-    from formation_env.files import exclusive_lock
+    from formation_env.output_folder import folder_lock
 
     out = tmp_path / "out"
-    with exclusive_lock(tmp_path, "formation run", ".out.lock"):
+    with folder_lock(out, "formation run"):
         with pytest.raises(SystemExit):
             main([*RUN, "--out", str(out)])
-    assert "in use by another formation run" in capsys.readouterr().err
-    assert not out.exists()
+    assert "in use by another command (formation run, pid" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []  # the lock file went with the lock
 
 
 def test_bad_output_places_are_one_line_errors(tmp_path, capsys):
@@ -234,7 +231,7 @@ def test_bad_output_places_are_one_line_errors(tmp_path, capsys):
     afile.write_text("x")
     with pytest.raises(SystemExit):
         main([*RUN, "--out", str(afile / "sub")])
-    assert "cannot write --out" in capsys.readouterr().err
+    assert "is inside a file" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main([*RUN, "--out", str(tmp_path / "out"), "--figures-dir", str(afile)])
     assert "--figures-dir" in capsys.readouterr().err
@@ -326,17 +323,17 @@ def test_run_names_a_policy_returning_a_bad_action(tmp_path, monkeypatch, capsys
 
 
 def test_evaluate_replaces_its_out_whole_and_holds_the_lock(tmp_path):
-    from formation_env.files import exclusive_lock
+    from formation_env.output_folder import folder_lock
 
     out = tmp_path / "e"
-    out.mkdir()
-    (out / "stale.csv").write_text("an older run's file\n")
     argv = ["evaluate", "--policy", "rhlf", "--out", str(out)]
     argv += ["--option", "max_cycles=5", "--no-progress"]
+    assert main([*argv, "--save-logs"]) == 0
+    assert (out / "logs").is_dir()
     assert main(argv) == 0
-    assert not (out / "stale.csv").exists()  # no mixing with an older run
+    assert not (out / "logs").exists()  # no mixing with an older run
     assert (out / "metrics.json").is_file() and (out / "summary.json").is_file()
-    with exclusive_lock(tmp_path, "a test", f".{out.name}.lock"):
+    with folder_lock(out, "a test"):
         with pytest.raises(SystemExit):  # a second writer is refused
             main(argv)
     assert (out / "metrics.json").is_file()
@@ -344,11 +341,11 @@ def test_evaluate_replaces_its_out_whole_and_holds_the_lock(tmp_path):
 
 def test_compare_replaces_its_out_whole(tmp_path):
     out = tmp_path / "c"
-    out.mkdir()
-    (out / "stale.md").write_text("an older comparison\n")
     argv = ["compare", "--policy", "rhlf", "--seeds", "1", "--no-progress"]
+    assert main(argv + ["--out", str(out), "--seed-start", "7"]) == 0
+    first = (out / "random_metrics.json").read_text()
     assert main(argv + ["--out", str(out)]) == 0
-    assert not (out / "stale.md").exists()
+    assert (out / "random_metrics.json").read_text() != first
     assert (out / "comparison.md").is_file()
     with pytest.raises(SystemExit):  # its optimum would be replaced with it
         main(argv + ["--out", str(out), "--optimum", str(out / "optimum")])

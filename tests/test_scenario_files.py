@@ -230,6 +230,7 @@ def test_scenario_command_checks_and_draws(tmp_path, capsys):
     out = tmp_path / "figs"
     assert main(["scenario", "show", "fig1", "--out", str(out)]) == 0
     assert sorted(p.name for p in out.iterdir()) == [
+        ".formation-output.json",  # marks the folder as formation scenario show's
         "formation.png",
         "limits.png",
         "paths.png",

@@ -21,7 +21,7 @@ from agents.training import (  # noqa: E402
     make_vec_env,
     train,
 )
-from formation_env.files import DirectoryBusyError, exclusive_lock  # noqa: E402
+from formation_env.output_folder import DirectoryBusyError, folder_lock  # noqa: E402
 
 TINY = (
     "num_formations: 4\nn_steps: 32\nbatch_size: 64\nn_epochs: 1\ncheckpoint_every: 1\n"
@@ -92,7 +92,7 @@ def test_pruning_never_removes_the_checkpoint_latest_names(tmp_path, config):
 
 def test_two_runs_on_one_out_are_refused(tmp_path, config):
     out = tmp_path / "run"
-    with exclusive_lock(out, "test"):
+    with folder_lock(out, "test"):
         with pytest.raises(DirectoryBusyError, match="in use by another"):
             train("random", ROLLOUT, out, seed=1, config=config, progress=False)
     assert not (out / "model.zip").exists()
