@@ -49,6 +49,9 @@ SUFFIXES = (".zip", ".pkl", ".state.pkl")
 TRAIN_COMMAND = "formation train"
 """The command that marks a training run's folder (every trainer's)."""
 
+LEGACY_LOCK = ".lock"
+"""The empty lock file earlier versions left in a run's folder (removed)."""
+
 
 @contextlib.contextmanager
 def training_folder(
@@ -68,6 +71,9 @@ def training_folder(
     if is_scenario_file(scenario):
         inputs.append(("scenario file", scenario))
     with claimed_output(out, TRAIN_COMMAND, inputs) as state:
+        legacy = Path(out) / LEGACY_LOCK
+        if state == "ours" and legacy.is_file() and legacy.stat().st_size == 0:
+            legacy.unlink()  # the lock file earlier versions left in the folder
         yield state
 
 

@@ -95,7 +95,7 @@ def copy_agent(where: Path, marked: bool = True) -> Path:
     """A copy of the shipped gain-schedule agent (numpy only), marked or not."""
     shutil.copytree(MODELS / "gain-schedule", where)
     if not marked:
-        (where / MARKER).unlink()
+        (where / MARKER).unlink(missing_ok=True)
     return where
 
 
@@ -262,12 +262,11 @@ def test_2_3_a_run_cannot_take_the_folder_a_training_holds(
     for command in ("run", "evaluate"):
         line = refusal(*seen[command], command)
         assert "in use by another command (formation train, pid" in line
-    after = snapshot(out)
-    assert set(before) <= set(after) | {  # the resumed run went on: pruned, grown
-        k for k in before if k.startswith("checkpoints/step_")
-    }
-    assert after["train.json"] != before["train.json"]  # train was not killed
-    assert not list(tmp_path.glob(".X*"))  # no lock left
+    after = snapshot(out)  # train went on to its end: its agent and checkpoints
+    for name in (MARKER, "model.zip", "policy.safetensors", "checkpoints/run.json"):
+        assert name in after
+    assert after["train.json"] != before["train.json"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["X", "tiny.yaml"]  # no lock
 
 
 def test_2_4_a_run_killed_between_its_renames_gets_its_results_back(tmp_path):
@@ -503,7 +502,11 @@ def test_7_every_shipped_agent_has_a_documented_retrain_command():
     assert named == {p.name for p in MODELS.iterdir() if p.is_dir()}
 
 
-@pytest.mark.parametrize("command", documented_retrain_commands())
+@pytest.mark.parametrize(
+    "command",
+    documented_retrain_commands(),
+    ids=lambda c: c.split("agents/models/")[1].split()[0],
+)
 def test_7_the_documented_retrain_commands_work_and_leave_no_litter(tmp_path, command):
     pytest.importorskip("stable_baselines3")
     words = shlex.split(command)[1:]
@@ -513,6 +516,7 @@ def test_7_the_documented_retrain_commands_work_and_leave_no_litter(tmp_path, co
     (tmp_path / "tiny.yaml").write_text(config)
     models = tmp_path / "models"
     shutil.copytree(ROOT / shipped, models / shipped.name)  # the shipped folder
+    (models / shipped.name / ".lock").touch()  # as earlier versions left it
     words[words.index("--out") + 1] = str(models / shipped.name)
     words[words.index("--timesteps") + 1] = budget
     code, err = call([*words, "--config", str(tmp_path / "tiny.yaml")])
