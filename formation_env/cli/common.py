@@ -27,6 +27,13 @@ def check_options(
             parser.error(f"--option on scenario {scenario}: {error}")
 
 
+OUT_RULE = (
+    "new, empty, or an earlier output of this command, which it replaces whole "
+    "(a folder of yours, another command's output or an input is refused)"
+)
+"""What ``--out`` may be, for the writers' help texts."""
+
+
 def check_out(
     parser: argparse.ArgumentParser, out: Path, command: str, inputs: Inputs = ()
 ) -> None:

@@ -10,6 +10,7 @@ from ..comparison import DEFAULT_POLICIES, HELD_OUT_SEED_START, compare, update_
 from ..policy import POLICY_SPEC_HELP
 from .arguments import integer_type
 from .common import (
+    OUT_RULE,
     add_trust_argument,
     check_out,
     inputs_of,
@@ -60,7 +61,7 @@ def add_compare_parser(commands: Any) -> None:
         type=Path,
         default=Path("runs/compare"),
         metavar="DIR",
-        help="output directory (default runs/compare)",
+        help=f"output directory: {OUT_RULE} (default runs/compare)",
     )
     cp.add_argument(
         "--optimum",

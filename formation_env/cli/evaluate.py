@@ -14,6 +14,7 @@ from ..files import atomic_write_text
 from ..policy import POLICY_SPEC_HELP
 from .arguments import integer_type
 from .common import (
+    OUT_RULE,
     add_episode_arguments,
     check_options,
     check_out,
@@ -95,7 +96,7 @@ def add_evaluate_parser(commands: Any) -> None:
         type=Path,
         default=Path("runs/evaluate"),
         metavar="DIR",
-        help="output directory (default runs/evaluate)",
+        help=f"output directory: {OUT_RULE} (default runs/evaluate)",
     )
     ev.add_argument(
         "--save-logs", action="store_true", help="also write every episode's log"

@@ -9,7 +9,14 @@ from typing import Any
 from ..evaluation.optimum import DEFAULT_STARTS, episode_optimum, write_optimum
 from ..scenarios import list_scenarios
 from .arguments import add_option_argument, integer_type
-from .common import check_options, check_out, inputs_of, print_files, staged_out
+from .common import (
+    OUT_RULE,
+    check_options,
+    check_out,
+    inputs_of,
+    print_files,
+    staged_out,
+)
 
 OPTIMUM_COMMAND = "formation optimum"
 """The command that marks ``formation optimum``'s outputs."""
@@ -44,7 +51,7 @@ def add_optimum_parser(commands: Any) -> None:
         type=Path,
         default=Path("runs/optimum"),
         metavar="DIR",
-        help="output directory (default runs/optimum)",
+        help=f"output directory: {OUT_RULE} (default runs/optimum)",
     )
     op.add_argument(
         "--starts",

@@ -21,6 +21,7 @@ from ..files import atomic_write_text
 from ..policy import POLICY_SPEC_HELP
 from .arguments import integer_type
 from .common import (
+    OUT_RULE,
     add_episode_arguments,
     check_options,
     check_out,
@@ -106,7 +107,7 @@ def add_run_parser(commands: Any) -> None:
         type=Path,
         default=None,
         metavar="DIR",
-        help="output directory (default runs/<scenario>)",
+        help=f"output directory: {OUT_RULE} (default runs/<scenario>)",
     )
     run.add_argument(
         "--compare",

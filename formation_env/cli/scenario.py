@@ -22,7 +22,7 @@ from ..reference import ReferenceTable
 from ..scenario import Scenario
 from ..scenarios import SCENARIOS, get_scenario, is_scenario_file
 from ..unicycle import PAPER_LIMITS, InputLimits
-from .common import check_out, inputs_of, staged_out
+from .common import OUT_RULE, check_out, inputs_of, staged_out
 
 SHOW_COMMAND = "formation scenario show"
 """The command that marks ``formation scenario show``'s outputs."""
@@ -72,7 +72,11 @@ def add_scenario_parser(commands: Any) -> None:
         )
         if action == "show":
             sub.add_argument(
-                "--out", type=Path, required=True, metavar="DIR", help="output dir"
+                "--out",
+                type=Path,
+                required=True,
+                metavar="DIR",
+                help=f"output directory: {OUT_RULE}",
             )
 
 

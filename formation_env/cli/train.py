@@ -103,7 +103,12 @@ def add_train_parser(commands: Any) -> None:
         "for sb3; for rllib, agent steps (or use --iterations)",
     )
     tr.add_argument(
-        "--out", type=Path, required=True, metavar="DIR", help="output directory"
+        "--out",
+        type=Path,
+        required=True,
+        metavar="DIR",
+        help="output directory: new, empty, or an earlier run's (--resume, "
+        "--overwrite); a folder of yours or another command's output is refused",
     )
     tr.add_argument(
         "--seed", type=integer_type(0), default=0, help="PPO and env seed (default 0)"
