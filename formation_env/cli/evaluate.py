@@ -10,23 +10,29 @@ from typing import Any
 
 from ..env import FormationEnv
 from ..evaluation import evaluate, format_table, save_log, time_per_step, write_rows
-from ..files import atomic_write_text, staged_directory
+from ..files import atomic_write_text
 from ..policy import POLICY_SPEC_HELP
 from .arguments import integer_type
 from .common import (
+    OUT_RULE,
     add_episode_arguments,
     check_options,
     check_out,
+    inputs_of,
     print_files,
     resolve,
     safety_columns,
     settle_note,
+    staged_out,
 )
 from .outputs import distinct_names, write_manifest
 from .scenario import SCENARIO_HELP, scenario_type
 
 MAX_SEEDS = 1_000_000
 """The most seeds ``formation evaluate`` runs per scenario."""
+
+EVALUATE_COMMAND = "formation evaluate"
+"""The command that marks ``formation evaluate``'s outputs."""
 
 SUMMARY_COLUMNS = (
     "policy",
@@ -90,7 +96,7 @@ def add_evaluate_parser(commands: Any) -> None:
         type=Path,
         default=Path("runs/evaluate"),
         metavar="DIR",
-        help="output directory (default runs/evaluate)",
+        help=f"output directory: {OUT_RULE} (default runs/evaluate)",
     )
     ev.add_argument(
         "--save-logs", action="store_true", help="also write every episode's log"
@@ -108,7 +114,8 @@ def evaluate_command(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     """``formation evaluate``."""
     if not 1 <= args.seeds <= MAX_SEEDS:
         parser.error(f"--seeds must be >= 1 and <= {MAX_SEEDS:,}, got {args.seeds}")
-    check_out(parser, args.out)
+    inputs = inputs_of(args.policies, args.scenarios)
+    check_out(parser, args.out, EVALUATE_COMMAND, inputs)
     check_options(parser, args.scenarios, dict(args.options))
     policies = {
         spec: resolve(parser, spec, args.trust_pickles)
@@ -124,10 +131,8 @@ def evaluate_command(args: argparse.Namespace, parser: argparse.ArgumentParser) 
                     "same episode (for a deterministic policy)"
                 )
     try:  # holds --out's lock for its length, and replaces it whole
-        with staged_directory(args.out, "formation evaluate") as stage:
+        with staged_out(parser, args.out, EVALUATE_COMMAND, inputs) as stage:
             result, summary, written = _evaluate_into(args, policies, seeds, stage)
-    except OSError as error:  # a read-only or full disk, a lock held
-        parser.error(f"cannot write --out {args.out}: {error}")
     except EveryEpisodeFailed as failed:  # nothing to score: --out left as it was
         print(f"formation evaluate: error: {failed}", file=sys.stderr)
         return 1

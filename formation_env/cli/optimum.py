@@ -10,7 +10,17 @@ from typing import Any
 from ..evaluation.optimum import DEFAULT_STARTS, episode_optimum, write_optimum
 from ..scenarios import list_scenarios
 from .arguments import add_option_argument, integer_type
-from .common import check_options, check_out, print_files
+from .common import (
+    OUT_RULE,
+    check_options,
+    check_out,
+    inputs_of,
+    print_files,
+    staged_out,
+)
+
+OPTIMUM_COMMAND = "formation optimum"
+"""The command that marks ``formation optimum``'s outputs."""
 
 
 def add_optimum_parser(commands: Any) -> None:
@@ -44,7 +54,7 @@ def add_optimum_parser(commands: Any) -> None:
         type=Path,
         default=Path("runs/optimum"),
         metavar="DIR",
-        help="output directory (default runs/optimum)",
+        help=f"output directory: {OUT_RULE} (default runs/optimum)",
     )
     op.add_argument(
         "--starts",
@@ -68,20 +78,22 @@ def _progress(line: str) -> None:
 
 def optimum_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """``formation optimum``."""
-    check_out(parser, args.out)
+    starts = list(dict.fromkeys(args.starts))
+    inputs = inputs_of(starts)
+    check_out(parser, args.out, OPTIMUM_COMMAND, inputs)
     options = dict(args.options)
     check_options(parser, [args.scenario], options)
-    try:
-        result = episode_optimum(
-            args.scenario,
-            args.seed,
-            options,
-            starts=list(dict.fromkeys(args.starts)),
-            progress=_progress,
-        )
-    except (ValueError, ImportError) as error:
-        parser.error(str(error))
-    files = write_optimum(result, args.out)
+    # the lock and the staging folder first: a place that cannot be written is
+    # refused before the solve, not after it
+    with staged_out(parser, args.out, OPTIMUM_COMMAND, inputs) as stage:
+        try:
+            result = episode_optimum(
+                args.scenario, args.seed, options, starts=starts, progress=_progress
+            )
+        except (ValueError, ImportError) as error:
+            parser.error(str(error))
+        written = write_optimum(result, stage)
+    files = [args.out / Path(p).relative_to(stage) for p in written]
     cells = ", ".join(f"{agent} {value:.6f}" for agent, value in result.J.items())
     print(
         f"J* on {args.scenario} seed {args.seed}: total {result.total:.6f} ({cells}); "
