@@ -1,9 +1,14 @@
 """The built-in scenarios: named builders of ``Scenario``, and their registry.
 
-Every scenario is a named builder with keyword options; ``SCENARIOS`` lists
-them and ``scenario_options(name)`` their options and defaults. A scenario is
-checked when its reference is built: every robot's reference must respect the
-input limits (22), or it is refused with the robot, the time and the excess.
+Every built-in is defined once. The parametric ones (``straight``,
+``circle``, ``s_curve``, ``random``: any size, shape, radius, speed) are
+builders here, their keyword options their signatures; the fixed ones
+(``paper``, ``fig1``) are scenario files in ``scenario_files/``, which
+their builders read, adding only the options ``initial_poses`` and
+``obstacles``. ``SCENARIOS`` lists them and ``scenario_options(name)``
+their options and defaults. A scenario is checked when its reference is
+built: every robot's reference must respect the input limits (22), or it
+is refused with the robot, the time and the excess.
 """
 
 from __future__ import annotations
@@ -36,7 +41,7 @@ from .scenario import (
 )
 from .scenario_file import SCENARIO_FILES, load_scenario
 from .shapes import SHAPES, FormationSchedule, ShapeSwitch, make_shape
-from .unicycle import PAPER_LIMITS, FloatArray, InputLimits
+from .unicycle import PAPER_LIMITS, InputLimits
 
 PAPER_GARDEN = ((2.5, 2.5), (10.5, 2.5), (10.5, 12.0), (2.5, 12.0))
 """The garden of the paper scenario: the rectangle inside the corner the path
@@ -66,11 +71,7 @@ def paper(initial_poses: Any = None, obstacles: Any = (PAPER_GARDEN,)) -> Scenar
         initial_poses: ``(3, 3)`` start poses instead of the paper's.
         obstacles: Polygons (lists of ``(x, y)`` in m); default the garden.
     """
-    scenario = _shipped("paper")
-    poses = scenario.initial_poses
-    if initial_poses is not None:
-        poses = initial_poses_of(initial_poses)
-    return dataclasses.replace(scenario, initial_poses=poses, obstacles=obstacles)
+    return _shipped_with("paper", initial_poses, obstacles)
 
 
 def fig1(initial_poses: Any = None, obstacles: Any = ()) -> Scenario:
@@ -89,11 +90,7 @@ def fig1(initial_poses: Any = None, obstacles: Any = ()) -> Scenario:
         initial_poses: ``(6, 3)`` start poses instead of the file's.
         obstacles: Polygons (lists of ``(x, y)`` in m); default none.
     """
-    scenario = _shipped("fig1")
-    poses = scenario.initial_poses
-    if initial_poses is not None:
-        poses = initial_poses_of(initial_poses)
-    return dataclasses.replace(scenario, initial_poses=poses, obstacles=obstacles)
+    return _shipped_with("fig1", initial_poses, obstacles)
 
 
 @functools.cache
@@ -102,9 +99,19 @@ def _shipped(name: str) -> Scenario:
     return load_scenario(SCENARIO_FILES / f"{name}.yaml", check=False)
 
 
-def collateral_shape(n: int) -> FloatArray:
-    """The paper's collateral shape for ``n`` robots (``R_2`` left, ``R_3`` right)."""
-    return make_shape("collateral", n)
+def _shipped_with(name: str, initial_poses: Any, obstacles: Any) -> Scenario:
+    """The shipped file ``name.yaml`` with its start poses and obstacles replaced.
+
+    Args:
+        name: The file's stem in ``scenario_files/``.
+        initial_poses: Start poses instead of the file's, or None (the file's).
+        obstacles: Polygons (lists of ``(x, y)`` in m) instead of the file's.
+    """
+    scenario = _shipped(name)
+    poses = scenario.initial_poses
+    if initial_poses is not None:
+        poses = initial_poses_of(initial_poses)
+    return dataclasses.replace(scenario, initial_poses=poses, obstacles=obstacles)
 
 
 def _one_shape(
@@ -161,7 +168,9 @@ def straight(
         spacing: The shape's spacing in m.
         speed: Leader reference speed in m/s.
         duration: Episode length in s.
-        graph: Leaders of R2..Rn, 1-based (default: the paper's chain).
+        graph: Leaders of R2..Rn, 1-based, or ``"star"`` (the default: R2
+            SBOC on R1, R3 SSOC on R1 and R2, every later robot SBOC on
+            R1) or ``"chain"`` (Rj SSOC on Rj-2 and Rj-1).
         initial_poses: ``(n, 3)`` start poses (default: the references).
         initial_noise: Start-pose noise stds (m, rad) drawn at each reset.
         obstacles: Static obstacles: polygons, lists of ``(x, y)`` in m.
@@ -217,7 +226,9 @@ def circle(
         radius: Radius of the leader's circle in m.
         speed: Leader reference speed in m/s.
         laps: Number of turns round the circle.
-        graph: Leaders of R2..Rn, 1-based (default: the paper's chain).
+        graph: Leaders of R2..Rn, 1-based, or ``"star"`` (the default: R2
+            SBOC on R1, R3 SSOC on R1 and R2, every later robot SBOC on
+            R1) or ``"chain"`` (Rj SSOC on Rj-2 and Rj-1).
         initial_poses: ``(n, 3)`` start poses (default: the references).
         initial_noise: Start-pose noise stds (m, rad) drawn at each reset.
         obstacles: Static obstacles: polygons, lists of ``(x, y)`` in m.
@@ -274,7 +285,9 @@ def s_curve(
         spacing: The shape's spacing in m.
         radius: Radius of both arcs in m.
         speed: Leader reference speed in m/s.
-        graph: Leaders of R2..Rn, 1-based (default: the paper's chain).
+        graph: Leaders of R2..Rn, 1-based, or ``"star"`` (the default: R2
+            SBOC on R1, R3 SSOC on R1 and R2, every later robot SBOC on
+            R1) or ``"chain"`` (Rj SSOC on Rj-2 and Rj-1).
         initial_poses: ``(n, 3)`` start poses (default: the references).
         initial_noise: Start-pose noise stds (m, rad) drawn at each reset.
         obstacles: Static obstacles: polygons, lists of ``(x, y)`` in m.

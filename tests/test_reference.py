@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import bisect
+import inspect
 import math
 import re
 
@@ -631,3 +632,13 @@ def test_graph_option_of_the_scenarios():
         scenarios.straight(n_robots=3, graph=[[1]])
     with pytest.raises(ValueError, match="n_robots"):
         scenarios.straight(n_robots=1)
+
+
+@pytest.mark.parametrize("name", ["straight", "circle", "s_curve"])
+def test_the_documented_default_graph_is_the_one_built(name):
+    builder = scenarios.SCENARIOS[name].builder
+    doc = inspect.getdoc(builder)
+    graph_doc = doc.split("graph:", 1)[1].split("initial_poses:", 1)[0]
+    default = re.search(r"``\"(\w+)\"`` \(the default", graph_doc)
+    assert default is not None, graph_doc
+    assert builder(n_robots=6).graph == getattr(InteractionGraph, default[1])(6)

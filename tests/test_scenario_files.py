@@ -1,6 +1,8 @@
-"""Scenario files: the shipped ones, the built-ins written as files, bad input."""
+"""Scenario files: the shipped ones, the built-ins defined by files, bad input."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,7 +15,7 @@ from formation_env.scenario_file import SCENARIO_FILES, ScenarioFileError, load_
 SHIPPED = sorted(SCENARIO_FILES.glob("*.yaml"))
 
 
-@pytest.mark.parametrize("name", ["paper", "straight", "circle", "s_curve", "fig1"])
+@pytest.mark.parametrize("name", ["paper", "fig1"])
 def test_builtin_written_as_a_file_is_the_builtin_bit_for_bit(name):
     built = getattr(scenarios, name)()
     read = load_scenario(SCENARIO_FILES / f"{name}.yaml")
@@ -25,6 +27,29 @@ def test_builtin_written_as_a_file_is_the_builtin_bit_for_bit(name):
         built.start_poses(built.reference(0.1), rng_a),
         read.start_poses(read.reference(0.1), rng_b),
     )
+
+
+def test_each_builtin_is_defined_once(monkeypatch):
+    """A built-in is a builder or a shipped file, never both.
+
+    The shipped files named after a built-in are exactly the ones its
+    builder reads; every other built-in is defined by its builder alone.
+    """
+    read: list[str] = []
+
+    def recording(path, *args, **kwargs):
+        read.append(Path(path).stem)
+        return load_scenario(path, *args, **kwargs)
+
+    monkeypatch.setattr(scenarios, "load_scenario", recording)
+    scenarios._shipped.cache_clear()
+    try:
+        for spec in scenarios.SCENARIOS.values():
+            spec.build(np.random.default_rng(0), {})
+    finally:
+        scenarios._shipped.cache_clear()
+    named_files = {path.stem for path in SHIPPED} & set(scenarios.SCENARIOS)
+    assert named_files == set(read) == {"paper", "fig1"}
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=[p.name for p in SHIPPED])
