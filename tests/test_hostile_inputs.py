@@ -377,7 +377,8 @@ def test_onnxruntime_errors_are_one_line(tmp_path, capsys):
     tensors.append(numpy_helper.from_array(np.array([3, 2]), name="three"))
     nodes.append(helper.make_node("Reshape", ["columns", "three"], ["action"]))
     path = _onnx_policy(tmp_path / "bad.onnx", nodes, tensors)
-    argv = ["evaluate", "--policy", str(path), "--seeds", "1", "--out", str(tmp_path)]
+    out = tmp_path / "out"  # apart from the policy (an --out holding it is refused)
+    argv = ["evaluate", "--policy", str(path), "--seeds", "1", "--out", str(out)]
     cli_error(capsys, argv, "onnxruntime failed on 1 observations")
 
 

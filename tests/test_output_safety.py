@@ -257,7 +257,14 @@ def test_2_3_a_run_cannot_take_the_folder_a_training_holds(
 
     monkeypatch.setattr(training, "make_vec_env", meanwhile)
     training.train(
-        "random", 512, out, seed=1, config=tiny_ppo, progress=False, resume=True
+        "random",
+        512,
+        out,
+        seed=1,
+        config=tiny_ppo,
+        progress=False,
+        resume=True,
+        trust_pickles=True,
     )
     for command in ("run", "evaluate"):
         line = refusal(*seen[command], command)

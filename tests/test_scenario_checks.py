@@ -139,11 +139,13 @@ def test_evaluate_when_every_episode_fails_says_why_in_one_line(
         "policy = NaN()\n"
     )
     monkeypatch.chdir(tmp_path)
-    out = tmp_path / "out"
-    out.mkdir()
-    (out / "mine.txt").write_text("kept")
-    argv = ["evaluate", "--policy", "nan_policy:policy", "--scenarios", "straight"]
+    out = tmp_path / "out"  # an earlier evaluate's output, to be left as it was
+    argv = ["evaluate", "--policy", "rhlf", "--scenarios", "straight"]
     argv += ["--seeds", "2", "--option", "max_cycles=5", "--out", str(out)]
+    assert cli.main(argv) == 0
+    earlier = {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    capsys.readouterr()
+    argv[argv.index("rhlf")] = "nan_policy:policy"
     assert cli.main(argv) == 1
     printed = capsys.readouterr()
     assert printed.err.count("\n") == 1, printed.err
@@ -151,7 +153,7 @@ def test_evaluate_when_every_episode_fails_says_why_in_one_line(
     assert "nan_policy:policy on straight seed 0: ValueError:" in printed.err
     assert "with finite entries" in printed.err
     assert "Traceback" not in printed.out + printed.err
-    assert sorted(p.name for p in out.iterdir()) == ["mine.txt"]  # left as it was
+    assert {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()} == earlier
 
 
 # ------------------------------------------------ 6. wrong results accepted
