@@ -234,6 +234,7 @@ MOVED_TO_THE_TOOLS = (
     "load_trained_policy",
     "load_attribute_policy",
     "resolve_policy",
+    "policy_paths",
 )
 """The resolver's names, which earlier versions had here."""
 

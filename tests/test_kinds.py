@@ -20,6 +20,8 @@ import pytest
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("safetensors")
 
+from tiny_recipes import TINY  # noqa: E402
+
 from agents import load_policy  # noqa: E402
 from agents.kinds import KINDS, get_kind, kind_of  # noqa: E402
 from agents.policy import MODELS_DIR  # noqa: E402
@@ -30,38 +32,6 @@ from formation_env.evaluation import (  # noqa: E402
     SHIPPED_AGENTS,
     resolve_policy,
 )
-
-PPO_TINY = """\
-num_formations: 2
-n_steps: 16
-batch_size: 32
-n_epochs: 1
-net_arch: [8]
-prefetch: false
-"""
-
-TINY = {
-    "ppo": (PPO_TINY, 64),
-    "ppo-residual": (PPO_TINY, 64),
-    "gain-schedule": (
-        """\
-hidden: [4]
-scenario_options: [{}]
-bc_episodes: 2
-dagger_rounds: 1
-dagger_episodes: 2
-bc_epochs: 1
-bc_batch: 256
-es_population: 2
-es_episodes: 1
-generations: 1
-eval_every: 1
-validation_seeds: 2
-""",
-        100_000,
-    ),
-}
-"""A tiny recipe and budget per kind: a new kind needs one here too."""
 
 OBS = np.random.default_rng(0).uniform(-0.5, 0.5, size=(3, 5))
 

@@ -51,6 +51,7 @@ from .policies import (
     builtin_policy,
     load_attribute_policy,
     load_trained_policy,
+    policy_paths,
     resolve_policy,
 )
 from .progress import progress_bar, time_per_step
@@ -81,6 +82,7 @@ __all__ = [
     "load_trained_policy",
     "on_limit",
     "pair_label",
+    "policy_paths",
     "policy_name",
     "progress_bar",
     "realism_record",
