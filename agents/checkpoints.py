@@ -27,7 +27,9 @@ import json
 import pickle
 import random
 import re
+import shlex
 import shutil
+import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -78,6 +80,21 @@ def training_folder(
         if state == "ours" and legacy.is_file() and legacy.stat().st_size == 0:
             legacy.unlink()  # the lock file earlier versions left in the folder
         yield state
+
+
+def recorded_command(command: str | None) -> str:
+    """The command line a run records: ``command``, else this process's own."""
+    return command or " ".join(shlex.quote(a) for a in sys.argv)
+
+
+def check_timesteps(timesteps: Any) -> None:
+    """Refuse a budget other than a positive integer (``--timesteps``).
+
+    Raises:
+        ValueError: naming the value.
+    """
+    if not isinstance(timesteps, int) or isinstance(timesteps, bool) or timesteps <= 0:
+        raise ValueError(f"timesteps must be a positive integer, got {timesteps!r}")
 
 
 def clear_earlier_run(

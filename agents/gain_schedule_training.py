@@ -28,7 +28,6 @@ curve (generation, env steps, seconds, validation ratio).
 from __future__ import annotations
 
 import json
-import shlex
 import shutil
 import sys
 import time
@@ -43,7 +42,12 @@ from formation_env.batch_rollout import batch_rollout
 from formation_env.files import atomic_write_text
 from formation_env.reading import shorten
 
-from .checkpoints import clear_earlier_run, training_folder
+from .checkpoints import (
+    check_timesteps,
+    clear_earlier_run,
+    recorded_command,
+    training_folder,
+)
 from .gain_schedule import (
     HEAD_FILE,
     KIND,
@@ -345,8 +349,7 @@ def train(
         raise ValueError(
             f"{KIND} trains on 'random' only (paper is held out), got {scenario!r}"
         )
-    if not isinstance(timesteps, int) or isinstance(timesteps, bool) or timesteps <= 0:
-        raise ValueError(f"timesteps must be a positive integer, got {timesteps!r}")
+    check_timesteps(timesteps)
     if not 0 <= seed <= MAX_RUN_SEED:
         raise ValueError(
             f"{KIND}: seed must be in [0, {MAX_RUN_SEED}] (its training episodes stay "
@@ -357,7 +360,7 @@ def train(
     say = log or (lambda line: print(line, file=sys.stderr))
     cfg = GainScheduleConfig.from_yaml(config if config is not None else CONFIG_FILE)
     out = Path(out)
-    record_command = command or " ".join(shlex.quote(a) for a in sys.argv)
+    record_command = recorded_command(command)
     outputs = [out / n for n in (WEIGHTS_FILE, HEAD_FILE, "train.json", "checkpoints")]
     with training_folder(out, scenario, config):
         clear_earlier_run(out, outputs, overwrite)

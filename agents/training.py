@@ -15,7 +15,6 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import shlex
 import signal
 import sys
 import threading
@@ -37,8 +36,10 @@ from .checkpoints import (
     RUN_FILE,
     RunRecord,
     candidates,
+    check_timesteps,
     clear_earlier_run,
     load_checkpoint,
+    recorded_command,
     save_checkpoint,
     training_folder,
 )
@@ -414,8 +415,7 @@ def train(
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import VecMonitor
 
-    if not isinstance(timesteps, int) or isinstance(timesteps, bool) or timesteps <= 0:
-        raise ValueError(f"timesteps must be a positive integer, got {timesteps!r}")
+    check_timesteps(timesteps)
     if resume and overwrite:
         raise ValueError("--resume carries a run on, --overwrite starts over: not both")
     if resume and not trust_pickles:
@@ -433,7 +433,7 @@ def train(
     }
     out = Path(out)
     checkpoints = out / "checkpoints"
-    record_command = command or " ".join(shlex.quote(a) for a in sys.argv)
+    record_command = recorded_command(command)
     with training_folder(out, scenario, config):
         for folder in (out, checkpoints):
             remove_stale_temporaries(folder)

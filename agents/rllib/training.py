@@ -12,8 +12,6 @@ Needs no Ray to import.
 from __future__ import annotations
 
 import json
-import shlex
-import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -24,7 +22,7 @@ import numpy as np
 
 from formation_env.files import atomic_write_text
 
-from ..checkpoints import training_folder
+from ..checkpoints import recorded_command, training_folder
 from .config import RLlibPPOConfig, build_ppo_config
 from .env import ENV_NAME, POLICY_LAYOUTS, env_order, make_rllib_env, require_rllib
 from .record import RLLIB_POLICY_FILE, describe_agent
@@ -188,7 +186,7 @@ def prepare_training(
         num_env_runners=num_env_runners,
         address=address,
         ppo=ppo,
-        command=command or " ".join(shlex.quote(a) for a in sys.argv),
+        command=recorded_command(command),
     )
 
 
