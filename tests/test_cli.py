@@ -426,3 +426,14 @@ def test_a_settle_time_past_the_end_is_said(tmp_path, capsys):
     argv += ["--animation", "none", "--option", "max_cycles=30", "--settle-time", "1"]
     assert main(argv) == 0
     assert "past the end" not in capsys.readouterr().out
+
+
+def test_the_core_policy_module_names_where_the_resolver_went():
+    import formation_env.policy as core
+
+    with pytest.raises(
+        AttributeError, match="from formation_env.evaluation import resolve_policy"
+    ):
+        core.resolve_policy  # noqa: B018
+    with pytest.raises(AttributeError, match="has no attribute 'bogus'"):
+        core.bogus  # noqa: B018

@@ -25,6 +25,7 @@ from tiny_recipes import TINY  # noqa: E402
 from agents import load_policy  # noqa: E402
 from agents.kinds import KINDS, get_kind, kind_of  # noqa: E402
 from agents.policy import MODELS_DIR  # noqa: E402
+from agents.recipe import CONFIG_DIR  # noqa: E402
 from formation_env.cli import main  # noqa: E402
 from formation_env.evaluation import (  # noqa: E402
     BUILTIN_POLICIES,
@@ -116,10 +117,12 @@ def test_the_policy_help_names_the_baselines_and_the_shipped_agents_apart():
     assert "Shipped agents -- ppo:" in " ".join(help_text.split())
 
 
-def test_every_kind_ships_an_agent_of_its_kind():
+def test_every_kind_ships_an_agent_of_its_kind_and_has_its_recipe():
     assert {p.name for p in MODELS_DIR.iterdir() if p.is_dir()} == set(KINDS)
-    for name in KINDS:
+    for name, kind in KINDS.items():
         assert kind_of(MODELS_DIR / name).name == name
+        if kind.recipe is not None:
+            assert (CONFIG_DIR / kind.recipe).is_file(), kind.recipe
 
 
 def _without(module: str, argv: list[str]) -> subprocess.CompletedProcess[str]:
