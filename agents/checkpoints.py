@@ -17,7 +17,7 @@ the newest; ``run.json`` holds the run's set-up (checked on ``--resume``)
 and the commands that ran it. The three files of a checkpoint are pickles:
 ``formation train --resume`` loads them only with ``--trust-pickles``, for
 a run one made (README, "What is safe to load"); the JSON files are read by
-``formation_env.reading``'s rules.
+``formation_env.storage.reading``'s rules.
 """
 
 from __future__ import annotations
@@ -37,10 +37,10 @@ from typing import Any
 
 import numpy as np
 
-from formation_env.files import atomic_path, atomic_write_text
-from formation_env.output_folder import claimed_output
-from formation_env.reading import InputFileError, load_json, shorten
-from formation_env.scenarios import is_scenario_file
+from formation_env.scenarios.builtin import is_scenario_file
+from formation_env.storage.files import atomic_path, atomic_write_text
+from formation_env.storage.output_folder import claimed_output
+from formation_env.storage.reading import InputFileError, load_json, shorten
 
 KEEP_CHECKPOINTS = 3
 """How many of the newest checkpoints a run keeps."""
@@ -69,7 +69,7 @@ def training_folder(
     ``"absent"``, ``"empty"`` and ``"ours"`` it was (``claimed_output``).
 
     Raises:
-        formation_env.output_folder.OutputRefused: another folder, or another
+        formation_env.storage.output_folder.OutputRefused: another folder, or another
             command holds its lock.
     """
     inputs = [("--config", config)] if config is not None else []

@@ -9,7 +9,7 @@ choice instead: a small ``tanh`` MLP maps the observation to the margins,
 
 and the action is the law (14) with those margins, the switch of section
 3.2, the guard on ``k1`` and the clipping to (22)
-(``formation_env.control.margin_law_row``, the one law of ``rhlf`` and
+(``formation_env.model.control.margin_law_row``, the one law of ``rhlf`` and
 ``rhlf-rh``). Every margin is > 0, so the gains stay inside the feasible
 set (16) and the stability condition (11) holds wherever the input does not
 saturate, as for ``rhlf-rh``; the network only schedules the gains. It
@@ -19,7 +19,7 @@ Inference is numpy and one compiled loop (no torch, no search): a few
 hundredths of a millisecond per control step. The weights are
 ``policy.safetensors`` (raw arrays, read with ``safetensors.numpy``: nothing
 executed) and ``policy.json`` (``"kind": "gain-schedule"``, the layer
-widths); ``agents.gain_schedule_training`` makes them.
+widths); ``formation_env.agents.gain_schedule_training`` makes them.
 """
 
 from __future__ import annotations
@@ -33,11 +33,11 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from formation_env.control import PAPER_GAINS, RHLFGains, margin_law_row
-from formation_env.files import atomic_path, atomic_write_text
+from formation_env.model.control import PAPER_GAINS, RHLFGains, margin_law_row
+from formation_env.model.unicycle import FloatArray
 from formation_env.policy import check_observation
-from formation_env.reading import check_regular_file
-from formation_env.unicycle import FloatArray
+from formation_env.storage.files import atomic_path, atomic_write_text
+from formation_env.storage.reading import check_regular_file
 
 from .network import MAX_WEIGHTS_BYTES
 

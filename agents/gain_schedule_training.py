@@ -1,11 +1,11 @@
 """Training the learned gain schedule (``formation train --kind gain-schedule``).
 
 Two stages, both on ``random`` only (never ``paper``, never the held-out
-seeds of ``formation_env.comparison``):
+seeds of ``formation_env.evaluation.comparison``):
 
 1. **Distillation** (behaviour cloning + DAgger): the network is fitted to
    the margins ``rhlf-rh`` chooses (its receding-horizon search,
-   ``baselines.receding_horizon.plan``), in log space, on the states that
+   ``formation_env.baselines.receding_horizon.plan``), in log space, on the states that
    ``rhlf-rh`` visits and then, for ``dagger_rounds`` rounds, on the states
    the student itself visits, labelled by the same search.
 2. **Evolution strategies on J**: antithetic Gaussian perturbations of the
@@ -38,9 +38,9 @@ from typing import Any
 import numpy as np
 
 from formation_env.batch import BatchedFormationEnv
-from formation_env.batch_rollout import batch_rollout
-from formation_env.files import atomic_write_text
-from formation_env.reading import shorten
+from formation_env.sim.batch_rollout import batch_rollout
+from formation_env.storage.files import atomic_write_text
+from formation_env.storage.reading import shorten
 
 from .checkpoints import (
     check_timesteps,
@@ -69,7 +69,7 @@ CONFIG_FILE = CONFIG_DIR / "gain-schedule.yaml"
 VALIDATION_SEED_START = 500_000_000
 """Validation seeds of ``random`` are ``VALIDATION_SEED_START + k``: far above
 the training seeds and below the held-out seeds of the comparison
-(``formation_env.comparison.HELD_OUT_SEED_START``)."""
+(``formation_env.evaluation.comparison.HELD_OUT_SEED_START``)."""
 
 TRAIN_SEED_STRIDE = 10_000_000
 """Training episodes of run seed ``s`` are seeds ``s * TRAIN_SEED_STRIDE + k``."""
@@ -84,7 +84,7 @@ dagger_rounds * dagger_episodes``; a 3-robot episode is about 110 kB)."""
 
 @dataclass(frozen=True)
 class GainScheduleConfig(Recipe):
-    """The recipe (``GainScheduleConfig.from_yaml(path)``, ``agents.recipe``).
+    """The recipe: ``GainScheduleConfig.from_yaml(path)`` (``agents.recipe``).
 
     Attributes:
         hidden: The network's hidden layer widths.
@@ -227,8 +227,8 @@ def _seed_options(
 
 def teacher_log_margins(obs: np.ndarray) -> np.ndarray:
     """``rhlf-rh``'s chosen margins at ``(N, 5)`` observations, in log space."""
-    from baselines import RHLFPolicy
-    from baselines.receding_horizon import plan
+    from formation_env.baselines import RHLFPolicy
+    from formation_env.baselines.receding_horizon import plan
 
     teacher = RHLFPolicy(mode="receding-horizon")
     return np.log(plan(obs, teacher.gains, teacher.receding_horizon).margins)
@@ -334,7 +334,7 @@ def train(
 ) -> TrainResult:
     """Distil ``rhlf-rh`` into the network, tune it on ``J`` by ES, write the best.
 
-    The arguments are ``agents.training.train``'s (``formation train``);
+    The arguments are ``formation_env.agents.training.train``'s (``formation train``);
     ``timesteps`` caps the ES generations' env steps (one per follower and
     control step), the config's ``generations`` the generations.
 
@@ -378,7 +378,7 @@ def _train(
     command: str,
     say: Any,
 ) -> TrainResult:
-    from baselines import RHLFPolicy
+    from formation_env.baselines import RHLFPolicy
 
     start = time.perf_counter()
     groups = _groups(cfg, extra)

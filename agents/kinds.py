@@ -4,7 +4,8 @@ A kind is what ``formation train --kind`` makes and what the agent's
 ``policy.json`` names in ``"kind"``. ``KINDS`` says, for each, how it is
 trained, loaded and exported and what it needs; ``formation train``,
 ``formation export``, ``formation run`` and ``compare`` (their defaults),
-the ``--policy`` names of the shipped agents and ``agents.load_policy`` all
+the ``--policy`` names of the shipped agents and ``formation_env.agents.load_policy``
+all
 read it. The functions are named by ``module:attribute`` strings and imported
 on use, so importing this module imports no trainer, no torch and no
 stable-baselines3. A new kind is one module (its policy, loader and trainer)
@@ -38,7 +39,7 @@ class AgentKind:
         summary: What the agent is, for help texts.
         load: ``module:attribute`` of ``load(directory) -> policy``.
         train: ``module:attribute`` of the trainer, with
-            ``agents.training.train``'s arguments and result.
+            ``formation_env.agents.training.train``'s arguments and result.
         export: ``module:attribute`` of ``export(policy, path) -> Path``
             (``formation export --onnx``), or None: the kind does not export.
         needs: The modules inference imports (the ``extra`` installs them).
@@ -90,10 +91,10 @@ def _attribute(target: str) -> Any:
 
 
 PPO_NEEDS = ("torch", "safetensors")
-"""What a PPO actor needs for inference (``agents.network``)."""
+"""What a PPO actor needs for inference (``formation_env.agents.network``)."""
 
 PPO_TRAIN_NEEDS = ("torch", "stable_baselines3")
-"""What PPO training needs (``agents.training``)."""
+"""What PPO training needs (``formation_env.agents.training``)."""
 
 KINDS: Mapping[str, AgentKind] = {
     kind.name: kind
@@ -101,17 +102,17 @@ KINDS: Mapping[str, AgentKind] = {
         AgentKind(
             "ppo",
             "a PPO network whose output is the action",
-            load="agents.policy:load_ppo",
-            train="agents.training:train",
-            export="agents.onnx_policy:export_onnx",
+            load="formation_env.agents.policy:load_ppo",
+            train="formation_env.agents.training:train",
+            export="formation_env.agents.onnx_policy:export_onnx",
             needs=PPO_NEEDS,
             train_needs=PPO_TRAIN_NEEDS,
         ),
         AgentKind(
             "ppo-residual",
             "a PPO network whose output is a correction to the RH-LF law's action",
-            load="agents.policy:load_ppo",
-            train="agents.training:train",
+            load="formation_env.agents.policy:load_ppo",
+            train="formation_env.agents.training:train",
             export=None,
             needs=PPO_NEEDS,
             train_needs=PPO_TRAIN_NEEDS,
@@ -120,8 +121,8 @@ KINDS: Mapping[str, AgentKind] = {
             "gain-schedule",
             "the RH-LF law (14) with margins from a network distilled from "
             "rhlf-rh and tuned on J by evolution strategies (no torch at inference)",
-            load="agents.gain_schedule:load_gain_schedule",
-            train="agents.gain_schedule_training:train",
+            load="formation_env.agents.gain_schedule:load_gain_schedule",
+            train="formation_env.agents.gain_schedule_training:train",
             export=None,
             needs=("safetensors",),
             train_needs=("torch", "safetensors"),
@@ -205,7 +206,7 @@ def _load_rllib(directory: Path, trust_pickles: bool) -> Any:
             f"{directory} is an RLlib agent: its checkpoint is a pickle, which "
             "runs code when loaded; load it only if you made it: add "
             "--trust-pickles to the command (in Python, "
-            "agents.load_policy(path, trust_pickles=True))"
+            "formation_env.agents.load_policy(path, trust_pickles=True))"
         )
     from .rllib.loading import load_rllib_policy
 

@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 
 from formation_env.extras import require
-from formation_env.files import atomic_path
-from formation_env.reading import check_regular_file, check_zip_sizes
+from formation_env.storage.files import atomic_path
+from formation_env.storage.reading import check_regular_file, check_zip_sizes
 
 ACTOR_FILE = "policy.safetensors"
 """The actor's weights in an agent's directory."""

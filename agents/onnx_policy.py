@@ -6,7 +6,7 @@ training (``(obs - mean) / sqrt(var + eps)``, clipped), the actor network
 (``tanh`` hidden layers, a linear output), the output bounded to ``[-1, 1]``
 and mapped affinely onto the input limits (22), then clipped to them. A
 robot runs it with onnxruntime (``OnnxPolicy``, or
-``agents.load_policy("FILE.onnx")``): no torch, no stable-baselines3, and
+``formation_env.agents.load_policy("FILE.onnx")``): no torch, no stable-baselines3, and
 nothing in the file is executed but the graph's operators, which must be
 those of a feed-forward network (``ALLOWED_OPERATORS``: no control flow, no
 operator that makes tensors of any size), checked with onnx when the file is
@@ -26,10 +26,10 @@ import numpy as np
 
 from formation_env.actions import ActionMap
 from formation_env.extras import require
-from formation_env.files import atomic_path
+from formation_env.model.unicycle import PAPER_LIMITS, FloatArray, InputLimits
 from formation_env.policy import ArrayPolicy
-from formation_env.reading import read_bytes, shorten
-from formation_env.unicycle import PAPER_LIMITS, FloatArray, InputLimits
+from formation_env.storage.files import atomic_path
+from formation_env.storage.reading import read_bytes, shorten
 
 from .network import MAX_WEIGHTS_BYTES
 
@@ -43,11 +43,12 @@ INPUT, OUTPUT = "observation", "action"
 def export_onnx(
     policy: Any, path: str | Path, limits: InputLimits = PAPER_LIMITS
 ) -> Path:
-    """Write a trained ``ppo`` policy (``agents.load_policy``) as an ONNX file.
+    """Write a trained ``ppo`` policy (``load_policy``) as an ONNX file.
 
     Args:
-        policy: A loaded trained agent: its ``actor`` (``agents.network``) and
-            its ``head`` (normalization and output map, ``agents.policy``).
+        policy: A loaded trained agent: its ``actor`` (``agents.network``)
+            and its ``head`` (normalization and output map,
+            ``agents.policy``).
         path: The ``.onnx`` file to write (atomically).
         limits: The input limits (22) the actions are mapped onto.
 
@@ -63,8 +64,8 @@ def export_onnx(
     head, actor = getattr(policy, "head", None), getattr(policy, "actor", None)
     if head is None or actor is None:
         raise ValueError(
-            f"{policy!r} is not a trained PPO agent (agents.load_policy): it has "
-            "no actor network to export"
+            f"{policy!r} is not a trained PPO agent "
+            "(formation_env.agents.load_policy): it has no actor network to export"
         )
     if head.kind != "ppo":
         raise ValueError(
@@ -347,5 +348,5 @@ class OnnxPolicy(ArrayPolicy):
 
 
 def load_onnx_policy(path: str | Path) -> OnnxPolicy:
-    """The exported follower in ``path`` (``agents.load_policy`` of a ``.onnx``)."""
+    """The exported follower in ``path`` (``load_policy`` of a ``.onnx`` file)."""
     return OnnxPolicy(path)

@@ -1,12 +1,13 @@
 """Trained agents behind the common policy interface (README, "The policy interface").
 
 A trained agent is a directory with ``policy.safetensors`` (the actor's
-weights: raw tensors, no code; ``agents.network``), ``policy.json`` (what the
+weights: raw tensors, no code; ``formation_env.agents.network``), ``policy.json`` (what
+the
 network's output means and the observation normalization statistics),
 ``model.zip`` (the stable-baselines3 PPO model with its optimizer, for
 resuming training only) and, from training, ``train.json`` (the command, seed
 and budget that made it). ``load_ppo(path)`` reads a ``ppo`` or
-``ppo-residual`` agent (``agents.load_policy`` reads every kind): a policy
+``ppo-residual`` agent (``formation_env.agents.load_policy`` reads every kind): a policy
 with ``act(obs (..., 5)) -> (..., 2)`` and ``policy({agent: obs}) -> {agent:
 action}``; it executes nothing from the agent's files (README, "What is safe
 to load").
@@ -22,16 +23,16 @@ from typing import Any, TypeVar
 import numpy as np
 
 from formation_env.actions import ActionMap
-from formation_env.control import PAPER_GAINS, RHLFGains, rhlf_feedback
-from formation_env.files import atomic_write_text
-from formation_env.reading import (
+from formation_env.model.control import PAPER_GAINS, RHLFGains, rhlf_feedback
+from formation_env.model.unicycle import PAPER_LIMITS, FloatArray, InputLimits
+from formation_env.storage.files import atomic_write_text
+from formation_env.storage.reading import (
     InputFileError,
     load_json,
     parse_json,
     read_text,
     shorten,
 )
-from formation_env.unicycle import PAPER_LIMITS, FloatArray, InputLimits
 
 from .network import ACTOR_FILE, ActorNetwork, actor_from_model_zip
 
@@ -203,7 +204,7 @@ class TrainedPolicy:
 def read_head(path: str | Path, head_type: type[Head], label: str) -> Head:
     """A head dataclass from its JSON file (``policy.json``), fields checked.
 
-    The file is read by ``formation_env.reading``'s rules (a regular file of
+    The file is read by ``formation_env.storage.reading``'s rules (a regular file of
     at most 1 MiB, no key twice, bounded nesting and integers). Lists become
     tuples. A file that is not a JSON object, or has an unknown or wrong
     field, is refused naming the file and what was wrong.
@@ -233,7 +234,7 @@ def read_head(path: str | Path, head_type: type[Head], label: str) -> Head:
 def head_kind(directory: str | Path) -> str | None:
     """The ``kind`` that ``DIRECTORY/policy.json`` names, or None.
 
-    None when the file is missing, cannot be read (``formation_env.reading``'s
+    None when the file is missing, cannot be read (``formation_env.storage.reading``'s
     rules: a FIFO or device is not read) or names no kind.
     """
     try:
@@ -282,7 +283,8 @@ def load_ppo(path: str | Path) -> TrainedPolicy:
     ``policy.safetensors`` (or, for an agent without one, from the tensors of
     its ``model.zip``'s ``policy.pth``, read with ``weights_only=True``, the
     pickled entries of ``data`` never deserialized), the head from
-    ``policy.json``. ``agents.load_policy`` loads every kind (``agents.kinds``).
+    ``policy.json``. ``formation_env.agents.load_policy`` loads every kind
+    (``formation_env.agents.kinds``).
 
     Raises:
         FileNotFoundError: the directory or one of its files is missing.

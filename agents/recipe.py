@@ -3,7 +3,7 @@
 A recipe is a YAML file (``agents/config/*.yaml``, ``--config``) read into a
 frozen dataclass of its trainer (``agents.training.TrainConfig``,
 ``agents.gain_schedule_training.GainScheduleConfig``), each a ``Recipe``:
-``from_yaml`` reads the file by ``formation_env.reading``'s rules
+``from_yaml`` reads the file by ``formation_env.storage.reading``'s rules
 (``read_recipe``), refuses a key the dataclass does not have, turns the
 lists of its tuple fields into tuples, and lets the dataclass check the
 values, every error one line naming the file.
@@ -15,7 +15,7 @@ import dataclasses
 from pathlib import Path
 from typing import Any, TypeVar
 
-from formation_env.reading import InputFileError, parse_yaml, read_text, shorten
+from formation_env.storage.reading import InputFileError, parse_yaml, read_text, shorten
 
 CONFIG_DIR = Path(__file__).resolve().parent / "config"
 """The recipes: one per scenario family (``SCENARIO.yaml``) and per kind."""
@@ -87,7 +87,7 @@ def _as_lists(value: Any) -> Any:
 def read_recipe(path: Path) -> dict[str, Any]:
     """The mapping of a hyperparameter file (an empty file: no keys).
 
-    Read by ``formation_env.reading``'s rules: a regular file of at most
+    Read by ``formation_env.storage.reading``'s rules: a regular file of at most
     1 MiB, ``yaml.safe_load``'s rules, no aliases or anchors, no key twice,
     bounded nesting and integers.
 

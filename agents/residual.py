@@ -8,7 +8,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from formation_env.actions import ActionMap
-from formation_env.unicycle import PAPER_LIMITS
+from formation_env.model.unicycle import PAPER_LIMITS
 
 from .policy import PolicyHead
 

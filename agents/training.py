@@ -6,7 +6,8 @@ learning only, rewards) are normalized by ``VecNormalize``; the reported
 metric is always the paper's cost ``J``. Every ``checkpoint_every`` steps the
 model (with its optimizer state), the normalization statistics and the rest
 of the run's state are written to ``OUT/checkpoints`` at a rollout boundary
-(atomically; ``agents.checkpoints``), so ``resume=True`` carries a run killed
+(atomically; ``formation_env.agents.checkpoints``), so ``resume=True`` carries a run
+killed
 at any moment on to the model an uninterrupted run ends in, bit for bit.
 """
 
@@ -25,12 +26,12 @@ from pathlib import Path
 from typing import Any
 
 from formation_env.config import split_options
-from formation_env.files import (
+from formation_env.storage.files import (
     atomic_path,
     atomic_write_text,
     remove_stale_temporaries,
 )
-from formation_env.reading import shorten
+from formation_env.storage.reading import shorten
 
 from .checkpoints import (
     RUN_FILE,
@@ -63,12 +64,12 @@ the rollout buffer holds a row per follower of each (at most 11 followers,
 about 150 MB)."""
 
 
-
 @dataclass(frozen=True)
 class TrainConfig(Recipe):
     """PPO hyperparameters and the training set-up (one YAML file per family).
 
-    ``TrainConfig.from_yaml(path, kind=...)`` reads one (``agents.recipe``).
+    ``TrainConfig.from_yaml(path, kind=...)`` reads one
+    (``formation_env.agents.recipe``).
     """
 
     kind: str = "ppo"
@@ -193,7 +194,7 @@ def latest_checkpoint(directory: Path) -> tuple[int, Path] | None:
     """The step count and path stem of the newest complete checkpoint, if any.
 
     The one ``latest.json`` names if its files are all there, else the
-    newest complete one (``agents.checkpoints.candidates``).
+    newest complete one (``formation_env.agents.checkpoints.candidates``).
     """
     found, _ = candidates(Path(directory))
     return found[0] if found else None
@@ -260,7 +261,7 @@ def make_vec_env(
     ``scenario_options`` may hold env options too (``pose_noise``, ``dt``,
     ...: ``formation_env.config.ENV_OPTIONS``), passed to the env as such.
     """
-    from formation_env.prefetch import PrefetchError
+    from formation_env.sim.prefetch import PrefetchError
 
     from .vec_env import FormationVecEnv
 
@@ -384,7 +385,8 @@ def train(
         out: Output directory: ``policy.safetensors`` and ``policy.json`` (the
             agent), ``model.zip`` (for training on), ``train.json``,
             ``checkpoints/``, ``tensorboard/``. It must be absent, empty or
-            an earlier run's folder (``agents.checkpoints.training_folder``).
+            an earlier run's folder
+            (``formation_env.agents.checkpoints.training_folder``).
         seed: Seeds PPO and the envs.
         config: A hyperparameter YAML file (default ``agents/config/SCENARIO.yaml``).
         resume: Carry on from the newest checkpoint in ``out`` that loads;
@@ -403,7 +405,7 @@ def train(
 
     Raises:
         FileExistsError: ``out`` holds a run (without ``resume``/``overwrite``).
-        formation_env.output_folder.OutputRefused: ``out`` is not a training
+        formation_env.storage.output_folder.OutputRefused: ``out`` is not a training
             run's folder, or another command holds its lock.
         FileNotFoundError: ``resume`` and no checkpoint loads.
         ValueError: a bad config, ``resume`` without ``trust_pickles``, or

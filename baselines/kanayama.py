@@ -7,8 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from formation_env.model.unicycle import PAPER_LIMITS, FloatArray, InputLimits
 from formation_env.policy import ArrayPolicy, check_observation
-from formation_env.unicycle import PAPER_LIMITS, FloatArray, InputLimits
 
 
 @dataclass(frozen=True)

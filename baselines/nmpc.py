@@ -9,7 +9,8 @@ instant (the receding horizon of the paper's Fig. 4, with the input
 sequence itself as the decision, not the gains of (14)).
 
 The prediction is the exact zero-order-hold solution of (6), as
-``baselines.receding_horizon.error_step``: in the robot's body frame at the
+``formation_env.baselines.receding_horizon.error_step``: in the robot's body frame at
+the
 instant, the desired pose moves from the error ``(x_e, y_e, theta_e)`` under
 ``(v_r, omega_r)`` and the robot from the origin under its inputs, both by
 the exact step of (1); the error after each step is (5) between them. The
@@ -27,16 +28,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from formation_env.policy import ArrayPolicy, check_observation
-from formation_env.symbolic import (
+from formation_env.model.symbolic import (
     exact_step,
     require_casadi,
     stage_cost,
     terminal_cost,
     tracking_error,
 )
-from formation_env.tracking import PAPER_WEIGHTS, CostWeights
-from formation_env.unicycle import PAPER_LIMITS, FloatArray, InputLimits
+from formation_env.model.tracking import PAPER_WEIGHTS, CostWeights
+from formation_env.model.unicycle import PAPER_LIMITS, FloatArray, InputLimits
+from formation_env.policy import ArrayPolicy, check_observation
 
 
 @dataclass(frozen=True)
@@ -83,7 +84,7 @@ def horizon_cost(
 
     ``J = g(e_N) + sum_k L(e_k) step`` over ``k = 1 .. N``: the terminal cost
     (12) and the stage cost (13) after each prediction step, as
-    ``baselines.receding_horizon.plan`` prices its candidates.
+    ``formation_env.baselines.receding_horizon.plan`` prices its candidates.
 
     Args:
         inputs: ``(2 N,)`` the inputs ``(v_1, omega_1, v_2, ...)``.

@@ -23,8 +23,8 @@ one ``dt`` both the robot and its desired pose move along circular arcs, and
 the new error is the desired pose seen from the robot's new body frame
 (``error_step``). The search is one compiled loop over robots, candidates
 and prediction steps that calls the one law,
-``formation_env.control.margin_law_row`` (also the env's and the feedback
-mode's), and the one exact step, ``formation_env.unicycle.step_row`` (also
+``formation_env.model.control.margin_law_row`` (also the env's and the feedback
+mode's), and the one exact step, ``formation_env.model.unicycle.step_row`` (also
 the simulator's).
 """
 
@@ -39,7 +39,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
-from formation_env.control import (
+from formation_env.model.control import (
     BRANCH_GUARD,
     BRANCH_RHLF,
     BRANCH_SWITCH,
@@ -47,7 +47,7 @@ from formation_env.control import (
     law_parameters,
     margin_law_row,
 )
-from formation_env.unicycle import FloatArray, step_row, wrap_row
+from formation_env.model.unicycle import FloatArray, step_row, wrap_row
 
 PAPER_MARGINS = (0.1, 0.1, 0.1)
 """The margins of the gains (23) over the bounds (16)."""

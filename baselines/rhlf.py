@@ -4,10 +4,11 @@ Two modes:
 
 * ``"feedback"``: the law (14) with the gains (23), the linear-feedback
   switch of section 3.2 and a guard on ``k1``, clipped to (22)
-  (``formation_env.control.rhlf_feedback``);
+  (``formation_env.model.control.rhlf_feedback``);
 * ``"receding-horizon"``: the paper's Fig. 4 procedure: at each control
   instant the gains inside the feasible set (16) whose predicted closed loop
-  minimizes ``J`` (9) over the horizon ``T`` (``baselines.receding_horizon``),
+  minimizes ``J`` (9) over the horizon ``T``
+  (``formation_env.baselines.receding_horizon``),
   applied for one ``dt``.
 
 Both report per step which branch of the law ran, whether the error lies in
@@ -21,10 +22,10 @@ from typing import Literal, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from formation_env.control import RHLFGains, rhlf_action, rhlf_feedback
+from formation_env.model.control import RHLFGains, rhlf_action, rhlf_feedback
+from formation_env.model.tracking import CostWeights
+from formation_env.model.unicycle import PAPER_LIMITS, FloatArray, InputLimits
 from formation_env.policy import ArrayPolicy, check_observation
-from formation_env.tracking import CostWeights
-from formation_env.unicycle import PAPER_LIMITS, FloatArray, InputLimits
 
 from .receding_horizon import RecedingHorizonConfig, plan
 
@@ -32,7 +33,7 @@ RHLFMode = Literal["feedback", "receding-horizon"]
 MODES: tuple[str, ...] = ("feedback", "receding-horizon")
 
 BRANCH_NAMES = ("rhlf", "switch", "guard")
-"""Names of the branches ``formation_env.control.BRANCH_*`` (0, 1, 2)."""
+"""Names of the branches ``formation_env.model.control.BRANCH_*`` (0, 1, 2)."""
 
 
 class RHLFStep(NamedTuple):
@@ -93,7 +94,7 @@ class RHLFPolicy(ArrayPolicy):
     capped at ``k1_max``. Both inputs are clipped to (22).
 
     Receding-horizon mode: at each step the gains are chosen within (16) by
-    the search of ``baselines.receding_horizon.plan`` (candidates
+    the search of ``formation_env.baselines.receding_horizon.plan`` (candidates
     ``receding_horizon``), which never predicts a larger ``J`` than the gains
     (23).
 

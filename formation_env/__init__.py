@@ -8,17 +8,14 @@ from __future__ import annotations
 
 from typing import Any
 
-from .control import PAPER_GAINS, RHLFGains, rhlf_feedback
 from .env import FormationEnv
-from .geometry import (
+from .model.control import PAPER_GAINS, RHLFGains, rhlf_feedback
+from .model.geometry import (
     formation_parameters,
     sboc_desired_pose,
     ssoc_desired_position,
 )
-from .scenario_file import load_scenario
-from .scenarios import SCENARIOS, Scenario, list_scenarios, scenario_options
-from .simulator import FormationSimulator
-from .tracking import (
+from .model.tracking import (
     PAPER_WEIGHTS,
     CostWeights,
     error_dynamics,
@@ -26,7 +23,16 @@ from .tracking import (
     stage_cost,
     terminal_cost,
 )
-from .unicycle import PAPER_LIMITS, InputLimits, clip_action, unicycle_step, wrap_angle
+from .model.unicycle import (
+    PAPER_LIMITS,
+    InputLimits,
+    clip_action,
+    unicycle_step,
+    wrap_angle,
+)
+from .scenarios.builtin import SCENARIOS, Scenario, list_scenarios, scenario_options
+from .scenarios.file import load_scenario
+from .sim.simulator import FormationSimulator
 
 __all__ = [
     "PAPER_GAINS",

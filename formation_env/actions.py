@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .unicycle import FloatArray, InputLimits
+from .model.unicycle import FloatArray, InputLimits
 
 AGENT_PREFIX = "robot_"
 """Agent names are ``robot_<k>`` for robot ``R_k`` (row ``k - 1``)."""

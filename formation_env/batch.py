@@ -15,7 +15,7 @@ drawing it from its own generator exactly as ``FormationEnv.reset()``
 would. So formation ``b`` seeded with ``s`` runs the same episodes as a
 ``FormationEnv`` reset with ``seed=s``, bit for bit.
 
-numpy and the compiled kernels (``formation_env.kernels``), no torch.
+numpy and the compiled kernels (``formation_env.sim.kernels``), no torch.
 """
 
 from __future__ import annotations
@@ -27,17 +27,17 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from . import kernels
 from .actions import ActionMap, agent_name, agent_rows
 from .config import EnvConfig, OptionsView
-from .episodes import EpisodeSource
-from .layout import OBS_POSITION, OBS_SIZE
-from .prefetch import EpisodePrefetcher, PrefetchError
-from .realism import EpisodeRealism, RealismDraw, episode_realism, sim_realism
-from .reference import ReferenceTable
-from .scenario import Scenario
-from .simulator import FormationSimulator
-from .unicycle import FloatArray
+from .model.unicycle import FloatArray
+from .scenarios.reference import ReferenceTable
+from .scenarios.scenario import Scenario
+from .sim import kernels
+from .sim.episodes import EpisodeSource
+from .sim.layout import OBS_POSITION, OBS_SIZE
+from .sim.prefetch import EpisodePrefetcher, PrefetchError
+from .sim.realism import EpisodeRealism, RealismDraw, episode_realism, sim_realism
+from .sim.simulator import FormationSimulator
 
 COLLECT_EVERY = 16
 """With ``prefetch``: steps between receiving the worker's episodes."""
@@ -97,7 +97,7 @@ class BatchedFormationEnv(OptionsView):
         scenario_options: The scenario's options, or one mapping per formation.
         auto_reset: Start a formation's next episode as soon as one ends.
         prefetch: Draw the next episodes of randomized scenarios ahead, in a
-            worker process (``formation_env.prefetch``): the same episodes,
+            worker process (``formation_env.sim.prefetch``): the same episodes,
             bit for bit, off the stepping process (not with pose or actuator
             noise, which also draw from the formations' generators). Call
             ``close()`` to stop the worker.

@@ -18,10 +18,10 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .control import RHLFGains
-from .realism import REALISM_DEFAULTS, RealismOptions, check_limits, realism_options
-from .tracking import PAPER_WEIGHTS, CostWeights
-from .unicycle import InputLimits
+from .model.control import RHLFGains
+from .model.tracking import PAPER_WEIGHTS, CostWeights
+from .model.unicycle import InputLimits
+from .sim.realism import REALISM_DEFAULTS, RealismOptions, check_limits, realism_options
 
 LEADER_MODES = ("rhlf", "ideal", "agent")
 """How ``R_1`` moves: the RH-LF law on its reference, exactly on it, or by an agent."""

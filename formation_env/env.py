@@ -10,11 +10,11 @@ from pettingzoo import ParallelEnv
 
 from .batch import BatchedFormationEnv
 from .config import ENV_OPTION_NAMES, EnvConfig, OptionsView, split_options
-from .layout import INFO_SIZE, OBS_OMEGA_R, OBS_V_R, info_block, info_dict
-from .scenario import Scenario
-from .scenarios import get_scenario
-from .simulator import FormationSimulator
-from .unicycle import FloatArray
+from .model.unicycle import FloatArray
+from .scenarios.builtin import get_scenario
+from .scenarios.scenario import Scenario
+from .sim.layout import INFO_SIZE, OBS_OMEGA_R, OBS_V_R, info_block, info_dict
+from .sim.simulator import FormationSimulator
 
 ENV_OPTIONS = ENV_OPTION_NAMES
 """The env's own options (any other keyword is a scenario option)."""
@@ -82,8 +82,8 @@ class FormationEnv(OptionsView, ParallelEnv):
 
     ``pose_noise``, ``actuator_noise``, ``delay``, ``robot_limits``,
     ``safety_radius``, ``terminate_on_contact``, ``contact_penalty``,
-    ``avoidance``, ``avoidance_distance``: see ``formation_env.realism``,
-    ``formation_env.obstacles`` and ``formation_env.avoidance``. Noise and
+    ``avoidance``, ``avoidance_distance``: see ``formation_env.sim.realism``,
+    ``formation_env.sim.obstacles`` and ``formation_env.sim.avoidance``. Noise and
     delay change what the agents observe, never the true state, the reward
     or the cost. With ``safety_radius`` the infos also hold
     ``robot_distance``, ``contact`` (and ``obstacle_distance`` where the

@@ -40,10 +40,10 @@ from numpy.typing import NDArray
 from .actions import agent_name
 from .batch import BatchedFormationEnv
 from .config import split_options
-from .control import rhlf_action
 from .env import FormationEnv
-from .layout import INFO_SIZE, info_arrays, info_block
-from .unicycle import FloatArray
+from .model.control import rhlf_action
+from .model.unicycle import FloatArray
+from .sim.layout import INFO_SIZE, info_arrays, info_block
 
 ENV_ID = "formation_env/Follower-v0"
 """The Gymnasium id of ``FollowerEnv`` (and of ``FollowerVectorEnv``)."""
@@ -56,7 +56,7 @@ class OtherRobots:
     """The policy that drives every robot but the learner, on arrays.
 
     ``"rhlf"`` is the RH-LF feedback law (14) with the gains (23) and the
-    env's own law parameters (``formation_env.control``); anything else must
+    env's own law parameters (``formation_env.model.control``); anything else must
     be a policy object with ``act`` (a ``--policy`` spec is resolved by the
     tools first: ``formation_env.evaluation.resolve_policy``).
     """

@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .actions import agent_name
-from .unicycle import FloatArray, wrap_angle
+from .model.unicycle import FloatArray, wrap_angle
 
 Observations = Mapping[str, Any]
 """A PettingZoo observation dict ``{agent: obs (5,)}``."""

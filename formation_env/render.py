@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from .extras import install_hint
-from .unicycle import FloatArray
+from .model.unicycle import FloatArray
 
 
 def require_matplotlib() -> Any:

@@ -26,7 +26,7 @@ API_MODULES = (
     "formation_env.evaluation.policies",
     "baselines",
     "agents",
-    "agents.kinds",
+    "formation_env.agents.kinds",
 )
 """The modules of the API reference (``docs/api/``)."""
 

@@ -15,7 +15,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from formation_env.cli.scenario import draw_paths  # noqa: E402
-from formation_env.scenarios import SCENARIOS  # noqa: E402
+from formation_env.scenarios.builtin import SCENARIOS  # noqa: E402
 
 OUT = Path(__file__).resolve().parents[1] / "docs"
 FIXED = {"paper": 3, "fig1": 6}

@@ -3,9 +3,10 @@
 ``python scripts/learning_curve.py RUN --out docs/learned_follower`` loads
 every validated snapshot of a run that keeps them (``gain-schedule``:
 ``RUN/checkpoints/STAGE_N``, listed with its env steps, wall time and
-validation ratio in ``RUN/train.json``) with ``agents.load_policy``, scores
+validation ratio in ``RUN/train.json``) with ``formation_env.agents.load_policy``,
+scores
 each on ``paper`` (seed 0; only evaluated, never trained on nor selected on;
-``formation_env.batch_rollout.episode_costs``) and writes
+``formation_env.sim.batch_rollout.episode_costs``) and writes
 ``learning_curve.png`` (J on paper and the validation median J / J_rhlf-rh
 against env steps and against wall seconds, the classical controllers as
 lines) and ``learning_curve.json``.
@@ -22,11 +23,11 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from agents import load_policy  # noqa: E402
-from agents.kinds import kind_of  # noqa: E402
-from formation_env.batch_rollout import episode_costs  # noqa: E402
+from formation_env.agents import load_policy  # noqa: E402
+from formation_env.agents.kinds import kind_of  # noqa: E402
 from formation_env.evaluation import resolve_policy  # noqa: E402
-from formation_env.files import atomic_path, atomic_write_text  # noqa: E402
+from formation_env.sim.batch_rollout import episode_costs  # noqa: E402
+from formation_env.storage.files import atomic_path, atomic_write_text  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CLASSICAL = ("rhlf-rh", "kanayama", "nmpc")
@@ -100,9 +101,7 @@ def main() -> None:
             label="kept (best on validation)",
         )
         top.set_ylabel("J on paper (held out)")
-        bottom.plot(
-            x, [e["validation_ratio"] for e in curve], "o-", ms=3, color="C0"
-        )
+        bottom.plot(x, [e["validation_ratio"] for e in curve], "o-", ms=3, color="C0")
         bottom.axhline(1.0, color="C1", ls="--", lw=1)
         bottom.set_ylabel("validation: worst group's median J / J_rhlf-rh")
         bottom.set_xlabel(label)

@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from baselines import RHLFPolicy
+from formation_env.baselines import RHLFPolicy
 from formation_env.evaluation import evaluate
 
 NOISE = (0.0, 0.01, 0.02, 0.05, 0.1)

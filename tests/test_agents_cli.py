@@ -10,11 +10,11 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 import formation_env  # noqa: E402
-from agents import load_policy  # noqa: E402
-from agents.policy import MODELS_DIR  # noqa: E402
+from formation_env.agents import load_policy  # noqa: E402
+from formation_env.agents.policy import MODELS_DIR  # noqa: E402
 from formation_env.cli import main  # noqa: E402
-from formation_env.comparison import README_END, README_START, update_readme  # noqa: E402
 from formation_env.evaluation import run_episode  # noqa: E402
+from formation_env.evaluation.comparison import README_END, README_START, update_readme  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import formation_env as fe
-from formation_env.avoidance import avoidance_override
-from formation_env.obstacles import pack_polygons, polygon_distance
+from formation_env.sim.avoidance import avoidance_override
+from formation_env.sim.obstacles import pack_polygons, polygon_distance
 
 WALL = np.array([[1.0, -1.0], [2.0, -1.0], [2.0, 1.0], [1.0, 1.0]])
 DT = 0.1

@@ -14,7 +14,11 @@ import formation_env as fe
 from formation_env import cli
 from formation_env.batch import BatchedFormationEnv
 from formation_env.evaluation import load_log, run_episode, save_log, write_rows
-from formation_env.files import atomic_open, atomic_write_bytes, atomic_write_text
+from formation_env.storage.files import (
+    atomic_open,
+    atomic_write_bytes,
+    atomic_write_text,
+)
 
 # ------------------------------------------------------------- env options
 
@@ -161,7 +165,7 @@ def test_bad_cli_arguments_say_what_is_allowed(capsys, argv, message):
 
 
 def test_a_refused_cli_run_writes_nothing_and_keeps_what_was_there(tmp_path, capsys):
-    from formation_env.output_folder import MARKER, write_marker
+    from formation_env.storage.output_folder import MARKER, write_marker
 
     out = tmp_path / "run"
     out.mkdir()
@@ -184,8 +188,8 @@ def test_a_refused_cli_run_writes_nothing_and_keeps_what_was_there(tmp_path, cap
 
 def test_corrupt_policy_files_are_refused(tmp_path):
     pytest.importorskip("stable_baselines3")
-    from agents import load_policy
-    from agents.policy import MODELS_DIR
+    from formation_env.agents import load_policy
+    from formation_env.agents.policy import MODELS_DIR
 
     shipped = MODELS_DIR / "ppo"
     cases = {
@@ -238,7 +242,7 @@ def test_corrupt_policy_files_are_refused(tmp_path):
 )
 def test_bad_config_files_are_refused(tmp_path, text, message):
     pytest.importorskip("yaml")
-    from agents.training import TrainConfig
+    from formation_env.agents.training import TrainConfig
 
     path = tmp_path / "config.yaml"
     path.write_text(text)

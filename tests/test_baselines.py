@@ -15,15 +15,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import formation_env as fe
-from baselines import (
+from formation_env.baselines import (
     KanayamaPolicy,
     RecedingHorizonConfig,
     RHLFPolicy,
     in_terminal_region,
     plan,
 )
-from baselines.receding_horizon import PAPER_MARGINS, error_step
-from formation_env.control import (
+from formation_env.baselines.receding_horizon import PAPER_MARGINS, error_step
+from formation_env.model.control import (
     PAPER_GAINS,
     law_parameters,
     law_row,

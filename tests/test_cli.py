@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from baselines import KanayamaPolicy, RHLFPolicy
+from formation_env.baselines import KanayamaPolicy, RHLFPolicy
 from formation_env.cli import COMPARED, main
 from formation_env.evaluation import (
     BUILTIN_POLICIES,
@@ -289,7 +289,7 @@ def test_python_m_runs_the_command():
 
 def test_every_kind_names_an_importable_loader_trainer_and_exporter():
     # The table is module:attribute strings: no import statement checks them.
-    from agents.kinds import KINDS, _attribute
+    from formation_env.agents.kinds import KINDS, _attribute
 
     for kind in KINDS.values():
         for target in (kind.load, kind.train, kind.export):

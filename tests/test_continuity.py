@@ -26,9 +26,9 @@ import pytest
 
 from formation_env.evaluation import resolve_policy
 from formation_env.evaluation.rollout import run_episode
-from formation_env.geometry import COINCIDENT_BAND
-from formation_env.scenario import MIN_START_DISTANCE
-from formation_env.shapes import SHAPES
+from formation_env.model.geometry import COINCIDENT_BAND
+from formation_env.scenarios.scenario import MIN_START_DISTANCE
+from formation_env.scenarios.shapes import SHAPES
 
 BOUND = 6.0
 """Largest allowed ratio of a desired position's step to the motion it follows."""

@@ -13,17 +13,22 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from formation_env import scenarios
-from formation_env.geometry import formation_parameters
-from formation_env.path import _GAUSS_NODES, _GAUSS_WEIGHTS, MAX_PIECE, PiecewiseLinear
-from formation_env.reference import (
+from formation_env.model.geometry import formation_parameters
+from formation_env.model.unicycle import PAPER_LIMITS, InputLimits, wrap_angle
+from formation_env.scenarios import builtin as scenarios
+from formation_env.scenarios.path import (
+    _GAUSS_NODES,
+    _GAUSS_WEIGHTS,
+    MAX_PIECE,
+    PiecewiseLinear,
+)
+from formation_env.scenarios.reference import (
     InteractionGraph,
     LimitViolation,
     check_reference_limits,
     path_reference_table,
     reference_table,
 )
-from formation_env.unicycle import PAPER_LIMITS, InputLimits, wrap_angle
 
 
 def plain_antiderivative(f: PiecewiseLinear, s):

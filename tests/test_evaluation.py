@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import formation_env as fe
-from baselines import KanayamaPolicy, RHLFPolicy
+from formation_env.baselines import KanayamaPolicy, RHLFPolicy
 from formation_env.evaluation import (
     METRICS,
     EpisodeLog,
@@ -24,7 +24,7 @@ from formation_env.evaluation import (
     summarize,
     write_rows,
 )
-from formation_env.unicycle import PAPER_LIMITS
+from formation_env.model.unicycle import PAPER_LIMITS
 
 
 def hand_log() -> EpisodeLog:
@@ -238,7 +238,7 @@ def test_episode_log_files_round_trip(tmp_path):
 
 def test_formation_series_keeps_bearings_near_pi_continuous():
     pytest.importorskip("matplotlib")
-    from formation_env.plotting import formation_series
+    from formation_env.evaluation.plotting import formation_series
 
     log = hand_log()
     log.formation[:, 0, 1] = [np.pi - 0.01, -np.pi + 0.01, np.pi - 0.02, 0, 0]
@@ -253,7 +253,7 @@ def test_figures_and_animation(tmp_path):
     pytest.importorskip("matplotlib")
     from PIL import Image
 
-    from formation_env.plotting import animate, save_figures
+    from formation_env.evaluation.plotting import animate, save_figures
 
     log = run_episode(RHLFPolicy(), "paper", env_options={"max_cycles": 40})
     paths = save_figures(log, tmp_path)
@@ -276,12 +276,14 @@ def test_the_package_imports_without_matplotlib_and_torch():
         "import sys\n"
         "sys.modules['matplotlib'] = None\n"
         "sys.modules['torch'] = None\n"
-        "import formation_env, baselines\n"
-        "import formation_env.evaluation, formation_env.cli, formation_env.plotting\n"
+        "import formation_env\n"
+        "from formation_env import baselines\n"
+        "import formation_env.evaluation, formation_env.cli\n"
+        "import formation_env.evaluation.plotting\n"
         "log = formation_env.evaluation.run_episode(\n"
         "    baselines.RHLFPolicy(), 'paper', env_options={'max_cycles': 3})\n"
         "try:\n"
-        "    formation_env.plotting.plot_paths(log)\n"
+        "    formation_env.evaluation.plotting.plot_paths(log)\n"
         "except ImportError as error:\n"
         "    assert 'pip install -e \".[plots]\"' in str(error), error\n"
         "else:\n"

@@ -9,7 +9,7 @@ from gymnasium.utils.env_checker import check_env, data_equivalence
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import formation_env
-from baselines import KanayamaPolicy
+from formation_env.baselines import KanayamaPolicy
 from formation_env.follower import ENV_ID, FollowerEnv, FollowerVectorEnv
 
 
@@ -37,7 +37,7 @@ def test_make_by_id_and_by_module_qualified_id():
 
 def test_the_learner_is_a_formation_env_agent():
     # The learner driven by the RH-LF law too: FormationEnv's episode, bit for bit.
-    from formation_env.control import rhlf_action
+    from formation_env.model.control import rhlf_action
 
     follower = FollowerEnv("random")
     formation = formation_env.parallel_env("random")

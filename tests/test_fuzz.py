@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 
 import formation_env as fe
 from formation_env.batch import BatchedFormationEnv
-from formation_env.reference import LimitViolation
+from formation_env.scenarios.reference import LimitViolation
 
 SCENARIO_NAMES = ["paper", "straight", "circle", "s_curve", "random"]
 

@@ -19,10 +19,10 @@ from hypothesis import strategies as st
 
 pytest.importorskip("stable_baselines3")
 
-from agents import load_policy  # noqa: E402
-from agents.checkpoints import candidates, read_latest  # noqa: E402
-from agents.network import ACTOR_FILE  # noqa: E402
-from agents.policy import MODELS_DIR  # noqa: E402
+from formation_env.agents import load_policy  # noqa: E402
+from formation_env.agents.checkpoints import candidates, read_latest  # noqa: E402
+from formation_env.agents.network import ACTOR_FILE  # noqa: E402
+from formation_env.agents.policy import MODELS_DIR  # noqa: E402
 from formation_env.cli import main  # noqa: E402
 
 FILES = ("policy.json", ACTOR_FILE, "model.zip")

@@ -19,7 +19,7 @@ import pytest
 pytest.importorskip("torch")
 pytest.importorskip("safetensors")
 
-from agents.gain_schedule import (  # noqa: E402
+from formation_env.agents.gain_schedule import (  # noqa: E402
     HEAD_FILE,
     KIND,
     M_HIGH,
@@ -29,13 +29,13 @@ from agents.gain_schedule import (  # noqa: E402
     law_with_margins,
     load_gain_schedule,
 )
-from agents.gain_schedule_training import (  # noqa: E402
+from formation_env.agents.gain_schedule_training import (  # noqa: E402
     VALIDATION_SEED_START,
     GainScheduleConfig,
 )
-from formation_env.comparison import HELD_OUT_SEED_START  # noqa: E402
-from formation_env.control import margin_law_row, rhlf_action  # noqa: E402
 from formation_env.evaluation import resolve_policy  # noqa: E402
+from formation_env.evaluation.comparison import HELD_OUT_SEED_START  # noqa: E402
+from formation_env.model.control import margin_law_row, rhlf_action  # noqa: E402
 
 TINY = """\
 hidden: [8]

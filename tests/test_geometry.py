@@ -14,7 +14,7 @@ from formation_env import (
     sboc_desired_pose,
     ssoc_desired_position,
 )
-from formation_env.geometry import (
+from formation_env.model.geometry import (
     COINCIDENT_BAND,
     SIDE_BAND,
     reference_sine,

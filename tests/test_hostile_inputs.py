@@ -32,9 +32,9 @@ from formation_env.evaluation import resolve_policy
 
 pytest.importorskip("stable_baselines3")
 
-from agents import load_policy  # noqa: E402
-from agents.network import ACTOR_FILE  # noqa: E402
-from agents.policy import MODELS_DIR  # noqa: E402
+from formation_env.agents import load_policy  # noqa: E402
+from formation_env.agents.network import ACTOR_FILE  # noqa: E402
+from formation_env.agents.policy import MODELS_DIR  # noqa: E402
 
 SCENARIO = (
     "robots: 3\n"
@@ -299,7 +299,7 @@ def test_a_long_scenario_name_is_refused(tmp_path, capsys):
 
 
 def test_a_recipe_too_large_for_memory_is_refused(tmp_path):
-    from agents.training import TrainConfig
+    from formation_env.agents.training import TrainConfig
 
     config = tmp_path / "huge.yaml"
     config.write_text("n_steps: 1000000000\n")
@@ -337,7 +337,7 @@ def test_integers_of_400_digits_are_refused_in_one_line(tmp_path, name, text, re
 
 
 def _read(kind: str, path: Path):
-    from agents.training import TrainConfig
+    from formation_env.agents.training import TrainConfig
 
     if kind == "scenario":
         return fe.load_scenario(path)
@@ -384,7 +384,7 @@ def test_onnxruntime_errors_are_one_line(tmp_path, capsys):
 
 
 def test_an_unhashable_config_key_is_refused_in_one_line(tmp_path):
-    from agents.training import TrainConfig
+    from formation_env.agents.training import TrainConfig
 
     path = tmp_path / "config.yaml"
     path.write_text("? [n_steps, n_epochs]\n: 1\n")
@@ -453,7 +453,7 @@ def test_onnx_outputs_of_another_shape_are_refused(tmp_path, shape):
 def test_gain_schedule_weights_of_another_dtype_are_refused(tmp_path, dtype):
     from safetensors.numpy import load_file, save_file
 
-    from agents.gain_schedule import WEIGHTS_FILE, load_gain_schedule
+    from formation_env.agents.gain_schedule import WEIGHTS_FILE, load_gain_schedule
 
     directory = tmp_path / "gain"
     shutil.copytree(MODELS_DIR / "gain-schedule", directory)

@@ -1,6 +1,6 @@
 """The compiled step kernels against the array functions and independent math.
 
-The kernels (``formation_env.kernels``) evaluate, per robot, the formulas of
+The kernels (``formation_env.sim.kernels``) evaluate, per robot, the formulas of
 the array functions of ``unicycle``, ``geometry`` and ``tracking``; here
 they are held to those functions on random and edge-case input (SSOC with
 coincident leaders, collinear references, disjoint and tangent circles), and
@@ -16,20 +16,20 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from formation_env import kernels
-from formation_env.geometry import (
+from formation_env.model.geometry import (
     formation_parameters,
     sboc_desired_pose,
     ssoc_desired_position,
     ssoc_point_row,
 )
-from formation_env.tracking import CostWeights, kanayama_error, stage_cost
-from formation_env.unicycle import (
+from formation_env.model.tracking import CostWeights, kanayama_error, stage_cost
+from formation_env.model.unicycle import (
     PAPER_LIMITS,
     unicycle_derivative,
     unicycle_step,
     wrap_angle,
 )
+from formation_env.sim import kernels
 
 RNG = np.random.default_rng(20261213)
 

@@ -22,10 +22,10 @@ pytest.importorskip("safetensors")
 
 from tiny_recipes import TINY  # noqa: E402
 
-from agents import load_policy  # noqa: E402
-from agents.kinds import KINDS, get_kind, kind_of  # noqa: E402
-from agents.policy import MODELS_DIR  # noqa: E402
-from agents.recipe import CONFIG_DIR  # noqa: E402
+from formation_env.agents import load_policy  # noqa: E402
+from formation_env.agents.kinds import KINDS, get_kind, kind_of  # noqa: E402
+from formation_env.agents.policy import MODELS_DIR  # noqa: E402
+from formation_env.agents.recipe import CONFIG_DIR  # noqa: E402
 from formation_env.cli import main  # noqa: E402
 from formation_env.evaluation import (  # noqa: E402
     BUILTIN_POLICIES,

@@ -11,7 +11,8 @@ same core and tools (``test_the_layout_page_names_the_core_and_the_tools``).
 Every way of naming a module counts (each edge of a report says which): an
 ``import`` statement at module level, inside a function or under
 ``TYPE_CHECKING``, and a string: ``"module:attribute"`` or a dotted module
-path (the tables of ``agents.kinds`` and of the ``--policy`` resolver, entry
+path (the tables of ``formation_env.agents.kinds`` and of the ``--policy`` resolver,
+entry
 points), or any constant given to ``importlib.import_module`` or
 ``__import__``. The import graph of the three packages has no cycle.
 """
@@ -28,12 +29,7 @@ from typing import NamedTuple
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("formation_env", "baselines", "agents")
-TOOLS = (
-    "formation_env.cli",
-    "formation_env.evaluation",
-    "formation_env.comparison",
-    "formation_env.plotting",
-)
+TOOLS = ("formation_env.cli", "formation_env.evaluation")
 """Tool modules (and packages: their submodules are tools too)."""
 
 
@@ -51,9 +47,22 @@ class Edge(NamedTuple):
         return f"{self.source} -> {self.target} ({where})"
 
 
+INSTALLED_AS = {
+    "baselines": "formation_env.baselines",
+    "agents": "formation_env.agents",
+}
+"""The repository's folders installed under another name (package-dir)."""
+
+
 def module_name(path: Path, root: Path) -> str:
-    """``pkg.mod`` of ``root/pkg/mod.py``; ``pkg`` of ``root/pkg/__init__.py``."""
-    parts = path.relative_to(root).with_suffix("").parts
+    """``pkg.mod`` of ``root/pkg/mod.py``; ``pkg`` of ``root/pkg/__init__.py``.
+
+    The folders ``baselines/`` and ``agents/`` are the packages
+    ``formation_env.baselines`` and ``formation_env.agents``.
+    """
+    parts = list(path.relative_to(root).with_suffix("").parts)
+    if parts[0] in INSTALLED_AS and root == ROOT:
+        parts[0:1] = INSTALLED_AS[parts[0]].split(".")
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
@@ -286,10 +295,18 @@ def is_tool(module: str) -> bool:
     return any(module == t or module.startswith(f"{t}.") for t in TOOLS)
 
 
+def _within(module: str, package: str) -> bool:
+    return module == package or module.startswith(f"{package}.")
+
+
 def is_core(module: str) -> bool:
     """Whether ``module`` is a core module of ``formation_env``."""
     top = module.partition(".")[0]
-    return top == "formation_env" and not is_tool(module)
+    return (
+        top == "formation_env"
+        and not is_tool(module)
+        and not any(_within(module, p) for p in INSTALLED_AS.values())
+    )
 
 
 LAYERS = ("the core", "baselines", "agents", "the tools")
@@ -302,6 +319,9 @@ def layer(module: str) -> int:
         return 0
     if is_tool(module):
         return 3
+    for folder, package in INSTALLED_AS.items():
+        if _within(module, package):
+            return LAYERS.index(folder)
     return LAYERS.index(module.partition(".")[0])
 
 
@@ -376,12 +396,17 @@ def test_the_checker_resolves_imports_and_finds_cycles(tmp_path):
 
 def test_the_project_graph_is_found():
     modules = discover(ROOT, PACKAGES)
-    assert {"formation_env.policy", "formation_env.env", "baselines.rhlf"} <= set(
-        modules
-    )
+    assert {
+        "formation_env.policy",
+        "formation_env.env",
+        "formation_env.baselines.rhlf",
+    } <= set(modules)
     pairs = {(e.source, e.target) for e in import_graph(modules, ROOT)}
-    assert ("baselines.rhlf", "formation_env.policy") in pairs
-    assert ("baselines.rhlf", "formation_env") in pairs  # the package's __init__
+    assert ("formation_env.baselines.rhlf", "formation_env.policy") in pairs
+    assert (
+        "formation_env.agents.gain_schedule_training",
+        "formation_env.baselines",
+    ) in pairs
     assert ("formation_env.evaluation.rollout", "formation_env.env") in pairs
 
 
@@ -469,17 +494,26 @@ def _loaded_after(statement: str, prefixes: Iterable[str]) -> list[str]:
 
 def test_importing_agents_loads_no_tool_and_no_ray():
     loaded = _loaded_after(
-        "import agents",
+        "import formation_env.agents",
         [
             "formation_env.cli",
             "formation_env.evaluation",
-            "formation_env.comparison",
+            "formation_env.evaluation.comparison",
             "ray",
         ],
     )
-    assert not loaded, f"import agents loaded {loaded}"
+    assert not loaded, f"import formation_env.agents loaded {loaded}"
 
 
 def test_importing_the_env_loads_no_torch_baselines_or_agents():
-    loaded = _loaded_after("import formation_env", ["torch", "baselines", "agents"])
+    loaded = _loaded_after(
+        "import formation_env",
+        [
+            "torch",
+            "formation_env.baselines",
+            "formation_env.agents",
+            "baselines",
+            "agents",
+        ],
+    )
     assert not loaded, f"import formation_env loaded {loaded}"

@@ -1,4 +1,4 @@
-"""The named layouts (``formation_env.layout``): each row once, read by name.
+"""The named layouts (``formation_env.sim.layout``): each row once, read by name.
 
 The state block, the reference columns and the info block each have one
 name per block; these tests hold the names to cover their arrays exactly
@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 
 import formation_env as fe
-from formation_env import kernels, layout
 from formation_env.batch import BatchedFormationEnv
 from formation_env.follower import FollowerVectorEnv
+from formation_env.sim import kernels, layout
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGE = ROOT / "formation_env"

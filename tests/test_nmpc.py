@@ -8,15 +8,15 @@ import numpy as np
 import pytest
 
 import formation_env
-from baselines import NMPCConfig, NMPCPolicy, RecedingHorizonConfig, plan
-from formation_env.control import RHLFGains
+from formation_env.baselines import NMPCConfig, NMPCPolicy, RecedingHorizonConfig, plan
 from formation_env.evaluation import resolve_policy
-from formation_env.symbolic import require_casadi
-from formation_env.tracking import PAPER_WEIGHTS, error_dynamics
+from formation_env.model.control import RHLFGains
+from formation_env.model.symbolic import require_casadi
+from formation_env.model.tracking import PAPER_WEIGHTS, error_dynamics
 
 ca = pytest.importorskip("casadi")
 
-from baselines.nmpc import horizon_cost  # noqa: E402
+from formation_env.baselines.nmpc import horizon_cost  # noqa: E402
 
 
 def rk4_horizon_cost(obs, inputs, step, substeps=400):

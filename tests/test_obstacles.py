@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 import formation_env as fe
-from formation_env.obstacles import (
+from formation_env.scenarios.builtin import PAPER_GARDEN
+from formation_env.sim.obstacles import (
     FAR,
     as_polygon,
     as_polygons,
@@ -21,7 +22,6 @@ from formation_env.obstacles import (
     polygon_distance,
     robot_distances,
 )
-from formation_env.scenarios import PAPER_GARDEN
 
 SQUARE = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]])
 # An L: the unit notch [1, 2] x [1, 2] is cut out of the square.

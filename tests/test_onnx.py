@@ -11,8 +11,8 @@ import pytest
 pytest.importorskip("onnxruntime")
 pytest.importorskip("onnx")
 
-from agents import load_policy  # noqa: E402
-from agents.onnx_policy import OnnxPolicy, export_onnx  # noqa: E402
+from formation_env.agents import load_policy  # noqa: E402
+from formation_env.agents.onnx_policy import OnnxPolicy, export_onnx  # noqa: E402
 from formation_env.cli import main  # noqa: E402
 
 

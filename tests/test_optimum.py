@@ -9,8 +9,8 @@ import pytest
 
 import formation_env
 from formation_env.cli import main
-from formation_env.comparison import HELD_OUT_SEED_START, optimum_lines
 from formation_env.evaluation import resolve_policy
+from formation_env.evaluation.comparison import HELD_OUT_SEED_START, optimum_lines
 from formation_env.evaluation.optimum import (
     _smoothed_ssoc,
     desired_poses,
@@ -19,8 +19,8 @@ from formation_env.evaluation.optimum import (
     record_motion,
     rollout,
 )
-from formation_env.geometry import ssoc_desired_position
-from formation_env.layout import STATE_DESIRED
+from formation_env.model.geometry import ssoc_desired_position
+from formation_env.sim.layout import STATE_DESIRED
 
 ca = pytest.importorskip("casadi")
 

@@ -1,7 +1,7 @@
 """No command destroys what the user made: the rule of every output folder.
 
 A command writes only into a folder that is absent, empty, or marked as an
-earlier output of the same command (``formation_env.output_folder``); its
+earlier output of the same command (``formation_env.storage.output_folder``); its
 ``--out`` stays apart from its inputs and the working directory; every
 command that writes a folder holds the same lock, and leaves no lock file;
 a killed swap is restored. A hypothesis suite runs the writers over every
@@ -29,7 +29,7 @@ from hypothesis import strategies as st
 from tiny_recipes import TINY, TINY_PPO
 
 from formation_env.cli import main
-from formation_env.output_folder import MARKER, folder_lock, read_marker
+from formation_env.storage.output_folder import MARKER, folder_lock, read_marker
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "agents" / "models"
@@ -41,7 +41,6 @@ EVALUATE += ["--no-progress", "--option", "max_cycles=3"]
 SHOW = ["scenario", "show", "straight"]
 COMMANDS = {"run": RUN, "evaluate": EVALUATE, "scenario show": SHOW}
 """Quick invocations of the writers, without their ``--out``."""
-
 
 
 def snapshot(root: Path) -> dict[str, object]:
@@ -241,7 +240,7 @@ def tiny_ppo(tmp_path):
 def test_2_3_a_run_cannot_take_the_folder_a_training_holds(
     tmp_path, tiny_ppo, monkeypatch
 ):
-    import agents.training as training
+    import formation_env.agents.training as training
 
     out = tmp_path / "X"
     training.train("random", 256, out, seed=1, config=tiny_ppo, progress=False)
@@ -471,8 +470,6 @@ def test_7_the_shipped_agents_are_marked_as_training_outputs():
     assert folders
     for folder in folders:
         assert read_marker(folder) == {"command": "formation train"}, folder
-
-
 
 
 def documented_retrain_commands() -> list[str]:

@@ -13,7 +13,7 @@ from formation_env.cli import main
 from formation_env.cli.outputs import distinct_names, safe_name
 
 POLICY_FILE = """
-from baselines import RHLFPolicy
+from formation_env.baselines import RHLFPolicy
 
 policy = RHLFPolicy()
 """
@@ -199,7 +199,7 @@ def test_a_run_replaces_an_earlier_runs_files_whole(tmp_path):
 
 def test_a_late_failure_leaves_out_as_it_was(tmp_path, monkeypatch):
     pytest.importorskip("matplotlib")
-    import formation_env.plotting as plotting
+    import formation_env.evaluation.plotting as plotting
 
     out = tmp_path / "out"
     assert main([*RUN, "--out", str(out)]) == 0
@@ -216,7 +216,7 @@ def test_a_late_failure_leaves_out_as_it_was(tmp_path, monkeypatch):
 
 
 def test_a_second_run_on_the_same_out_is_refused(tmp_path, capsys):
-    from formation_env.output_folder import folder_lock
+    from formation_env.storage.output_folder import folder_lock
 
     out = tmp_path / "out"
     with folder_lock(out, "formation run"):
@@ -262,7 +262,7 @@ def test_huge_seed_counts_and_noise_are_refused_by_name(tmp_path, capsys):
 
 def test_a_config_with_a_key_given_twice_is_refused(tmp_path):
     pytest.importorskip("yaml")
-    from agents.training import TrainConfig
+    from formation_env.agents.training import TrainConfig
 
     path = tmp_path / "twice.yaml"
     path.write_text("n_steps: 16\nn_epochs: 1\nn_steps: 32\n")
@@ -272,8 +272,8 @@ def test_a_config_with_a_key_given_twice_is_refused(tmp_path):
 
 def test_compare_keeps_every_figure_under_out(tmp_path):
     pytest.importorskip("matplotlib")
-    from baselines import RHLFPolicy
-    from formation_env.comparison import compare
+    from formation_env.baselines import RHLFPolicy
+    from formation_env.evaluation.comparison import compare
 
     agent = tmp_path / "agent"
     agent.mkdir()
@@ -323,7 +323,7 @@ def test_run_names_a_policy_returning_a_bad_action(tmp_path, monkeypatch, capsys
 
 
 def test_evaluate_replaces_its_out_whole_and_holds_the_lock(tmp_path):
-    from formation_env.output_folder import folder_lock
+    from formation_env.storage.output_folder import folder_lock
 
     out = tmp_path / "e"
     argv = ["evaluate", "--policy", "rhlf", "--out", str(out)]

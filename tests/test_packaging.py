@@ -21,8 +21,12 @@ PACKAGE_DATA = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"][
 ]["package-data"]
 
 
+FOLDERS = {"formation_env": "formation_env", "formation_env.agents": "agents"}
+"""Each package's folder in the repository (``agents/`` is ``formation_env.agents``)."""
+
+
 def _shipped(package: str, folder: str) -> list[str]:
-    base = ROOT / package
+    base = ROOT / FOLDERS[package]
     return sorted(
         str(path.relative_to(base))
         for path in (base / folder).rglob("*")
@@ -32,7 +36,11 @@ def _shipped(package: str, folder: str) -> list[str]:
 
 @pytest.mark.parametrize(
     ("package", "folder"),
-    [("agents", "models"), ("agents", "config"), ("formation_env", "scenario_files")],
+    [
+        ("formation_env.agents", "models"),
+        ("formation_env.agents", "config"),
+        ("formation_env", "scenarios/files"),
+    ],
 )
 def test_every_shipped_file_is_package_data(package, folder):
     files = _shipped(package, folder)

@@ -15,8 +15,8 @@ import pytest
 import formation_env as fe
 from formation_env.batch import BatchedFormationEnv
 from formation_env.config import ENV_OPTION_NAMES, EnvConfig, options_table
-from formation_env.layout import STATE_SIZE_NO_FORMATION
-from formation_env.simulator import FormationSimulator
+from formation_env.sim.layout import STATE_SIZE_NO_FORMATION
+from formation_env.sim.simulator import FormationSimulator
 
 
 def _twins(scenario: str, leader: str, batch: int) -> tuple[FormationSimulator, ...]:

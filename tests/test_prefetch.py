@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from formation_env.batch import BatchedFormationEnv
-from formation_env.episodes import EpisodeSource
-from formation_env.prefetch import EpisodePrefetcher
-from formation_env.unicycle import PAPER_LIMITS
+from formation_env.model.unicycle import PAPER_LIMITS
+from formation_env.sim.episodes import EpisodeSource
+from formation_env.sim.prefetch import EpisodePrefetcher
 
 # Short episodes: many auto-resets in few steps.
 OPTIONS = {"n_robots": 3, "duration": 3.0}
@@ -111,7 +111,7 @@ def test_fixed_scenarios_start_no_worker():
 
 
 def test_tables_too_long_for_a_slot_travel_in_a_file(monkeypatch):
-    from formation_env import prefetch
+    from formation_env.sim import prefetch
 
     create = prefetch.SlotStore.create
 
@@ -180,7 +180,7 @@ def test_other_bit_generators_are_drawn_in_place_and_others_still_prefetch():
 
 def test_training_with_noise_draws_in_place():
     pytest.importorskip("stable_baselines3")
-    from agents.training import TrainConfig, make_vec_env
+    from formation_env.agents.training import TrainConfig, make_vec_env
 
     venv = make_vec_env("random", TrainConfig(), 0, {"noise_range": (0.0, 0.02)})
     assert venv.batch._prefetch is None

@@ -17,7 +17,7 @@ import pytest
 import formation_env as fe
 from formation_env.batch import BatchedFormationEnv
 from formation_env.follower import FollowerVectorEnv
-from formation_env.layout import INFO_KEYS
+from formation_env.sim.layout import INFO_KEYS
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("formation_env", "baselines", "agents")
@@ -30,14 +30,14 @@ NOT_OURS = {
 }
 """The standard library's (argparse) and NamedTuple's own underscored names."""
 SAME_MODULE = {
-    ("formation_env/path.py", "self.turn_rate._piece_of"),
-    ("formation_env/path.py", "self.turn_rate._integral_on"),
-    ("formation_env/reference.py", "graph._pairs"),
-    ("formation_env/reference.py", "graph._ssoc"),
+    ("formation_env/scenarios/path.py", "self.turn_rate._piece_of"),
+    ("formation_env/scenarios/path.py", "self.turn_rate._integral_on"),
+    ("formation_env/scenarios/reference.py", "graph._pairs"),
+    ("formation_env/scenarios/reference.py", "graph._ssoc"),
 }
 """A module's helpers reading its own classes' private names."""
 PENDING = {
-    ("formation_env/prefetch.py", "scenario._tables"),  # Scenario's table cache
+    ("formation_env/sim/prefetch.py", "scenario._tables"),  # Scenario's table cache
     ("agents/checkpoints.py", "formation._formation_seeds"),
     ("agents/checkpoints.py", "residual._obs"),
 }

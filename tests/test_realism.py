@@ -9,8 +9,8 @@ import pytest
 
 import formation_env as fe
 from formation_env.batch import BatchedFormationEnv
-from formation_env.realism import NOISE_CHUNK, NOISE_WIDTH, REALISM_DEFAULTS
-from formation_env.unicycle import InputLimits
+from formation_env.model.unicycle import InputLimits
+from formation_env.sim.realism import NOISE_CHUNK, NOISE_WIDTH, REALISM_DEFAULTS
 
 Q = (0.1, 0.1, 0.05)
 DT = 0.1
@@ -185,7 +185,7 @@ def test_delayed_observations_are_the_old_ones(delay):
 
 
 def test_the_leader_acts_on_delayed_measurements_too():
-    from baselines import RHLFPolicy
+    from formation_env.baselines import RHLFPolicy
     from formation_env.evaluation import run_episode as log
 
     clean = log(RHLFPolicy(), "straight", 0, {"initial_noise": (0.3, 0.3)})
@@ -422,7 +422,7 @@ def test_pettingzoo_api_with_realism(config):
 
 def test_the_sb3_vec_env_passes_the_options_and_marks_contact_ends():
     pytest.importorskip("stable_baselines3")
-    from agents.vec_env import FormationVecEnv
+    from formation_env.agents.vec_env import FormationVecEnv
 
     venv = FormationVecEnv(
         3,

@@ -13,15 +13,15 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import formation_env
-from formation_env import scenarios
-from formation_env.geometry import sboc_desired_pose, ssoc_desired_position
-from formation_env.path import LeaderPath, PiecewiseLinear, ramped_turn_rate
-from formation_env.reference import (
+from formation_env.model.geometry import sboc_desired_pose, ssoc_desired_position
+from formation_env.scenarios import builtin as scenarios
+from formation_env.scenarios.path import LeaderPath, PiecewiseLinear, ramped_turn_rate
+from formation_env.scenarios.reference import (
     InteractionGraph,
     LimitViolation,
     robot_references,
 )
-from formation_env.shapes import (
+from formation_env.scenarios.shapes import (
     FormationSchedule,
     ShapeSwitch,
     make_shape,
@@ -532,7 +532,7 @@ def test_scenarios_breaking_the_limits_are_refused(name, options, monkeypatch):
     assert abs(actual - float(bound)) == pytest.approx(float(excess), abs=2e-4)
     assert float(excess) > 0
     # Through the env: refused where the leader's own reference breaks (22);
-    # a formation that does is fitted (formation_env.fitting) within (22).
+    # a formation that does is fitted (formation_env.scenarios.fitting) within (22).
     leader = table.v_r[:, 0], table.omega_r[:, 0]
     if leader[0].max() > 0.6 or leader[0].min() < 1e-3 or np.abs(leader[1]).max() > 0.5:
         with pytest.raises(ValueError, match=r"robot R1\b"):

@@ -12,7 +12,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from baselines import RHLFPolicy
+from formation_env.baselines import RHLFPolicy
 from formation_env.evaluation import (
     METRICS,
     SAFETY_METRICS,
@@ -23,7 +23,7 @@ from formation_env.evaluation import (
     run_episode,
     save_log,
 )
-from formation_env.unicycle import PAPER_LIMITS
+from formation_env.model.unicycle import PAPER_LIMITS
 
 NOISY = {
     "pose_noise": (0.03, 0.03, 0.02),
@@ -57,7 +57,7 @@ def assert_logs_equal(a: EpisodeLog, b: EpisodeLog) -> None:
 SCRIPT = textwrap.dedent(
     """
     import sys
-    from baselines import RHLFPolicy
+    from formation_env.baselines import RHLFPolicy
     from formation_env.evaluation import run_episode, save_log
     options = {options!r}
     options.pop("noise_range")

@@ -22,8 +22,8 @@ from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv  # noqa:
 from ray.rllib.utils.spaces.space_utils import unsquash_action  # noqa: E402
 
 import formation_env  # noqa: E402
-from agents import rllib  # noqa: E402
-from agents.rllib import (  # noqa: E402
+from formation_env.agents import rllib  # noqa: E402
+from formation_env.agents.rllib import (  # noqa: E402
     RLLIB_POLICY_FILE,
     ActionMap,
     RLlibPolicy,
@@ -291,7 +291,10 @@ def test_action_map_matches_rllib_and_the_env():
 
 
 def test_import_without_ray_names_the_extra(monkeypatch):
-    code = "import sys, agents.rllib; assert 'ray' not in sys.modules, 'ray imported'"
+    code = (
+        "import sys, formation_env.agents.rllib;"
+        "assert 'ray' not in sys.modules, 'ray imported'"
+    )
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
     monkeypatch.setitem(sys.modules, "ray.rllib", None)
     with pytest.raises(ImportError, match=r'pip install -e "\.\[rllib\]"'):

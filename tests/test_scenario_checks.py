@@ -19,11 +19,11 @@ import numpy as np
 import pytest
 
 from formation_env import cli
-from formation_env.path import LeaderPath
-from formation_env.reference import LimitViolation
-from formation_env.scenario import Scenario
-from formation_env.scenario_file import ScenarioFileError, load_scenario
-from formation_env.scenarios import circle, paper, random, straight
+from formation_env.scenarios.builtin import circle, paper, random, straight
+from formation_env.scenarios.file import ScenarioFileError, load_scenario
+from formation_env.scenarios.path import LeaderPath
+from formation_env.scenarios.reference import LimitViolation
+from formation_env.scenarios.scenario import Scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -69,8 +69,8 @@ def test_fit_to_limits_refuses_a_stretch_beyond_the_step_cap_before_allocating()
         """
         import resource
         resource.setrlimit(resource.RLIMIT_AS, (3 << 30, 3 << 30))
-        from formation_env.reference import LimitViolation
-        from formation_env.scenarios import circle
+        from formation_env.scenarios.reference import LimitViolation
+        from formation_env.scenarios.builtin import circle
         try:
             circle(n_robots=12, spacing=1e4)
         except LimitViolation as error:

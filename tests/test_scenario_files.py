@@ -8,9 +8,13 @@ import numpy as np
 import pytest
 
 import formation_env
-from formation_env import scenarios
 from formation_env.cli.app import main
-from formation_env.scenario_file import SCENARIO_FILES, ScenarioFileError, load_scenario
+from formation_env.scenarios import builtin as scenarios
+from formation_env.scenarios.file import (
+    SCENARIO_FILES,
+    ScenarioFileError,
+    load_scenario,
+)
 
 SHIPPED = sorted(SCENARIO_FILES.glob("*.yaml"))
 
@@ -212,7 +216,7 @@ def test_a_bad_field_is_named_with_its_line(tmp_path, old, new, words):
 
 @pytest.mark.parametrize("word", ["star", "chain", None])
 def test_a_graph_by_name(tmp_path, word):
-    from formation_env.reference import InteractionGraph
+    from formation_env.scenarios.reference import InteractionGraph
 
     text = (
         "robots: 5\npath:\n  speed: 0.3\n  segments:\n"

@@ -2,7 +2,7 @@
 
 A scenario that respected (22) before is kept as built (``fitted == (1,
 1)``, its episodes bit for bit: ``tests/test_golden.py``); one that did not
-is stretched (``formation_env.fitting``). The stretch is checked against
+is stretched (``formation_env.scenarios.fitting``). The stretch is checked against
 independent facts: a time scaling multiplies every reference velocity by
 exactly its factor, and a space scaling keeps the path's shape.
 """
@@ -13,11 +13,14 @@ import numpy as np
 import pytest
 
 import formation_env
-from formation_env.fitting import CLEARANCE, stretched
-from formation_env.reference import MIN_REFERENCE_SPEED, check_reference_limits
-from formation_env.scenarios import get_scenario
-from formation_env.shapes import SHAPES
-from formation_env.unicycle import PAPER_LIMITS
+from formation_env.model.unicycle import PAPER_LIMITS
+from formation_env.scenarios.builtin import get_scenario
+from formation_env.scenarios.fitting import CLEARANCE, stretched
+from formation_env.scenarios.reference import (
+    MIN_REFERENCE_SPEED,
+    check_reference_limits,
+)
+from formation_env.scenarios.shapes import SHAPES
 
 FITTED = ("straight", "circle", "s_curve")
 SIZES = range(2, 13)
@@ -70,7 +73,7 @@ def test_time_scaling_multiplies_every_reference_velocity(factor):
     slow = stretched(base, 1.0, factor)
     t = np.linspace(0.0, base.duration, 301)
     a = base.reference(0.1, check=False)
-    from formation_env.reference import robot_velocities
+    from formation_env.scenarios.reference import robot_velocities
 
     fast = robot_velocities(base.path.rates(t), base.schedule.offsets(t))
     late = robot_velocities(
@@ -100,7 +103,7 @@ def test_space_scaling_enlarges_the_path():
 
 def _rms_after(env, settle: float) -> float:
     """RMS position error of every follower after ``settle`` s, RH-LF feedback."""
-    from baselines import RHLFPolicy
+    from formation_env.baselines import RHLFPolicy
 
     policy = RHLFPolicy()
     observations, _ = env.reset(seed=0)

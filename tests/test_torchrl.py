@@ -15,8 +15,8 @@ from tensordict.nn import TensorDictModule  # noqa: E402
 from torchrl.envs.libs.pettingzoo import PettingZooWrapper  # noqa: E402
 from torchrl.envs.utils import check_env_specs  # noqa: E402
 
-import baselines  # noqa: E402
 import formation_env  # noqa: E402
+from formation_env import baselines  # noqa: E402
 from formation_env.evaluation import episode_metrics, run_episode  # noqa: E402
 from formation_env.policy import as_policy  # noqa: E402
 

@@ -9,7 +9,6 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from baselines.receding_horizon import error_step
 from formation_env import (
     PAPER_WEIGHTS,
     CostWeights,
@@ -18,6 +17,7 @@ from formation_env import (
     stage_cost,
     terminal_cost,
 )
+from formation_env.baselines.receding_horizon import error_step
 
 
 def angle_diff(a, b):

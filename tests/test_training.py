@@ -12,9 +12,9 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 import formation_env  # noqa: E402
-from agents import load_policy  # noqa: E402
-from agents.policy import PolicyHead  # noqa: E402
-from agents.training import TrainConfig, latest_checkpoint, train  # noqa: E402
+from formation_env.agents import load_policy  # noqa: E402
+from formation_env.agents.policy import PolicyHead  # noqa: E402
+from formation_env.agents.training import TrainConfig, latest_checkpoint, train  # noqa: E402
 
 RESUME = {"resume": True, "trust_pickles": True}
 """Resume a run made here (its checkpoints are pickles: --trust-pickles)."""
@@ -117,7 +117,7 @@ def test_resume_restores_normalization_and_optimizer(tmp_path):
 
 
 def _dummy_venv():
-    from agents.vec_env import FormationVecEnv
+    from formation_env.agents.vec_env import FormationVecEnv
 
     return FormationVecEnv(1, "random")
 
@@ -157,8 +157,8 @@ def test_ppo_head_maps_outputs_as_the_env_does():
 
 def test_residual_actions_hand_the_wrapped_env_normalized_actions():
     """``ResidualActions`` inverts the env's map of normalized actions."""
-    from agents.residual import ResidualActions
-    from agents.vec_env import FormationVecEnv
+    from formation_env.agents.residual import ResidualActions
+    from formation_env.agents.vec_env import FormationVecEnv
 
     head = PolicyHead(kind="ppo-residual", residual_scale=0.3)
     inner = FormationVecEnv(2, "paper", seed=0)
@@ -181,9 +181,10 @@ def test_residual_actions_hand_the_wrapped_env_normalized_actions():
 def test_import_agents_loads_neither_ray_nor_the_cli():
     """``agents`` (its kinds, its RLlib backend) loads no Ray and no tool."""
     code = (
-        "import sys, agents, agents.kinds, agents.rllib, agents.training\n"
+        "import sys, formation_env.agents, formation_env.agents.kinds\n"
+        "import formation_env.agents.rllib, formation_env.agents.training\n"
         "heavy = ('ray', 'formation_env.cli', 'formation_env.evaluation',\n"
-        "         'formation_env.comparison', 'torch', 'stable_baselines3')\n"
+        "         'torch', 'stable_baselines3')\n"
         "print(sorted(m for m in sys.modules if m.startswith(heavy)))\n"
     )
     run = subprocess.run(

@@ -14,14 +14,14 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from agents.checkpoints import existing_checkpoints, save_checkpoint  # noqa: E402
-from agents.training import (  # noqa: E402
+from formation_env.agents.checkpoints import existing_checkpoints, save_checkpoint  # noqa: E402
+from formation_env.agents.training import (  # noqa: E402
     TrainConfig,  # noqa: E402
     latest_checkpoint,
     make_vec_env,
     train,
 )
-from formation_env.output_folder import DirectoryBusyError, folder_lock  # noqa: E402
+from formation_env.storage.output_folder import DirectoryBusyError, folder_lock  # noqa: E402
 
 TINY = (
     "num_formations: 4\nn_steps: 32\nbatch_size: 64\nn_epochs: 1\ncheckpoint_every: 1\n"
@@ -240,9 +240,9 @@ def test_stale_temporary_files_are_removed_at_the_next_start(tmp_path, config):
 
 
 def test_a_stopped_worker_does_not_keep_close_waiting():
-    from formation_env.episodes import EpisodeSource
-    from formation_env.prefetch import STOP_SECONDS, EpisodePrefetcher
-    from formation_env.unicycle import PAPER_LIMITS
+    from formation_env.model.unicycle import PAPER_LIMITS
+    from formation_env.sim.episodes import EpisodeSource
+    from formation_env.sim.prefetch import STOP_SECONDS, EpisodePrefetcher
 
     source = EpisodeSource("random", {}, 0.05, PAPER_LIMITS)
     prefetcher = EpisodePrefetcher([source])
@@ -289,9 +289,9 @@ def test_a_script_without_the_main_guard_does_not_hang(tmp_path, how):
 def test_a_worker_that_ends_before_sending_anything_is_said_once():
     import numpy as np
 
-    from formation_env.episodes import EpisodeSource
-    from formation_env.prefetch import EpisodePrefetcher
-    from formation_env.unicycle import PAPER_LIMITS
+    from formation_env.model.unicycle import PAPER_LIMITS
+    from formation_env.sim.episodes import EpisodeSource
+    from formation_env.sim.prefetch import EpisodePrefetcher
 
     source = EpisodeSource("random", {}, 0.1, PAPER_LIMITS)
     prefetcher = EpisodePrefetcher([source])

@@ -15,9 +15,9 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from agents import load_policy  # noqa: E402
-from agents.network import ACTOR_FILE, ActorNetwork  # noqa: E402
-from agents.policy import MODELS_DIR, resolve_model_dir  # noqa: E402
+from formation_env.agents import load_policy  # noqa: E402
+from formation_env.agents.network import ACTOR_FILE, ActorNetwork  # noqa: E402
+from formation_env.agents.policy import MODELS_DIR, resolve_model_dir  # noqa: E402
 from formation_env.evaluation import resolve_policy  # noqa: E402
 
 

@@ -16,7 +16,7 @@ from formation_env import (
     unicycle_step,
     wrap_angle,
 )
-from formation_env.unicycle import FLOOR_WRAP_SIZE, sin_ratio, step_row, wrap_row
+from formation_env.model.unicycle import FLOOR_WRAP_SIZE, sin_ratio, step_row, wrap_row
 
 
 def rk4_unicycle(

@@ -17,7 +17,7 @@ from stable_baselines3.common.vec_env import (  # noqa: E402
 )
 
 import formation_env  # noqa: E402
-from agents import FormationVecEnv  # noqa: E402
+from formation_env.agents import FormationVecEnv  # noqa: E402
 
 
 def random_actions(venv, rng):

@@ -1,12 +1,14 @@
 """Multi-agent PPO with Ray RLlib over the formation env, and its trained policies.
 
-* ``agents.rllib.env``: the env creator for RLlib, the policy mappings
+* ``formation_env.agents.rllib.env``: the env creator for RLlib, the policy mappings
   (``policies="shared"`` or ``"per-follower"``) and the env's agent order;
-* ``agents.rllib.config``: the PPO hyperparameters and RLlib's ``PPOConfig``;
-* ``agents.rllib.training``: ``train_rllib``, locally or on a Ray cluster;
-* ``agents.rllib.record``: ``rllib_policy.json``, the description of a
+* ``formation_env.agents.rllib.config``: the PPO hyperparameters and RLlib's
+``PPOConfig``;
+* ``formation_env.agents.rllib.training``: ``train_rllib``, locally or on a Ray cluster;
+* ``formation_env.agents.rllib.record``: ``rllib_policy.json``, the description of a
   trained agent beside RLlib's checkpoint;
-* ``agents.rllib.loading``: ``load_rllib_policy``, a trained agent with the
+* ``formation_env.agents.rllib.loading``: ``load_rllib_policy``, a trained agent with
+the
   common policy interface.
 
 Ray is imported inside the functions only: importing this package needs no
@@ -65,4 +67,3 @@ __all__ = [
     "shared_policy_mapping",
     "train_rllib",
 ]
-

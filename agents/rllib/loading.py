@@ -21,8 +21,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from formation_env import actions as env_actions
+from formation_env.model.unicycle import PAPER_LIMITS, FloatArray, InputLimits
 from formation_env.policy import check_observation
-from formation_env.unicycle import PAPER_LIMITS, FloatArray, InputLimits
 
 from ..network import set_inference_threads
 from .env import env_order, is_agent_name, require_rllib
@@ -243,7 +243,7 @@ def load_rllib_policy(path: str | Path) -> RLlibPolicy:
     Needs Ray RLlib (not a running Ray instance).
 
     Like every policy loaded for inference it sets torch's threads
-    (``agents.network.set_inference_threads``: one, unless
+    (``formation_env.agents.network.set_inference_threads``: one, unless
     ``FORMATION_TORCH_THREADS`` says otherwise).
 
     Raises:

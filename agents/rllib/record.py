@@ -13,7 +13,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from formation_env.reading import parse_json, read_text
+from formation_env.storage.reading import parse_json, read_text
 
 from .config import RLlibPPOConfig
 from .env import policy_mapping

@@ -1,11 +1,12 @@
 """Multi-agent PPO training with Ray RLlib: ``train_rllib`` and its steps.
 
 ``train_rllib`` runs RLlib's PPO (the new API stack: RLModules, Learners,
-EnvRunners) on the env of ``agents.rllib.env``. Sampling runs in the driver
+EnvRunners) on the env of ``formation_env.agents.rllib.env``. Sampling runs in the
+driver
 (``num_env_runners=0``) or in ``K`` Ray actors; with ``address`` the same
 call runs on a Ray cluster. The output directory is an RLlib checkpoint
 (``Algorithm.from_checkpoint`` restores it) with ``rllib_policy.json``
-(``agents.rllib.record``) and ``progress.jsonl`` beside RLlib's files.
+(``formation_env.agents.rllib.record``) and ``progress.jsonl`` beside RLlib's files.
 Needs no Ray to import.
 """
 
@@ -20,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from formation_env.files import atomic_write_text
+from formation_env.storage.files import atomic_write_text
 
 from ..checkpoints import recorded_command, training_folder
 from .config import RLlibPPOConfig, build_ppo_config
@@ -356,7 +357,7 @@ def train_rllib(
         ImportError: Ray RLlib is not installed (the ``rllib`` extra).
         ValueError: a bad budget, layout or option; an ``out`` that is not
             absent, empty or a training run's folder, or that another command
-            holds (``formation_env.output_folder.OutputRefused``).
+            holds (``formation_env.storage.output_folder.OutputRefused``).
         FileExistsError: ``out`` already holds a trained RLlib agent.
     """
     require_rllib()

@@ -10,9 +10,10 @@ import sys
 from collections.abc import Iterator, Sequence
 from typing import Any
 
-from .. import __version__
+from formation_env import __version__
+
 from ..evaluation import BUILTIN_POLICIES, SHIPPED_AGENTS
-from ..scenarios import SCENARIOS
+from ..scenarios.builtin import SCENARIOS
 from .compare import add_compare_parser, compare_command
 from .evaluate import add_evaluate_parser, evaluate_command
 from .export import add_export_parser, export_command

@@ -1,7 +1,7 @@
 """Argument types of the ``formation`` command, shared with the agents' CLIs.
 
 A leaf module: of the project it imports only the leaf
-``formation_env.reading`` (the bounds of a value read from outside), so that
+``formation_env.storage.reading`` (the bounds of a value read from outside), so that
 any command-line front end (``formation``, the RLlib backend of
 ``formation train``) can use it without loading the others.
 """
@@ -13,7 +13,7 @@ import ast
 import math
 from typing import Any
 
-from ..reading import MAX_INTEGER, InputFileError, check_plain, shorten
+from ..storage.reading import MAX_INTEGER, InputFileError, check_plain, shorten
 
 MAX_OPTION_LENGTH = 4096
 """The longest ``--option KEY=VALUE``, characters."""
@@ -22,7 +22,7 @@ MAX_OPTION_LENGTH = 4096
 def parse_option(text: str) -> tuple[str, Any]:
     """``KEY=VALUE`` of ``--option``: VALUE as a Python literal, else as text.
 
-    The literal is held to ``formation_env.reading``'s bounds (nesting,
+    The literal is held to ``formation_env.storage.reading``'s bounds (nesting,
     integers), and the whole option to ``MAX_OPTION_LENGTH`` characters.
     """
     if len(text) > MAX_OPTION_LENGTH:

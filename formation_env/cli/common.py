@@ -16,8 +16,8 @@ from ..evaluation import (
     policy_paths,
     resolve_policy,
 )
-from ..output_folder import Inputs, OutputRefused, check_output, staged_output
-from ..scenarios import is_scenario_file
+from ..scenarios.builtin import is_scenario_file
+from ..storage.output_folder import Inputs, OutputRefused, check_output, staged_output
 from .arguments import add_option_argument, number_type
 
 
@@ -45,7 +45,7 @@ def check_out(
     """Refuse, before anything runs, an ``--out`` the command may not write.
 
     It must be absent, empty or an earlier output of ``command``, and apart
-    from the inputs (``formation_env.output_folder``).
+    from the inputs (``formation_env.storage.output_folder``).
     """
     try:
         check_output(out, command, inputs)

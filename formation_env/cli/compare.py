@@ -6,9 +6,14 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from ..comparison import DEFAULT_POLICIES, HELD_OUT_SEED_START, compare, update_readme
 from ..evaluation import POLICY_SPEC_HELP
-from ..reading import shorten
+from ..evaluation.comparison import (
+    DEFAULT_POLICIES,
+    HELD_OUT_SEED_START,
+    compare,
+    update_readme,
+)
+from ..storage.reading import shorten
 from .arguments import integer_type
 from .common import (
     OUT_RULE,

@@ -17,7 +17,7 @@ from ..evaluation import (
     time_per_step,
     write_rows,
 )
-from ..files import atomic_write_text
+from ..storage.files import atomic_write_text
 from .arguments import integer_type
 from .common import (
     OUT_RULE,

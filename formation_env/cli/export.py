@@ -1,7 +1,7 @@
 """``formation export DIR --onnx FILE``: a trained follower for a robot, as ONNX.
 
 Which kinds export, and how, is the table ``agents.kinds.KINDS``
-(``agents.kinds.export_agent``); the exporter is imported when the command
+(``formation_env.agents.kinds.export_agent``); the exporter is imported when the command
 runs.
 """
 
@@ -11,7 +11,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from agents.kinds import KINDS, export_agent
+from ..agents.kinds import KINDS, export_agent
 
 EXPORTING = [kind.name for kind in KINDS.values() if kind.export is not None]
 """The kinds ``formation export`` writes."""
@@ -25,7 +25,8 @@ def add_export_parser(commands: Any) -> None:
         description="Write the deterministic policy of a trained agent of kind "
         f"{', '.join(EXPORTING)} "
         "(normalization, network, the map onto the limits (22)) as one ONNX "
-        "graph; agents.load_policy('FILE.onnx') runs it with onnxruntime.",
+        "graph; formation_env.agents.load_policy('FILE.onnx') runs it with "
+        "onnxruntime.",
     )
     ex.add_argument(
         "agent", metavar="DIR", help="a trained agent: a directory or a shipped name"
@@ -45,5 +46,8 @@ def export_command(args: argparse.Namespace, parser: argparse.ArgumentParser) ->
         path = export_agent(args.agent, args.onnx)
     except (OSError, ValueError, ImportError) as error:
         parser.error(f"cannot export {args.agent!r}: {error}")
-    print(f"{args.agent} -> {path} (run it with agents.load_policy({str(path)!r}))")
+    print(
+        f"{args.agent} -> {path} (run it with "
+        f"formation_env.agents.load_policy({str(path)!r}))"
+    )
     return 0

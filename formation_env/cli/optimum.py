@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from ..evaluation.optimum import DEFAULT_STARTS, episode_optimum, write_optimum
-from ..scenarios import list_scenarios
+from ..scenarios.builtin import list_scenarios
 from .arguments import add_option_argument, integer_type
 from .common import (
     OUT_RULE,

@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from ..files import atomic_write_text, distinct_names, safe_name
+from ..storage.files import atomic_write_text, distinct_names, safe_name
 
 __all__ = ["distinct_names", "safe_name", "write_manifest"]
 

@@ -2,18 +2,17 @@
 
 ``formation train`` adds ``add_rllib_arguments`` to its parser and calls
 ``run_rllib_training``, which hands the parsed values to
-``agents.rllib.train_rllib`` (Ray is imported there, on use).
+``formation_env.agents.rllib.train_rllib`` (Ray is imported there, on use).
 """
 
 from __future__ import annotations
 
 import argparse
 
-from agents.rllib.config import RLlibPPOConfig
-from agents.rllib.env import POLICY_LAYOUTS
-from agents.rllib.training import train_rllib
-from agents.training import scenario_defaults
-
+from ..agents.rllib.config import RLlibPPOConfig
+from ..agents.rllib.env import POLICY_LAYOUTS
+from ..agents.rllib.training import train_rllib
+from ..agents.training import scenario_defaults
 from .arguments import add_option_argument
 
 

@@ -8,8 +8,7 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from agents.kinds import KINDS
-
+from ..agents.kinds import KINDS
 from ..evaluation import (
     POLICY_SPEC_HELP,
     EpisodeLog,
@@ -20,7 +19,7 @@ from ..evaluation import (
     write_rows,
 )
 from ..extras import install_hint, missing, require
-from ..files import atomic_write_text
+from ..storage.files import atomic_write_text
 from .arguments import integer_type
 from .common import (
     OUT_RULE,
@@ -39,16 +38,14 @@ from .scenario import SCENARIO_HELP, scenario_label, scenario_type
 BASELINES_COMPARED = ("rhlf", "rhlf-rh", "kanayama")
 """The baselines ``formation run`` compares by default (``nmpc`` is slow)."""
 
-LEFT_OUT = {
-    kind.name: kind for kind in KINDS.values() if missing(*kind.needs)
-}
+LEFT_OUT = {kind.name: kind for kind in KINDS.values() if missing(*kind.needs)}
 """The shipped agents whose needs are missing here (then not compared)."""
 
 
 def _default_compared() -> tuple[str, ...]:
     """The policies ``formation run`` compares by default.
 
-    The baselines and the shipped agent of every kind (``agents.kinds``)
+    The baselines and the shipped agent of every kind (``formation_env.agents.kinds``)
     whose needs are installed.
     """
     return (*BASELINES_COMPARED, *(name for name in KINDS if name not in LEFT_OUT))
@@ -225,7 +222,7 @@ def copy_figures(
     parser: argparse.ArgumentParser, out: Path, figures: Path
 ) -> list[Path]:
     """Copy the three figures of ``out`` into ``figures``; the copies."""
-    from ..plotting import FIGURE_FILES
+    from ..evaluation.plotting import FIGURE_FILES
 
     try:
         figures.mkdir(parents=True, exist_ok=True)
@@ -258,7 +255,7 @@ def _write_run(
     )
     print(format_table(rows, [*RUN_COLUMNS, *safety_columns(rows)]))
 
-    from ..plotting import animate, save_figures
+    from ..evaluation.plotting import animate, save_figures
 
     figures = save_figures(log, out)
     written.extend(figures.values())

@@ -18,11 +18,11 @@ from typing import Any
 import numpy as np
 
 from ..config import check_dt
-from ..files import atomic_path
-from ..reference import ReferenceTable
-from ..scenario import Scenario
-from ..scenarios import SCENARIOS, get_scenario, is_scenario_file
-from ..unicycle import PAPER_LIMITS, InputLimits
+from ..model.unicycle import PAPER_LIMITS, InputLimits
+from ..scenarios.builtin import SCENARIOS, get_scenario, is_scenario_file
+from ..scenarios.reference import ReferenceTable
+from ..scenarios.scenario import Scenario
+from ..storage.files import atomic_path
 from .arguments import integer_type
 from .common import OUT_RULE, check_out, inputs_of, staged_out
 

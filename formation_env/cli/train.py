@@ -12,9 +12,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from agents.kinds import KINDS, get_kind
-
-from ..reading import shorten
+from ..agents.kinds import KINDS, get_kind
+from ..storage.reading import shorten
 from .arguments import add_option_argument, integer_type
 from .common import check_options
 from .rllib import add_rllib_arguments, run_rllib_training
@@ -42,7 +41,8 @@ def add_train_parser(commands: Any) -> None:
         description="Train one policy shared by every follower on the batched "
         f"env, of a kind of agent ({', '.join(KINDS)}). Writes to --out: "
         "policy.safetensors and policy.json (load with --policy DIR or "
-        "agents.load_policy), train.json (the command, seed and budget) and "
+        "formation_env.agents.load_policy), train.json (the command, seed and "
+        "budget) and "
         "checkpoints/; for PPO also model.zip (the model with its optimizer) and "
         "tensorboard/, and --resume carries a killed run on from its last "
         "checkpoint to the same total. Hyperparameters come from --config, else "
@@ -59,9 +59,7 @@ def add_train_parser(commands: Any) -> None:
         "RLlib's multi-agent PPO, locally or on a cluster (the rllib extra) "
         "(default sb3)",
     )
-    tr.add_argument(
-        "--kind", choices=tuple(KINDS), default=None, help=kind_help()
-    )
+    tr.add_argument("--kind", choices=tuple(KINDS), default=None, help=kind_help())
     tr.add_argument(
         "--scenario",
         default="random",

@@ -20,10 +20,10 @@ from typing import Any
 
 import numpy as np
 
-from ..files import atomic_open, atomic_write_text
-from ..reading import parse_json, read_text
-from ..realism import REALISM_DEFAULTS, RealismOptions
-from ..unicycle import FloatArray, InputLimits
+from ..model.unicycle import FloatArray, InputLimits
+from ..sim.realism import REALISM_DEFAULTS, RealismOptions
+from ..storage.files import atomic_open, atomic_write_text
+from ..storage.reading import parse_json, read_text
 
 MAX_LOG_BYTES = 1 << 30
 """The largest episode log ``load_log`` reads, bytes (1 GiB)."""
@@ -267,7 +267,7 @@ def save_log(log: EpisodeLog, path_stem: str | Path) -> tuple[Path, Path]:
 def load_log(path: str | Path) -> EpisodeLog:
     """Read an episode log written by ``save_log`` (its JSON file).
 
-    Read by ``formation_env.reading``'s rules: a regular file of at most
+    Read by ``formation_env.storage.reading``'s rules: a regular file of at most
     ``MAX_LOG_BYTES``, no key twice, bounded nesting and integers.
 
     Raises:

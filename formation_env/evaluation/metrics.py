@@ -41,8 +41,8 @@ from typing import Any
 
 import numpy as np
 
-from ..obstacles import contacts, nearest_obstacle, nearest_robot, pack_polygons
-from ..unicycle import FloatArray, InputLimits
+from ..model.unicycle import FloatArray, InputLimits
+from ..sim.obstacles import contacts, nearest_obstacle, nearest_robot, pack_polygons
 from .log import EpisodeLog
 
 METRICS = (

@@ -44,15 +44,16 @@ import numpy as np
 
 from ..config import RealismOptions
 from ..env import FormationEnv
-from ..files import atomic_write_bytes, atomic_write_text
-from ..geometry import (
+from ..model.geometry import (
     COINCIDENT_BAND,
     SIDE_BAND,
     TANGENT_BAND,
     sboc_desired_pose,
     ssoc_desired_position,
 )
-from ..layout import (
+from ..model.symbolic import cost_function, require_casadi, step_function
+from ..model.unicycle import FloatArray, unicycle_step
+from ..sim.layout import (
     GRAPH_FIRST,
     GRAPH_SECOND,
     GRAPH_SSOC,
@@ -62,8 +63,7 @@ from ..layout import (
     REF_SEPARATION2,
     STATE_ROWS,
 )
-from ..symbolic import cost_function, require_casadi, step_function
-from ..unicycle import FloatArray, unicycle_step
+from ..storage.files import atomic_write_bytes, atomic_write_text
 from .policies import resolve_policy
 
 DEFAULT_STARTS = ("rhlf", "rhlf-rh", "kanayama", "hold")

@@ -8,7 +8,7 @@ the interface) and resolve nothing. A spec is one of:
 * a name of ``NAMED_POLICIES``: a baseline (``BUILTIN_POLICIES``: ``rhlf``,
   ``rhlf-rh``, ``kanayama``, ``nmpc``) or a shipped agent (``SHIPPED_AGENTS``:
   one per kind of ``agents.kinds.KINDS``, ``agents/models/NAME``);
-* the path of a trained agent (``agents.load_policy``, whatever its kind);
+* the path of a trained agent (``formation_env.agents.load_policy``, whatever its kind);
 * ``module:attribute`` or ``path/to/file.py:attribute``: a policy object, a
   class or a factory; nothing that is not a policy is called.
 
@@ -29,11 +29,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agents import load_policy as load_agent
-from agents.kinds import KINDS
-
+from ..agents import load_policy as load_agent
+from ..agents.kinds import KINDS
 from ..policy import ArrayPolicy, as_policy
-from ..reading import read_text
+from ..storage.reading import read_text
 
 
 @dataclass(frozen=True)
@@ -49,25 +48,25 @@ class NamedPolicy:
     kwargs: Mapping[str, Any] = field(default_factory=dict)
 
 
-TRAINED_AGENT_LOADER = "agents:load_policy"
+TRAINED_AGENT_LOADER = "formation_env.agents:load_policy"
 """The factory of a trained agent: called with its directory (or shipped name)."""
 
 BASELINES: dict[str, NamedPolicy] = {
     "rhlf": NamedPolicy(
-        "baselines:RHLFPolicy",
+        "formation_env.baselines:RHLFPolicy",
         "the paper's RH-LF feedback law (14)/(23) (baselines.RHLFPolicy)",
     ),
     "rhlf-rh": NamedPolicy(
-        "baselines:RHLFPolicy",
+        "formation_env.baselines:RHLFPolicy",
         "RH-LF in receding-horizon mode, the paper's Fig. 4 procedure",
         kwargs={"mode": "receding-horizon"},
     ),
     "kanayama": NamedPolicy(
-        "baselines:KanayamaPolicy",
+        "formation_env.baselines:KanayamaPolicy",
         "Kanayama et al. (1990) tracking law (baselines.KanayamaPolicy)",
     ),
     "nmpc": NamedPolicy(
-        "baselines:NMPCPolicy",
+        "formation_env.baselines:NMPCPolicy",
         "nonlinear MPC of (9), (12), (13) under (6) and (22), by IPOPT "
         "(baselines.NMPCPolicy; the mpc extra)",
     ),
@@ -99,14 +98,15 @@ SHIPPED_AGENTS: dict[str, str] = {
     for name, entry in NAMED_POLICIES.items()
     if name not in BASELINES
 }
-"""Trained agents that ship with the package, loaded by ``agents.load_policy``."""
+"""Trained agents shipped with the package (``formation_env.agents.load_policy``)."""
 
 POLICY_SPEC_HELP = (
     "a baseline: "
     + ", ".join(BUILTIN_POLICIES)
     + "; a shipped agent: "
     + ", ".join(SHIPPED_AGENTS)
-    + "; the path of a trained agent (a directory, loaded by agents.load_policy); "
+    + "; the path of a trained agent (a directory, loaded by "
+    "formation_env.agents.load_policy); "
     "or module:attribute (also path/to/file.py:attribute) naming a policy "
     "object with act/__call__, or a factory returning one"
 )
@@ -128,10 +128,8 @@ def builtin_policy(name: str) -> ArrayPolicy:
     return policy
 
 
-def load_trained_policy(
-    path: str | Path, trust_pickles: bool = False
-) -> Any:
-    """A trained agent from ``path`` (or a shipped name), by ``agents.load_policy``.
+def load_trained_policy(path: str | Path, trust_pickles: bool = False) -> Any:
+    """A trained agent from ``path`` or a shipped name (``agents.load_policy``).
 
     ``trust_pickles`` lets an RLlib agent (a pickled checkpoint, which runs
     code when loaded) load: only for an agent one made oneself.
@@ -313,7 +311,7 @@ def resolve_policy(spec: str, trust_pickles: bool = False) -> Any:
         spec: A name of ``NAMED_POLICIES`` (the baselines ``rhlf``,
             ``rhlf-rh``, ``kanayama``, ``nmpc``; the shipped agents, one per
             kind), the path of a trained agent (loaded by
-            ``agents.load_policy``), or ``module:attribute``.
+            ``formation_env.agents.load_policy``), or ``module:attribute``.
         trust_pickles: Let a path to an RLlib agent (pickles: code runs on
             load) load; only for agents one made (``--trust-pickles``).
 

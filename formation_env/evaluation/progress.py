@@ -7,8 +7,8 @@ from typing import Any
 
 import numpy as np
 
+from ..model.unicycle import wrap_angle
 from ..policy import as_policy
-from ..unicycle import wrap_angle
 
 
 class _NoBar:

@@ -13,7 +13,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from ..files import atomic_open, atomic_write_text
+from ..storage.files import atomic_open, atomic_write_text
 
 
 def _json_value(value: Any) -> Any:

@@ -29,14 +29,15 @@ def ppo_figures(formations: int, timesteps: int, repeats: int) -> dict[str, Any]
     profiled run, as a long training run goes on.
 
     Raises:
-        NotMeasured: stable-baselines3 / torch / ``agents.vec_env`` missing.
+        NotMeasured: stable-baselines3 / torch / ``formation_env.agents.vec_env``
+        missing.
     """
     try:
         import torch
         from stable_baselines3 import PPO
         from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-        from agents.vec_env import FormationVecEnv
+        from formation_env.agents.vec_env import FormationVecEnv
     except ImportError as error:
         raise NotMeasured(
             f"{reason_of(error)} (the rl extra: stable-baselines3, torch)"

@@ -32,7 +32,7 @@ def rhlf_setup(batch: int) -> Setup:
     """RH-LF feedback law (eq. 14, gains 23, switch, clipping) actions/s."""
 
     def setup() -> tuple[Callable[[int], Any], float]:
-        from formation_env.control import rhlf_feedback
+        from formation_env.model.control import rhlf_feedback
 
         obs = observations(batch)
         return (lambda _: rhlf_feedback(obs)), float(batch)
@@ -44,7 +44,7 @@ def rhlf_policy_setup(batch: int) -> Setup:
     """``baselines.RHLFPolicy("feedback").act`` (with its input checks)."""
 
     def setup() -> tuple[Callable[[int], Any], float]:
-        from baselines import RHLFPolicy
+        from formation_env.baselines import RHLFPolicy
 
         policy = RHLFPolicy("feedback")
         obs = observations(batch)

@@ -41,19 +41,19 @@ POLICIES = ("rhlf", "rhlf-rh", "kanayama", "ppo")
 def make_policy(name: str) -> Any:
     """The policies of the goldens, by name."""
     if name == "rhlf":
-        from baselines import RHLFPolicy
+        from formation_env.baselines import RHLFPolicy
 
         return RHLFPolicy()
     if name == "rhlf-rh":
-        from baselines import RHLFPolicy
+        from formation_env.baselines import RHLFPolicy
 
         return RHLFPolicy(mode="receding-horizon")
     if name == "kanayama":
-        from baselines import KanayamaPolicy
+        from formation_env.baselines import KanayamaPolicy
 
         return KanayamaPolicy()
     if name in ("ppo", "ppo-residual"):
-        from agents import load_policy
+        from formation_env.agents import load_policy
 
         return load_policy(name)
     raise ValueError(name)

@@ -18,7 +18,7 @@ builders and the episode optimum):
   which ``kernels.agent_outputs`` copies into ``(B, m, INFO_SIZE)``;
   ``info_dict`` and ``info_arrays`` build the dicts from it.
 
-The compiled kernels (``formation_env.kernels``) take these as constants
+The compiled kernels (``formation_env.sim.kernels``) take these as constants
 when they compile. numba's on-disk cache watches ``kernels.py`` alone, so
 after changing a number here delete the cache
 (``formation_env/__pycache__/kernels.*.nb?``); ``tests/test_layout.py``
@@ -32,7 +32,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from .unicycle import FloatArray
+from ..model.unicycle import FloatArray
 
 # ------------------------------------------------------- reference columns
 

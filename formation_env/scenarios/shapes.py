@@ -15,7 +15,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .unicycle import FloatArray
+from ..model.unicycle import FloatArray
 
 
 def collateral(n: int, spacing: float = 1.0) -> FloatArray:

@@ -23,7 +23,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .unicycle import FloatArray
+from ..model.unicycle import FloatArray
 
 FAR = 1e6
 """Distance (m) reported to a padded (absent) obstacle: finite, beyond any scene."""

@@ -18,10 +18,10 @@ from typing import NamedTuple, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
-from .geometry import formation_parameters, reference_sine
+from ..model.geometry import formation_parameters, reference_sine
+from ..model.unicycle import FloatArray, InputLimits, wrap_angle
 from .path import LeaderMotion, LeaderPath, LeaderRates
 from .shapes import FormationSchedule, Offsets
-from .unicycle import FloatArray, InputLimits, wrap_angle
 
 _ScalarT = TypeVar("_ScalarT", bound=np.generic)
 

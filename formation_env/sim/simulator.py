@@ -7,13 +7,13 @@ named stages, as in MPE2's ``World.step``:
    observation with ``leader="rhlf"``; its reference velocities with
    ``"ideal"``; the agent's action with ``"agent"``);
 2. **limits**: every action clipped to its robot's input limits (22);
-3. **avoidance**: the A3 layer (``formation_env.avoidance``) overrides
+3. **avoidance**: the A3 layer (``formation_env.sim.avoidance``) overrides
    commands near a robot or an obstacle;
 4. **actuator noise**: Gaussian noise on the commands, clipped again;
 5. **advance**: the exact zero-order-hold step of the unicycle (1) (an
    ideal leader is put on its next reference pose);
 6. **reference rows**: each formation's clock advances and its reference
-   row (``formation_env.reference_store``) is gathered;
+   row (``formation_env.sim.reference_store``) is gathered;
 7. **tracking**: desired poses from the leaders' actual poses (SBOC (4),
    SSOC), the Kanayama errors (5) and the stage cost (13);
 8. **measurement**: pose noise and delay on what the robots observe (never
@@ -27,7 +27,7 @@ stages one by one, and the tests hold the two equal bit for bit.
 
 The state is one block ``(layout.STATE_SIZE, B, n)`` (without the last
 four rows, the actual formation, unless ``with_formation``), component first
-(``formation_env.layout.STATE_*`` name its rows): poses, applied actions,
+(``formation_env.sim.layout.STATE_*`` name its rows): poses, applied actions,
 reference rows, desired poses, observations, costs and the actual formation
 parameters. Each step makes a new block, so the previous step's arrays stay
 valid.
@@ -40,9 +40,12 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..config import LEADER_MODES
+from ..model.control import PAPER_GAINS, RHLFGains, law_parameters
+from ..model.tracking import PAPER_WEIGHTS, CostWeights
+from ..model.unicycle import PAPER_LIMITS, FloatArray, InputLimits
+from ..scenarios.reference import InteractionGraph, ReferenceTable
 from . import kernels
-from .config import LEADER_MODES
-from .control import PAPER_GAINS, RHLFGains, law_parameters
 from .layout import (
     CLOCK_LAST,
     CLOCK_SIZE,
@@ -73,11 +76,8 @@ from .layout import (
     STATE_SIZE_NO_FORMATION,
 )
 from .realism import DelayLine, EpisodeRealism, NoiseStream, SimRealism
-from .reference import InteractionGraph, ReferenceTable
 from .reference_store import ReferenceStore
 from .stages import CLIP_TOLERANCE, PipelineStages, Safety, Tracking
-from .tracking import PAPER_WEIGHTS, CostWeights
-from .unicycle import PAPER_LIMITS, FloatArray, InputLimits
 
 _LEADER_KERNEL = {
     "agent": kernels.LEADER_AGENT,

@@ -39,8 +39,8 @@ from typing import Any
 
 import numpy as np
 
+from ..scenarios.reference import ReferenceTable
 from .episodes import Episode, EpisodeSource
-from .reference import ReferenceTable
 
 
 class PrefetchError(ValueError):

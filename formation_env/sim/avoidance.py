@@ -34,8 +34,8 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..model.unicycle import FloatArray
 from .obstacles import obstacle_distances
-from .unicycle import FloatArray
 
 ROBOT_SHARE = 0.25
 """Fraction of the gap to another robot that one robot may close per step."""

@@ -258,7 +258,7 @@ def strict_loader() -> type:
     yaml = _yaml()
 
     class StrictLoader(yaml.SafeLoader):  # type: ignore[name-defined]
-        """``yaml.SafeLoader`` with the rules of ``formation_env.reading``.
+        """``yaml.SafeLoader`` with the rules of ``formation_env.storage.reading``.
 
         No aliases or anchors, deep nesting, keys other than strings, a key
         given twice or a huge integer.

@@ -1,6 +1,6 @@
 """Scenario files: a formation task written in YAML, read into a ``Scenario``.
 
-``load_scenario(FILE)`` reads the file by ``formation_env.reading``'s rules
+``load_scenario(FILE)`` reads the file by ``formation_env.storage.reading``'s rules
 (a regular file of at most 1 MiB; ``yaml.safe_load``'s rules, no tags, no
 code; no aliases or anchors, no key twice, bounded nesting and integers),
 checks every field and builds the
@@ -8,7 +8,7 @@ scenario only when all of them are right, so a bad file builds nothing. An
 error names the file, the YAML line, the field and what is allowed. The
 reference is then checked against the input limits (22) as for the built-in
 scenarios. The schema is in ``docs/scenarios.md`` ("Scenario files"); the files that
-ship with the package are in ``formation_env/scenario_files/``.
+ship with the package are in ``formation_env/scenarios/files/``.
 
 Angles in a file are in degrees (headings, arc angles, the heading noise);
 lengths in m, times in s, speeds in m/s.
@@ -24,11 +24,18 @@ from typing import Any
 
 import numpy as np
 
+from ..model.unicycle import PAPER_LIMITS, FloatArray, InputLimits, wrap_angle
+from ..sim.obstacles import as_polygons
+from ..sim.realism import MAX_DELAY, MAX_NOISE_STD
+from ..storage.reading import (
+    InputFileError,
+    parse_yaml,
+    read_text,
+    shorten,
+    strict_loader,
+)
 from .fitting import fit_to_limits
-from .obstacles import as_polygons
 from .path import LeaderPath, PiecewiseLinear, ramped_turn_rate
-from .reading import InputFileError, parse_yaml, read_text, shorten, strict_loader
-from .realism import MAX_DELAY, MAX_NOISE_STD
 from .reference import InteractionGraph
 from .scenario import (
     MAX_COORDINATE,
@@ -39,9 +46,8 @@ from .scenario import (
     graph_of,
 )
 from .shapes import SHAPES, FormationSchedule, ShapeSwitch, make_shape
-from .unicycle import PAPER_LIMITS, FloatArray, InputLimits, wrap_angle
 
-SCENARIO_FILES = Path(__file__).with_name("scenario_files")
+SCENARIO_FILES = Path(__file__).with_name("files")
 """The scenario files shipped with the package."""
 
 MAX_NAME_LENGTH = 80
@@ -71,7 +77,7 @@ class _Seq(list[Any]):
 
 @functools.cache
 def _line_loader() -> type:
-    """The strict YAML loader (``formation_env.reading``), keeping lines."""
+    """The strict YAML loader (``formation_env.storage.reading``), keeping lines."""
 
     class Loader(strict_loader()):  # type: ignore[misc]
         def finish_mapping(
@@ -504,7 +510,7 @@ TOP_KEYS = (
 def read_scenario_file(path: str | Path) -> tuple[Any, str]:
     """The parsed YAML of a scenario file, and its name for errors.
 
-    Read by ``formation_env.reading``'s rules: a regular file of at most
+    Read by ``formation_env.storage.reading``'s rules: a regular file of at most
     1 MiB, no aliases or anchors, no key twice, bounded nesting and integers.
     """
     name = str(Path(path))

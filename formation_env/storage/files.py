@@ -7,7 +7,7 @@ leaves a half-written file, and never destroys the previous version: the
 target is replaced (``os.replace``, atomic on POSIX and Windows) only once
 the new content is complete and flushed to the disk (``fsync`` of the file,
 then of its directory after the rename). Where a command may write a folder,
-and its lock, are ``formation_env.output_folder``'s.
+and its lock, are ``formation_env.storage.output_folder``'s.
 """
 
 from __future__ import annotations

@@ -145,7 +145,7 @@ def sin_ratio(angle: float) -> float:
     Evaluated as ``sin(|a|) / |a|`` with ``|a|`` at least 1e-20, where it is
     1 to the last bit: no branch, and smooth through 0. The chord of the
     exact step (``step_row``) and the gain ``k2`` of (23)
-    (``formation_env.control.law_row``) use it.
+    (``formation_env.model.control.law_row``) use it.
     """
     safe = max(abs(angle), 1e-20)
     return math.sin(safe) / safe
@@ -164,7 +164,8 @@ def step_row(
     line ``omega -> 0`` is the exact, smooth limit (``sin_ratio``).
 
     This is the one exact step: ``unicycle_step``, the simulator's kernels and
-    the receding-horizon prediction (``baselines.receding_horizon``) call it.
+    the receding-horizon prediction (``formation_env.baselines.receding_horizon``) call
+    it.
 
     Args:
         x: Position in m.

@@ -19,8 +19,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .batch import BatchedFormationEnv
-from .config import split_options
+from ..batch import BatchedFormationEnv
+from ..config import split_options
 
 ArrayAct = Callable[[np.ndarray], Any]
 """``act``: observations ``(N, 5)`` to physical actions ``(N, 2)``."""

@@ -3,7 +3,7 @@
 Every built-in is defined once. The parametric ones (``straight``,
 ``circle``, ``s_curve``, ``random``: any size, shape, radius, speed) are
 builders here, their keyword options their signatures; the fixed ones
-(``paper``, ``fig1``) are scenario files in ``scenario_files/``, which
+(``paper``, ``fig1``) are scenario files in ``scenarios/files/``, which
 their builders read, adding only the options ``initial_poses`` and
 ``obstacles``. ``SCENARIOS`` lists them and ``scenario_options(name)``
 their options and defaults. A scenario is checked when its reference is
@@ -23,10 +23,12 @@ from typing import Any
 
 import numpy as np
 
+from ..model.unicycle import PAPER_LIMITS, InputLimits
+from ..sim.obstacles import as_polygons
+from ..sim.realism import MAX_DELAY, MAX_NOISE_STD, check_range
+from .file import SCENARIO_FILES, load_scenario
 from .fitting import fit_to_limits
-from .obstacles import as_polygons
 from .path import LeaderPath, PiecewiseLinear, ramped_turn_rate
-from .realism import MAX_DELAY, MAX_NOISE_STD, check_range
 from .reference import InteractionGraph
 from .scenario import (
     MAX_COORDINATE,
@@ -39,9 +41,7 @@ from .scenario import (
     positive_number,
     std_pair,
 )
-from .scenario_file import SCENARIO_FILES, load_scenario
 from .shapes import SHAPES, FormationSchedule, ShapeSwitch, make_shape
-from .unicycle import PAPER_LIMITS, InputLimits
 
 PAPER_GARDEN = ((2.5, 2.5), (10.5, 2.5), (10.5, 12.0), (2.5, 12.0))
 """The garden of the paper scenario: the rectangle inside the corner the path
@@ -56,7 +56,7 @@ and after the corner)."""
 def paper(initial_poses: Any = None, obstacles: Any = (PAPER_GARDEN,)) -> Scenario:
     """The paper's task (section 4, Fig. 5): collateral, sequential, collateral.
 
-    Written as the scenario file ``scenario_files/paper.yaml``. Three
+    Written as the scenario file ``scenarios/files/paper.yaml``. Three
     robots start at ``(1, 1, 0)``, ``(0, 3, 1.5 pi)``, ``(1, 0, 0.5 pi)``.
     The leader's reference runs at 0.3 m/s: 9 m straight, a 90-degree left
     turn of radius 2 m, 9 m straight (about 70.5 s), its turn rate ramped
@@ -77,7 +77,7 @@ def paper(initial_poses: Any = None, obstacles: Any = (PAPER_GARDEN,)) -> Scenar
 def fig1(initial_poses: Any = None, obstacles: Any = ()) -> Scenario:
     """The six robots of the paper's Fig. 1: SBOC and SSOC, triangle to column and back.
 
-    Written as the scenario file ``scenario_files/fig1.yaml`` (our
+    Written as the scenario file ``scenarios/files/fig1.yaml`` (our
     reconstruction: the paper's text gives six robots, SBOC and SSOC
     followers and leaders that are one robot or two consecutive ones). R2,
     R4 and R6 follow R1, R2 and R3 by SBOC; R3 follows R1 and R2, R5
@@ -103,7 +103,7 @@ def _shipped_with(name: str, initial_poses: Any, obstacles: Any) -> Scenario:
     """The shipped file ``name.yaml`` with its start poses and obstacles replaced.
 
     Args:
-        name: The file's stem in ``scenario_files/``.
+        name: The file's stem in ``scenarios/files/``.
         initial_poses: Start poses instead of the file's, or None (the file's).
         obstacles: Polygons (lists of ``(x, y)`` in m) instead of the file's.
     """
@@ -130,7 +130,7 @@ def _one_shape(
 ) -> Scenario:
     """A scenario that keeps one shape the whole way (straight, circle, S-curve).
 
-    Fitted to the limits (22) on ``dt`` (``formation_env.fitting``): as
+    Fitted to the limits (22) on ``dt`` (``formation_env.scenarios.fitting``): as
     built if it respects them, else stretched in space, then in time.
     """
     scenario = Scenario(
@@ -164,7 +164,7 @@ def straight(
 
     Args:
         n_robots: Robots in the formation, 2 to 12.
-        shape: A shape family from ``formation_env.shapes.SHAPES``.
+        shape: A shape family from ``formation_env.scenarios.shapes.SHAPES``.
         spacing: The shape's spacing in m.
         speed: Leader reference speed in m/s.
         duration: Episode length in s.
@@ -221,7 +221,7 @@ def circle(
 
     Args:
         n_robots: Robots in the formation, 2 to 12.
-        shape: A shape family from ``formation_env.shapes.SHAPES``.
+        shape: A shape family from ``formation_env.scenarios.shapes.SHAPES``.
         spacing: The shape's spacing in m.
         radius: Radius of the leader's circle in m.
         speed: Leader reference speed in m/s.
@@ -281,7 +281,7 @@ def s_curve(
 
     Args:
         n_robots: Robots in the formation, 2 to 12.
-        shape: A shape family from ``formation_env.shapes.SHAPES``.
+        shape: A shape family from ``formation_env.scenarios.shapes.SHAPES``.
         spacing: The shape's spacing in m.
         radius: Radius of both arcs in m.
         speed: Leader reference speed in m/s.

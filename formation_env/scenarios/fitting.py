@@ -27,12 +27,12 @@ import dataclasses
 
 import numpy as np
 
-from .config import MAX_EPISODE_STEPS
+from ..config import MAX_EPISODE_STEPS
+from ..model.unicycle import InputLimits
 from .path import LeaderPath, PiecewiseLinear
 from .reference import LimitViolation, check_reference_limits, robot_velocities
 from .scenario import Scenario
 from .shapes import FormationSchedule, ShapeSwitch
-from .unicycle import InputLimits
 
 CLEARANCE = 1.0
 """How far (m) every robot's offset stays outside the centre of a turn."""

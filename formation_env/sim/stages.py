@@ -1,10 +1,11 @@
 """The named stages of the simulator's step, one method each.
 
-``FormationSimulator`` (``formation_env.simulator``) runs them in order when
+``FormationSimulator`` (``formation_env.sim.simulator``) runs them in order when
 a realism stage is on (``step_pipeline`` runs them always): command ->
 limits -> avoidance -> actuator noise -> advance -> reference rows ->
 tracking -> measurement -> publish. Each reads and writes the simulator's
-state block (rows ``formation_env.layout.STATE_*``) and does nothing when its option is
+state block (rows ``formation_env.sim.layout.STATE_*``) and does nothing when its
+option is
 off; the compiled kernel ``kernels.step`` is the same pipeline with every
 realism stage off, fused.
 """
@@ -16,9 +17,10 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from ..model.control import RHLFGains, rhlf_action
+from ..model.unicycle import FloatArray
 from . import kernels
 from .avoidance import avoidance_override
-from .control import RHLFGains, rhlf_action
 from .layout import (
     CLOCK_LAST,
     CLOCK_STEP,
@@ -44,7 +46,6 @@ from .layout import (
 from .obstacles import FAR, contacts, nearest_obstacle, nearest_robot
 from .realism import DelayLine, NoiseStream, SimRealism, measured_poses
 from .reference_store import ReferenceStore
-from .unicycle import FloatArray
 
 CLIP_TOLERANCE = 1e-6
 """Actions beyond the limits (22) by at most this much are not flagged as clipped."""

@@ -5,7 +5,7 @@ a duration, a start and obstacles; its reference table (on the env's time
 grid, checked against the input limits (22)) is built once per ``dt``.
 ``RealismRanges`` are the ranges a randomized scenario draws its realism
 values from every episode. The option checks here are shared by every
-scenario builder (``formation_env.scenarios``), each with an error that
+scenario builder (``formation_env.scenarios.builtin``), each with an error that
 names the option, the value and what is allowed.
 """
 
@@ -17,10 +17,11 @@ from typing import Any
 
 import numpy as np
 
-from .config import MAX_EPISODE_STEPS, check_dt
-from .obstacles import as_polygons, robot_distances
+from ..config import MAX_EPISODE_STEPS, check_dt
+from ..model.unicycle import PAPER_LIMITS, FloatArray, InputLimits, wrap_angle
+from ..sim.obstacles import as_polygons, robot_distances
+from ..sim.realism import MAX_NOISE_STD, RealismDraw
 from .path import LeaderPath
-from .realism import MAX_NOISE_STD, RealismDraw
 from .reference import (
     InteractionGraph,
     ReferenceTable,
@@ -28,7 +29,6 @@ from .reference import (
     path_reference_table,
 )
 from .shapes import FormationSchedule
-from .unicycle import PAPER_LIMITS, FloatArray, InputLimits, wrap_angle
 
 MAX_COORDINATE = 1e6
 """The largest start coordinate accepted, m (observations are float32)."""
@@ -101,10 +101,10 @@ class Scenario:
         obstacles: Static obstacles, each an ``(m, 2)`` polygon in m.
         realism_ranges: Ranges of noise, delay and limit factors drawn for
             every episode (domain randomization), or None: the episode's
-            draws are a ``RealismDraw`` of ``formation_env.episodes.Episode``,
+            draws are a ``RealismDraw`` of ``formation_env.sim.episodes.Episode``,
             not part of the (static) scenario.
         fitted: The factors ``(space, time)`` by which the path was stretched
-            to respect (22) (``formation_env.fitting``); ``(1, 1)``: as built.
+            to respect (22) (``formation_env.scenarios.fitting``); ``(1, 1)``: as built.
     """
 
     name: str

@@ -1,6 +1,6 @@
 """The reference tables of a simulator, packed for the step kernel.
 
-``S`` reference tables (``formation_env.reference.ReferenceTable``) of ``n``
+``S`` reference tables (``formation_env.scenarios.reference.ReferenceTable``) of ``n``
 robots, each with its interaction graph and obstacles, packed into one
 array ``(S, T, F, n)`` of the columns ``layout.TABLE_FIELDS``: a
 formation's reference row of a step is one contiguous block, and its first
@@ -17,10 +17,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ..model.unicycle import FloatArray
+from ..scenarios.reference import InteractionGraph, ReferenceTable
 from .layout import REF_POSE, REF_V_R, ROW_SIZE, TABLE_FIELDS
 from .obstacles import FAR, pack_polygons
-from .reference import InteractionGraph, ReferenceTable
-from .unicycle import FloatArray
 
 
 def _grown(a: NDArray[Any], axis: int) -> NDArray[Any]:

@@ -20,11 +20,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .evaluation import EpisodeLog, formation_labels
-from .extras import install_hint
-from .files import atomic_path
-from .render import draw_obstacles, robot_colour, robot_marker
-from .unicycle import FloatArray, wrap_angle
+from ..extras import install_hint
+from ..model.unicycle import FloatArray, wrap_angle
+from ..render import draw_obstacles, robot_colour, robot_marker
+from ..storage.files import atomic_path
+from . import EpisodeLog, formation_labels
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure

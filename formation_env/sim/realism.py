@@ -26,7 +26,7 @@ The noise is drawn in chunks of ``NOISE_CHUNK`` steps (``NoiseStream``) from
 each formation's generator, so that a formation of the batched env and a
 ``FormationEnv`` with the same seed draw the same numbers. This module has
 the options (checked, with errors that say what is allowed), the
-per-episode values and the array helpers; ``formation_env.simulator``
+per-episode values and the array helpers; ``formation_env.sim.simulator``
 applies them.
 """
 
@@ -40,8 +40,8 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from ..model.unicycle import FloatArray, InputLimits, wrap_angle
 from .layout import NOISE_WIDTH
-from .unicycle import FloatArray, InputLimits, wrap_angle
 
 NOISE_CHUNK = 32
 """Steps of standard-normal draws taken from a generator at once."""
@@ -175,7 +175,7 @@ class RealismOptions:
             ``safety_radius``.
         contact_penalty: The constant added to the penalty of a contact
             termination (on top of the cost to the end at the current error).
-        avoidance: Run the A3 avoidance layer (``formation_env.avoidance``).
+        avoidance: Run the A3 avoidance layer (``formation_env.sim.avoidance``).
         avoidance_distance: The layer acts within this gap (m) of a hazard.
     """
 

@@ -8,7 +8,7 @@ gains (23) (the env's fused step kernel calls it for the leader);
 loop over ``(..., 5)`` observations ``(x_e, y_e, theta_e, v_r, omega_r)``
 (``baselines.RHLFPolicy``, feedback mode), a few microseconds for one robot
 and tens of millions of actions per second in a batch; the receding-horizon
-search of ``baselines.receding_horizon`` calls it over its candidate
+search of ``formation_env.baselines.receding_horizon`` calls it over its candidate
 margins.
 """
 
@@ -141,7 +141,8 @@ def margin_law_row(
     section 3.2 replaces ``k1 x_e`` by ``y_e omega`` (the clipped ``omega``),
     holding ``x_e`` in (6). Both inputs are clipped to (17)/(22). The gains
     (23) are the margins ``(0.1, 0.1, 0.1)`` (``law_row``); the
-    receding-horizon search of ``baselines.receding_horizon`` runs it over a
+    receding-horizon search of ``formation_env.baselines.receding_horizon`` runs it
+    over a
     grid of margins.
 
     Args:

@@ -17,12 +17,12 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .config import MAX_EPISODE_STEPS
+from ..config import MAX_EPISODE_STEPS
+from ..model.unicycle import FloatArray, InputLimits
+from ..scenarios.builtin import get_scenario
+from ..scenarios.reference import ReferenceTable
+from ..scenarios.scenario import Scenario
 from .realism import RealismDraw
-from .reference import ReferenceTable
-from .scenario import Scenario
-from .scenarios import get_scenario
-from .unicycle import FloatArray, InputLimits
 
 
 class Episode(NamedTuple):

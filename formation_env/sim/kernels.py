@@ -3,7 +3,7 @@
 ``FormationSimulator`` steps ``B`` formations of ``n`` robots with these
 kernels over component-first arrays (``(3, B, n)`` poses, ``(2, B, n)``
 actions, ``(F, B, n)`` reference rows in the columns of
-``layout.ROW_FIELDS``; every row and column named in ``formation_env.layout``):
+``layout.ROW_FIELDS``; every row and column named in ``formation_env.sim.layout``):
 
 - ``step``: a whole ideal step: the input limits (22), the group leader,
   the exact step, the next reference rows and the tracking state;
@@ -16,8 +16,8 @@ actions, ``(F, B, n)`` reference rows in the columns of
   in and observations, rewards and clip flags out, per agent.
 
 Each is a loop over the ``B n`` robots, so a step costs a few calls
-whatever ``B`` is, where the array functions of ``formation_env.unicycle``,
-``formation_env.geometry`` and ``formation_env.tracking`` cost ~0.5 us per
+whatever ``B`` is, where the array functions of ``formation_env.model.unicycle``,
+``formation_env.model.geometry`` and ``formation_env.model.tracking`` cost ~0.5 us per
 numpy call at small ``B``. Those array functions are the reference: the
 kernels evaluate the same formulas, and the tests hold them to each other
 to 1e-12 (and both to independent computations). They may differ in the
@@ -36,8 +36,9 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from .control import law_row
-from .geometry import ssoc_point_row
+from ..model.control import law_row
+from ..model.geometry import ssoc_point_row
+from ..model.unicycle import FloatArray, step_row, wrap_row
 from .layout import (
     CLOCK_LAST,
     CLOCK_STEP,
@@ -76,7 +77,6 @@ from .layout import (
     STATE_POSE,
     STATE_ROWS,
 )
-from .unicycle import FloatArray, step_row, wrap_row
 
 BoolArray = NDArray[np.bool_]
 IndexArray = NDArray[np.intp]

@@ -16,10 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from agents.kinds import KINDS
-
-from .evaluation import evaluate, summarize, write_rows
-from .files import atomic_write_text
+from ..agents.kinds import KINDS
+from ..storage.files import atomic_write_text
+from . import evaluate, summarize, write_rows
 
 HELD_OUT_SEED_START = 1_000_000_000
 """The held-out random seeds are ``HELD_OUT_SEED_START + k``. Training seeds its
@@ -132,7 +131,7 @@ def compare(
     ratios = median_ratios(held_out.rows, names, reference)
     paper_j = {p: total_j(paper.rows, p)[0] for p in names}
 
-    from .files import distinct_names
+    from ..storage.files import distinct_names
     from .plotting import plot_j_distribution, save_figures
 
     files: list[Path] = []

@@ -1,9 +1,9 @@
 """CasADi expressions of the model: the exact step (1), the error (5), the costs.
 
-The same formulas as ``formation_env.unicycle.step_row``,
-``formation_env.tracking.kanayama_error`` and ``stage_cost``, written as
+The same formulas as ``formation_env.model.unicycle.step_row``,
+``formation_env.model.tracking.kanayama_error`` and ``stage_cost``, written as
 CasADi ``SX`` functions so that IPOPT gets exact first and second
-derivatives. ``baselines.nmpc`` predicts with them and
+derivatives. ``formation_env.baselines.nmpc`` predicts with them and
 ``formation_env.evaluation.optimum`` optimizes whole episodes with them.
 
 CasADi is the optional ``mpc`` extra, imported when a function here is first

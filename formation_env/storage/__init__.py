@@ -1,0 +1,1 @@
+"""Files: atomic writes, the safe reader of user files, output folders."""
