@@ -69,5 +69,5 @@ nav:
       - formation_env.config: api/config.md
       - formation_env.actions: api/actions.md
       - formation_env.policy: api/policy.md
-      - baselines: api/baselines.md
-      - agents: api/agents.md
+      - formation_env.baselines: api/baselines.md
+      - formation_env.agents: api/agents.md
