@@ -27,10 +27,10 @@ READERS = (
     "batch.py",
     "env.py",
     "follower.py",
-    "kernels.py",
-    "reference_store.py",
-    "simulator.py",
-    "stages.py",
+    "sim/kernels.py",
+    "sim/reference_store.py",
+    "sim/simulator.py",
+    "sim/stages.py",
 )
 """The modules that read the state block, the reference rows or the info block."""
 
