@@ -1,4 +1,4 @@
-"""Trained agents behind the common policy interface (README, "The policy interface").
+"""Trained agents behind the common policy interface (docs/policies.md).
 
 A trained agent is a directory with ``policy.safetensors`` (the actor's
 weights: raw tensors, no code; ``formation_env.agents.network``), ``policy.json`` (what
