@@ -469,3 +469,17 @@ def test_ssoc_near_collinear_reference_stays_bounded(x, y, tilt, phi, r):
         assert np.hypot(*(got - ci)) <= r_i + 1e-9
         # Within about r * tilt of the follower (its own prediction: on it).
         assert np.hypot(*(got - p)) <= 2.0 * r * tilt + 1e-6
+
+
+def test_ssoc_with_a_subnormal_separation_does_not_overflow():
+    # Found by hypothesis under the emulated CPU's kernels: offside / width
+    # overflowed for l_ij = 2.2e-319 (width = SIDE_BAND l_ij, subnormal).
+    with np.errstate(over="raise", invalid="raise", divide="raise"):
+        got = ssoc_desired_position(
+            np.array([0.0, 0.0]),
+            np.array([0.0, 1e-6]),
+            2.22507e-319,
+            0.0,
+            np.array([1e-6, 0.0]),
+        )
+    assert np.all(np.isfinite(got))

@@ -225,7 +225,8 @@ def ssoc_desired_position(
     offside = ux * (guess[..., 1] - ciy)
     offside -= uy * (guess[..., 0] - cix)
     width = SIDE_BAND * r_i
-    side = np.clip(offside / np.where(width > 0.0, width, 1.0), -1.0, 1.0)
+    # clipped before the division: a tiny (subnormal) width cannot overflow
+    side = np.clip(offside, -width, width) / np.where(width > 0.0, width, 1.0)
     side = np.where(width > 0.0, side, np.copysign(1.0, offside))
     blended = offside + side * (chord - soft_half_chord(np.square(offside), corner))
     across = np.where(np.abs(side) == 1.0, chord * side, blended)
