@@ -39,11 +39,14 @@ lint: $(STAMP)
 	$(VENV)/bin/mypy
 
 # The main venv has no Ray: tests/test_rllib.py runs in the RLlib venv only.
+# The suite runs on every core (pytest-xdist; PYTEST_WORKERS=0 runs it in one process).
+PYTEST_WORKERS ?= auto
+PYTEST := -m pytest -q -n $(PYTEST_WORKERS)
 test-main: $(STAMP)
-	MPLBACKEND=Agg $(PY) -m pytest -q --ignore=tests/test_rllib.py
+	MPLBACKEND=Agg $(PY) $(PYTEST) --ignore=tests/test_rllib.py
 
 test-rllib: $(RLLIB_STAMP)
-	MPLBACKEND=Agg $(RLLIB_PY) -m pytest -q
+	MPLBACKEND=Agg $(RLLIB_PY) $(PYTEST)
 
 # The golden episodes and the reproducibility tests again, as another computer
 # would compute them: conservative BLAS, numpy, libm, numba and MKL kernels and one
@@ -51,7 +54,7 @@ test-rllib: $(RLLIB_STAMP)
 # was made with this machine's own kernels, so this is the cross-machine check.
 EMULATED_TESTS := tests/test_golden.py tests/test_reproducibility.py tests/test_pipeline.py
 test-emulated: $(STAMP)
-	env $$($(PY) tests/golden/emulation.py) MPLBACKEND=Agg $(PY) -m pytest -q $(EMULATED_TESTS)
+	env $$($(PY) tests/golden/emulation.py) MPLBACKEND=Agg $(PY) $(PYTEST) $(EMULATED_TESTS)
 
 # The docs site (mkdocs.yml, docs/): built strictly, so a broken link, a page
 # missing from the nav or a public name without a docstring fails; `make docs`
