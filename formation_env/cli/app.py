@@ -15,6 +15,7 @@ from formation_env import __version__
 from ..evaluation import BUILTIN_POLICIES, SHIPPED_AGENTS
 from ..scenarios.builtin import SCENARIOS
 from .compare import add_compare_parser, compare_command
+from .dataset import add_dataset_parser, dataset_command
 from .evaluate import add_evaluate_parser, evaluate_command
 from .export import add_export_parser, export_command
 from .optimum import add_optimum_parser, optimum_command
@@ -30,6 +31,7 @@ COMMANDS = {
     "optimum": optimum_command,
     "scenario": scenario_command,
     "export": export_command,
+    "dataset": dataset_command,
 }
 """Each subcommand's function: ``(args, parser) -> exit code``."""
 
@@ -61,6 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_optimum_parser(commands)
     add_scenario_parser(commands)
     add_export_parser(commands)
+    add_dataset_parser(commands)
     return parser
 
 
