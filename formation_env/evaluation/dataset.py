@@ -209,7 +209,10 @@ def record_episode(
     assert isinstance(space, gymnasium.spaces.Box)
     low, high = space.low, space.high
     observations = [observation]
-    actions, rewards, terminations, truncations = [], [], [], []
+    actions: list[np.ndarray] = []
+    rewards: list[float] = []
+    terminations: list[bool] = []
+    truncations: list[bool] = []
     ended = False
     while not ended:
         raw = np.asarray(act(len(actions), observation), dtype=np.float64)
@@ -265,8 +268,7 @@ def check_dataset_id(dataset_id: str) -> None:
 
     if not dataset_id.rpartition("-v")[2].isdigit():
         raise ValueError(
-            f"--id {dataset_id!r} has no version: end it with -vN, e.g. "
-            f"{dataset_id}-v0"
+            f"--id {dataset_id!r} has no version: end it with -vN, e.g. {dataset_id}-v0"
         )
     try:
         parse_dataset_id(dataset_id)
