@@ -25,6 +25,7 @@ from formation_env.cli import main
 
 minari = pytest.importorskip("minari")
 pytest.importorskip("h5py")
+pytest.importorskip("PIL")  # minari 0.5.4 HDF5 storage imports it
 
 SCENARIO = "random"
 OPTIONS = {"max_cycles": 40}

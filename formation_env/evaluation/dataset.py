@@ -255,7 +255,10 @@ def collect_episodes(
 
 def require_minari() -> None:
     """Raise an ``ImportError`` naming the ``dataset`` extra without Minari."""
-    require("dataset", "minari", "h5py", what="formation dataset (Minari datasets)")
+    # minari 0.5.4's HDF5 storage imports PIL, which its hdf5 extra does not bring
+    require(
+        "dataset", "minari", "h5py", "PIL", what="formation dataset (Minari datasets)"
+    )
 
 
 def check_dataset_id(dataset_id: str) -> None:
