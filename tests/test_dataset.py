@@ -193,23 +193,24 @@ def test_the_optimum_inputs(datasets: Path) -> None:
     pytest.importorskip("casadi")
     from formation_env.evaluation.optimum import episode_optimum
 
-    options = {"max_cycles": 20}
+    options = {"max_cycles": 80}
     ids = {}
-    for policy in ("optimum", "rhlf"):
+    for policy in ("optimum", "rhlf", "rhlf-rh", "kanayama"):
         ids[policy] = f"formation_env/paper/{policy}-v0"
         code = main(
             ["dataset", "--policy", policy, "--scenario", "paper", "--seeds", "1"]
-            + ["--option", "max_cycles=20", "--id", ids[policy]]
+            + ["--option", "max_cycles=80", "--id", ids[policy]]
         )
         assert code == 0
     cost = {
         p: -float(np.sum(next(minari.load_dataset(i).iterate_episodes()).rewards))
         for p, i in ids.items()
     }
-    optimum = episode_optimum("paper", 0, options)
+    optimum = episode_optimum("paper", 0, options, smoothing=())
     # float32 actions: the optimum's J to about 1e-6 relative
     assert cost["optimum"] == pytest.approx(optimum.J["robot_2"], rel=1e-5)
-    assert cost["optimum"] < cost["rhlf"]
+    # robot_2 is led by R1 alone: its optimum bounds every policy's J
+    assert all(cost["optimum"] < cost[p] for p in ("rhlf", "rhlf-rh", "kanayama"))
     with pytest.raises(SystemExit):
         main(
             ["dataset", "--policy", "optimum", "--scenario", "paper", "--seeds", "1"]

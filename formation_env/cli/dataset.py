@@ -58,8 +58,9 @@ def add_dataset_parser(commands: Any) -> None:
         required=True,
         metavar="P",
         help=f"the learner's policy: {POLICY_SPEC_HELP}; or {OPTIMUM}: the "
-        "learner's inputs of each seed's episode optimum J* (IPOPT, the mpc "
-        "extra; about 15 s per paper episode)",
+        "learner's optimal inputs for each seed's episode, the least J it can "
+        "pay behind its leader (IPOPT, the mpc extra; about 20 s per paper "
+        "episode; a learner led by R1 alone)",
     )
     ds.add_argument(
         "--scenario",

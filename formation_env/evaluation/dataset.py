@@ -3,7 +3,8 @@
 ``collect_episodes`` runs ``formation_env/Follower-v0`` (``FollowerEnv``, made
 with ``gymnasium.make``) on one scenario and a list of seeds, the learner
 driven by a policy (any ``--policy`` spec, or ``OPTIMUM``: the learner's
-inputs of the episode optimum ``J*``, ``formation_env.evaluation.optimum``)
+optimal inputs, the first stage of the episode optimum ``J*``,
+``formation_env.evaluation.optimum``)
 and every other robot by the env's default, the RH-LF law (14)/(23). Each
 step keeps what the env was given and gave back: the observation, the
 action, the reward ``-L(e) dt`` (13), the termination and truncation.
@@ -159,12 +160,15 @@ def optimum_actor(
     options: Mapping[str, Any],
     progress: Callable[[str], None] | None = None,
 ) -> Callable[[int, Any], Actor]:
-    """The actor replaying the learner's inputs of each seed's episode optimum.
+    """The actor replaying the learner's optimal inputs, solved for each seed.
 
-    The optimum is solved for the whole formation; the learner's inputs are
-    its own optimum only when its leaders' motion is the optimum's too: the
-    learner must be led by ``R_1`` alone (whose motion no follower changes),
-    since the other followers run the RH-LF law here.
+    The learner's own optimum: the graph-order stage of ``J*``
+    (``optimum.episode_optimum`` without the joint refinement, where a
+    follower may pay more so that the one it leads pays less), which for a
+    follower led by ``R_1`` alone is the exact minimum of its ``J`` given
+    the leader's motion, a bound on its ``J`` under any policy. The learner
+    must be led by ``R_1`` alone: the other followers run the RH-LF law
+    here, not their optimal inputs.
 
     Raises:
         ValueError: (when an episode starts) the learner follows a follower.
@@ -184,7 +188,9 @@ def optimum_actor(
                 "inputs, but the other robots run the RH-LF law here: choose a "
                 "learner led by R1 alone (robot_2)"
             )
-        result = episode_optimum(scenario, seed, options, progress=progress)
+        result = episode_optimum(
+            scenario, seed, options, smoothing=(), progress=progress
+        )
         column = np.asarray(result.actions[:, robot], dtype=np.float64)
 
         def act(step: int, observation: np.ndarray) -> Any:
