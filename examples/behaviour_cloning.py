@@ -1,4 +1,4 @@
-"""Behaviour cloning of a follower from a Minari dataset, scored by ``formation evaluate``.
+"""Behaviour cloning of a follower from a Minari dataset, scored by formation evaluate.
 
 1. The dataset: ``formation dataset --policy EXPERT --scenario S --seeds N``
    (run here when ``--dataset`` is not on Minari's data path yet; never
@@ -48,7 +48,8 @@ CLIP_OBS = 10.0
 """The normalized observations are clipped to this (in standard deviations)."""
 
 
-def parse_args() -> argparse.Namespace:
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    """The example's command line."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--expert", default="rhlf-rh", help="the dataset's policy")
     parser.add_argument("--scenario", default="random", help="the dataset's scenario")
@@ -62,7 +63,7 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--seed", type=int, default=0, help="training seed")
     parser.add_argument("--eval-seeds", type=int, default=20, help="held-out seeds")
     parser.add_argument("--out", type=Path, default=Path("runs/behaviour_cloning"))
-    return parser.parse_args()
+    return parser.parse_args(argv)
 
 
 def dataset_of(args: argparse.Namespace) -> Any:
@@ -142,13 +143,13 @@ def total_j(folder: Path, policy: str) -> float:
     return float(row["J"])
 
 
-def main() -> None:
-    args = parse_args()
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    """Dataset, clone, export, score; the ``RESULT`` line, returned too."""
+    args = parse_args(argv)
     dataset = dataset_of(args)
     space = dataset.action_space
-    limits = InputLimits(
-        float(space.low[0]), float(space.high[0]), float(space.low[1]), float(space.high[1])
-    )
+    low, high = space.low.astype(float), space.high.astype(float)
+    limits = InputLimits(low[0], high[0], low[1], high[1])
     obs, actions = pairs(dataset)
     start = time.perf_counter()
     clone, loss = fit(obs, actions, limits, args)
@@ -156,7 +157,7 @@ def main() -> None:
     with staged_output(args.out, EXAMPLE) as stage:
         export_onnx(clone, stage / "policy.onnx", limits)
     policy = str(args.out / "policy.onnx")
-    cap = [] if args.max_cycles is None else ["--option", f"max_cycles={args.max_cycles}"]
+    cap = [] if args.max_cycles is None else [f"--option=max_cycles={args.max_cycles}"]
     scores: dict[str, dict[str, float]] = {}
     for scenario, seeds, first in (
         ("paper", 1, 0),
@@ -188,6 +189,7 @@ def main() -> None:
         "J": scores,
     }
     print("RESULT " + json.dumps(result))
+    return result
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ EXTRAS = {
     "torchrl": "torchrl, tensordict",
     "mpc": "casadi (NMPC and the episode optimum)",
     "onnx": "onnx, onnxruntime (formation export --onnx; ONNX policies without torch)",
-    "dataset": "minari, h5py, pillow (formation dataset: Minari datasets of a follower)",
+    "dataset": "minari, h5py, pillow (formation dataset, Minari datasets)",
 }
 """Each extra of ``pyproject.toml`` and what it brings."""
 

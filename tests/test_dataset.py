@@ -236,3 +236,31 @@ def test_the_env_imports_without_minari(tmp_path: Path) -> None:
     assert "exit 2" in done.stdout, done.stderr
     assert "the dataset extra" in done.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.slow  # about 15 s alone, half of it importing torch
+def test_the_behaviour_cloning_example(
+    datasets: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """examples/behaviour_cloning.py on a tiny budget: dataset, clone, evaluate."""
+    pytest.importorskip("torch")
+    pytest.importorskip("onnxruntime")
+    import importlib.util
+
+    from formation_env.evaluation import resolve_policy
+
+    example = Path(__file__).resolve().parents[1] / "examples" / "behaviour_cloning.py"
+    spec = importlib.util.spec_from_file_location("behaviour_cloning", example)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    monkeypatch.chdir(tmp_path)
+    words = ["--episodes", "2", "--epochs", "2", "--eval-seeds", "1"]
+    result = module.main([*words, "--max-cycles", "30", "--out", "bc"])
+    assert result["episodes"] == 2 and result["steps"] == 60
+    assert set(result["J"]) == {"paper", "random"}
+    for scores in result["J"].values():
+        assert all(np.isfinite(v) and v > 0 for v in scores.values())
+    assert (datasets / result["dataset"] / "data").is_dir()
+    clone = resolve_policy(str(tmp_path / "bc" / "policy.onnx"))
+    assert clone.act(np.zeros((3, 5))).shape == (3, 2)
