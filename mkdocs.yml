@@ -58,6 +58,7 @@ nav:
   - Batched simulation: batched.md
   - Realism: realism.md
   - "Gymnasium: Follower-v0": gymnasium.md
+  - "Datasets: Minari": datasets.md
   - RL clients: rl_clients.md
   - Comparison: comparison.md
   - Benchmark: benchmark.md

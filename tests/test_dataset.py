@@ -264,3 +264,16 @@ def test_the_behaviour_cloning_example(
     assert (datasets / result["dataset"] / "data").is_dir()
     clone = resolve_policy(str(tmp_path / "bc" / "policy.onnx"))
     assert clone.act(np.zeros((3, 5))).shape == (3, 2)
+
+
+def test_the_docs_round_trip(datasets: Path, capsys: pytest.CaptureFixture[str]):
+    """docs/datasets.md's python block, on a small dataset of the id it loads."""
+    from snippets import ROOT, python_blocks
+
+    (block,) = [b for b in python_blocks(ROOT / "docs" / "datasets.md") if b.runner]
+    assert block.runner == "tests/test_dataset.py"
+    words = ["dataset", "--policy", "rhlf-rh", "--scenario", "random", "--seeds", "2"]
+    words += ["--option", "max_cycles=30", "--id", "formation_env/random/rhlf-rh-v0"]
+    assert main(words) == 0
+    exec(compile(block.code, block.label, "exec"), {"__name__": "__snippet__"})
+    assert "2 episodes, 60 steps" in capsys.readouterr().out
