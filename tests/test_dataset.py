@@ -158,6 +158,16 @@ def test_an_existing_id_is_refused_and_overwritten_only_when_ours(
     assert _write("--overwrite", seeds=2) == 0
     assert minari.load_dataset(DATASET_ID).total_episodes == 2
 
+    # a file added to our dataset since: not replaced with it
+    notes = datasets / DATASET_ID / "data" / "notes.txt"
+    notes.write_text("mine")
+    with pytest.raises(SystemExit):
+        _write("--overwrite", seeds=1)
+    assert "did not write (data/notes.txt)" in capsys.readouterr().err
+    assert notes.read_text() == "mine"
+    assert minari.load_dataset(DATASET_ID).total_episodes == 2
+    notes.unlink()
+
     # a dataset this command did not write is never replaced
     foreign = datasets / "theirs" / "expert-v0"
     (foreign / "data").mkdir(parents=True)

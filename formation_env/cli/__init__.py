@@ -5,7 +5,8 @@ log, metrics, the paper's Figs. 6-8 and an animation, and compares it with
 the baselines; ``formation evaluate`` scores policies over scenarios and
 seeds and prints a table; ``formation compare`` runs the baselines and the
 shipped agents on ``paper`` and held-out seeds; ``formation train`` trains
-PPO followers. See ``formation --help``.
+PPO followers; ``formation dataset`` records a follower's episodes as a
+Minari dataset. See ``formation --help``.
 
 One module per command (``run``, ``evaluate``, ``compare``, ``train``), what
 they share in ``common``, the parser and ``main`` in ``app``, and the

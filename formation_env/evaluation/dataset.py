@@ -45,6 +45,7 @@ from ..policy import check_actions
 from ..storage.output_folder import (
     MARKER,
     OutputRefused,
+    output_state,
     read_marker,
     shown,
     staged_output,
@@ -300,8 +301,9 @@ def check_dataset_target(dataset_id: str, overwrite: bool) -> Path:
     """The folder to write ``dataset_id`` into, or a refusal that says what to do.
 
     An absent (or empty) folder is written; one this command wrote is
-    replaced with ``overwrite`` only; anything else (another tool's
-    dataset, files of yours) is refused and never removed.
+    replaced with ``overwrite`` only, and only if nothing was added to it
+    since; anything else (another tool's dataset, files of yours) is
+    refused and never removed.
 
     Raises:
         OutputRefused: as above.
@@ -323,6 +325,7 @@ def check_dataset_target(dataset_id: str, overwrite: bool) -> Path:
             f"{label} exists (an earlier {DATASET_COMMAND}); pass --overwrite to "
             "replace it, or give another --id (a new version, -vN)"
         )
+    output_state(path, DATASET_COMMAND, label)  # no file added to it since
     return path
 
 
