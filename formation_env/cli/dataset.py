@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import re
 import sys
+from pathlib import Path
 from typing import Any
 
 from formation_env import __version__
@@ -25,6 +26,7 @@ from ..evaluation.dataset import (
 )
 from ..evaluation.policies import POLICY_SPEC_HELP
 from ..model.symbolic import require_casadi
+from ..scenarios.builtin import is_scenario_file
 from ..storage.output_folder import OutputRefused
 from .arguments import add_option_argument, integer_type
 from .common import add_trust_argument, check_options, resolve
@@ -59,7 +61,7 @@ def add_dataset_parser(commands: Any) -> None:
         metavar="P",
         help=f"the learner's policy: {POLICY_SPEC_HELP}; or {OPTIMUM}: the "
         "learner's optimal inputs for each seed's episode, the least J it can "
-        "pay behind its leader (IPOPT, the mpc extra; about 20 s per paper "
+        "pay behind its leader (IPOPT, the mpc extra; about 15 s per paper "
         "episode; a learner led by R1 alone)",
     )
     ds.add_argument(
@@ -150,10 +152,16 @@ def dataset_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -
         )
     options = dict(args.options)
     check_options(parser, [args.scenario], options)
+    # a scenario file is recorded in the env spec by its absolute path
+    scenario = (
+        str(Path(args.scenario).resolve())
+        if is_scenario_file(args.scenario)
+        else args.scenario
+    )
     try:
         check_dataset_id(dataset_id)
         check_dataset_target(dataset_id, args.overwrite)
-        env = make_follower_env(args.scenario, options, args.learner)
+        env = make_follower_env(scenario, options, args.learner)
     except (ValueError, OutputRefused) as error:
         parser.error(str(error))
     if args.policy == OPTIMUM:
@@ -161,7 +169,7 @@ def dataset_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -
             require_casadi()
         except ImportError as error:
             parser.error(str(error))
-        start = optimum_actor(args.scenario, options, _progress)
+        start = optimum_actor(scenario, options, _progress)
     else:
         start = policy_actor(resolve(parser, args.policy, args.trust_pickles))
     seeds = list(range(args.seed_start, args.seed_start + args.seeds))

@@ -127,10 +127,7 @@ def make_follower_env(
         raise ValueError(
             f"the env's options must be JSON values to be recorded: {error}"
         ) from None
-    env = gymnasium.make(ENV_ID, **plain)
-    assert env.spec is not None
-    env.spec.to_json()  # raises for what gymnasium cannot record
-    return env
+    return gymnasium.make(ENV_ID, **plain)
 
 
 def _learner_of(env: gymnasium.Env[Any, Any]) -> Any:
