@@ -11,6 +11,8 @@ from pettingzoo import ParallelEnv
 from .batch import BatchedFormationEnv
 from .config import ENV_OPTION_NAMES, EnvConfig, OptionsView, split_options
 from .model.unicycle import FloatArray
+from .raster import formation_frame
+from .render import RENDER_MODES, check_render_mode, require_matplotlib
 from .scenarios.builtin import get_scenario
 from .scenarios.scenario import Scenario
 from .sim.layout import INFO_SIZE, OBS_OMEGA_R, OBS_V_R, info_block, info_dict
@@ -101,7 +103,10 @@ class FormationEnv(OptionsView, ParallelEnv):
     ```
 
     * ``scenario``: a name from ``formation_env.SCENARIOS`` (default ``"paper"``).
-    * ``render_mode``: ``None``, ``"rgb_array"`` or ``"human"``.
+    * ``render_mode``: ``None``, ``"rgb_array"`` (an ``HxWx3`` uint8 frame,
+      drawn with numpy on every install) or ``"human"`` (a matplotlib window:
+      the ``render`` extra; ``metadata["render_modes"]`` lists it only where
+      matplotlib is installed).
     * the env options (``leader``, ``normalize_actions``, ``max_cycles``,
       ``dt``, ``weights``, ``leader_gains`` and the realism options): the
       table ``formation_env.config.ENV_OPTIONS`` (and the option table of
@@ -119,7 +124,7 @@ class FormationEnv(OptionsView, ParallelEnv):
 
     metadata: dict[str, Any] = {
         "name": "formation_v0",
-        "render_modes": ["human", "rgb_array"],
+        "render_modes": RENDER_MODES,
         "render_fps": 10,
         "is_parallelizable": True,
     }
@@ -130,11 +135,7 @@ class FormationEnv(OptionsView, ParallelEnv):
         if not isinstance(scenario, str):
             raise ValueError(f"scenario must be a name (str), got {scenario!r}")
         spec = get_scenario(scenario)
-        if render_mode not in (None, *self.metadata["render_modes"]):
-            raise ValueError(
-                f"render_mode must be None or one of {self.metadata['render_modes']}, "
-                f"got {render_mode!r}"
-            )
+        check_render_mode(render_mode)
         env_options, scenario_options = split_options(options)
         unknown = sorted(set(scenario_options) - set(spec.options))
         if unknown:
@@ -267,6 +268,8 @@ class FormationEnv(OptionsView, ParallelEnv):
         machines the floats agree to about 1e-6 relative (docs: Layout,
         golden episodes).
         """
+        if self.render_mode == "human":
+            require_matplotlib()  # before the episode starts
         first = self.batch.reset(seed=seed)[0]
         self._step_count = 0
         self.agents = list(self.possible_agents)
@@ -355,19 +358,27 @@ class FormationEnv(OptionsView, ParallelEnv):
                 "render() called without a render_mode; returning None"
             )
             return None
+        sim = self._require_sim()
+        history = np.asarray(self._history)
+        desired = sim.tracking.desired[0]
+        reference = sim.row("pose")[0]
+        obstacles = self.scenario.obstacles
+        if self.render_mode == "rgb_array":
+            return formation_frame(
+                history, desired, reference, self.scenario.graph.leaders, obstacles
+            )
         from .render import FormationRenderer
 
-        sim = self._require_sim()
         if self._renderer is None:
             fps = int(self.metadata["render_fps"])
             self._renderer = FormationRenderer(self.render_mode, fps)
         return self._renderer.draw(
-            np.asarray(self._history),
-            sim.tracking.desired[0],
-            sim.row("pose")[0],
+            history,
+            desired,
+            reference,
             float(sim.time[0]),
             self.scenario.name,
-            obstacles=self.scenario.obstacles,
+            obstacles=obstacles,
         )
 
     def close(self) -> None:

@@ -134,7 +134,8 @@ class FollowerEnv(gymnasium.Env[NDArray[np.float32], NDArray[np.float32]]):
     ## Arguments
 
     * ``scenario``: a name from ``formation_env.SCENARIOS`` (default ``"paper"``).
-    * ``render_mode``: ``None``, ``"rgb_array"`` or ``"human"``.
+    * ``render_mode``: ``None``, ``"rgb_array"`` or ``"human"`` (as for
+      ``FormationEnv``).
     * ``learner``: the agent the caller drives (default the first follower,
       ``"robot_2"``).
     * ``others``: the policy of every other robot: ``"rhlf"`` (default, the
@@ -150,7 +151,7 @@ class FollowerEnv(gymnasium.Env[NDArray[np.float32], NDArray[np.float32]]):
     """
 
     metadata: dict[str, Any] = {
-        "render_modes": ["human", "rgb_array"],
+        "render_modes": FormationEnv.metadata["render_modes"],
         "render_fps": FormationEnv.metadata["render_fps"],
     }
 

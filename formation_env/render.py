@@ -1,4 +1,11 @@
-"""Drawing a formation with matplotlib (the ``render`` extra)."""
+"""The render modes, and a formation drawn with matplotlib (the ``human`` window).
+
+``rgb_array`` frames are drawn with numpy alone (``formation_env.raster``),
+on every install; ``human`` opens a matplotlib window (the ``render``
+extra). The envs advertise the modes this install serves
+(``RENDER_MODES``), so Gymnasium's ``check_env`` and PettingZoo's
+``render_test`` pass on the core install.
+"""
 
 from __future__ import annotations
 
@@ -7,17 +14,43 @@ from typing import Any
 
 import numpy as np
 
-from .extras import install_hint
+from .extras import install_hint, missing
 from .model.unicycle import FloatArray
+
+KNOWN_RENDER_MODES = ("human", "rgb_array")
+"""Every render mode of the envs, whatever is installed."""
+
+RENDER_MODES = [
+    mode for mode in KNOWN_RENDER_MODES if mode != "human" or not missing("matplotlib")
+]
+"""The render modes this install serves (the envs' ``metadata["render_modes"]``):
+``rgb_array`` always, ``human`` where matplotlib is installed."""
+
+
+def check_render_mode(mode: str | None) -> None:
+    """Refuse a render mode that is none of ``KNOWN_RENDER_MODES``.
+
+    ``"human"`` is accepted without matplotlib, and refused at ``reset``
+    (``require_matplotlib``): PettingZoo's ``render_test`` makes an env in
+    ``human`` mode only to read its ``metadata``.
+
+    Raises:
+        ValueError: an unknown mode, naming those this install serves.
+    """
+    if mode is not None and mode not in KNOWN_RENDER_MODES:
+        raise ValueError(
+            f"render_mode must be None or one of {RENDER_MODES}, got {mode!r}"
+        )
 
 
 def require_matplotlib() -> Any:
     """Import matplotlib, or fail with the extra to install."""
     try:
         import matplotlib
-    except ImportError as error:  # pragma: no cover - depends on the install
+    except ImportError as error:
         raise ImportError(
-            "rendering needs matplotlib: " + install_hint("render")
+            "render_mode='human' needs matplotlib (the render extra): "
+            f"{install_hint('render')}; 'rgb_array' needs nothing more"
         ) from error
     return matplotlib
 
@@ -78,7 +111,12 @@ def draw_obstacles(ax: Any, obstacles: Sequence[FloatArray]) -> None:
 
 
 class FormationRenderer:
-    """A matplotlib figure that draws an env's state, to an array or a window."""
+    """A matplotlib figure that draws an env's state, to an array or a window.
+
+    The envs use it for ``human`` (their ``rgb_array`` frames are
+    ``formation_env.raster``'s); ``rgb_array`` here is the same figure on the
+    Agg canvas, with axes in metres and the time.
+    """
 
     def __init__(self, mode: str, fps: int) -> None:
         matplotlib = require_matplotlib()

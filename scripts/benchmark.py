@@ -38,7 +38,7 @@ repeats; a ratio ours/theirs is taken per repeat (the two measured one after
 the other) and printed the same way. The targets are judged on the medians.
 
 Nothing is ever substituted for a measurement: the peers come from the
-``bench`` extra (``pip install -e '.[bench]'``), and a peer that does not
+``bench`` extra, and a peer that does not
 import or run, or a figure of ours that fails, is printed as not measured,
 with the reason; every target that depends on it is NOT MEASURED, and the
 script exits with status 1 (0 when every figure and target was measured,

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..config import check_dt
+from ..extras import install_hint
 from ..model.unicycle import PAPER_LIMITS, InputLimits
 from ..scenarios.builtin import SCENARIOS, get_scenario, is_scenario_file
 from ..scenarios.reference import ReferenceTable
@@ -159,7 +160,7 @@ def _pyplot() -> Any:
         import matplotlib.pyplot as plt
     except ImportError:
         raise SystemExit(
-            'drawing needs matplotlib: pip install -e ".[plots]" from a clone'
+            "drawing needs matplotlib (the plots extra): " + install_hint("plots")
         ) from None
     return plt
 

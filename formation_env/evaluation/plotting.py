@@ -209,7 +209,7 @@ def animate(
 
     Each frame shows the paths so far, the robots (filled) and their desired
     poses (hollow). Frames are taken every ``ceil(K / max_frames)`` steps.
-    MP4 needs imageio with its ffmpeg plugin (``pip install imageio-ffmpeg``).
+    MP4 needs imageio with its ffmpeg plugin (the ``video`` extra).
 
     Returns:
         The path written.
@@ -310,8 +310,8 @@ def _write_mp4(images: list[np.ndarray], path: Path, fps: int) -> None:
         writer: Any = imageio.get_writer(path, fps=fps, macro_block_size=1)
     except (ImportError, ValueError, RuntimeError) as error:
         raise ImportError(
-            "MP4 animations need imageio with ffmpeg: pip install imageio-ffmpeg "
-            f"(or write a .gif): {error}"
+            "MP4 animations need imageio with ffmpeg (the video extra): "
+            f"{install_hint('video')} (or write a .gif): {error}"
         ) from error
     with writer:
         for image in images:

@@ -15,9 +15,7 @@ from __future__ import annotations
 from functools import lru_cache
 from typing import Any
 
-MPC_EXTRA_HINT = (
-    'pip install -e ".[mpc]" from a clone (or pip install "casadi>=3.6,<4")'
-)
+from ..extras import install_hint
 
 
 def require_casadi() -> Any:
@@ -26,7 +24,8 @@ def require_casadi() -> Any:
         import casadi
     except ImportError as error:
         raise ImportError(
-            f"NMPC and the episode optimum need CasADi (with IPOPT): {MPC_EXTRA_HINT}"
+            "NMPC and the episode optimum need CasADi (with IPOPT), the mpc "
+            f"extra: {install_hint('mpc')}"
         ) from error
     return casadi
 

@@ -1,6 +1,6 @@
 """The peers: MPE2 ``simple_spread`` and VMAS, loaded or said why not.
 
-Both come from the ``bench`` extra (``pip install -e '.[bench]'``); a peer
+Both come from the ``bench`` extra; a peer
 that does not import is ``NotMeasured`` with the reason, never a stored
 figure.
 """
@@ -11,6 +11,8 @@ import importlib
 import re
 from importlib import metadata
 from typing import Any
+
+from formation_env.extras import install_hint
 
 from .measuring import NotMeasured, reason_of
 
@@ -36,7 +38,7 @@ def load_mpe2() -> tuple[Any, str]:
     except Exception as error:
         raise NotMeasured(
             f"mpe2 does not import ({reason_of(error)}); "
-            "install the bench extra: pip install -e '.[bench]'"
+            f"install the bench extra: {install_hint('bench')}"
         ) from error
     version = version_of("mpe2", mpe2)
     names = {str(name) for name in dir(mpe2)}
@@ -78,7 +80,7 @@ def load_vmas() -> tuple[Any, Any, str]:
     except Exception as error:
         raise NotMeasured(
             f"vmas does not import ({reason_of(error)}); "
-            "install the bench extra: pip install -e '.[bench]'"
+            f"install the bench extra: {install_hint('bench')}"
         ) from error
     return (
         torch,
