@@ -7,6 +7,8 @@
 # where the whole suite runs again, with every extra: the project is tested
 # under the main venv's gymnasium and under RLlib's.
 #   make test-rllib -- create/update .venv-rllib and run the whole suite there
+#   make test-core  -- a wheel of this tree in a venv of its own (.venv-core), with
+#                      the core dependencies only: tests/core_install.py there
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
@@ -14,7 +16,7 @@ RLLIB_VENV ?= .venv-rllib
 RLLIB_PY := $(RLLIB_VENV)/bin/python
 RLLIB_STAMP := $(RLLIB_VENV)/.installed
 
-.PHONY: paper test test-main test-emulated test-rllib lint docs bench clean \
+.PHONY: paper test test-main test-emulated test-rllib test-core lint docs bench clean \
 	example-benchmarl example-agilerl example-tianshou
 
 $(STAMP): pyproject.toml
@@ -45,6 +47,26 @@ test-main: $(STAMP)
 test-rllib: $(RLLIB_STAMP)
 	MPLBACKEND=Agg $(RLLIB_PY) -m pytest -q
 
+# The base install as a user gets it (pip install formation-env): a wheel built
+# from a copy of this tree's files (git's tracked and untracked, not ignored:
+# no stale build/ folder), installed alone in .venv-core (its dependencies
+# from the index, no extra, no pytest); tests/core_install.py checks there that
+# Gymnasium's check_env (with its render check) and PettingZoo's render_test
+# pass, that the install hints are the wheel's, that formation train is refused
+# at once, and that the shipped gain-schedule agent evaluates without torch.
+CORE_VENV ?= .venv-core
+CORE_PY := $(CORE_VENV)/bin/python
+test-core: $(STAMP)
+	@test -x $(CORE_PY) || python3 -m venv $(CORE_VENV)
+	rm -rf $(CORE_VENV)/wheel
+	@tree=$$(mktemp -d) && \
+	  { git ls-files -z --cached --others --exclude-standard | tar -cf - --null -T - | tar -xf - -C $$tree; } && \
+	  $(PY) -m pip wheel -q --no-deps --no-build-isolation -w $(CORE_VENV)/wheel $$tree; \
+	  status=$$?; rm -rf $$tree; exit $$status
+	$(CORE_PY) -m pip uninstall -q -y formation-env
+	$(CORE_PY) -m pip install -q $(CORE_VENV)/wheel/formation_env-*.whl
+	cd $(CORE_VENV) && bin/python $(CURDIR)/tests/core_install.py
+
 # The golden episodes and the reproducibility tests again, as another computer
 # would compute them: conservative BLAS, numpy, libm, numba and MKL kernels and one
 # thread (tests/golden/emulation.py says which variables and why). The recording
@@ -63,7 +85,7 @@ $(VENV)/.docs-installed: $(STAMP)
 docs: $(VENV)/.docs-installed
 	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict
 
-TEST_PARTS := lint docs test-main test-emulated test-rllib
+TEST_PARTS := lint docs test-main test-emulated test-rllib test-core
 test:
 	@failed=""; for part in $(TEST_PARTS); do \
 	  echo "== make $$part"; \
@@ -104,4 +126,4 @@ $(EXAMPLE_CLIENTS:%=example-%): example-%: .venv-%/.installed
 	.venv-$*/bin/python $(EXAMPLE_SCRIPT_$*) $(EXAMPLE_ARGS)
 
 clean:
-	rm -rf $(VENV) $(RLLIB_VENV) $(EXAMPLE_CLIENTS:%=.venv-%) runs site
+	rm -rf $(VENV) $(RLLIB_VENV) $(CORE_VENV) $(EXAMPLE_CLIENTS:%=.venv-%) runs site

@@ -125,7 +125,7 @@ KINDS: Mapping[str, AgentKind] = {
             train="formation_env.agents.gain_schedule_training:train",
             export=None,
             needs=("safetensors",),
-            train_needs=("torch", "safetensors"),
+            train_needs=("torch",),
             recipe="gain-schedule.yaml",
         ),
     )

@@ -10,11 +10,8 @@ the clone for an editable install (or a source tree run in place), and
 from __future__ import annotations
 
 import functools
-import importlib.metadata
 import importlib.util
-import json
 from pathlib import Path
-from urllib.parse import unquote, urlparse
 
 EXTRAS = {
     "render": "matplotlib (render_mode='human', the window)",
@@ -41,41 +38,24 @@ def install_hint(extra: str) -> str:
     return f'pip install -e ".[{extra}]" (in {clone})'
 
 
+PACKAGE_DIR = Path(__file__).resolve().parent
+"""The folder of the ``formation_env`` package that runs."""
+
+
 @functools.cache
-def source_tree() -> Path | None:
+def source_tree(package: Path = PACKAGE_DIR) -> Path | None:
     """The clone this package runs from, or None for an install from a wheel.
 
-    A clone is an editable install (pip's ``direct_url.json`` says
-    ``dir_info.editable``) or, with no install recorded, a package folder
-    next to the project's ``pyproject.toml`` (run in place, ``PYTHONPATH``).
+    The package runs from a clone when the folder above it holds the
+    project's ``pyproject.toml``: an editable install (pip's ``-e``) or a
+    source tree run in place; a wheel's copy sits in ``site-packages``.
     """
-    here = Path(__file__).resolve().parent.parent
-    try:
-        record = importlib.metadata.distribution(DISTRIBUTION).read_text(
-            "direct_url.json"
-        )
-    except importlib.metadata.PackageNotFoundError:
-        return here if _is_project(here / "pyproject.toml") else None
-    try:
-        direct = json.loads(record or "{}")
-    except ValueError:
-        return None
-    if not isinstance(direct, dict):
-        return None
-    dir_info = direct.get("dir_info")
-    if not (isinstance(dir_info, dict) and dir_info.get("editable")):
-        return None  # from an index or a wheel file
-    url = urlparse(str(direct.get("url", "")))
-    return Path(unquote(url.path)) if url.scheme == "file" else here
-
-
-def _is_project(pyproject: Path) -> bool:
-    """Whether ``pyproject`` is this project's (a source tree run in place)."""
+    pyproject = package.parent / "pyproject.toml"
     try:
         text = pyproject.read_text(encoding="utf-8", errors="replace")
     except OSError:
-        return False
-    return f'name = "{DISTRIBUTION}"' in text
+        return None
+    return package.parent if f'name = "{DISTRIBUTION}"' in text else None
 
 
 def missing(*modules: str) -> list[str]:

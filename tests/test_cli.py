@@ -309,17 +309,13 @@ def test_version(capsys):
 def test_install_hints_work_from_a_clone():
     from formation_env.extras import EXTRAS, install_hint, missing, require
 
-    assert (
-        install_hint("plots")
-        == 'pip install -e ".[plots]" (from a clone of formation_env)'
-    )
+    root = Path(__file__).resolve().parent.parent
+    assert install_hint("plots") == f'pip install -e ".[plots]" (in {root})'
     assert missing("numpy", "no_such_module_here") == ["no_such_module_here"]
     with pytest.raises(
         ImportError, match=r"NMPC needs no_such_module_here \(the mpc extra\)"
     ):
         require("mpc", "no_such_module_here", what="NMPC")
-    from pathlib import Path
-
     import tomllib
 
     pyproject = tomllib.loads(
@@ -327,6 +323,22 @@ def test_install_hints_work_from_a_clone():
     )
     extras = set(pyproject["project"]["optional-dependencies"])
     assert set(EXTRAS) <= extras
+
+
+def test_install_hints_match_how_the_package_was_installed(tmp_path):
+    from formation_env.extras import DISTRIBUTION, source_tree
+
+    wheel = tmp_path / "lib" / "python3.11" / "site-packages" / "formation_env"
+    clone = tmp_path / "my clone" / "formation_env"
+    other = tmp_path / "other" / "formation_env"
+    for package in (wheel, clone, other):
+        package.mkdir(parents=True)
+    project = f'[project]\nname = "{DISTRIBUTION}"\n'
+    (clone.parent / "pyproject.toml").write_text(project)
+    (other.parent / "pyproject.toml").write_text('[project]\nname = "another"\n')
+    assert source_tree(wheel) is None
+    assert source_tree(clone) == clone.parent
+    assert source_tree(other) is None
 
 
 def test_run_checks_its_extras_before_it_starts(tmp_path, monkeypatch, capsys):

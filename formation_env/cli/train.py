@@ -164,12 +164,12 @@ def train_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
     ignored = rllib_only_flags(args, parser)
     if ignored:
         parser.error(f"{', '.join(ignored)}: for --backend rllib only")
-    options = dict(args.options)
-    check_options(parser, [args.scenario], options)
-    try:
+    try:  # what the kind needs, before any work
         train = get_kind(args.kind or "ppo").trainer()
     except ImportError as error:
         parser.error(str(error))
+    options = dict(args.options)
+    check_options(parser, [args.scenario], options)
     command = args.command_line
     try:
         result = train(
