@@ -107,14 +107,16 @@ def draw_lines(
 ) -> None:
     """Set the pixels of the segments ``starts[k] -> ends[k]`` (pixel coordinates).
 
-    Each segment is sampled at least once per pixel of its length; samples
-    outside the frame are dropped. ``starts`` and ``ends`` are ``(k, 2)``.
+    Each segment is sampled twice per pixel of its length (so no pixel along
+    it is skipped); samples outside the frame are dropped. ``starts`` and
+    ``ends`` are ``(k, 2)``.
     """
     if len(starts) == 0:
         return
     length = np.abs(ends - starts).max(axis=1)
     length = np.where(np.isfinite(length), length, 0.0)
-    counts = np.minimum(np.ceil(length).astype(np.intp), 4 * canvas.shape[0]) + 1
+    # Samples half a pixel apart along the longer axis: none skips a pixel.
+    counts = np.minimum(np.ceil(2.0 * length).astype(np.intp), 8 * canvas.shape[0]) + 1
     which = np.repeat(np.arange(len(starts)), counts)
     first = np.cumsum(counts) - counts
     along = (np.arange(which.size) - first[which]) / np.maximum(counts[which] - 1, 1)

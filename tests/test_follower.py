@@ -22,6 +22,12 @@ def test_gymnasium_checker(options):
     check_env(env, skip_render_check=True)
 
 
+def test_gymnasium_checker_renders_every_advertised_mode():
+    env = gymnasium.make(ENV_ID, render_mode="rgb_array", max_cycles=20)
+    check_env(env.unwrapped)  # with its render check: every mode of the metadata
+    assert env.unwrapped.metadata["render_modes"] == ["human", "rgb_array"]
+
+
 def test_sb3_checker():
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
