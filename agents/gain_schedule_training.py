@@ -473,9 +473,20 @@ def _train(
     )
     theta = network.vector()
     adam = _Adam(theta.size, cfg.es_lr)
-    steps_per_generation = 0
+    # Every generation runs the same count of env steps: known before the first.
+    env.reset(seed=[next_seed + k for _ in range(pop) for k in range(len(seeds0))])
+    steps_per_generation = (
+        int(env.episode_steps.max()) * env.num_formations * env.n_agents
+    )
+    if cfg.generations and steps_per_generation > timesteps:
+        say(
+            f"{KIND}: --timesteps {timesteps:,} is less than one ES generation "
+            f"({steps_per_generation:,} env steps: es_population {pop} x "
+            f"{len(seeds0)} episodes x {env.n_agents} followers x "
+            f"{int(env.episode_steps.max())} steps): distillation only"
+        )
     for generation in range(1, cfg.generations + 1):
-        if steps_per_generation and env_steps + steps_per_generation > timesteps:
+        if env_steps + steps_per_generation > timesteps:
             break
         eps = rng.standard_normal((pop // 2, theta.size))
         vectors = np.concatenate(
@@ -498,7 +509,6 @@ def _train(
         gradient = weight @ eps / (pop * cfg.es_sigma)
         theta = theta + adam.step(gradient)
         network = GainNetwork.from_vector(theta, hidden)
-        steps_per_generation = taken
         env_steps += taken
         if generation % cfg.eval_every == 0 or generation == cfg.generations:
             score("es", generation)

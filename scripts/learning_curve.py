@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 from pathlib import Path
 
 import matplotlib
@@ -33,6 +34,33 @@ ROOT = Path(__file__).resolve().parents[1]
 CLASSICAL = ("rhlf-rh", "kanayama", "nmpc")
 
 
+def read_curve(
+    run: Path, parser: argparse.ArgumentParser
+) -> tuple[dict, list[dict]]:
+    """``run``'s ``train.json`` and its curve, once every snapshot is there."""
+    try:
+        record = json.loads((run / "train.json").read_text())
+    except (OSError, ValueError) as error:
+        parser.error(f"{run} is not a training run: cannot read train.json: {error}")
+    curve = record.get("validation", {}).get("curve")
+    if not curve:
+        parser.error(f"{run}/train.json has no validation curve of snapshots")
+    absent = [e["snapshot"] for e in curve if not (run / e["snapshot"]).is_dir()]
+    if absent:
+        command = str(record.get("command", "formation train --kind gain-schedule"))
+        mine = re.sub(r"--out \S+", "--out runs/gain-schedule", command)
+        if "--out" not in mine:
+            mine += " --out runs/gain-schedule"
+        parser.error(
+            f"{run}: {len(absent)} of the {len(curve)} snapshots its train.json "
+            f"lists are not there (first {run / absent[0]}; checkpoints/ folders "
+            "are git-ignored, so a clone has none): train a run that keeps them "
+            f"first, `{mine}`, then `python scripts/learning_curve.py "
+            "runs/gain-schedule`"
+        )
+    return record, curve
+
+
 def main() -> None:
     """Score the snapshots and draw the figure."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -41,11 +69,8 @@ def main() -> None:
     )
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "learned_follower")
     args = parser.parse_args()
-    record = json.loads((args.run / "train.json").read_text())
-    if "curve" not in record.get("validation", {}):
-        parser.error(f"{args.run}/train.json has no validation curve of snapshots")
+    record, curve = read_curve(args.run, parser)
     kind = kind_of(args.run).name
-    curve = record["validation"]["curve"]
     for entry in curve:
         policy = load_policy(args.run / entry["snapshot"])
         entry["paper_J"] = round(float(episode_costs(policy.act, [0], "paper")[0]), 6)

@@ -53,7 +53,9 @@ validation_seeds: 2
 """
 
 
-def _train(tmp_path: Path, name: str, *extra: str) -> subprocess.CompletedProcess[str]:
+def _train(
+    tmp_path: Path, name: str, *extra: str, timesteps: int = 100000
+) -> subprocess.CompletedProcess[str]:
     config = tmp_path / "tiny.yaml"
     config.write_text(TINY)
     return subprocess.run(
@@ -65,7 +67,7 @@ def _train(tmp_path: Path, name: str, *extra: str) -> subprocess.CompletedProces
             "--kind",
             KIND,
             "--timesteps",
-            "100000",
+            str(timesteps),
             "--seed",
             "3",
             "--config",
@@ -115,6 +117,18 @@ def test_the_recipe_writes_the_best_validated_agent(run: Path) -> None:
         ).read_bytes()
     assert record["validation"]["seeds"].startswith(f"random {VALIDATION_SEED_START} ")
     assert VALIDATION_SEED_START + 2 <= HELD_OUT_SEED_START
+
+
+def test_timesteps_caps_the_es_steps_from_the_first_generation(
+    tmp_path: Path,
+) -> None:
+    done = _train(tmp_path, "capped", timesteps=1000)
+    assert done.returncode == 0, done.stderr
+    record = json.loads((tmp_path / "capped" / "train.json").read_text())
+    assert record["env_steps"] == 0  # one generation is more than 1,000 steps
+    stages = [e["stage"] for e in record["validation"]["curve"]]
+    assert stages == ["bc", "dagger"]
+    assert "--timesteps 1,000 is less than one ES generation" in done.stderr
 
 
 def test_a_run_is_reproducible_from_its_seed(run: Path) -> None:

@@ -106,6 +106,30 @@ def _write(tmp_path, text):
     return path
 
 
+@pytest.mark.parametrize(
+    ("last", "quoted"),
+    [
+        ("    - straight: {length: 0.3}\n", "half of path.ramp (1.5 s of the 3 s ramp"),
+        ("", "not longer than path.ramp (3 s: half of the ramp into it"),
+    ],
+)
+def test_a_piece_too_short_for_its_ramps_quotes_the_ramp_it_has(
+    tmp_path, last, quoted
+):
+    text = GOOD.replace(
+        "    - arc: {radius: 4.0, angle: 45.0}\n"
+        "    - waypoints: {radius: 3.0, points: [[10.0, 10.0]]}\n",
+        "    - arc: {radius: 4.0, angle: 45.0}\n" + last
+        if last
+        else "    - arc: {radius: 0.8, angle: 45.0}\n    - straight: {length: 3.0}\n",
+    )
+    with pytest.raises(ScenarioFileError) as error:
+        load_scenario(_write(tmp_path, text))
+    message = str(error.value)
+    assert quoted in message, message
+    assert "(1.5 s)" not in message
+
+
 def test_the_good_file_loads(tmp_path):
     scenario = load_scenario(_write(tmp_path, GOOD))
     assert scenario.n_robots == 3 and scenario.name == "s"
@@ -245,6 +269,33 @@ def test_a_file_beyond_the_limits_is_refused_or_fitted(tmp_path):
         load_scenario(_write(tmp_path, fast))
     fitted = load_scenario(_write(tmp_path, fast + "fit_to_limits: true\n"))
     assert fitted.fitted[1] < 1.0
+
+
+def test_scenario_check_counts_the_steps_that_run_takes(tmp_path, capsys):
+    assert main(["scenario", "check", "paper"]) == 0
+    checked = capsys.readouterr().out
+    env = formation_env.parallel_env("paper")
+    env.reset(seed=0)
+    steps = 0
+    while env.agents:
+        env.step({a: np.zeros(2, np.float32) for a in env.agents})
+        steps += 1
+    assert steps == 705
+    assert f"{steps} steps of 0.1 s" in checked, checked
+
+
+def test_fit_to_limits_says_it_cannot_fix_a_leader_beyond_the_limits(tmp_path):
+    fast = (
+        "robots: 3\npath:\n  speed: 0.7\n  segments:\n    - straight: {length: 10}\n"
+        "shapes:\n  a: {family: wedge}\nfit_to_limits: true\n"
+    )
+    with pytest.raises(ValueError) as error:
+        load_scenario(_write(tmp_path, fast))
+    message = str(error.value)
+    assert "fit_to_limits fits a formation to its leader's path" in message, message
+    assert "cannot fix the path itself" in message
+    assert "robot R1's reference v_r = 0.7000" in message
+    assert "v_max = 0.6 m/s" in message
 
 
 def test_scenario_command_checks_and_draws(tmp_path, capsys):

@@ -108,7 +108,7 @@ def summary(scenario: Scenario, dt: float, limits: InputLimits = PAPER_LIMITS) -
     space, time = scenario.fitted
     lines = [
         f"{scenario.name}: {scenario.n_robots} robots, {scenario.duration:.1f} s, "
-        f"{len(table.time)} steps of {dt:g} s",
+        f"{len(table.time) - 1} steps of {dt:g} s",  # the table has t = 0 too
         f"graph: {graph}",
         f"shapes: {scenario.schedule.initial}"
         + "".join(

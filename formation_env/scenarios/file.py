@@ -273,12 +273,12 @@ def _leader_path(field: _Field) -> tuple[LeaderPath, float]:
     for spec, rate, duration in pieces:
         if not segments or rate != segments[-1][1]:
             if segments and t - segments[-1][0] <= ramp:
-                raise _short(opened[-1], t - segments[-1][0], ramp)
+                raise _short(opened[-1], t - segments[-1][0], ramp, last=False)
             segments.append((t, rate))
             opened.append(spec)
         t = t + duration
     if len(segments) > 1 and t - segments[-1][0] <= 0.5 * ramp:
-        raise _short(opened[-1], t - segments[-1][0], 0.5 * ramp)
+        raise _short(opened[-1], t - segments[-1][0], ramp, last=True)
     path = LeaderPath(
         (float(start[0]), float(start[1]), heading),
         PiecewiseLinear.constant(speed),
@@ -287,12 +287,25 @@ def _leader_path(field: _Field) -> tuple[LeaderPath, float]:
     return path, t
 
 
-def _short(spec: _Field, duration: float, ramp: float) -> ScenarioFileError:
-    """The error of a piece of constant turn rate too short for the ramps."""
+def _short(
+    spec: _Field, duration: float, ramp: float, *, last: bool
+) -> ScenarioFileError:
+    """The error of a piece of constant turn rate too short for the ramps.
+
+    A piece between two others must outlast ``ramp`` (half of each ramp
+    falls in it); the last piece, half of the ramp into it.
+    """
+    need = (
+        f"half of path.ramp ({0.5 * ramp:g} s of the {ramp:g} s ramp into the "
+        "last piece)"
+        if last
+        else f"path.ramp ({ramp:g} s: half of the ramp into it and half of "
+        "the ramp out)"
+    )
     return spec.error(
-        f"its constant turn rate lasts {duration:.3f} s, not longer than the "
-        f"ramps of path.ramp ({ramp:g} s): lengthen it (a waypoint further "
-        "off, a larger radius) or shorten path.ramp"
+        f"its constant turn rate lasts {duration:.3f} s, not longer than {need}: "
+        "lengthen it (a waypoint further off, a larger radius) or shorten "
+        "path.ramp"
     )
 
 

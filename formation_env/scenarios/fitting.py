@@ -184,7 +184,15 @@ def fit_to_limits(scenario: Scenario, dt: float, limits: InputLimits) -> Scenari
         leader = table._replace(
             pose=table.pose[:, :1], v_r=table.v_r[:, :1], omega_r=table.omega_r[:, :1]
         )
-        check_reference_limits(leader, limits, scenario.name)
+        try:
+            check_reference_limits(leader, limits, scenario.name)
+        except LimitViolation as violation:
+            raise LimitViolation(
+                f"fit_to_limits fits a formation to its leader's path, and cannot "
+                f"fix the path itself: {violation}; lower the path's speed (at most "
+                f"v_max = {limits.v_max:g} m/s) or widen its turns (speed / radius "
+                f"at most omega_max = {limits.omega_max:g} rad/s)"
+            ) from None
     space = space_factor(scenario)
     check_fitted_length(scenario, space, 1.0, dt)
     larger = stretched(scenario, space, 1.0)
