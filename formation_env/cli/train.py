@@ -74,8 +74,9 @@ def add_train_parser(commands: Any) -> None:
         default=None,
         metavar="N",
         help="total env steps (one per follower slot and control step); required "
-        "for sb3 (for gain-schedule, the cap of its evolution strategies' steps); "
-        "for rllib, agent steps (or use --iterations)",
+        "for sb3 (for gain-schedule, the cap of its evolution strategies' env "
+        "steps, whole generations; its distillation is not counted); for rllib, "
+        "agent steps (or use --iterations)",
     )
     tr.add_argument(
         "--out",
