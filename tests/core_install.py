@@ -110,7 +110,7 @@ def the_install_hints_are_for_a_wheel() -> None:
     assert install_hint("rl") == 'pip install "formation-env[rl]"', install_hint("rl")
 
 
-def refused_before_any_work(argv: list[str], needs: str, extra: str) -> None:
+def refused_before_any_work(argv: list[str], needs: str, extra: str) -> str:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "out"
         done = formation(*argv, "--out", str(out))
@@ -119,6 +119,7 @@ def refused_before_any_work(argv: list[str], needs: str, extra: str) -> None:
         assert f'pip install "formation-env[{extra}]"' in done.stderr, done.stderr
         assert "Traceback" not in done.stderr, done.stderr
         assert not out.exists(), "the refused command wrote its --out"
+    return done.stderr
 
 
 @check
@@ -127,6 +128,13 @@ def train_on_core_is_refused_at_once_with_the_hint() -> None:
         ["train", "--kind", "gain-schedule", "--timesteps", "1000"], "torch", "rl"
     )
     refused_before_any_work(["train", "--timesteps", "1000"], "torch", "rl")
+
+
+@check
+def run_names_the_plots_extra_and_no_option_that_would_not_help() -> None:
+    argv = ["run", "--policy", "rhlf", "--animation", "none"]
+    error = refused_before_any_work(argv, "matplotlib", "plots")
+    assert "--animation none" not in error, error
 
 
 @check

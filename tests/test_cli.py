@@ -359,6 +359,27 @@ def test_run_checks_its_extras_before_it_starts(tmp_path, monkeypatch, capsys):
     assert not out.exists()  # refused before anything was written
 
 
+def test_run_without_matplotlib_names_the_plots_extra_alone(
+    tmp_path, monkeypatch, capsys
+):
+    import formation_env.extras
+
+    monkeypatch.setattr(
+        formation_env.extras,
+        "missing",
+        lambda *modules: [m for m in modules if m == "matplotlib"],
+    )
+    out = tmp_path / "run"
+    argv = ["run", "--policy", "rhlf", "--out", str(out), "--animation", "none"]
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    error = capsys.readouterr().err
+    assert "formation run's figures (Figs. 6-8) needs matplotlib (the plots" in error
+    assert "--animation none)" not in error  # it would not help
+    assert not out.exists()
+
+
 def test_a_policy_file_without_its_attribute_gets_a_suggestion(tmp_path, capsys):
     marker = tmp_path / "ran"
     policy_file = tmp_path / "my_policy.py"

@@ -150,16 +150,18 @@ def add_run_parser(commands: Any) -> None:
 
 def check_run_extras(parser: argparse.ArgumentParser, animation: str) -> None:
     """Refuse to start when the figures or the animation cannot be written."""
-    needs: list[tuple[str, tuple[str, ...], str]] = [
-        ("plots", ("matplotlib",), "formation run's figures (Figs. 6-8)")
-    ]
-    if animation == "gif":
-        needs.append(("plots", ("matplotlib", "PIL"), "--animation gif"))
-    elif animation == "mp4":
-        needs.append(("video", ("imageio", "imageio_ffmpeg"), "--animation mp4"))
-    for extra, modules, what in needs:
+    try:
+        require("plots", "matplotlib", what="formation run's figures (Figs. 6-8)")
+    except ImportError as error:
+        parser.error(f"{error} (formation evaluate scores policies without them)")
+    needs = {
+        "gif": ("plots", ("matplotlib", "PIL")),
+        "mp4": ("video", ("imageio", "imageio_ffmpeg")),
+    }
+    if animation in needs:
+        extra, modules = needs[animation]
         try:
-            require(extra, *modules, what=what)
+            require(extra, *modules, what=f"--animation {animation}")
         except ImportError as error:
             parser.error(f"{error} (or --animation none)")
 
@@ -170,9 +172,9 @@ def run_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
     options = dict(args.options)
     specs = [args.policy] + [p for p in args.compare if p != args.policy]
     inputs = inputs_of(specs, [args.scenario])
+    check_run_extras(parser, args.animation)  # before any work
     check_out(parser, out, RUN_COMMAND, inputs)
     check_options(parser, [args.scenario], options)
-    check_run_extras(parser, args.animation)
     if args.figures_dir is not None:
         check_figures_dir(parser, args.figures_dir, out)
     policy = resolve(parser, args.policy, args.trust_pickles)
