@@ -138,6 +138,12 @@ def run_names_the_plots_extra_and_no_option_that_would_not_help() -> None:
 
 
 @check
+def compare_names_the_plots_extra_before_any_work() -> None:
+    argv = ["compare", "--policy", "gain-schedule", "--seeds", "1"]
+    refused_before_any_work(argv, "matplotlib", "plots")
+
+
+@check
 def a_shipped_ppo_agent_names_the_rl_extra() -> None:
     refused_before_any_work(["evaluate", "--policy", "ppo"], "torch", "rl")
 

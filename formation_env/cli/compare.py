@@ -13,6 +13,7 @@ from ..evaluation.comparison import (
     compare,
     update_readme,
 )
+from ..extras import require
 from ..storage.reading import shorten
 from .arguments import integer_type
 from .common import (
@@ -112,6 +113,10 @@ def paper_optimum(parser: argparse.ArgumentParser, directory: Path) -> dict[str,
 
 def compare_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """``formation compare``."""
+    try:  # its figures, before any work
+        require("plots", "matplotlib", what="formation compare's figures")
+    except ImportError as error:
+        parser.error(str(error))
     if not 1 <= args.seeds <= MAX_SEEDS:
         parser.error(
             f"--seeds must be >= 1 and <= {MAX_SEEDS:,}, got {shorten(args.seeds)}"
