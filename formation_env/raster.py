@@ -41,10 +41,18 @@ ROBOT_RGB = (
 
 BACKGROUND = 255
 """White (every channel)."""
+
 GRID = (225, 225, 225)
+"""The grid lines at round metres."""
+
 LINK = (150, 150, 150)
+"""A formation link: a follower to each of its leaders."""
+
 OBSTACLE_FILL = (217, 217, 217)
+"""An obstacle's inside (matplotlib's ``"0.85"``)."""
+
 OBSTACLE_EDGE = (115, 115, 115)
+"""An obstacle's outline (``"0.45"``)."""
 
 ROBOT_BODY = np.array([[1.0, 0.0], [-0.6, 0.5], [-0.6, -0.5]])
 """A robot's triangle in its body frame, in units of its size (nose at +x)."""
