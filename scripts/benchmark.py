@@ -3,7 +3,7 @@
 One command (``make bench``)::
 
     .venv/bin/python scripts/benchmark.py [--quick] [--repeats K] [--seconds S]
-        [--sections single,batched,gymnasium,rhlf,ppo,memory,soak]
+        [--sections single,batched,gymnasium,render,rhlf,ppo,memory,soak]
         [--no-peers] [--no-ppo]
 
 prints, on this machine, in one process (numpy and the numba kernels are
@@ -11,6 +11,8 @@ single-threaded; torch is set to one thread, also for the peers):
 
 - ``FormationEnv`` steps/s on ``paper`` (random actions, resets included);
 - batched formation-steps/s and robot-steps/s for B in 1, 64, 1024, 4096;
+- ``rgb_array`` frames/s (numpy) against the env's steps/s, and against
+  the matplotlib figure of the same state;
 - RH-LF feedback-mode actions/s on batches of observations;
 - SB3 PPO training env-steps/s on ``FormationVecEnv`` and the share of the
   training wall time spent in the env (by cProfile, and by a timer), with
@@ -45,7 +47,8 @@ script exits with status 1 (0 when every figure and target was measured,
 whether the targets are met or not).
 
 Each measured thing is a module of ``scripts/bench/`` (``single``,
-``batched``, ``follower_vector``, ``rhlf``, ``ppo``, ``memory``, ``soak``,
+``batched``, ``follower_vector``, ``render``, ``rhlf``, ``ppo``, ``memory``,
+``soak``,
 with ``measuring``, ``peers`` and ``targets``); this script parses the
 options, loads the peers and runs the sections in order.
 """
@@ -66,6 +69,7 @@ from bench import (
     follower_vector,
     memory,
     ppo,
+    render,
     rhlf,
     single,
     soak,
@@ -74,7 +78,7 @@ from bench import (
 from bench.measuring import NotMeasured, Run, cpu_share, reason_of, say
 from bench.peers import load_mpe2, load_vmas
 
-TIMED = (single, batched, follower_vector, rhlf, ppo)
+TIMED = (single, batched, follower_vector, render, rhlf, ppo)
 """The sections of rates, in order (then the CPU share of their loops)."""
 UNTIMED = (memory, soak)
 SECTIONS = tuple(section.SECTION for section in (*TIMED, *UNTIMED))

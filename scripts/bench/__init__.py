@@ -3,7 +3,8 @@
 ``measuring`` (the clock, repeats, printing and the ``Run``), ``peers``
 (MPE2, VMAS), then one module per section: ``single`` (``FormationEnv``
 against MPE2), ``batched`` (``BatchedFormationEnv`` against VMAS),
-``follower_vector`` (the Gymnasium face), ``rhlf`` (RH-LF actions/s),
+``follower_vector`` (the Gymnasium face), ``render`` (``rgb_array``
+frames/s), ``rhlf`` (RH-LF actions/s),
 ``ppo`` (the env's share of PPO training), ``memory``, ``soak``; and
 ``targets``, the table the run is judged by.
 """
