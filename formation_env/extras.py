@@ -1,17 +1,20 @@
 """The optional extras: what each feature needs, and how to install it.
 
 A feature that needs an optional dependency checks for it before it starts
-(``require``) and says which extra to install, in the form that works from
-a clone of the repository (the package is installed from source, not from
-an index).
+(``require``) and says which extra to install, in the form that matches how
+this copy was installed (``install_hint``): ``pip install -e ".[X]"`` in
+the clone for an editable install (or a source tree run in place), and
+``pip install "formation-env[X]"`` for a wheel.
 """
 
 from __future__ import annotations
 
+import functools
 import importlib.util
+from pathlib import Path
 
 EXTRAS = {
-    "render": "matplotlib (render_mode='rgb_array' / 'human')",
+    "render": "matplotlib (render_mode='human', the window)",
     "plots": "matplotlib, imageio, pillow, tqdm (figures, GIF animations, progress)",
     "video": "imageio-ffmpeg (MP4 animations)",
     "rl": "torch, stable-baselines3 (training and the shipped PPO agents)",
@@ -24,9 +27,36 @@ EXTRAS = {
 """Each extra of ``pyproject.toml`` and what it brings."""
 
 
+DISTRIBUTION = "formation-env"
+"""The project's name on PyPI (``pyproject.toml``)."""
+
+
 def install_hint(extra: str) -> str:
-    """The command that installs ``extra`` from a clone of the repository."""
-    return f'pip install -e ".[{extra}]" (from a clone of formation_env)'
+    """The command that installs ``extra`` here, for a clone or for a wheel."""
+    clone = source_tree()
+    if clone is None:
+        return f'pip install "{DISTRIBUTION}[{extra}]"'
+    return f'pip install -e ".[{extra}]" (in {clone})'
+
+
+PACKAGE_DIR = Path(__file__).resolve().parent
+"""The folder of the ``formation_env`` package that runs."""
+
+
+@functools.cache
+def source_tree(package: Path = PACKAGE_DIR) -> Path | None:
+    """The clone this package runs from, or None for an install from a wheel.
+
+    The package runs from a clone when the folder above it holds the
+    project's ``pyproject.toml``: an editable install (pip's ``-e``) or a
+    source tree run in place; a wheel's copy sits in ``site-packages``.
+    """
+    pyproject = package.parent / "pyproject.toml"
+    try:
+        text = pyproject.read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return None
+    return package.parent if f'name = "{DISTRIBUTION}"' in text else None
 
 
 def missing(*modules: str) -> list[str]:

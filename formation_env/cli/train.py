@@ -74,8 +74,9 @@ def add_train_parser(commands: Any) -> None:
         default=None,
         metavar="N",
         help="total env steps (one per follower slot and control step); required "
-        "for sb3 (for gain-schedule, the cap of its evolution strategies' steps); "
-        "for rllib, agent steps (or use --iterations)",
+        "for sb3 (for gain-schedule, the cap of its evolution strategies' env "
+        "steps, whole generations; its distillation is not counted); for rllib, "
+        "agent steps (or use --iterations)",
     )
     tr.add_argument(
         "--out",
@@ -164,12 +165,12 @@ def train_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
     ignored = rllib_only_flags(args, parser)
     if ignored:
         parser.error(f"{', '.join(ignored)}: for --backend rllib only")
-    options = dict(args.options)
-    check_options(parser, [args.scenario], options)
-    try:
+    try:  # what the kind needs, before any work
         train = get_kind(args.kind or "ppo").trainer()
     except ImportError as error:
         parser.error(str(error))
+    options = dict(args.options)
+    check_options(parser, [args.scenario], options)
     command = args.command_line
     try:
         result = train(
