@@ -318,29 +318,59 @@ class BatchedFormationEnv(OptionsView):
             )
         return self._step(self._validate(actions), None)
 
-    def step_finite(self, actions: FloatArray, info: FloatArray | None) -> BatchStep:
+    def step_finite(
+        self,
+        actions: FloatArray,
+        info: FloatArray | None,
+        restart: NDArray[np.bool_] | None = None,
+    ) -> BatchStep:
         """``step`` for float64 actions ``(B, m, 2)`` of the right shape.
 
         The checks of a wrong shape are skipped (``FormationEnv`` made the
         array); a non-finite action still raises, with the state unchanged.
         With ``info`` ``(B, m, layout.INFO_SIZE)``, each agent's info block of
         the step (``layout.INFO_FIELDS``) is written into it.
-        """
-        if self._waiting and self._needs_reset.any():
-            raise RuntimeError(
-                "formations "
-                f"{np.flatnonzero(self._needs_reset).tolist()} need reset() first"
-            )
-        return self._step(self._command_of(actions), info)
 
-    def _step(self, command: FloatArray, info: FloatArray | None) -> BatchStep:
-        """The step from the ``(2, B, n)`` physical command: outputs, ends, resets."""
+        ``restart`` ``(B,)`` (Gymnasium's next-step autoreset): these
+        formations start their next episode instead of stepping (typically
+        those whose episode ended on the previous step, with ``auto_reset``
+        off); their actions are ignored, and their outputs are the first
+        observation of the new episode, reward 0, no end, nothing clipped.
+        They draw the episode from their generators exactly as ``reset``
+        would.
+        """
+        held = None
+        waiting = self._needs_reset
+        if restart is not None and restart.any():
+            held = np.flatnonzero(restart)
+            actions = actions.copy()
+            actions[held] = 0.0  # ignored: any value, even a non-finite one
+            waiting = waiting & ~restart
+        if self._waiting and waiting.any():
+            raise RuntimeError(
+                f"formations {np.flatnonzero(waiting).tolist()} need reset() first"
+            )
+        return self._step(self._command_of(actions), info, held)
+
+    def _step(
+        self,
+        command: FloatArray,
+        info: FloatArray | None,
+        held: NDArray[np.intp] | None = None,
+    ) -> BatchStep:
+        """The step from the ``(2, B, n)`` physical command: outputs, ends, resets.
+
+        ``held``: formations restarted after the step instead of stepped (their
+        clocks held, so that the discarded step draws no noise).
+        """
         if self._prefetch is not None:
             self._since_collect += 1
             if self._since_collect >= COLLECT_EVERY:
                 self._since_collect = 0
                 self._prefetch.collect()
         sim = self.sim
+        if held is not None:
+            sim.hold(held)
         clipped = sim.advance(command)
         batch, agents = self.num_formations, self.n_agents
         obs = np.empty((batch, agents, OBS_SIZE), dtype=np.float32)
@@ -369,6 +399,10 @@ class BatchedFormationEnv(OptionsView):
             if self._contact_end:
                 done &= ~terminated
                 ended = int(np.count_nonzero(done | terminated))
+        if held is not None:
+            reward[held] = 0.0
+            done[held] = terminated[held] = agent_clipped[held] = False
+            ended = int(np.count_nonzero(done | terminated))
         final = obs
         if ended:
             index = np.flatnonzero(done | terminated)
@@ -380,7 +414,24 @@ class BatchedFormationEnv(OptionsView):
             else:
                 self._needs_reset[index] = True
                 self._waiting = True
+        if held is not None:
+            self._restart(held)
+            restarted = self.sim.tracking.observation[held][:, self.agent_rows]
+            obs[held] = self._bounded(restarted.astype(np.float32))
+            if final is not obs:
+                final[held] = obs[held]
+            self._restarted_extras(extras, held)
         return BatchStep(obs, reward, terminated, done, final, agent_clipped, **extras)
+
+    def _restarted_extras(self, extras: dict[str, Any], held: NDArray[np.intp]) -> None:
+        """The realism entries of the ``held`` formations: their first step's."""
+        safety = self.sim.safety
+        if "robot_distance" in extras and safety is not None:
+            extras["robot_distance"][held] = safety.robot_distance[held]
+            extras["obstacle_distance"][held] = safety.obstacle_distance[held]
+            extras["contact"][held] = safety.contact[held]
+        if "avoiding" in extras:
+            extras["avoiding"][held] = False
 
     def observation(self) -> NDArray[np.float32]:
         """``(B, m, 5)`` float32 observations of the current step."""

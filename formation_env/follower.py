@@ -9,11 +9,12 @@ info dict there.
 
 ``FollowerVectorEnv`` is its vector form on the batched simulator (the
 ``vector_entry_point`` of ``formation_env/Follower-v0``): ``N`` formations
-stepped at once, with Gymnasium's same-step autoreset. Copy ``i`` seeded
-with ``s + i`` runs exactly the episodes of ``FollowerEnv`` reset with
-``seed = s + i``, and the same observations, rewards, ends and infos as
-``SyncVectorEnv`` of ``FollowerEnv`` with ``autoreset_mode=SAME_STEP``
-(``tests/test_follower.py`` holds them equal).
+stepped at once, with Gymnasium's same-step (the default), next-step or
+disabled autoreset (``autoreset_mode``). Copy ``i`` seeded with ``s + i``
+runs exactly the episodes of ``FollowerEnv`` reset with ``seed = s + i``,
+and the same observations, rewards, ends and infos as ``SyncVectorEnv`` of
+``FollowerEnv`` with the same ``autoreset_mode`` (``tests/test_follower.py``
+holds them equal).
 
 ```python
 >>> import gymnasium
@@ -215,14 +216,47 @@ class FollowerEnv(gymnasium.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.formation.close()
 
 
+DEFAULT_AUTORESET = AutoresetMode.SAME_STEP
+"""``FollowerVectorEnv``'s autoreset mode by default (that of its first version)."""
+
+
+def autoreset_mode_of(value: Any) -> AutoresetMode:
+    """``value`` as an ``AutoresetMode`` (the enum or its string value)."""
+    if isinstance(value, AutoresetMode):
+        return value
+    try:
+        return AutoresetMode(value)
+    except ValueError:
+        allowed = ", ".join(repr(mode.value) for mode in AutoresetMode)
+        raise ValueError(
+            "autoreset_mode must be a gymnasium.vector.AutoresetMode or one of "
+            f"{allowed}, got {value!r}"
+        ) from None
+
+
 class FollowerVectorEnv(VectorEnv):
     """``num_envs`` copies of ``FollowerEnv`` on the batched simulator.
 
-    Same-step autoreset (``metadata["autoreset_mode"]``): where an episode
-    ends, the returned observation is the first of the next episode, and
-    ``info["final_obs"]`` / ``info["final_info"]`` hold the last ones (masks
-    ``info["_final_obs"]``, ``info["_final_info"]``), as ``SyncVectorEnv``
-    gives them. Infos are dicts of arrays with a mask ``"_" + key`` per key.
+    Gymnasium's three autoreset modes (``autoreset_mode``, also in
+    ``metadata["autoreset_mode"]``), each as ``SyncVectorEnv`` runs it:
+
+    * ``SAME_STEP`` (the default): where an episode ends, the returned
+      observation is the first of the next episode, and ``info["final_obs"]``
+      / ``info["final_info"]`` hold the last ones (masks ``info["_final_obs"]``,
+      ``info["_final_info"]``).
+    * ``NEXT_STEP`` (``SyncVectorEnv``'s default, the one Gymnasium's
+      observation wrappers such as ``NormalizeObservation`` take): the step
+      that ends an episode returns its last observation and info; the next
+      step of that copy ignores its action and returns the first
+      observation and info of the next episode, reward 0, not terminated,
+      not truncated.
+    * ``DISABLED``: an ended copy must be reset by the caller,
+      ``reset(options={"reset_mask": mask})``, before the next step.
+
+    ``reset(options={"reset_mask": mask})`` (a boolean array ``(N,)``) resets
+    only the copies in ``mask`` in every mode (``seed`` as for all: copy ``i``
+    from ``seed + i``); the infos of the others are masked out. Infos are
+    dicts of arrays with a mask ``"_" + key`` per key.
 
     Args:
         num_envs: The number of copies ``N``.
@@ -230,10 +264,12 @@ class FollowerVectorEnv(VectorEnv):
         render_mode: Only ``None`` (render the single env instead).
         learner: As ``FollowerEnv``.
         others: As ``FollowerEnv``.
+        autoreset_mode: A ``gymnasium.vector.AutoresetMode`` or its value
+            (``"SameStep"``, ``"NextStep"``, ``"Disabled"``).
         **options: As ``FollowerEnv``.
     """
 
-    metadata: dict[str, Any] = {"autoreset_mode": AutoresetMode.SAME_STEP}
+    metadata: dict[str, Any] = {"autoreset_mode": DEFAULT_AUTORESET}
 
     def __init__(
         self,
@@ -243,6 +279,7 @@ class FollowerVectorEnv(VectorEnv):
         *,
         learner: str | None = None,
         others: Any = DEFAULT_OTHERS,
+        autoreset_mode: AutoresetMode | str = DEFAULT_AUTORESET,
         **options: Any,
     ) -> None:
         if render_mode is not None:
@@ -250,12 +287,15 @@ class FollowerVectorEnv(VectorEnv):
                 f"FollowerVectorEnv does not render (render_mode={render_mode!r}); "
                 "render a FollowerEnv instead"
             )
+        self.autoreset_mode = autoreset_mode_of(autoreset_mode)
+        # The class's metadata stays as it is (as SyncVectorEnv copies it).
+        self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
         env_options, scenario_options = split_options(options)
         self.batch = BatchedFormationEnv(
             num_envs,
             scenario,
             scenario_options,
-            auto_reset=True,
+            auto_reset=self.autoreset_mode == AutoresetMode.SAME_STEP,
             with_formation=True,
             **env_options,
         )
@@ -274,6 +314,8 @@ class FollowerVectorEnv(VectorEnv):
         self.action_space = batch_space(single.action_space, self.num_envs)
         self._extra_keys = single.formation.extra_info_keys
         self._obs: NDArray[np.float32] | None = None
+        # Copies whose episode ended on the last step (NEXT_STEP, DISABLED).
+        self._ended = np.zeros(self.num_envs, dtype=bool)
 
     def reset(
         self,
@@ -281,11 +323,23 @@ class FollowerVectorEnv(VectorEnv):
         seed: int | Sequence[int | None] | None = None,
         options: dict[str, Any] | None = None,
     ) -> tuple[NDArray[np.float32], dict[str, Any]]:
-        """Start new episodes in every copy (copy ``i`` from ``seed + i``)."""
-        obs = self.batch.reset(seed=seed)
-        self.others.reset()
+        """Start new episodes in every copy (copy ``i`` from ``seed + i``).
+
+        With ``options={"reset_mask": mask}``, in the copies of ``mask`` only.
+        """
+        mask = self._reset_mask(options)
+        if mask is None:
+            obs = self.batch.reset(seed=seed)
+            self.others.reset()
+            self._ended[:] = False
+        else:
+            obs = self.batch.reset(seed=seed, slots=mask)
+            self._ended[mask] = False
         self._obs = obs
-        return obs[:, self._index].copy(), self._infos(self._reset_rows(None), None)
+        infos = self._infos(self._reset_rows(None), None)
+        if mask is not None:
+            infos = _masked(infos, mask)
+        return obs[:, self._index].copy(), infos
 
     def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
         """Step every copy with the learners' actions ``(N, 2)``."""
@@ -298,24 +352,32 @@ class FollowerVectorEnv(VectorEnv):
                 f"actions must have shape (num_envs, 2) = ({self.num_envs}, 2), "
                 f"got {value.shape}"
             )
+        restart = self._restarting()
         full = np.empty((self.num_envs, batch.n_agents, 2))
         full[:, self._index] = value
         if self._other.size:
             own = self._obs[:, self._other].astype(np.float64)
             full[:, self._other] = self.others.act(own)
         rows = np.empty((self.num_envs, batch.n_agents, INFO_SIZE))
-        out = batch.step_finite(full, rows) if np.isfinite(value).all() else None
-        if out is None:
-            bad = int(np.flatnonzero(~np.isfinite(value).all(axis=1))[0])
+        bad = ~np.isfinite(value).all(axis=1)
+        if restart is not None:
+            bad &= ~restart  # their actions are ignored
+        if bad.any():
+            first = int(np.flatnonzero(bad)[0])
             raise ValueError(
-                f"action of copy {bad} must be finite, got {value[bad]}; nothing "
-                "was stepped"
+                f"action of copy {first} must be finite, got {value[first]}; "
+                "nothing was stepped"
             )
+        out = batch.step_finite(full, rows, restart)
         self._obs = out.observation
         i = self._index
         infos = self._infos(rows[:, i], out)
         ended = out.terminated | out.truncated
-        if ended.any():
+        if self.autoreset_mode != AutoresetMode.SAME_STEP:
+            self._ended = ended
+            if restart is not None:
+                self._put_reset_infos(infos, np.flatnonzero(restart))
+        elif ended.any():
             where = np.flatnonzero(ended)
             final = self._infos(rows[:, i], out, final=True)
             infos["final_obs"] = np.full(self.num_envs, None, dtype=object)
@@ -324,10 +386,7 @@ class FollowerVectorEnv(VectorEnv):
             infos["_final_obs"] = ended.copy()
             infos["final_info"] = _masked(final, ended)
             infos["_final_info"] = ended.copy()
-            restarted = self._reset_rows(where)
-            for key, value_ in self._infos(restarted, None, where=where).items():
-                if not key.startswith("_"):
-                    infos[key][where] = value_[where]
+            self._put_reset_infos(infos, where)
         return (
             out.observation[:, i].copy(),
             out.reward[:, i].copy(),
@@ -337,6 +396,48 @@ class FollowerVectorEnv(VectorEnv):
         )
 
     # ------------------------------------------------------------- helpers
+
+    def _restarting(self) -> NDArray[np.bool_] | None:
+        """The copies that restart at this step instead of stepping (NEXT_STEP)."""
+        if not self._ended.any():
+            return None
+        if self.autoreset_mode == AutoresetMode.DISABLED:
+            raise RuntimeError(
+                f"copies {np.flatnonzero(self._ended).tolist()} have ended "
+                "(autoreset_mode=DISABLED): reset them first, "
+                "reset(options={'reset_mask': mask}); nothing was stepped"
+            )
+        return self._ended
+
+    def _reset_mask(self, options: dict[str, Any] | None) -> NDArray[np.bool_] | None:
+        """``options["reset_mask"]``, checked as ``SyncVectorEnv`` does, or None."""
+        if not options or "reset_mask" not in options:
+            return None
+        mask = options["reset_mask"]
+        n = self.num_envs
+        if not isinstance(mask, np.ndarray):
+            wrong = f"got a {type(mask).__name__}"
+        elif mask.dtype != np.bool_ or mask.shape != (n,):
+            wrong = f"got an array of shape {mask.shape} and dtype {mask.dtype}"
+        elif not mask.any():
+            wrong = "got no True"
+        else:
+            wrong = ""
+        if wrong:
+            raise ValueError(
+                f"options['reset_mask'] must be a numpy bool array of shape ({n},) "
+                f"with at least one True, {wrong}"
+            )
+        if self._obs is None:
+            raise RuntimeError("call reset() without a reset_mask first")
+        return mask
+
+    def _put_reset_infos(self, infos: dict[str, Any], where: NDArray[np.intp]) -> None:
+        """Write the reset infos of the restarted copies ``where`` into ``infos``."""
+        restarted = self._reset_rows(where)
+        for key, value in self._infos(restarted, None, where=where).items():
+            if not key.startswith("_"):
+                infos[key][where] = value[where]
 
     def _reset_rows(self, where: NDArray[np.intp] | None) -> FloatArray:
         """``(N, INFO_SIZE)`` the learner's info block of the current state."""

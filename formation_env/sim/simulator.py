@@ -355,6 +355,16 @@ class FormationSimulator(PipelineStages):
         self._start(slots, soa, index, episodes, rngs)
         return self.tracking
 
+    def hold(self, slots: NDArray[np.intp]) -> None:
+        """Stop the clocks of formations ``slots`` at their current step.
+
+        A later step still moves their robots, but their clock, reference
+        row and noise row stay where they are (no new noise is drawn from
+        their generators) until ``reset_slots`` starts them again: the step
+        of a formation that is about to restart, whose outcome is discarded.
+        """
+        self._clock[CLOCK_LAST, slots] = self._clock[CLOCK_STEP, slots]
+
     def _start(
         self,
         slots: NDArray[np.intp],
