@@ -161,6 +161,35 @@ def test_without_auto_reset_ended_formations_wait():
     batch.step(np.zeros((2, 2, 2)))
 
 
+def test_restart_starts_the_next_episode_instead_of_stepping():
+    # Next-step autoreset: the formation that ended waits; the next step
+    # restarts it (its action ignored, even NaN) as same-step autoreset
+    # would have one step earlier, while the other formation steps on.
+    kwargs = {"max_cycles": 3, "pose_noise": 0.01}
+    held = BatchedFormationEnv(2, "random", auto_reset=False, **kwargs)
+    same = BatchedFormationEnv(2, "random", **kwargs)
+    held.reset(seed=[5, 9])
+    same.reset(seed=[5, 9])
+    actions = np.full((2, 2, 2), 0.2)
+    for _ in range(3):
+        out = held.step(actions)
+        expected = same.step(actions)
+    assert out.truncated.all() and expected.truncated.all()
+    np.testing.assert_array_equal(out.observation, expected.final_observation)
+    held.reset(slots=[1], seed=[None, 9])  # formation 1 restarted by the caller
+    actions[0] = np.nan
+    out = held.step_finite(actions.copy(), None, restart=np.array([True, False]))
+    np.testing.assert_array_equal(out.observation[0], expected.observation[0])
+    assert out.reward[0].tolist() == [0.0, 0.0] and not out.clipped[0].any()
+    assert not (out.truncated | out.terminated).any()
+    np.testing.assert_array_equal(held.step_count, [0, 1])
+    np.testing.assert_array_equal(held.episode_count, [2, 2])
+    actions[0] = 0.2
+    np.testing.assert_array_equal(
+        held.step(actions).observation[0], same.step(actions).observation[0]
+    )
+
+
 def test_partial_reset_keeps_other_formations():
     batch = BatchedFormationEnv(3, "straight")
     batch.reset(seed=0)
