@@ -67,7 +67,7 @@ def run(state: Run) -> None:
         ]
     )
     vector_rate = state.record("gym_vector", "FollowerVectorEnv", out["vector"])
-    next_rate = state.record("gym_vector_next", "FollowerVectorEnv NextStep", out["next"])
+    next_rate = state.record("gym_vector_next", "FollowerVectorEnv next", out["next"])
     sync_rate = state.record("gym_sync", "SyncVectorEnv(FollowerEnv)", out["sync"])
     state.results["gym/sync"] = paired_ratio(vector_rate, sync_rate)
     line("FollowerVectorEnv (batched simulator)", vector_rate, "env-steps/s")
