@@ -1,6 +1,7 @@
 """The client examples of examples/ that the main venv can run, on tiny budgets.
 
-skrl and SuperSuit + SB3 run here (the ``skrl`` and ``supersuit`` extras);
+skrl and SuperSuit + SB3 run here (the ``skrl`` and ``supersuit`` extras), and
+the CleanRL-style PPO on the vector env (torch);
 BenchMARL, AgileRL and Tianshou pin versions the main venv cannot hold and
 run by ``make example-<client>`` in venvs of their own (docs/rl_clients.md).
 Also: the examples' J is the evaluation harness's J, and the time-limit
@@ -83,6 +84,19 @@ def test_supersuit_example_trains_and_reports_j():
     pytest.importorskip("supersuit")
     result = run_example("supersuit_sb3.py", "--timesteps", "512")
     check_result(result, 512)
+
+
+def test_cleanrl_style_example_trains_on_the_next_step_vector_env():
+    pytest.importorskip("torch")
+    result = run_example(
+        "cleanrl_ppo_vector.py",
+        "--total-timesteps", "512", "--num-envs", "4", "--num-steps", "64",
+    )  # fmt: skip
+    assert result["timesteps"] == 512 and result["train_scenario"] == "random"
+    for key in ("J_total_before", "J_total", "J_total_rhlf"):
+        assert np.isfinite(result[key]) and result[key] > 0
+    rhlf = sum(common.rhlf_costs().values())
+    assert result["J_total_rhlf"] == pytest.approx(rhlf, abs=1e-4)
 
 
 def test_examples_refuse_a_bad_budget():
