@@ -14,7 +14,7 @@ RLLIB_VENV ?= .venv-rllib
 RLLIB_PY := $(RLLIB_VENV)/bin/python
 RLLIB_STAMP := $(RLLIB_VENV)/.installed
 
-.PHONY: paper test test-main test-emulated test-rllib lint docs bench clean \
+.PHONY: paper test test-main test-emulated test-rllib lint docs docs-check bench clean \
 	example-benchmarl example-agilerl example-tianshou
 
 $(STAMP): pyproject.toml
@@ -62,6 +62,24 @@ $(VENV)/.docs-installed: $(STAMP)
 
 docs: $(VENV)/.docs-installed
 	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict
+
+# The built site in a real headless browser (scripts/docs_check.py): every page
+# loads, every image shows, every internal link and anchor exists, no console
+# error, nothing fetched from outside; then the script's own tests. Chromium is
+# Debian's package, installed here when absent (as root; ~3 min), Playwright
+# (the docs-check extra) drives it. Not in `make test`: the install alone
+# would take CI past its time budget.
+$(VENV)/.docs-check-installed: $(VENV)/.docs-installed
+	$(PY) -m pip install -q -e ".[docs-check]"
+	touch $@
+
+docs-check: docs $(VENV)/.docs-check-installed
+	@command -v chromium >/dev/null || { \
+	  if [ "$$(id -u)" = 0 ]; then \
+	    apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium; \
+	  else echo "make docs-check: needs Chromium (sudo apt-get install chromium)"; exit 1; fi; }
+	$(PY) scripts/docs_check.py --site site
+	MPLBACKEND=Agg $(PY) -m pytest -q tests/test_docs_check.py
 
 TEST_PARTS := lint docs test-main test-emulated test-rllib
 test:

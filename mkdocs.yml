@@ -8,6 +8,9 @@ strict: true
 
 theme:
   name: material
+  # System fonts: the site loads nothing from outside (it works offline and
+  # tells no font service who reads it); scripts/docs_check.py checks this.
+  font: false
   features:
     - navigation.sections
     - content.code.copy

@@ -24,12 +24,34 @@ import numpy as np
 from formation_env.storage.files import atomic_write_text
 
 from ..checkpoints import recorded_command, training_folder
+from ..training import _StopSignals
+from .cluster import (
+    PendingRunnersNotice,
+    RunnerHealth,
+    check_runner_cpus,
+    split_address,
+    start_ray,
+)
 from .config import RLlibPPOConfig, build_ppo_config
 from .env import ENV_NAME, POLICY_LAYOUTS, env_order, make_rllib_env, require_rllib
 from .record import RLLIB_POLICY_FILE, describe_agent
 
 PROGRESS_FILE = "progress.jsonl"
 """One JSON line per training iteration (steps, J per follower, seconds)."""
+
+
+class RLlibTrainingInterrupted(KeyboardInterrupt):
+    """A run stopped by Ctrl-C or SIGTERM; a Ray cluster it joined runs on."""
+
+    def __init__(self, iterations: int, checkpoint: Path | None, saved_at: int) -> None:
+        where = (
+            f"the checkpoint of iteration {saved_at} is {checkpoint} (evaluate "
+            "with --trust-pickles)"
+            if checkpoint is not None
+            else "no checkpoint yet (--checkpoint-every N saves one as it goes)"
+        )
+        super().__init__(f"interrupted after {iterations} iterations; {where}")
+        self.iterations, self.checkpoint = iterations, checkpoint
 
 
 @dataclass
@@ -122,8 +144,14 @@ def check_training_arguments(
     num_env_runners: int,
     checkpoint_every: int | None,
     policies: str,
+    address: str | None = None,
+    num_cpus: int | None = None,
 ) -> None:
-    """Raise a ``ValueError`` for a bad budget, runner count, period or layout."""
+    """Raise a ``ValueError`` for a bad budget, runner count, period, layout or address.
+
+    ``num_cpus`` is for a local instance: with ``address`` it is refused (the
+    cluster's nodes have their CPUs already).
+    """
     if iterations is None and timesteps is None:
         raise ValueError("give iterations or timesteps (or both: the first reached)")
     for name, value in (("iterations", iterations), ("timesteps", timesteps)):
@@ -139,6 +167,15 @@ def check_training_arguments(
         raise ValueError(f"checkpoint_every must be positive, got {checkpoint_every}")
     if policies not in POLICY_LAYOUTS:
         raise ValueError(f"policies must be one of {POLICY_LAYOUTS}, got {policies!r}")
+    if address and num_cpus is not None:
+        raise ValueError(
+            "--num-cpus: not with --address (the cluster's nodes set their CPUs "
+            "with `ray start --num-cpus`); give one or the other"
+        )
+    if address and address != "auto":
+        split_address(address)
+    if num_cpus is not None and (not isinstance(num_cpus, int) or num_cpus <= 0):
+        raise ValueError(f"num_cpus must be a positive integer, got {num_cpus!r}")
 
 
 def prepare_training(
@@ -245,8 +282,12 @@ def run_iteration(
     setup: TrainingSetup,
     progress: TrainingProgress,
     log: Callable[[str], None] | None,
+    health: RunnerHealth | None = None,
 ) -> None:
-    """One ``algo.train()``: update ``progress``, append its line, log it."""
+    """One ``algo.train()``: update ``progress``, append its line, log it.
+
+    With ``health``, the lines for the env runners RLlib lost or restarted.
+    """
     tick = time.perf_counter()
     result = algo.train()
     progress.iteration_seconds.append(time.perf_counter() - tick)
@@ -258,6 +299,8 @@ def run_iteration(
         stream.write(json.dumps(progress_record(progress, latest)) + "\n")
     if log is not None:
         log(progress_message(progress, latest))
+        for line in health.check(algo, progress.iterations) if health else []:
+            log(line)
 
 
 def save_checkpoint(
@@ -282,27 +325,6 @@ def save_checkpoint(
         seconds=time.perf_counter() - progress.start,
     )
     atomic_write_text(setup.out / RLLIB_POLICY_FILE, json.dumps(record, indent=2))
-
-
-def start_ray(address: str | None, num_cpus: int | None) -> bool:
-    """Connect to ``address`` or start a local Ray; True if this call started it."""
-    import ray
-
-    if ray.is_initialized():
-        return False
-    if address:
-        ray.init(address=address, log_to_driver=False)
-    else:
-        # "local": a new instance, never a cluster found through RAY_ADDRESS or
-        # the file a `ray start` on this machine leaves behind.
-        ray.init(
-            address="local",
-            num_cpus=num_cpus,
-            include_dashboard=False,
-            log_to_driver=False,
-            configure_logging=False,
-        )
-    return True
 
 
 def train_rllib(
@@ -346,7 +368,8 @@ def train_rllib(
         ppo: The PPO hyperparameters.
         checkpoint_every: Also save the checkpoint (and its description)
             every this many iterations, so a killed run leaves a usable agent.
-        num_cpus: CPUs of a local Ray instance (default: all).
+        num_cpus: CPUs of a local Ray instance (default: all; not with
+            ``address``).
         command: The command line to record (default ``sys.argv``).
         log: Where to print one line per iteration (None: silent).
 
@@ -359,10 +382,22 @@ def train_rllib(
             absent, empty or a training run's folder, or that another command
             holds (``formation_env.storage.output_folder.OutputRefused``).
         FileExistsError: ``out`` already holds a trained RLlib agent.
+        RLlibTrainingInterrupted: Ctrl-C or SIGTERM (a ``KeyboardInterrupt``);
+            a cluster joined runs on, a local instance is stopped.
+
+    A bad ``address`` (nothing answers, no cluster for ``auto``), ``num_cpus``
+    with ``address`` and more env runners than the cluster has CPUs are
+    ``ValueError`` too, raised before any training.
     """
     require_rllib()
     check_training_arguments(
-        iterations, timesteps, num_env_runners, checkpoint_every, policies
+        iterations,
+        timesteps,
+        num_env_runners,
+        checkpoint_every,
+        policies,
+        address,
+        num_cpus,
     )
     setup = prepare_training(
         scenario,
@@ -392,33 +427,47 @@ def _train(
     import ray
     from ray.tune.registry import register_env
 
+    stops = _StopSignals()
     started = start_ray(setup.address, num_cpus)
     algo = None
+    progress = TrainingProgress(start=time.perf_counter())
+    saved: Path | None = None
+    saved_at = 0
     try:
-        register_env(ENV_NAME, make_rllib_env)
-        config = build_ppo_config(
-            setup.env_config,
-            setup.agents,
-            policies=setup.policies,
-            num_env_runners=setup.num_env_runners,
-            seed=setup.seed,
-            ppo=setup.ppo,
-        )
-        algo = config.build_algo()
-        setup.out.mkdir(parents=True, exist_ok=True)
-        (setup.out / PROGRESS_FILE).write_text("")
-        progress = TrainingProgress(start=time.perf_counter())
-        while progress.budget_left(iterations, timesteps):
-            run_iteration(algo, setup, progress, log)
-            if checkpoint_every and progress.iterations % checkpoint_every == 0:
+        with stops.installed():
+            register_env(ENV_NAME, make_rllib_env)
+            config = build_ppo_config(
+                setup.env_config,
+                setup.agents,
+                policies=setup.policies,
+                num_env_runners=setup.num_env_runners,
+                seed=setup.seed,
+                ppo=setup.ppo,
+            )
+            per_runner = float(config.num_cpus_per_env_runner)
+            check_runner_cpus(setup.num_env_runners, per_runner)
+            with PendingRunnersNotice(setup.num_env_runners, per_runner, log):
+                algo = config.build_algo()
+            setup.out.mkdir(parents=True, exist_ok=True)
+            (setup.out / PROGRESS_FILE).write_text("")
+            progress = TrainingProgress(start=time.perf_counter())
+            health = RunnerHealth(algo)
+            while progress.budget_left(iterations, timesteps):
+                run_iteration(algo, setup, progress, log, health)
+                if checkpoint_every and progress.iterations % checkpoint_every == 0:
+                    with stops.hold():
+                        save_checkpoint(algo, setup, progress)
+                    saved, saved_at = setup.out, progress.iterations
+            with stops.hold():
                 save_checkpoint(algo, setup, progress)
-        save_checkpoint(algo, setup, progress)
-        seconds = time.perf_counter() - progress.start
+            seconds = time.perf_counter() - progress.start
+    except KeyboardInterrupt:
+        raise RLlibTrainingInterrupted(progress.iterations, saved, saved_at) from None
     finally:
         if algo is not None:
             algo.stop()
         if started:
-            ray.shutdown()
+            ray.shutdown()  # a cluster joined is left running: this only leaves it
     return RLlibTrainResult(
         out=setup.out,
         iterations=progress.iterations,

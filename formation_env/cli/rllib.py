@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from ..agents.rllib.config import RLlibPPOConfig
 from ..agents.rllib.env import POLICY_LAYOUTS
@@ -47,8 +48,8 @@ def add_rllib_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         metavar="ADDR",
         help="run on this Ray cluster: 'auto' (a cluster this node belongs to, "
-        "started with `ray start`), HOST:6379, or ray://HOST:10001 (Ray Client); "
-        "default: start a local Ray instance for the run",
+        "started with `ray start`), HOST:6379, or ray://HOST:10001 (Ray Client, "
+        "in the rllib extra); default: start a local Ray instance for the run",
     )
     group.add_argument(
         "--iterations",
@@ -76,7 +77,8 @@ def add_rllib_arguments(parser: argparse.ArgumentParser) -> None:
         type=int,
         default=None,
         metavar="N",
-        help="CPUs of the local Ray instance (default: all; not with --address)",
+        help="CPUs of the local Ray instance (default: all; refused with "
+        "--address: a cluster's nodes set theirs with `ray start --num-cpus`)",
     )
     if "--option" not in parser._option_string_actions:
         add_option_argument(
@@ -95,10 +97,11 @@ def run_rllib_training(
     ``args.options`` (a list of ``(key, value)``), ``args.progress`` and
     ``args.command_line`` where the train parser has them, and the options of
     ``add_rllib_arguments``. Errors go to ``parser.error`` (exit 2) when a
-    parser is given, else they are raised.
+    parser is given, else they are raised; Ctrl-C or SIGTERM is one line on
+    stderr and exit 130 (a Ray cluster joined runs on).
 
     Returns:
-        0 on success.
+        0 on success, 130 when interrupted.
     """
     scenario = getattr(args, "scenario", None) or "random"
     iterations = getattr(args, "iterations", None)
@@ -144,10 +147,19 @@ def run_rllib_training(
             command=getattr(args, "command_line", None),
             log=print if getattr(args, "progress", True) else None,
         )
+    except KeyboardInterrupt as interrupted:  # RLlibTrainingInterrupted: one line
+        if parser is None:
+            raise
+        print(f"formation train: {interrupted}", file=sys.stderr)
+        return 130
     except (ImportError, ValueError, FileExistsError) as error:
         if parser is None:
             raise
         parser.error(str(error))
+    except ConnectionError as error:  # the cluster lost during the run
+        if parser is None:
+            raise
+        parser.error(f"lost the Ray cluster: {error}")
     except OSError as error:  # a read-only or full disk
         if parser is None:
             raise
