@@ -8,6 +8,7 @@ test``) checks the links, the nav and the docstrings of the API reference.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -74,3 +75,33 @@ def test_every_page_is_in_the_nav():
         if page.relative_to(DOCS).parts[0] not in excluded
     }
     assert written == set(nav_pages())
+
+
+LOADING_COMMAND = re.compile(r"formation (?:evaluate|run|compare)\b[^`\n]*")
+"""A documented command that loads ``--policy`` agents, up to its code span's end."""
+
+
+def rllib_loading_commands() -> list[tuple[str, str]]:
+    """``(file, command)`` of every documented command that loads an RLlib agent.
+
+    The README, the docs pages and the examples; an agent is an RLlib one
+    where its path says so (``runs/rllib...``, as every RLlib ``--out`` of
+    the docs is named).
+    """
+    files = [ROOT / "README.md", *PAGES, *sorted((ROOT / "examples").glob("*.py"))]
+    found = []
+    for file in files:
+        text = file.read_text().replace("\\\n", " ")  # shell line continuations
+        for command in LOADING_COMMAND.findall(text):
+            policies = re.findall(r"--policy\s+(\S+)", command)
+            if any("rllib" in policy for policy in policies):
+                found.append((file.name, command))
+    return found
+
+
+def test_every_documented_rllib_evaluation_trusts_the_pickle():
+    """An RLlib checkpoint is a pickle: without --trust-pickles the command exits 2."""
+    found = rllib_loading_commands()
+    assert len(found) >= 3, found  # the table, evaluate and run on rl_clients.md
+    missing = [(name, c) for name, c in found if "--trust-pickles" not in c]
+    assert not missing, missing

@@ -339,7 +339,9 @@ def test_formation_train_backend_rllib(ray_instance, tmp_path, capsys):
     argv = ["train", "--backend", "rllib", "--scenario", "paper", "--out", str(out)]
     argv += ["--iterations", "1", "--train-batch-size", "200", "--seed", "5"]
     assert formation(argv + ["--policies", "per-follower", "--no-progress"]) == 0
-    assert "trained 1 iterations" in capsys.readouterr().out
+    closing = capsys.readouterr().out.strip().splitlines()[-1]
+    assert closing.startswith("trained 1 iterations")
+    assert f"formation evaluate --policy {out.resolve()} --trust-pickles" in closing
     record = json.loads((out / RLLIB_POLICY_FILE).read_text())
     assert record["command"].startswith("formation train --backend rllib")
     assert record["seed"] == 5 and record["policies"] == "per-follower"

@@ -209,12 +209,14 @@ def train(cluster_: Cluster, out: Path, *extra: str) -> subprocess.Popen:
     )
 
 
+@pytest.mark.slow
 def test_every_process_of_the_cluster_is_on_the_loopback(ray_cluster):
     found = sockets_of(ray_cluster.pids())
     assert any(s[2] == "LISTEN" and s[1].endswith("gcs_server") for s in found)
     assert not off_loopback(found), off_loopback(found)
 
 
+@pytest.mark.slow
 def test_training_on_the_cluster_then_ctrl_c(ray_cluster, tmp_path):
     """An env runner on the cluster, a checkpoint, then Ctrl-C: one line, 130."""
     out = tmp_path / "run"
@@ -258,8 +260,10 @@ def test_training_on_the_cluster_then_ctrl_c(ray_cluster, tmp_path):
     assert ray_cluster.alive()  # Ctrl-C left the cluster, it did not stop it
 
 
+@pytest.mark.slow
 def test_more_env_runners_than_the_cluster_has_cpus(ray_cluster, tmp_path):
-    run = train(ray_cluster, tmp_path / "x", "--num-env-runners", "3", "--iterations", "1")
+    flags = ("--num-env-runners", "3", "--iterations", "1")
+    run = train(ray_cluster, tmp_path / "x", *flags)
     _, stderr = run.communicate(timeout=180)
     assert run.returncode == 2, stderr
     assert stderr.strip().splitlines()[-1] == (
