@@ -18,12 +18,14 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import secrets
 import signal
 import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -209,6 +211,27 @@ def train(cluster_: Cluster, out: Path, *extra: str) -> subprocess.Popen:
     )
 
 
+def wait_then_ctrl_c(cluster_: Cluster, out: Path) -> str:
+    """A run whose 2 env runners find 1 free CPU: Ctrl-C once it says so; its stderr."""
+    run = train(cluster_, out, "--num-env-runners", "2", "--iterations", "1")
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(run.stderr), daemon=True)
+    reader.start()
+    try:
+        deadline = time.monotonic() + 180
+        while not any(line.startswith("waiting for CPUs") for line in lines):
+            assert run.poll() is None and time.monotonic() < deadline, lines
+            time.sleep(0.2)
+        os.kill(run.pid, signal.SIGINT)
+        assert run.wait(timeout=120) == 130, lines
+    finally:
+        if run.poll() is None:
+            os.killpg(run.pid, signal.SIGKILL)
+            run.wait()
+    reader.join(timeout=10)
+    return "".join(lines)
+
+
 @pytest.mark.slow
 def test_every_process_of_the_cluster_is_on_the_loopback(ray_cluster):
     found = sockets_of(ray_cluster.pids())
@@ -218,7 +241,11 @@ def test_every_process_of_the_cluster_is_on_the_loopback(ray_cluster):
 
 @pytest.mark.slow
 def test_training_on_the_cluster_then_ctrl_c(ray_cluster, tmp_path):
-    """An env runner on the cluster, a checkpoint, then Ctrl-C: one line, 130."""
+    """An env runner on the cluster, a checkpoint, then Ctrl-C: one line, 130.
+
+    Meanwhile a second run asks for 2 env runners where 1 CPU is free: it
+    says what it waits for, and Ctrl-C ends it with one line too.
+    """
     out = tmp_path / "run"
     run = train(
         ray_cluster,
@@ -241,12 +268,24 @@ def test_training_on_the_cluster_then_ctrl_c(ray_cluster, tmp_path):
             )
             time.sleep(0.5)
         assert run.poll() is None, run.communicate()
+        waiting_stderr = wait_then_ctrl_c(ray_cluster, tmp_path / "waiting")
         os.kill(run.pid, signal.SIGINT)
         stdout, stderr = run.communicate(timeout=120)
     finally:
         if run.poll() is None:
             os.killpg(run.pid, signal.SIGKILL)
             run.wait()
+    # The second run, its runners short of CPUs: it said so, then Ctrl-C.
+    assert re.search(
+        r"^waiting for CPUs: 2 env runners need 2 and the Ray cluster has 1 of 2 "
+        r"free \(other jobs hold the rest; `ray status` shows them\); Ctrl-C stops$",
+        waiting_stderr,
+        re.MULTILINE,
+    ), waiting_stderr
+    assert waiting_stderr.strip().splitlines()[-1] == (
+        "formation train: interrupted after 0 iterations; no checkpoint yet "
+        "(--checkpoint-every N saves one as it goes)"
+    )
     assert not seen, seen
     assert any(b"MultiAgentEnvRunner" in n for n in names), names
     assert run.returncode == 130, stderr
@@ -355,25 +394,27 @@ def test_ray_client_without_grpc_names_the_extra(monkeypatch, tmp_path):
 
 
 def test_the_pending_notice_says_what_the_runners_wait_for():
-    lines, free = [], [1.0]
+    lines = []
     notice = cluster.PendingRunnersNotice(
-        3, 1.0, lines.append, period=0.02, cpus=lambda: (free[0], 4.0)
+        3, 1.0, lines.append, period=0.05, cpus=lambda: (1.0, 4.0)
     )
     with notice:
-        time.sleep(0.2)
-        free[0] = 3.0  # the CPUs came free: no more lines
-        time.sleep(0.05)
-        count = len(lines)
-        time.sleep(0.2)
-    assert count >= 2 and len(lines) <= count + 1
+        time.sleep(0.18)
+    count = len(lines)
+    time.sleep(0.1)
     assert lines[0] == (
-        "waiting for CPUs: 3 env runners need 3, the Ray cluster has 1 of 4 free "
-        "(other jobs hold the rest; `ray status` shows them); Ctrl-C stops"
+        "waiting for CPUs: 3 env runners need 3 and the Ray cluster has 1 of 4 "
+        "free (other jobs hold the rest; `ray status` shows them); Ctrl-C stops"
     )
+    assert 2 <= count <= 5 and len(lines) == count  # none after the build
+    assert lines[1].startswith("still waiting for CPUs for 3 env runners (0 s)")
     assert not notice._thread.is_alive()
-    silent = cluster.PendingRunnersNotice(0, 1.0, lines.append, period=0.01)
-    with silent:
-        assert silent._thread is None  # the driver samples: nothing to wait for
+    enough, quiet = [], []
+    with cluster.PendingRunnersNotice(3, 1.0, enough.append, 0.01, lambda: (3, 4)):
+        time.sleep(0.05)
+    with cluster.PendingRunnersNotice(0, 1.0, quiet.append, 0.01, lambda: (0, 4)):
+        time.sleep(0.05)  # the driver samples: nothing to wait for
+    assert enough == [] and quiet == []
 
 
 class FakeGroup:

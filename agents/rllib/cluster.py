@@ -16,6 +16,7 @@ from __future__ import annotations
 import importlib.util
 import socket
 import threading
+import time
 from collections.abc import Callable
 from types import TracebackType
 from typing import Any
@@ -151,27 +152,28 @@ def check_runner_cpus(num_env_runners: int, cpus_per_runner: float) -> None:
 def pending_message(
     num_env_runners: int, needed: float, free: float, total: float
 ) -> str:
-    """The line ``PendingRunnersNotice`` prints while RLlib waits for CPUs."""
+    """The line ``PendingRunnersNotice`` prints when the runners must wait for CPUs."""
     return (
-        f"waiting for CPUs: {num_env_runners} env runners need {needed:g}, the Ray "
-        f"cluster has {free:g} of {total:g} free (other jobs hold the rest; "
+        f"waiting for CPUs: {num_env_runners} env runners need {needed:g} and the "
+        f"Ray cluster has {free:g} of {total:g} free (other jobs hold the rest; "
         "`ray status` shows them); Ctrl-C stops"
     )
 
 
 class PendingRunnersNotice:
-    """While RLlib builds its env runners, say what they wait for if CPUs are short.
+    """Around RLlib's build of its env runners: say so if they must wait for CPUs.
 
-    A context manager: every ``period`` seconds until it exits (the build
-    done), a thread prints ``pending_message`` through ``log`` if the
-    cluster's free CPUs are fewer than the runners need.
+    A context manager. On entry, before any runner exists, it compares the
+    cluster's free CPUs with what the runners need; if they are short (other
+    jobs hold them), it prints ``pending_message`` through ``log`` at once,
+    then a line every ``period`` seconds until it exits (the build done).
     """
 
     def __init__(
         self,
         num_env_runners: int,
         cpus_per_runner: float,
-        log: Callable[[str], None] | None,
+        log: Callable[[str], None],
         period: float = 10.0,
         cpus: Callable[[], tuple[float, float]] = cluster_cpus,
     ) -> None:
@@ -181,17 +183,22 @@ class PendingRunnersNotice:
         self._done = threading.Event()
         self._thread: threading.Thread | None = None
 
-    def _watch(self) -> None:
+    def _watch(self, start: float) -> None:
         while not self._done.wait(self.period):
-            free, total = self.cpus()
-            if free < self.needed and self.log is not None:
-                self.log(
-                    pending_message(self.num_env_runners, self.needed, free, total)
-                )
+            self.log(
+                f"still waiting for CPUs for {self.num_env_runners} env runners "
+                f"({time.monotonic() - start:.0f} s); Ctrl-C stops"
+            )
 
     def __enter__(self) -> PendingRunnersNotice:
-        if self.needed > 0 and self.log is not None:
-            self._thread = threading.Thread(target=self._watch, daemon=True)
+        if self.needed <= 0:
+            return self
+        free, total = self.cpus()
+        if free < self.needed:
+            self.log(pending_message(self.num_env_runners, self.needed, free, total))
+            self._thread = threading.Thread(
+                target=self._watch, args=(time.monotonic(),), daemon=True
+            )
             self._thread.start()
         return self
 

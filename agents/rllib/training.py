@@ -13,6 +13,7 @@ Needs no Ray to import.
 from __future__ import annotations
 
 import json
+import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -228,6 +229,11 @@ def prepare_training(
     )
 
 
+def warn(line: str) -> None:
+    """A line of the run's that is no progress line: to stderr, ``log`` or not."""
+    print(line, file=sys.stderr, flush=True)
+
+
 def _json_number(value: Any) -> Any:
     number = float(value)
     return number if np.isfinite(number) else None
@@ -286,7 +292,8 @@ def run_iteration(
 ) -> None:
     """One ``algo.train()``: update ``progress``, append its line, log it.
 
-    With ``health``, the lines for the env runners RLlib lost or restarted.
+    With ``health``, the lines for the env runners RLlib lost or restarted
+    go to stderr (``warn``), ``log`` or not.
     """
     tick = time.perf_counter()
     result = algo.train()
@@ -299,8 +306,8 @@ def run_iteration(
         stream.write(json.dumps(progress_record(progress, latest)) + "\n")
     if log is not None:
         log(progress_message(progress, latest))
-        for line in health.check(algo, progress.iterations) if health else []:
-            log(line)
+    for line in health.check(algo, progress.iterations) if health else []:
+        warn(line)
 
 
 def save_checkpoint(
@@ -371,7 +378,9 @@ def train_rllib(
         num_cpus: CPUs of a local Ray instance (default: all; not with
             ``address``).
         command: The command line to record (default ``sys.argv``).
-        log: Where to print one line per iteration (None: silent).
+        log: Where to print one line per iteration (None: silent). What
+            the run waits for (CPUs other jobs hold) and the env runners
+            lost and restarted go to stderr in any case.
 
     Returns:
         What was trained, and the time it took.
@@ -446,7 +455,7 @@ def _train(
             )
             per_runner = float(config.num_cpus_per_env_runner)
             check_runner_cpus(setup.num_env_runners, per_runner)
-            with PendingRunnersNotice(setup.num_env_runners, per_runner, log):
+            with PendingRunnersNotice(setup.num_env_runners, per_runner, warn):
                 algo = config.build_algo()
             setup.out.mkdir(parents=True, exist_ok=True)
             (setup.out / PROGRESS_FILE).write_text("")
