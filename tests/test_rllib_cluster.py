@@ -20,6 +20,7 @@ import json
 import os
 import re
 import secrets
+import shutil
 import signal
 import socket
 import subprocess
@@ -195,6 +196,7 @@ def ray_cluster():
         yield head
     finally:
         head.stop()
+        shutil.rmtree(head.temp, ignore_errors=True)  # its logs and sockets
     assert not head.pids(), "the cluster's processes outlived it"
 
 
