@@ -5,6 +5,9 @@
 * ``formation_env.agents.rllib.config``: the PPO hyperparameters and RLlib's
 ``PPOConfig``;
 * ``formation_env.agents.rllib.training``: ``train_rllib``, locally or on a Ray cluster;
+* ``formation_env.agents.rllib.cluster``: joining the cluster or starting a local Ray,
+  its CPUs against the env runners asked for, and the lines that say what the
+  cluster does to the run (runners waiting for CPUs, runners lost and restarted);
 * ``formation_env.agents.rllib.record``: ``rllib_policy.json``, the description of a
   trained agent beside RLlib's checkpoint;
 * ``formation_env.agents.rllib.loading``: ``load_rllib_policy``, a trained agent with
@@ -40,7 +43,12 @@ from .record import (
     RLLIB_POLICY_FILE,
     is_rllib_checkpoint,
 )
-from .training import PROGRESS_FILE, RLlibTrainResult, train_rllib
+from .training import (
+    PROGRESS_FILE,
+    RLlibTrainingInterrupted,
+    RLlibTrainResult,
+    train_rllib,
+)
 
 __all__ = [
     "ENV_NAME",
@@ -56,6 +64,7 @@ __all__ = [
     "RLlibPPOConfig",
     "RLlibPolicy",
     "RLlibTrainResult",
+    "RLlibTrainingInterrupted",
     "build_ppo_config",
     "env_order",
     "is_rllib_checkpoint",
