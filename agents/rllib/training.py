@@ -437,12 +437,14 @@ def _train(
     from ray.tune.registry import register_env
 
     stops = _StopSignals()
-    started = start_ray(setup.address, num_cpus)
+    started = False
     algo = None
     progress = TrainingProgress(start=time.perf_counter())
     saved: Path | None = None
     saved_at = 0
     try:
+        started = start_ray(setup.address, num_cpus)
+        # After ray.init, whose core worker puts a handler of its own on SIGTERM.
         with stops.installed():
             register_env(ENV_NAME, make_rllib_env)
             config = build_ppo_config(
