@@ -213,8 +213,8 @@ def train(cluster_: Cluster, out: Path, *extra: str) -> subprocess.Popen:
     )
 
 
-def wait_then_ctrl_c(cluster_: Cluster, out: Path) -> str:
-    """A run whose 2 env runners find 1 free CPU: Ctrl-C once it says so; its stderr."""
+def wait_then_sigterm(cluster_: Cluster, out: Path) -> str:
+    """A run whose 2 env runners find 1 free CPU: SIGTERM once it says so; stderr."""
     run = train(cluster_, out, "--num-env-runners", "2", "--iterations", "1")
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(run.stderr), daemon=True)
@@ -224,7 +224,7 @@ def wait_then_ctrl_c(cluster_: Cluster, out: Path) -> str:
         while not any(line.startswith("waiting for CPUs") for line in lines):
             assert run.poll() is None and time.monotonic() < deadline, lines
             time.sleep(0.2)
-        os.kill(run.pid, signal.SIGINT)
+        os.kill(run.pid, signal.SIGTERM)  # as Ctrl-C (the other run has SIGINT)
         assert run.wait(timeout=120) == 130, lines
     finally:
         if run.poll() is None:
@@ -246,7 +246,7 @@ def test_training_on_the_cluster_then_ctrl_c(ray_cluster, tmp_path):
     """An env runner on the cluster, a checkpoint, then Ctrl-C: one line, 130.
 
     Meanwhile a second run asks for 2 env runners where 1 CPU is free: it
-    says what it waits for, and Ctrl-C ends it with one line too.
+    says what it waits for, and SIGTERM ends it with one line too.
     """
     out = tmp_path / "run"
     run = train(
@@ -270,14 +270,14 @@ def test_training_on_the_cluster_then_ctrl_c(ray_cluster, tmp_path):
             )
             time.sleep(0.5)
         assert run.poll() is None, run.communicate()
-        waiting_stderr = wait_then_ctrl_c(ray_cluster, tmp_path / "waiting")
+        waiting_stderr = wait_then_sigterm(ray_cluster, tmp_path / "waiting")
         os.kill(run.pid, signal.SIGINT)
         stdout, stderr = run.communicate(timeout=120)
     finally:
         if run.poll() is None:
             os.killpg(run.pid, signal.SIGKILL)
             run.wait()
-    # The second run, its runners short of CPUs: it said so, then Ctrl-C.
+    # The second run, its runners short of CPUs: it said so, then SIGTERM.
     assert re.search(
         r"^waiting for CPUs: 2 env runners need 2 and the Ray cluster has 1 of 2 "
         r"free \(other jobs hold the rest; `ray status` shows them\); Ctrl-C stops$",
