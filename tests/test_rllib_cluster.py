@@ -178,7 +178,7 @@ class Cluster:
 
     def stop(self) -> None:
         """SIGTERM to its processes, then SIGKILL to what is left of them."""
-        for sig, wait in ((signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
+        for sig, wait in ((signal.SIGTERM, 2.0), (signal.SIGKILL, 5.0)):
             for pid in self.pids():
                 try:
                     os.kill(pid, sig)
@@ -213,25 +213,36 @@ def train(cluster_: Cluster, out: Path, *extra: str) -> subprocess.Popen:
     )
 
 
-def wait_then_sigterm(cluster_: Cluster, out: Path) -> str:
-    """A run whose 2 env runners find 1 free CPU: SIGTERM once it says so; stderr."""
-    run = train(cluster_, out, "--num-env-runners", "2", "--iterations", "1")
-    lines: list[str] = []
-    reader = threading.Thread(target=lambda: lines.extend(run.stderr), daemon=True)
-    reader.start()
-    try:
-        deadline = time.monotonic() + 180
-        while not any(line.startswith("waiting for CPUs") for line in lines):
-            assert run.poll() is None and time.monotonic() < deadline, lines
-            time.sleep(0.2)
-        os.kill(run.pid, signal.SIGTERM)  # as Ctrl-C (the other run has SIGINT)
-        assert run.wait(timeout=120) == 130, lines
-    finally:
-        if run.poll() is None:
-            os.killpg(run.pid, signal.SIGKILL)
-            run.wait()
-    reader.join(timeout=10)
-    return "".join(lines)
+class Waiting:
+    """A run whose 2 env runners find 1 free CPU; SIGTERM once it says it waits."""
+
+    def __init__(self, cluster_: Cluster, out: Path) -> None:
+        self.run = train(cluster_, out, "--num-env-runners", "2", "--iterations", "1")
+        self.lines: list[str] = []
+        self.reader = threading.Thread(
+            target=lambda: self.lines.extend(self.run.stderr), daemon=True
+        )
+        self.reader.start()
+        self.stopped = False
+
+    def poll(self) -> bool:
+        """Send SIGTERM once it said it waits; True once it has ended."""
+        said = any(line.startswith("waiting for CPUs") for line in self.lines)
+        if said and not self.stopped:
+            os.kill(self.run.pid, signal.SIGTERM)  # as Ctrl-C (the other: SIGINT)
+            self.stopped = True
+        ended = self.run.poll() is not None
+        assert self.stopped or not ended, self.lines  # it ended unasked
+        return ended
+
+    def stderr(self) -> str:
+        self.reader.join(timeout=10)
+        return "".join(self.lines)
+
+    def kill(self) -> None:
+        if self.run.poll() is None:
+            os.killpg(self.run.pid, signal.SIGKILL)
+            self.run.wait()
 
 
 @pytest.mark.slow
@@ -255,10 +266,13 @@ def test_training_on_the_cluster_then_ctrl_c(ray_cluster, tmp_path):
         *("--num-env-runners", "1", "--iterations", "1000", "--seed", "2"),
         *("--train-batch-size", "200", "--checkpoint-every", "1", "--no-progress"),
     )
-    seen, names = [], set()
+    seen, names, waiting = [], set(), None
     try:
         deadline = time.monotonic() + 240
-        while not (out / RLLIB_POLICY_FILE).is_file() and run.poll() is None:
+        while not (
+            (out / RLLIB_POLICY_FILE).is_file() and waiting and waiting.poll()
+        ):
+            assert run.poll() is None, run.communicate()
             assert time.monotonic() < deadline, "no checkpoint in 240 s"
             pids = ray_cluster.pids() + group_pids(run.pid)
             found = sockets_of(pids)
@@ -268,15 +282,22 @@ def test_training_on_the_cluster_then_ctrl_c(ray_cluster, tmp_path):
                 for p in ray_cluster.pids()
                 if Path(f"/proc/{p}/cmdline").exists()
             )
+            if waiting is None and any(b"MultiAgentEnvRunner" in n for n in names):
+                # The first run's env runner holds 1 of the 2 CPUs from now on.
+                waiting = Waiting(ray_cluster, tmp_path / "waiting")
+            elif waiting is not None:
+                waiting.poll()
             time.sleep(0.5)
-        assert run.poll() is None, run.communicate()
-        waiting_stderr = wait_then_sigterm(ray_cluster, tmp_path / "waiting")
         os.kill(run.pid, signal.SIGINT)
         stdout, stderr = run.communicate(timeout=120)
+        assert waiting.run.returncode == 130, waiting.stderr()
+        waiting_stderr = waiting.stderr()
     finally:
         if run.poll() is None:
             os.killpg(run.pid, signal.SIGKILL)
             run.wait()
+        if waiting is not None:
+            waiting.kill()
     # The second run, its runners short of CPUs: it said so, then SIGTERM.
     assert re.search(
         r"^waiting for CPUs: 2 env runners need 2 and the Ray cluster has 1 of 2 "
@@ -289,7 +310,6 @@ def test_training_on_the_cluster_then_ctrl_c(ray_cluster, tmp_path):
         "(--checkpoint-every N saves one as it goes)"
     )
     assert not seen, seen
-    assert any(b"MultiAgentEnvRunner" in n for n in names), names
     assert run.returncode == 130, stderr
     last = stderr.strip().splitlines()[-1]
     assert last.startswith("formation train: interrupted after "), stderr
