@@ -31,8 +31,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numba import njit
 
+from formation_env.compiled import compiled
 from formation_env.model.control import PAPER_GAINS, RHLFGains, margin_law_row
 from formation_env.model.unicycle import FloatArray
 from formation_env.policy import check_observation
@@ -147,7 +147,7 @@ class GainNetwork:
         return LOG_CENTER + LOG_HALF * x
 
 
-@njit(cache=True)
+@compiled
 def _law(
     obs: FloatArray, margins: FloatArray, params: FloatArray, out: FloatArray
 ) -> None:

@@ -36,9 +36,9 @@ from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
+from formation_env.compiled import compiled
 from formation_env.model.control import (
     BRANCH_GUARD,
     BRANCH_RHLF,
@@ -126,7 +126,7 @@ class Plan(NamedTuple):
     gains: FloatArray  # (N, 3) k1, k2, k3 of the first input
 
 
-@njit(cache=True)
+@compiled
 def error_step(
     x_e: float,
     y_e: float,
@@ -167,7 +167,7 @@ def error_step(
     return cos_t * dx + sin_t * dy, cos_t * dy - sin_t * dx, wrap_row(goal_theta - turn)
 
 
-@njit(cache=True)
+@compiled
 def _search(
     obs: FloatArray,
     candidates: FloatArray,

@@ -27,8 +27,12 @@ NOT_OURS = {
     "parser._option_string_actions",
     "argparse._SubParsersAction",
     "table._replace",
+    "dispatcher._cache",
 }
-"""The standard library's (argparse) and NamedTuple's own underscored names."""
+"""The standard library's (argparse) and NamedTuple's own underscored names, and
+the numba dispatcher's cache (``formation_env.compiled`` sets it as the
+dispatcher's own ``enable_caching`` does: numba has no public face for a
+cache class)."""
 SAME_MODULE = {
     ("formation_env/scenarios/path.py", "self.turn_rate._piece_of"),
     ("formation_env/scenarios/path.py", "self.turn_rate._integral_on"),

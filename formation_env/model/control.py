@@ -20,9 +20,9 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
+from ..compiled import compiled
 from .tracking import PAPER_WEIGHTS, CostWeights
 from .unicycle import PAPER_LIMITS, FloatArray, InputLimits, sin_ratio
 
@@ -120,7 +120,7 @@ def law_parameters(gains: RHLFGains) -> FloatArray:
     return gains.parameters
 
 
-@njit(cache=True)
+@compiled
 def margin_law_row(
     x_e: float,
     y_e: float,
@@ -181,7 +181,7 @@ def margin_law_row(
     return v, omega, v_raw, omega_raw, switch, k1, k2, k3
 
 
-@njit(cache=True)
+@compiled
 def law_row(
     x_e: float,
     y_e: float,
@@ -203,7 +203,7 @@ def law_row(
     return v, omega, v_raw, omega_raw, switch, k1, k2
 
 
-@njit(cache=True)
+@compiled
 def _law_kernel(
     obs: FloatArray,
     params: FloatArray,

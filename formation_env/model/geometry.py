@@ -11,9 +11,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike
 
+from ..compiled import compiled
 from .unicycle import FloatArray, wrap_angle
 
 COINCIDENT_TOLERANCE = 1e-9
@@ -256,7 +256,7 @@ def ssoc_desired_position(
     return np.where(near[..., None], fallback + weight * (point - fallback), point)
 
 
-@njit(cache=True)
+@compiled
 def _soft_half_chord_row(square: float, corner: float) -> float:
     """``soft_half_chord`` of one number."""
     if square >= corner * corner:
@@ -265,7 +265,7 @@ def _soft_half_chord_row(square: float, corner: float) -> float:
     return ratio * (1.5 - 0.5 * ratio) * corner
 
 
-@njit(cache=True)
+@compiled
 def ssoc_point_row(
     xi: float,
     yi: float,

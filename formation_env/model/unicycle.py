@@ -14,8 +14,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike, NDArray
+
+from ..compiled import compiled
 
 FloatArray = NDArray[np.float64]
 
@@ -128,7 +129,7 @@ def unicycle_derivative(pose: ArrayLike, action: ArrayLike) -> FloatArray:
     )
 
 
-@njit(cache=True, inline="always")
+@compiled(inline="always")
 def wrap_row(angle: float) -> float:
     """One angle wrapped to ``[-pi, pi)``: ``wrap_angle`` below 256 angles, compiled.
 
@@ -138,7 +139,7 @@ def wrap_row(angle: float) -> float:
     return min((angle + math.pi) % TWO_PI - math.pi, BELOW_PI)
 
 
-@njit(cache=True, inline="always")
+@compiled(inline="always")
 def sin_ratio(angle: float) -> float:
     """``sin(a) / a``, 1 at ``a = 0``, for one angle (compiled).
 
@@ -151,7 +152,7 @@ def sin_ratio(angle: float) -> float:
     return math.sin(safe) / safe
 
 
-@njit(cache=True)
+@compiled
 def step_row(
     x: float, y: float, theta: float, v: float, omega: float, dt: float
 ) -> tuple[float, float, float]:
@@ -190,7 +191,7 @@ def step_row(
     )
 
 
-@njit(cache=True)
+@compiled
 def _step_rows(
     pose: FloatArray, action: FloatArray, dt: float, out: FloatArray
 ) -> None:

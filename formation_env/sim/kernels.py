@@ -33,9 +33,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
+from ..compiled import compiled
 from ..model.control import law_row
 from ..model.geometry import ssoc_point_row
 from ..model.unicycle import FloatArray, step_row, wrap_row
@@ -86,7 +86,7 @@ _wrap = wrap_row
 """``angle`` wrapped to ``[-pi, pi)``, as ``unicycle.wrap_angle`` (compiled)."""
 
 
-@njit(cache=True)
+@compiled
 def _clip_formation(
     b: int,
     wanted: FloatArray,
@@ -112,7 +112,7 @@ def _clip_formation(
         clipped[b, j] = flag
 
 
-@njit(cache=True)
+@compiled
 def _advance_formation(
     b: int, pose: FloatArray, act: FloatArray, dt: float, out: FloatArray
 ) -> None:
@@ -126,7 +126,7 @@ def _advance_formation(
         out[2, b, j] = theta
 
 
-@njit(cache=True)
+@compiled
 def advance(pose: FloatArray, act: FloatArray, dt: float, out: FloatArray) -> None:
     """Exact step of eq. (1) under constant ``(2, B, n)`` inputs for ``dt``.
 
@@ -138,7 +138,7 @@ def advance(pose: FloatArray, act: FloatArray, dt: float, out: FloatArray) -> No
         _advance_formation(b, pose, act, dt, out)
 
 
-@njit(cache=True)
+@compiled
 def track(
     pose: FloatArray,
     rows: FloatArray,
@@ -179,7 +179,7 @@ def track(
         )
 
 
-@njit(cache=True)
+@compiled
 def _track_formation(
     b: int,
     pose: FloatArray,
@@ -247,7 +247,7 @@ LEADER_AGENT, LEADER_LAW, LEADER_IDEAL = 0, 2, 3
 observation, or exactly on its reference."""
 
 
-@njit(cache=True)
+@compiled
 def _formation_of(
     b: int, pose: FloatArray, first: IndexArray, second: IndexArray, out: FloatArray
 ) -> None:
@@ -271,7 +271,7 @@ def _formation_of(
         out[3, b, j] = math.hypot(xj - pose[0, b, k], yj - pose[1, b, k])
 
 
-@njit(cache=True)
+@compiled
 def formation(
     pose: FloatArray, first: IndexArray, second: IndexArray, out: FloatArray
 ) -> None:
@@ -285,7 +285,7 @@ def formation(
         _formation_of(b, pose, first, second, out)
 
 
-@njit(cache=True)
+@compiled
 def step(
     state: FloatArray,
     wanted: FloatArray,
@@ -381,7 +381,7 @@ def step(
             _formation_of(b, new_pose, first, second, actual)
 
 
-@njit(cache=True)
+@compiled
 def agent_command(
     actions: FloatArray,
     agent_rows: IndexArray,
@@ -423,7 +423,7 @@ def agent_command(
     return -1
 
 
-@njit(cache=True)
+@compiled
 def agent_outputs(
     state: FloatArray,
     clipped: BoolArray,

@@ -19,10 +19,8 @@ builders and the episode optimum):
   ``info_dict`` and ``info_arrays`` build the dicts from it.
 
 The compiled kernels (``formation_env.sim.kernels``) take these as constants
-when they compile. numba's on-disk cache watches ``kernels.py`` alone, so
-after changing a number here delete the cache
-(``formation_env/__pycache__/kernels.*.nb?``); ``tests/test_layout.py``
-fails on a stale one.
+when they compile; their on-disk cache is keyed on this file too
+(``formation_env.compiled``), so a changed number compiles them again.
 """
 
 from __future__ import annotations
