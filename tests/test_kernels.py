@@ -62,7 +62,7 @@ def test_clip_actions_bounds_and_flags_like_numpy():
     clipped = np.empty(wanted.shape[1:], dtype=bool)
     low, high = PAPER_LIMITS.low, PAPER_LIMITS.high
     for b in range(wanted.shape[1]):
-        kernels._clip_formation(b, wanted, low, high, 1e-6, act, clipped)
+        kernels._clip_range(b, b + 1, wanted, low, high, 1e-6, act, clipped)
     expected = np.clip(wanted, low[:, None, None], high[:, None, None])
     np.testing.assert_array_equal(act, expected)
     np.testing.assert_array_equal(

@@ -134,9 +134,14 @@ def wrap_row(angle: float) -> float:
     """One angle wrapped to ``[-pi, pi)``: ``wrap_angle`` below 256 angles, compiled.
 
     ``(angle + pi) mod 2 pi - pi``, capped at the float below ``pi`` (see
-    ``wrap_angle``).
+    ``wrap_angle``). Where ``angle + pi`` is already in ``[0, 2 pi)`` the
+    ``mod`` is that number itself (``fmod`` is exact), so it is skipped: the
+    same bits, without a ``fmod`` call for the angles of a step.
     """
-    return min((angle + math.pi) % TWO_PI - math.pi, BELOW_PI)
+    shifted = angle + math.pi
+    if 0.0 <= shifted < TWO_PI:
+        return min(shifted - math.pi, BELOW_PI)
+    return min(shifted % TWO_PI - math.pi, BELOW_PI)
 
 
 @compiled(inline="always")

@@ -86,9 +86,18 @@ _wrap = wrap_row
 """``angle`` wrapped to ``[-pi, pi)``, as ``unicycle.wrap_angle`` (compiled)."""
 
 
+CHUNK = 64
+"""Formations per block of ``step``. Each stage runs over a block before the
+next (a formation's stages in order, as before): the block's rows stay in
+the cache, and a stage is called once a block, not once a formation (a
+compiled call that takes arrays counts a reference of each, atomically: a
+fifth of the step's time when the stages were called per formation)."""
+
+
 @compiled
-def _clip_formation(
-    b: int,
+def _clip_range(
+    start: int,
+    stop: int,
     wanted: FloatArray,
     low: FloatArray,
     high: FloatArray,
@@ -96,34 +105,41 @@ def _clip_formation(
     act: FloatArray,
     clipped: BoolArray,
 ) -> None:
-    """Clip formation ``b``'s ``(2, B, n)`` actions to ``[low, high]`` (22).
+    """Clip formations ``start:stop``'s ``(2, B, n)`` actions to ``[low, high]`` (22).
 
     Into ``act``; ``clipped[b, j]`` is True where either input moved by more
     than ``tolerance`` (round-off at the limits is not clipping).
     """
-    for j in range(wanted.shape[2]):
-        flag = False
-        for c in range(2):
-            value = wanted[c, b, j]
-            bounded = max(min(value, high[c]), low[c])
-            act[c, b, j] = bounded
-            if abs(bounded - value) > tolerance:
-                flag = True
-        clipped[b, j] = flag
+    for b in range(start, stop):
+        for j in range(wanted.shape[2]):
+            flag = False
+            for c in range(2):
+                value = wanted[c, b, j]
+                bounded = max(min(value, high[c]), low[c])
+                act[c, b, j] = bounded
+                if abs(bounded - value) > tolerance:
+                    flag = True
+            clipped[b, j] = flag
 
 
 @compiled
-def _advance_formation(
-    b: int, pose: FloatArray, act: FloatArray, dt: float, out: FloatArray
+def _advance_range(
+    start: int, stop: int, pose: FloatArray, act: FloatArray, dt: float, out: FloatArray
 ) -> None:
-    """``advance`` for formation ``b``: the one exact step ``unicycle.step_row``."""
-    for j in range(pose.shape[2]):
-        x, y, theta = step_row(
-            pose[0, b, j], pose[1, b, j], pose[2, b, j], act[0, b, j], act[1, b, j], dt
-        )
-        out[0, b, j] = x
-        out[1, b, j] = y
-        out[2, b, j] = theta
+    """``advance`` for formations ``start:stop``: the one exact step ``step_row``."""
+    for b in range(start, stop):
+        for j in range(pose.shape[2]):
+            x, y, theta = step_row(
+                pose[0, b, j],
+                pose[1, b, j],
+                pose[2, b, j],
+                act[0, b, j],
+                act[1, b, j],
+                dt,
+            )
+            out[0, b, j] = x
+            out[1, b, j] = y
+            out[2, b, j] = theta
 
 
 @compiled
@@ -134,8 +150,7 @@ def advance(pose: FloatArray, act: FloatArray, dt: float, out: FloatArray) -> No
     h``, then ``theta + 2 h`` wrapped (``unicycle.unicycle_step``). ``out``
     ``(3, B, n)`` may not be ``pose``.
     """
-    for b in range(pose.shape[1]):
-        _advance_formation(b, pose, act, dt, out)
+    _advance_range(0, pose.shape[1], pose, act, dt, out)
 
 
 @compiled
@@ -173,15 +188,27 @@ def track(
         observation: ``(5, B, n)`` out.
         cost: ``(B, n)`` out.
     """
-    for b in range(pose.shape[1]):
-        _track_formation(
-            b, pose, rows, first, second, ssoc, weights, desired, observation, cost
-        )
+    _track_range(
+        0,
+        pose.shape[1],
+        pose,
+        rows,
+        first,
+        second,
+        ssoc,
+        weights,
+        desired,
+        observation,
+        cost,
+        False,
+        desired,  # no formation: not written
+    )
 
 
 @compiled
-def _track_formation(
-    b: int,
+def _track_range(
+    start: int,
+    stop: int,
     pose: FloatArray,
     rows: FloatArray,
     first: IndexArray,
@@ -191,55 +218,86 @@ def _track_formation(
     desired: FloatArray,
     observation: FloatArray,
     cost: FloatArray,
+    with_formation: bool,
+    actual: FloatArray,
 ) -> None:
-    """``track`` for formation ``b``."""
+    """``track`` for formations ``start:stop`` (and ``formation``).
+
+    With ``with_formation`` also ``formation`` into ``actual``, from the
+    headings' cosines and sines that the errors took (the same numbers,
+    computed once).
+    """
     q1, q2, q3 = weights[0], weights[1], weights[2]
-    for j in range(pose.shape[2]):
-        if j == 0:
-            xd = rows[REF_X, b, 0]
-            yd = rows[REF_Y, b, 0]
-            td = rows[REF_THETA, b, 0]
-        else:
-            i = first[b, j]
-            xi = pose[0, b, i]
-            yi = pose[1, b, i]
-            ti = pose[2, b, i]
-            separation = rows[REF_SEPARATION, b, j]
-            direction = ti + rows[REF_BEARING, b, j]
-            xd = xi + separation * math.cos(direction)
-            yd = yi + separation * math.sin(direction)
-            td = _wrap(ti - rows[REF_DEVIATION, b, j])
-            if ssoc[b, j]:
+    heading = np.empty((2, pose.shape[2]))
+    for b in range(start, stop):
+        for j in range(pose.shape[2]):
+            if j == 0:
+                xd = rows[REF_X, b, 0]
+                yd = rows[REF_Y, b, 0]
+                td = rows[REF_THETA, b, 0]
+            else:
+                i = first[b, j]
+                xi = pose[0, b, i]
+                yi = pose[1, b, i]
+                ti = pose[2, b, i]
+                separation = rows[REF_SEPARATION, b, j]
+                direction = ti + rows[REF_BEARING, b, j]
+                xd = xi + separation * math.cos(direction)
+                yd = yi + separation * math.sin(direction)
+                td = _wrap(ti - rows[REF_DEVIATION, b, j])
+                if ssoc[b, j]:
+                    k = second[b, j]
+                    xd, yd = ssoc_point_row(
+                        xi,
+                        yi,
+                        pose[0, b, k],
+                        pose[1, b, k],
+                        separation,
+                        rows[REF_SEPARATION2, b, j],
+                        xd,
+                        yd,
+                    )
+            desired[0, b, j] = xd
+            desired[1, b, j] = yd
+            desired[2, b, j] = td
+            theta = pose[2, b, j]
+            dx = xd - pose[0, b, j]
+            dy = yd - pose[1, b, j]
+            cos_t = math.cos(theta)
+            sin_t = math.sin(theta)
+            x_e = cos_t * dx
+            x_e += sin_t * dy
+            y_e = cos_t * dy
+            y_e -= sin_t * dx
+            theta_e = _wrap(td - theta)
+            observation[OBS_X_E, b, j] = x_e
+            observation[OBS_Y_E, b, j] = y_e
+            observation[OBS_THETA_E, b, j] = theta_e
+            observation[OBS_V_R, b, j] = rows[REF_V_R, b, j]
+            observation[OBS_OMEGA_R, b, j] = rows[REF_OMEGA_R, b, j]
+            cost[b, j] = q1 * (x_e * x_e) + q2 * (y_e * y_e) + q3 * (theta_e * theta_e)
+            heading[0, j] = cos_t
+            heading[1, j] = sin_t
+        if with_formation:
+            for j in range(pose.shape[2]):
+                i = first[b, j]
                 k = second[b, j]
-                xd, yd = ssoc_point_row(
-                    xi,
-                    yi,
+                separation, bearing, deviation, separation_kj = _formation_row(
+                    pose[0, b, j],
+                    pose[1, b, j],
+                    pose[2, b, j],
+                    pose[0, b, i],
+                    pose[1, b, i],
+                    pose[2, b, i],
+                    heading[0, i],
+                    heading[1, i],
                     pose[0, b, k],
                     pose[1, b, k],
-                    separation,
-                    rows[REF_SEPARATION2, b, j],
-                    xd,
-                    yd,
                 )
-        desired[0, b, j] = xd
-        desired[1, b, j] = yd
-        desired[2, b, j] = td
-        theta = pose[2, b, j]
-        dx = xd - pose[0, b, j]
-        dy = yd - pose[1, b, j]
-        cos_t = math.cos(theta)
-        sin_t = math.sin(theta)
-        x_e = cos_t * dx
-        x_e += sin_t * dy
-        y_e = cos_t * dy
-        y_e -= sin_t * dx
-        theta_e = _wrap(td - theta)
-        observation[OBS_X_E, b, j] = x_e
-        observation[OBS_Y_E, b, j] = y_e
-        observation[OBS_THETA_E, b, j] = theta_e
-        observation[OBS_V_R, b, j] = rows[REF_V_R, b, j]
-        observation[OBS_OMEGA_R, b, j] = rows[REF_OMEGA_R, b, j]
-        cost[b, j] = q1 * (x_e * x_e) + q2 * (y_e * y_e) + q3 * (theta_e * theta_e)
+                actual[0, b, j] = separation
+                actual[1, b, j] = bearing
+                actual[2, b, j] = deviation
+                actual[3, b, j] = separation_kj
 
 
 LEADER_AGENT, LEADER_LAW, LEADER_IDEAL = 0, 2, 3
@@ -248,27 +306,64 @@ observation, or exactly on its reference."""
 
 
 @compiled
-def _formation_of(
-    b: int, pose: FloatArray, first: IndexArray, second: IndexArray, out: FloatArray
+def _formation_row(
+    xj: float,
+    yj: float,
+    tj: float,
+    xi: float,
+    yi: float,
+    ti: float,
+    cos_i: float,
+    sin_i: float,
+    xk: float,
+    yk: float,
+) -> tuple[float, float, float, float]:
+    """``(l_ij, psi_ij, beta_ij, l_kj)`` of robot ``j`` (``cos_i, sin_i`` of ``ti``)."""
+    dx = xj - xi
+    dy = yj - yi
+    fwd = cos_i * dx
+    fwd += sin_i * dy
+    left = cos_i * dy
+    left -= sin_i * dx
+    return (
+        math.hypot(fwd, left),
+        math.atan2(left, fwd),
+        _wrap(-(tj - ti)),
+        math.hypot(xj - xk, yj - yk),
+    )
+
+
+@compiled
+def _formation_range(
+    start: int,
+    stop: int,
+    pose: FloatArray,
+    first: IndexArray,
+    second: IndexArray,
+    out: FloatArray,
 ) -> None:
-    """``formation`` for formation ``b``."""
-    for j in range(pose.shape[2]):
-        i = first[b, j]
-        k = second[b, j]
-        xj = pose[0, b, j]
-        yj = pose[1, b, j]
-        dx = xj - pose[0, b, i]
-        dy = yj - pose[1, b, i]
-        cos_t = math.cos(pose[2, b, i])
-        sin_t = math.sin(pose[2, b, i])
-        fwd = cos_t * dx
-        fwd += sin_t * dy
-        left = cos_t * dy
-        left -= sin_t * dx
-        out[0, b, j] = math.hypot(fwd, left)
-        out[1, b, j] = math.atan2(left, fwd)
-        out[2, b, j] = _wrap(-(pose[2, b, j] - pose[2, b, i]))
-        out[3, b, j] = math.hypot(xj - pose[0, b, k], yj - pose[1, b, k])
+    """``formation`` for formations ``start:stop``."""
+    for b in range(start, stop):
+        for j in range(pose.shape[2]):
+            i = first[b, j]
+            k = second[b, j]
+            ti = pose[2, b, i]
+            separation, bearing, deviation, separation_kj = _formation_row(
+                pose[0, b, j],
+                pose[1, b, j],
+                pose[2, b, j],
+                pose[0, b, i],
+                pose[1, b, i],
+                ti,
+                math.cos(ti),
+                math.sin(ti),
+                pose[0, b, k],
+                pose[1, b, k],
+            )
+            out[0, b, j] = separation
+            out[1, b, j] = bearing
+            out[2, b, j] = deviation
+            out[3, b, j] = separation_kj
 
 
 @compiled
@@ -281,8 +376,40 @@ def formation(
     atan2(d_y, d_x)``, ``beta_ij = wrap(theta_i - theta_j)``
     (``geometry.formation_parameters``), and ``l_kj = |p_j - p_k|``.
     """
-    for b in range(pose.shape[1]):
-        _formation_of(b, pose, first, second, out)
+    _formation_range(0, pose.shape[1], pose, first, second, out)
+
+
+@compiled
+def _command_leaders(
+    start: int,
+    stop: int,
+    leader_mode: int,
+    previous: FloatArray,
+    law: FloatArray,
+    act: FloatArray,
+    clipped: BoolArray,
+) -> None:
+    """The group leader's command in formations ``start:stop``, unflagged.
+
+    The RH-LF law (14) on its ``previous`` observation (``LEADER_LAW``), or
+    its reference velocities (``LEADER_IDEAL``), into ``act``.
+    """
+    for b in range(start, stop):
+        clipped[b, 0] = False
+        if leader_mode == LEADER_LAW:
+            v, omega, _, _, _, _, _ = law_row(
+                previous[OBS_X_E, b, 0],
+                previous[OBS_Y_E, b, 0],
+                previous[OBS_THETA_E, b, 0],
+                previous[OBS_V_R, b, 0],
+                previous[OBS_OMEGA_R, b, 0],
+                law,
+            )
+            act[0, b, 0] = v
+            act[1, b, 0] = omega
+        else:
+            act[0, b, 0] = previous[OBS_V_R, b, 0]
+            act[1, b, 0] = previous[OBS_OMEGA_R, b, 0]
 
 
 @compiled
@@ -345,40 +472,39 @@ def step(
     second = graph[GRAPH_SECOND]
     ssoc = graph[GRAPH_SSOC]
     n = store.shape[3]
-    for b in range(pose.shape[1]):
-        _clip_formation(b, wanted, low, high, tolerance, act, clipped)
+    batch = pose.shape[1]
+    for start in range(0, batch, CHUNK):
+        stop = min(start + CHUNK, batch)
+        _clip_range(start, stop, wanted, low, high, tolerance, act, clipped)
         if leader_mode != LEADER_AGENT:
-            clipped[b, 0] = False
-            if leader_mode == LEADER_LAW:
-                v, omega, _, _, _, _, _ = law_row(
-                    previous[OBS_X_E, b, 0],
-                    previous[OBS_Y_E, b, 0],
-                    previous[OBS_THETA_E, b, 0],
-                    previous[OBS_V_R, b, 0],
-                    previous[OBS_OMEGA_R, b, 0],
-                    law,
-                )
-                act[0, b, 0] = v
-                act[1, b, 0] = omega
-            else:
-                act[0, b, 0] = previous[OBS_V_R, b, 0]
-                act[1, b, 0] = previous[OBS_OMEGA_R, b, 0]
-        _advance_formation(b, pose, act, dt, new_pose)
-        k = min(clock[CLOCK_STEP, b] + 1, clock[CLOCK_LAST, b])
-        clock[CLOCK_STEP, b] = k
-        table = clock[CLOCK_TABLE, b]
-        for f in range(ROW_SIZE):
-            for j in range(n):
-                rows[f, b, j] = store[table, k, f, j]
-        if leader_mode == LEADER_IDEAL:
-            new_pose[0, b, 0] = rows[REF_X, b, 0]
-            new_pose[1, b, 0] = rows[REF_Y, b, 0]
-            new_pose[2, b, 0] = rows[REF_THETA, b, 0]
-        _track_formation(
-            b, new_pose, rows, first, second, ssoc, weights, desired, observation, cost
+            _command_leaders(start, stop, leader_mode, previous, law, act, clipped)
+        _advance_range(start, stop, pose, act, dt, new_pose)
+        for b in range(start, stop):
+            k = min(clock[CLOCK_STEP, b] + 1, clock[CLOCK_LAST, b])
+            clock[CLOCK_STEP, b] = k
+            table = clock[CLOCK_TABLE, b]
+            for f in range(ROW_SIZE):
+                for j in range(n):
+                    rows[f, b, j] = store[table, k, f, j]
+            if leader_mode == LEADER_IDEAL:
+                new_pose[0, b, 0] = rows[REF_X, b, 0]
+                new_pose[1, b, 0] = rows[REF_Y, b, 0]
+                new_pose[2, b, 0] = rows[REF_THETA, b, 0]
+        _track_range(
+            start,
+            stop,
+            new_pose,
+            rows,
+            first,
+            second,
+            ssoc,
+            weights,
+            desired,
+            observation,
+            cost,
+            with_formation,
+            actual,
         )
-        if with_formation:
-            _formation_of(b, new_pose, first, second, actual)
 
 
 @compiled
