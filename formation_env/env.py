@@ -393,15 +393,16 @@ class FormationEnv(OptionsView, ParallelEnv):
         """
         agents = self.agents
         if type(actions) is dict and len(actions) == len(agents):
-            try:
-                rows = [actions[a] for a in agents]
-            except KeyError:
-                return self._checked_actions(actions)
-            # numpy arrays of numbers (not lists: [True, False] would pass as 1, 0)
-            if all(type(r) is np.ndarray and r.dtype.kind in "iuf" for r in rows):
-                value = np.array(rows, dtype=np.float64)
-                if value.shape == (len(agents), 2):
-                    return value
+            rows = []
+            for agent in agents:
+                row = actions.get(agent)
+                # numpy arrays of numbers (not lists: [True, False] would pass as 1, 0)
+                if type(row) is not np.ndarray or row.dtype.kind not in "iuf":
+                    return self._checked_actions(actions)
+                rows.append(row)
+            value = np.array(rows, dtype=np.float64)
+            if value.shape == (len(agents), 2):
+                return value
         return self._checked_actions(actions)
 
     def _checked_actions(self, actions: Any) -> FloatArray:

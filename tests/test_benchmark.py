@@ -19,7 +19,7 @@ import pytest
 SCRIPTS = Path(__file__).resolve().parent.parent / "scripts"
 SCRIPT = SCRIPTS / "benchmark.py"
 PARTS = sorted((SCRIPTS / "bench").glob("*.py"))
-TARGET_15X = "FormationEnv 'paper' >= 15x MPE2 simple_spread steps/s"
+TARGET_SINGLE = "FormationEnv 'paper' >= 20x MPE2 simple_spread steps/s"
 
 
 def _benchmark_modules() -> list[str]:
@@ -121,7 +121,7 @@ def test_missing_mpe2_is_not_measured_and_exits_non_zero(bench, monkeypatch, cap
     assert status != 0
     assert re.search(r"MPE2: not measured: mpe2 does not import", out), out
     assert re.search(r"MPE2 simple_spread \(N=3, continuous\)\s+not measured", out)
-    row = target_row(out, TARGET_15X)
+    row = target_row(out, TARGET_SINGLE)
     assert "NOT MEASURED" in row and " met" not in row
     # Nothing after the label is a figure: no number stands in for MPE2's.
     after = row.split("(measured in the same run)", 1)[1]
@@ -142,7 +142,7 @@ def test_missing_vmas_is_not_measured_and_exits_non_zero(bench, monkeypatch, cap
     vmas_rows = [row for row in out.splitlines() if "VMAS num_envs" in row]
     assert len(vmas_rows) == 4
     assert all("not measured" in row and "ours/theirs" not in row for row in vmas_rows)
-    assert "NOT MEASURED" in target_row(out, TARGET_15X)
+    assert "NOT MEASURED" in target_row(out, TARGET_SINGLE)
 
 
 def test_no_peers_option_is_not_measured_either(bench, capsys):
@@ -150,7 +150,7 @@ def test_no_peers_option_is_not_measured_either(bench, capsys):
     out = capsys.readouterr().out
     assert status != 0
     assert "MPE2: not measured: skipped (--no-peers)" in out
-    assert "NOT MEASURED" in target_row(out, TARGET_15X)
+    assert "NOT MEASURED" in target_row(out, TARGET_SINGLE)
 
 
 @pytest.fixture()
@@ -223,7 +223,7 @@ def test_a_peer_that_fails_to_build_is_not_measured(
     assert re.search(
         r"MPE2 simple_spread_v7 .*not measured: RuntimeError: no world", out
     )
-    assert "NOT MEASURED" in target_row(out, TARGET_15X)
+    assert "NOT MEASURED" in target_row(out, TARGET_SINGLE)
 
 
 def test_targets_are_judged_on_the_median(bench):

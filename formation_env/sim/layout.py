@@ -205,6 +205,10 @@ INFO_KEYS = tuple(field.key for field in INFO_FIELDS)
 and, with realism, its ``extra_info_keys``)."""
 
 _INFO_COLUMNS = tuple((field.key, field.columns) for field in INFO_FIELDS)
+_INFO_ENTRIES = tuple(
+    (key, columns, isinstance(columns, int)) for key, columns in _INFO_COLUMNS
+)
+"""``(key, columns, is a float)`` of each entry, in order."""
 
 
 def info_block(state: FloatArray) -> FloatArray:
@@ -223,8 +227,8 @@ def info_dict(row: FloatArray) -> dict[str, Any]:
     """
     values = row.tolist()
     return {
-        key: values[columns] if isinstance(columns, int) else row[columns]
-        for key, columns in _INFO_COLUMNS
+        key: values[columns] if scalar else row[columns]
+        for key, columns, scalar in _INFO_ENTRIES
     }
 
 

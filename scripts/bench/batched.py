@@ -2,7 +2,10 @@
 
 For B in ``BATCH_SIZES`` (``paper``, 3 robots, auto-reset; the numba
 kernels on one thread), and VMAS at the same ``num_envs`` (3 agents, CPU,
-torch on one thread), with the ratio ours/theirs.
+torch on one thread), with the ratio ours/theirs. At B = 4096 also MPE2
+``simple_spread``'s single-env steps/s, measured in turns with ours (the
+ratio is the target: absolute figures move between machines), and the
+fraction of the flop-count limit (``limit``) that B = 4096 reaches.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from . import limit
 from .measuring import (
     Figure,
     NotMeasured,
@@ -22,11 +26,14 @@ from .measuring import (
     line,
     paired_ratio,
     ratio_text,
+    reason_of,
     say,
 )
 
 SECTION = "batched"
 BATCH_SIZES = (1, 64, 1024, 4096)
+RATIO_BATCH = 4096
+"""The batch measured against MPE2's single env (and the limit)."""
 
 
 def batched_setup(batch: int) -> Setup:
@@ -91,6 +98,10 @@ def run(state: Run) -> None:
         setups = [("ours", batched_setup(batch))]
         if not isinstance(vmas, NotMeasured):
             setups.append(("vmas", vmas_setup(vmas[0], vmas[1], batch, 705)))
+        if batch == RATIO_BATCH and not isinstance(state.mpe2, NotMeasured):
+            from .single import mpe2_setup
+
+            setups.append(("mpe2", mpe2_setup(state.mpe2[0])))
         out = state.measure(setups)
         rate = state.record(f"batch{batch}", f"batched B={batch}", out["ours"])
         line(f"B = {batch:>4d} formation-steps/s", rate, "formation-steps/s")
@@ -106,4 +117,57 @@ def run(state: Run) -> None:
             peer_rate,
             "env-steps/s",
             ratio_text(paired_ratio(rate, peer_rate)),
+        )
+        if batch == RATIO_BATCH:
+            mpe2_ratio(state, rate, out.get("mpe2"))
+            limit_fraction(state, rate)
+
+
+def mpe2_ratio(state: Run, rate: Result, mpe2: Result | None) -> None:
+    """B = 4096 formation-steps/s over MPE2's single-env steps/s, in turns."""
+    peer: Result = state.mpe2 if isinstance(state.mpe2, NotMeasured) else mpe2
+    if peer is None:
+        peer = NotMeasured("not run")
+    peer = state.record("mpe2_at_batch", "MPE2 (in the batched section)", peer)
+    ratio = state.record("batch/mpe2", "batched / MPE2", paired_ratio(rate, peer))
+    line(
+        "  MPE2 simple_spread, single env",
+        peer,
+        "steps/s",
+        ratio_text(ratio),
+    )
+
+
+def limit_fraction(state: Run, rate: Result) -> None:
+    """The flop-count limit of a ``paper`` step on this core, and B = 4096's share."""
+    count = limit.total()
+    say(
+        f"  flop-count limit of a 'paper' formation-step: {count.flops} flops, "
+        f"{count.divisions} divisions/square roots, {count.sin} sin, "
+        f"{count.cos} cos, {count.sincos} sincos, {count.hypot} hypot "
+        "(scripts/bench/limit.py)"
+    )
+    try:
+        costs = limit.measure_costs()
+    except Exception as error:  # reported, never substituted
+        failed = NotMeasured(reason_of(error))
+        state.record("limit_fraction", "flop-count limit", failed)
+        return
+    bound = limit.limit_rate(costs)
+    say(
+        f"    this core: peak {costs['flops'] / 1e9:.1f} GFLOP/s (vector FMA); "
+        + ", ".join(
+            f"{name} {1e9 * costs[name]:.1f} ns"
+            for name in ("sin", "cos", "sincos", "hypot", "division", "sqrt")
+        )
+    )
+    say(f"    limit {bound:,.0f} formation-steps/s ({3 * bound:,.0f} robot-steps/s)")
+    fraction: Result = (
+        Figure([v / bound for v in rate.values]) if isinstance(rate, Figure) else rate
+    )
+    state.record("limit_fraction", "fraction of the limit", fraction)
+    if isinstance(fraction, Figure):
+        say(
+            f"    B = {RATIO_BATCH} reaches {100 * fraction.median:.0f}% of it "
+            f"{fraction.spread('.0%')}"
         )

@@ -46,17 +46,25 @@ def targets(state: Run) -> list[Target]:
         soak_label += f" in {state.notes['soak_steps']:,} steps (once)"
     return [
         Target(
-            "FormationEnv 'paper' >= 15x MPE2 simple_spread steps/s "
+            "FormationEnv 'paper' >= 20x MPE2 simple_spread steps/s "
             "(measured in the same run)",
             state.result("env/mpe2", "single"),
-            15.0,
+            20.0,
             fmt=",.1f",
             suffix="x",
         ),
         Target(
-            "batched B=4096 >= 1,000,000 formation-steps/s",
+            "batched B=4096 >= 1,100x MPE2 simple_spread single-env steps/s "
+            "(in turns)",
+            state.result("batch/mpe2", "batched"),
+            1100.0,
+            fmt=",.0f",
+            suffix="x",
+        ),
+        Target(
+            "batched B=4096 >= 4,000,000 formation-steps/s (this machine)",
             state.result("batch4096", "batched"),
-            1e6,
+            4e6,
         ),
         Target(
             f"Follower-v0 vector env >= 10x SyncVectorEnv at {GYMNASIUM_COPIES} copies",
