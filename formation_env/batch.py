@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, NoReturn
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -316,7 +316,7 @@ class BatchedFormationEnv(OptionsView):
                 "formations "
                 f"{np.flatnonzero(self._needs_reset).tolist()} need reset() first"
             )
-        return self._step(self._validate(actions), None)
+        return self._advance(self._validate(actions), None)
 
     def step_finite(self, actions: FloatArray, info: FloatArray | None) -> BatchStep:
         """``step`` for float64 actions ``(B, m, 2)`` of the right shape.
@@ -331,37 +331,83 @@ class BatchedFormationEnv(OptionsView):
                 "formations "
                 f"{np.flatnonzero(self._needs_reset).tolist()} need reset() first"
             )
-        return self._step(self._command_of(actions), info)
+        return self._advance(actions, info)
 
-    def _step(self, command: FloatArray, info: FloatArray | None) -> BatchStep:
-        """The step from the ``(2, B, n)`` physical command: outputs, ends, resets."""
+    def _advance(self, actions: Any, info: FloatArray | None) -> BatchStep:
+        """The step from ``(B, m, 2)`` actions (finite: checked here): outputs, resets.
+
+        Without realism, one kernel (``kernels.agent_step``): the command,
+        the simulator's step and the agents' outputs; with it, the command,
+        the simulator's stages and the outputs one by one.
+        """
         if self._prefetch is not None:
             self._since_collect += 1
             if self._since_collect >= COLLECT_EVERY:
                 self._since_collect = 0
                 self._prefetch.collect()
         sim = self.sim
-        clipped = sim.advance(command)
         batch, agents = self.num_formations, self.n_agents
         obs = np.empty((batch, agents, OBS_SIZE), dtype=np.float32)
         reward = np.empty((batch, agents))
         agent_clipped = np.empty((batch, agents), dtype=bool)
         done = np.empty(batch, dtype=bool)
-        ended = kernels.agent_outputs(
-            sim.state,
-            clipped,
-            self._normalized_clipped,
-            self.agent_rows,
-            self.config.dt,
-            self._bound,
-            self.step_count,
-            self.episode_steps,
-            obs,
-            reward,
-            agent_clipped,
-            done,
-            self._no_info if info is None else info,
-        )
+        info_block = self._no_info if info is None else info
+        if not sim.fused:
+            command = self._command_of(actions)
+            clipped = sim.advance(command)
+            ended = kernels.agent_outputs(
+                sim.state,
+                clipped,
+                self._normalized_clipped,
+                self.agent_rows,
+                self.config.dt,
+                self._bound,
+                self.step_count,
+                self.episode_steps,
+                obs,
+                reward,
+                agent_clipped,
+                done,
+                info_block,
+            )
+        else:
+            normalized_clipped = np.empty((batch, agents), dtype=bool)
+            current, params, leader, with_formation, store, graph, clock = (
+                sim.step_arguments()
+            )
+            state = np.empty(current.shape)
+            clipped = np.empty((batch, self.n_robots), dtype=bool)
+            action_map = self.action_map
+            bad, ended = kernels.agent_step(
+                actions,
+                self.agent_rows,
+                action_map.normalized,
+                action_map.centre,
+                action_map.half_range,
+                self._command,
+                normalized_clipped,
+                current,
+                params,
+                leader,
+                with_formation,
+                store,
+                graph,
+                clock,
+                state,
+                clipped,
+                self._bound,
+                self.step_count,
+                self.episode_steps,
+                obs,
+                reward,
+                agent_clipped,
+                done,
+                info_block,
+            )
+            if bad >= 0:
+                self._not_finite(actions, bad)
+            sim.take_state(state)
+            self._normalized_clipped = normalized_clipped
         terminated = np.zeros(batch, dtype=bool)
         extras: dict[str, Any] = {}
         if self._sim_realism is not None:
@@ -581,8 +627,8 @@ class BatchedFormationEnv(OptionsView):
                 rngs=[self.rng(b) for b in slots.tolist()],
             )
 
-    def _validate(self, actions: ArrayLike) -> FloatArray:
-        """Check ``(B, m, 2)`` actions and build the ``(2, B, n)`` physical command."""
+    def _validate(self, actions: ArrayLike) -> Any:
+        """``(B, m, 2)`` actions as a float array of that shape (checked)."""
         shape = (self.num_formations, self.n_agents, 2)
         try:
             value = np.asarray(actions)
@@ -594,7 +640,7 @@ class BatchedFormationEnv(OptionsView):
             raise ValueError(
                 f"actions must have shape (B, m, 2) = {shape}, got {value.shape}"
             )
-        return self._command_of(value)
+        return value
 
     def _command_of(self, value: Any) -> FloatArray:
         """The ``(2, B, n)`` physical command of ``(B, m, 2)`` actions (finite)."""
@@ -610,10 +656,14 @@ class BatchedFormationEnv(OptionsView):
             normalized_clipped,
         )
         if bad >= 0:
-            b, j = divmod(bad, self.n_agents)
-            raise ValueError(
-                f"action of formation {b}, agent {self.possible_agents[j]} must be "
-                f"finite, got {value[b, j]}"
-            )
+            self._not_finite(value, bad)
         self._normalized_clipped = normalized_clipped
         return self._command
+
+    def _not_finite(self, value: Any, bad: int) -> NoReturn:
+        """Raise the error of the non-finite action at flat index ``bad``."""
+        b, j = divmod(bad, self.n_agents)
+        raise ValueError(
+            f"action of formation {b}, agent {self.possible_agents[j]} must be "
+            f"finite, got {value[b, j]}"
+        )

@@ -615,3 +615,71 @@ def agent_outputs(
                 for k in range(rows.shape[0]):
                     info[b, a, k] = state[rows[k], b, j]
     return ended
+
+
+@compiled
+def agent_step(
+    actions: FloatArray,
+    agent_rows: IndexArray,
+    normalize: bool,
+    centre: FloatArray,
+    scale: FloatArray,
+    command: FloatArray,
+    normalized_clipped: BoolArray,
+    state: FloatArray,
+    params: FloatArray,
+    leader_mode: int,
+    with_formation: bool,
+    store: FloatArray,
+    graph: IndexArray,
+    clock: IndexArray,
+    out: FloatArray,
+    clipped: BoolArray,
+    bound: float,
+    step_count: IndexArray,
+    episode_steps: IndexArray,
+    agent_observation: NDArray[np.float32],
+    reward: FloatArray,
+    agent_clipped: BoolArray,
+    done: BoolArray,
+    info: FloatArray,
+) -> tuple[int, int]:
+    """``agent_command``, ``step`` and ``agent_outputs`` in one call.
+
+    Returns ``agent_command``'s flat index of a non-finite action (having
+    written nothing, not stepped) or -1, and ``agent_outputs``' count of
+    ended episodes.
+    """
+    bad = agent_command(
+        actions, agent_rows, normalize, centre, scale, command, normalized_clipped
+    )
+    if bad >= 0:
+        return bad, 0
+    step(
+        state,
+        command,
+        params,
+        leader_mode,
+        with_formation,
+        store,
+        graph,
+        clock,
+        out,
+        clipped,
+    )
+    ended = agent_outputs(
+        out,
+        clipped,
+        normalized_clipped,
+        agent_rows,
+        params[PARAM_DT],
+        bound,
+        step_count,
+        episode_steps,
+        agent_observation,
+        reward,
+        agent_clipped,
+        done,
+        info,
+    )
+    return -1, ended

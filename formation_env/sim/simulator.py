@@ -415,21 +415,52 @@ class FormationSimulator(PipelineStages):
             return self._step_stages(wanted)[2]
         state = np.empty(self._state.shape)
         clipped = np.empty(wanted.shape[1:], dtype=bool)
+        current, params, leader, with_formation, store, graph, clock = (
+            self.step_arguments()
+        )
         kernels.step(
-            self._state,
+            current,
             wanted,
+            params,
+            leader,
+            with_formation,
+            store,
+            graph,
+            clock,
+            state,
+            clipped,
+        )
+        self.take_state(state)
+        return clipped
+
+    @property
+    def fused(self) -> bool:
+        """Whether a step is the one kernel ``kernels.step`` (no realism stage)."""
+        return self._real is None
+
+    def step_arguments(
+        self,
+    ) -> tuple[FloatArray, FloatArray, int, bool, FloatArray, NDArray, NDArray]:
+        """``kernels.step``'s arguments but the command and the outputs.
+
+        ``(state, params, leader mode, with_formation, store, graph,
+        clock)``, for a caller that fuses the step with its own kernels
+        (``BatchedFormationEnv``); it hands the new block to ``take_state``.
+        """
+        return (
+            self._state,
             self._params,
             self._leader_kernel,
             self.with_formation,
             self.store.data,
             self._graph,
             self._clock,
-            state,
-            clipped,
         )
+
+    def take_state(self, state: FloatArray) -> None:
+        """Make ``state`` (``kernels.step``'s ``out``) the current state block."""
         self._state = state
         self._tracking = None
-        return clipped
 
     def step_pipeline(
         self, actions: ArrayLike
