@@ -297,3 +297,27 @@ def test_fused_step_matches_the_realism_step_built_from_the_separate_kernels():
         runs.append(np.array(poses))
     np.testing.assert_allclose(runs[1][..., :2], runs[0][..., :2], atol=1e-12)
     assert angle_gap(runs[1][..., 2], runs[0][..., 2]).max() < 1e-12
+
+
+def test_one_kernel_step_gives_the_outputs_of_the_separate_kernels():
+    # Without realism BatchedFormationEnv steps by kernels.agent_step (command,
+    # step and outputs in one call); with safety_radius alone (the same motion)
+    # by agent_command, the simulator's stages and agent_outputs one by one.
+    from formation_env.batch import BatchedFormationEnv
+
+    rng = np.random.default_rng(5)
+    actions = rng.uniform(-1.5, 1.5, size=(40, 6, 2, 2))
+    actions[::7, :, :, 0] = 4.0  # clipped to the limits (22)
+    outputs = []
+    for options in ({}, {"safety_radius": 1e-4}):
+        env = BatchedFormationEnv(6, "paper", max_cycles=15, **options)
+        env.reset(seed=2)
+        steps = [env.step(action) for action in actions]
+        outputs.append(steps)
+    for fused, separate in zip(*outputs, strict=True):
+        np.testing.assert_allclose(fused.observation, separate.observation, atol=1e-6)
+        np.testing.assert_allclose(fused.reward, separate.reward, rtol=1e-12)
+        np.testing.assert_array_equal(fused.clipped, separate.clipped)
+        np.testing.assert_array_equal(fused.truncated, separate.truncated)
+    assert any(step.truncated.all() for step in outputs[0])  # auto-resets ran
+    assert any(step.clipped.any() for step in outputs[0])
