@@ -14,8 +14,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike, NDArray
+
+from ..compiled import compiled
 
 FloatArray = NDArray[np.float64]
 
@@ -128,17 +129,22 @@ def unicycle_derivative(pose: ArrayLike, action: ArrayLike) -> FloatArray:
     )
 
 
-@njit(cache=True, inline="always")
+@compiled(inline="always")
 def wrap_row(angle: float) -> float:
     """One angle wrapped to ``[-pi, pi)``: ``wrap_angle`` below 256 angles, compiled.
 
     ``(angle + pi) mod 2 pi - pi``, capped at the float below ``pi`` (see
-    ``wrap_angle``).
+    ``wrap_angle``). Where ``angle + pi`` is already in ``[0, 2 pi)`` the
+    ``mod`` is that number itself (``fmod`` is exact), so it is skipped: the
+    same bits, without a ``fmod`` call for the angles of a step.
     """
-    return min((angle + math.pi) % TWO_PI - math.pi, BELOW_PI)
+    shifted = angle + math.pi
+    if 0.0 <= shifted < TWO_PI:
+        return min(shifted - math.pi, BELOW_PI)
+    return min(shifted % TWO_PI - math.pi, BELOW_PI)
 
 
-@njit(cache=True, inline="always")
+@compiled(inline="always")
 def sin_ratio(angle: float) -> float:
     """``sin(a) / a``, 1 at ``a = 0``, for one angle (compiled).
 
@@ -151,7 +157,7 @@ def sin_ratio(angle: float) -> float:
     return math.sin(safe) / safe
 
 
-@njit(cache=True)
+@compiled
 def step_row(
     x: float, y: float, theta: float, v: float, omega: float, dt: float
 ) -> tuple[float, float, float]:
@@ -190,7 +196,7 @@ def step_row(
     )
 
 
-@njit(cache=True)
+@compiled
 def _step_rows(
     pose: FloatArray, action: FloatArray, dt: float, out: FloatArray
 ) -> None:

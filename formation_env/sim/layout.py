@@ -19,10 +19,8 @@ builders and the episode optimum):
   ``info_dict`` and ``info_arrays`` build the dicts from it.
 
 The compiled kernels (``formation_env.sim.kernels``) take these as constants
-when they compile. numba's on-disk cache watches ``kernels.py`` alone, so
-after changing a number here delete the cache
-(``formation_env/__pycache__/kernels.*.nb?``); ``tests/test_layout.py``
-fails on a stale one.
+when they compile; their on-disk cache is keyed on this file too
+(``formation_env.compiled``), so a changed number compiles them again.
 """
 
 from __future__ import annotations
@@ -207,6 +205,10 @@ INFO_KEYS = tuple(field.key for field in INFO_FIELDS)
 and, with realism, its ``extra_info_keys``)."""
 
 _INFO_COLUMNS = tuple((field.key, field.columns) for field in INFO_FIELDS)
+_INFO_ENTRIES = tuple(
+    (key, columns, isinstance(columns, int)) for key, columns in _INFO_COLUMNS
+)
+"""``(key, columns, is a float)`` of each entry, in order."""
 
 
 def info_block(state: FloatArray) -> FloatArray:
@@ -225,8 +227,8 @@ def info_dict(row: FloatArray) -> dict[str, Any]:
     """
     values = row.tolist()
     return {
-        key: values[columns] if isinstance(columns, int) else row[columns]
-        for key, columns in _INFO_COLUMNS
+        key: values[columns] if scalar else row[columns]
+        for key, columns, scalar in _INFO_ENTRIES
     }
 
 
