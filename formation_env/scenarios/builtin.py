@@ -16,14 +16,14 @@ from __future__ import annotations
 import dataclasses
 import functools
 import inspect
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..model.unicycle import PAPER_LIMITS, InputLimits
+from ..model.unicycle import PAPER_LIMITS, FloatArray, InputLimits
 from ..sim.obstacles import as_polygons
 from ..sim.realism import MAX_DELAY, MAX_NOISE_STD, check_range
 from .file import SCENARIO_FILES, load_scenario
@@ -48,6 +48,66 @@ PAPER_GARDEN = ((2.5, 2.5), (10.5, 2.5), (10.5, 12.0), (2.5, 12.0))
 goes round (x in [2.5, 10.5] m, y in [2.5, 12] m), 0.5 m clear of every
 robot's reference (R2 passes it at 0.5 m in the collateral shape, before
 and after the corner)."""
+
+
+RANDOM_GRAPH_DEPTH = 2
+"""The most links from ``R_1`` of a follower in ``random``'s drawn graphs.
+
+Errors grow down a chain of followers: a follower's desired pose (SBOC (4),
+SSOC) is placed from its leaders' actual poses, so it moves with their
+errors, and an SSOC point beyond both leaders with more than the nearer
+one's. Two links is the default graph's depth (``R_3`` SSOC on ``R_1, R_2``)
+and what the paper's three robots have; deeper draws (``max_depth=None``)
+leave RH-LF errors of metres at 10-12 robots (docs/scenarios.md)."""
+
+
+SBOC_REACH = 2.0
+"""In spacings: how near (in every shape of the schedule) a follower must be
+to another follower to take it as its one SBOC leader in ``random``'s
+bounded draws. SBOC (4) places the desired point ``l_ij`` along the
+leader's heading, so it moves by ``l_ij`` times the leader's heading error;
+two spacings is the farthest ``R_2`` and ``R_3`` are apart in any shape."""
+
+
+def random_leaders(
+    rng: np.random.Generator,
+    n: int,
+    max_depth: int | None,
+    shapes: Sequence[FloatArray] = (),
+    spacing: float = 1.0,
+) -> tuple[tuple[int, ...], ...]:
+    """A random interaction graph of ``n`` robots, 0-based leaders per robot.
+
+    ``R_2`` follows ``R_1`` by SBOC; every later robot, with even odds, one
+    earlier robot by SBOC or two by SSOC, drawn uniformly among the earlier
+    robots whose depth (links from ``R_1``: 0 for ``R_1``, one more than its
+    deepest leader's for a follower) is below ``max_depth``; with
+    ``max_depth`` set, an SBOC leader other than ``R_1`` must also be
+    within ``SBOC_REACH`` spacings of the robot in each of ``shapes``
+    (``(n, 2)`` offsets). ``max_depth=None``: any earlier robot. With
+    ``n <= 3`` every earlier robot qualifies, and the draws are those of the
+    unbounded graph.
+    """
+    leaders: list[tuple[int, ...]] = [(), (0,)]
+    depth = [0, 1]
+    reach = SBOC_REACH * spacing + 1e-9
+    for j in range(2, n):
+        shallow = [i for i in range(j) if max_depth is None or depth[i] < max_depth]
+        if rng.random() < 0.5:
+            near = [
+                i
+                for i in shallow
+                if max_depth is None
+                or i == 0
+                or all(np.hypot(*(shape[i] - shape[j])) <= reach for shape in shapes)
+            ]
+            lead: tuple[int, ...] = (near[int(rng.integers(0, len(near)))],)
+        else:
+            pair = rng.choice(len(shallow), size=2, replace=False)
+            lead = (shallow[int(pair[0])], shallow[int(pair[1])])
+        leaders.append(lead)
+        depth.append(1 + max(depth[i] for i in lead))
+    return tuple(leaders)
 
 
 # --------------------------------------------------------------------- builders
@@ -332,6 +392,7 @@ def random(
     max_switches: int = 2,
     spacing_range: tuple[float, float] = (0.8, 1.4),
     graph: GraphSpec = None,
+    max_depth: int | None = RANDOM_GRAPH_DEPTH,
     initial_noise: tuple[float, float] = (0.5, 0.5),
     max_tries: int = 100,
     obstacles: Any = (),
@@ -350,7 +411,9 @@ def random(
     The formation starts in a random shape with a random spacing and
     switches up to ``max_switches`` times, each blended over 8-14 s. Unless
     ``graph`` is given, R2 uses SBOC on R1 and every later robot, at random,
-    SBOC on one earlier robot or SSOC on two. Start poses are the references
+    SBOC on one earlier robot or SSOC on two, drawn among the robots fewer
+    than ``max_depth`` links from R1 (``random_leaders``), so that no
+    follower is more than ``max_depth`` links from R1. Start poses are the references
     plus Gaussian noise. Draws come from ``rng`` only; a draw whose
     references break (22) is drawn again, up to ``max_tries`` times.
 
@@ -374,7 +437,10 @@ def random(
         segment_range: Range of segment durations in s.
         max_switches: Most shape switches in an episode.
         spacing_range: Range of the shapes' spacing in m.
-        graph: Fixed leaders of R2..Rn, 1-based, instead of random ones.
+        graph: Fixed leaders of R2..Rn, 1-based, instead of random ones
+            (``"chain"``: the deepest graph; ``max_depth`` is then not used).
+        max_depth: The most links from R1 of a drawn graph's follower, 2 or
+            more; None: any (chains as deep as the formation).
         initial_noise: Start-pose noise stds (m, rad).
         max_tries: Draws before giving up.
         obstacles: Static obstacles: polygons, lists of ``(x, y)`` in m.
@@ -386,6 +452,15 @@ def random(
         limits: The env's input limits (22) (those the draw must respect).
     """
     n = check_n_robots(n_robots)
+    if max_depth is not None and not (
+        isinstance(max_depth, (int, np.integer))
+        and not isinstance(max_depth, bool)
+        and max_depth >= 2
+    ):
+        raise ValueError(
+            f"max_depth must be an integer >= 2 (links from R1) or None (any), "
+            f"got {max_depth!r}"
+        )
     duration = positive_number(duration, "duration", "s")
     max_curvature = positive_number(max_curvature, "max_curvature", "1/m", zero=True)
     for name, count in (("max_tries", max_tries), ("max_switches", max_switches)):
@@ -456,14 +531,11 @@ def random(
             tuple(switches),
         )
         if graph is None:
-            leaders: list[tuple[int, ...]] = [(), (0,)]
-            for j in range(2, n):
-                if rng.random() < 0.5:
-                    leaders.append((int(rng.integers(0, j)),))
-                else:
-                    pair = rng.choice(j, size=2, replace=False)
-                    leaders.append((int(pair[0]), int(pair[1])))
-            interaction = InteractionGraph(tuple(leaders))
+            interaction = InteractionGraph(
+                random_leaders(
+                    rng, n, max_depth, list(schedule.shapes.values()), spacing
+                )
+            )
         else:
             interaction = graph_of(graph, n)
         scenario = Scenario(
