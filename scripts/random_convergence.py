@@ -21,6 +21,7 @@ import argparse
 import sys
 import time
 from collections import defaultdict
+from typing import Any
 
 import numpy as np
 
@@ -49,7 +50,7 @@ def depths(env: formation_env.FormationEnv) -> dict[str, int]:
 
 
 def tail_errors(
-    mode: str, n: int, seed: int, options: dict[str, object], settle: float = SETTLE
+    mode: str, n: int, seed: int, options: dict[str, Any], settle: float = SETTLE
 ) -> tuple[dict[str, float], dict[str, int]]:
     """Agent to its RMS position error after ``settle`` s, and its depth."""
     env = formation_env.parallel_env("random", n_robots=n, **options)
@@ -68,7 +69,7 @@ def tail_errors(
 
 
 def measure(
-    seeds: int, options: dict[str, object]
+    seeds: int, options: dict[str, Any]
 ) -> tuple[dict[tuple[str, int], float], dict[tuple[str, int], list[float]]]:
     """``(mode, n) -> worst tail RMS`` over seeds, ``(mode, depth) -> errors``."""
     worst: dict[tuple[str, int], float] = {}
@@ -106,13 +107,13 @@ def main(argv: list[str] | None = None) -> int:
     print("| mode | " + " | ".join(f"depth {d}" for d in levels) + " |")
     print("|---|" + "---|" * len(levels))
     for mode in MODES:
-        cells = []
+        by_level: list[str] = []
         for d in levels:
             e = by_depth.get((mode, d), [])
-            cells.append(
+            by_level.append(
                 f"{np.median(e):.3f} / {max(e):.3f} ({len(e)})" if e else "-"
             )
-        print(f"| {mode} | " + " | ".join(cells) + " |")
+        print(f"| {mode} | " + " | ".join(by_level) + " |")
     print(f"\n({time.perf_counter() - began:.0f} s)", file=sys.stderr)
     return 0
 

@@ -188,3 +188,74 @@ def test_the_ratio_table_divides_by_the_optimum():
     ]
     lines = optimum_lines(rows, ["p"], {"robot_2": 1.0, "robot_3": 1.5})
     assert lines[-1] == "| p | 2.000 | 2.000 | 2.000 |"
+
+
+def _grid_minimum(scenario, seed, options, rounds=12, points=11):
+    """The least total J of one step over a shrinking grid of every follower's
+    inputs, each point played in the batched env: no CasADi, no IPOPT."""
+    from formation_env.batch import BatchedFormationEnv
+
+    probe = formation_env.parallel_env(scenario=scenario, **options)
+    probe.reset(seed=seed)
+    m = len(probe.possible_agents)
+    low, high = np.array([-0.5, -0.5] * m), np.array([0.6, 0.5] * m)
+    centre, width = (low + high) / 2, high - low
+    axes = np.linspace(-0.5, 0.5, points)
+    grid = np.stack(np.meshgrid(*[axes] * (2 * m), indexing="ij"), -1).reshape(
+        -1, 2 * m
+    )
+    env = BatchedFormationEnv(len(grid), scenario, auto_reset=False, **options)
+    best = (np.inf, centre)
+    for _ in range(rounds):
+        actions = np.clip(centre + grid * width, low, high)
+        env.reset(seed=[seed] * len(grid))
+        total = -env.step(actions.reshape(-1, m, 2)).reward.sum(axis=1)
+        k = int(np.argmin(total))
+        if total[k] < best[0]:
+            best = (float(total[k]), actions[k])
+        centre, width = best[1], width * 0.4
+    return best
+
+
+def test_the_optimum_of_one_step_is_the_grid_minimum():
+    # paper, one step: robot_3's SSOC point depends on robot_2's pose, so the
+    # four inputs are coupled; the joint solve must find the grid's minimum.
+    options = {"max_cycles": 1}
+    grid_total, _ = _grid_minimum("paper", 0, options)
+    optimum = episode_optimum("paper", 0, options, starts=("rhlf-rh", "hold"))
+    assert optimum.total <= grid_total + 1e-9
+    assert optimum.total == pytest.approx(grid_total, rel=1e-5)
+
+
+def test_the_table_of_seeds_resumes_and_is_below_every_policy(tmp_path):
+    from formation_env.evaluation.optimum import load_optimum_table, optimum_table
+
+    options = {"max_cycles": 20}
+    seeds = [HELD_OUT_SEED_START + k for k in range(3)]
+    path = tmp_path / "table.json"
+    lines = []
+    optimum_table("random", seeds[:2], path, options, jobs=2, progress=lines.append)
+    assert sum("left" in line for line in lines) == 2
+    lines.clear()
+    table = optimum_table("random", seeds, path, options, progress=lines.append)
+    assert "1 seeds (2 already in" in lines[0] and len(lines) == 2
+    assert load_optimum_table(path) == table
+    for seed in seeds:
+        entry = table["seeds"][str(seed)]
+        assert entry["total"] == pytest.approx(sum(entry["J"].values()), abs=1e-12)
+        for spec in ("rhlf", "rhlf-rh", "kanayama"):
+            j = policy_j(spec, "random", seed, **options)
+            assert sum(j.values()) >= entry["total"] - 1e-9, (seed, spec)
+
+
+def test_the_held_out_ratio_table_gives_median_and_quartiles():
+    from formation_env.evaluation.comparison import held_out_optimum_lines
+
+    optimum = {10: 1.0, 11: 2.0, 12: 4.0, 13: 0.5, 14: 1.0}
+    mine = [1.5, 2.0, 4.4, 1.0, 1.1]  # ratios 1.5, 1, 1.1, 2, 1.1
+    rows = [
+        {"policy": "p", "robot": "total", "seed": s, "J": j}
+        for s, j in zip(optimum, mine, strict=True)
+    ]
+    lines = held_out_optimum_lines(rows, ["p"], optimum)
+    assert lines[-1] == "| p | 1.100 | 1.100 - 1.500 | 1.000 | 2.000 |"

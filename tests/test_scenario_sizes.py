@@ -150,3 +150,70 @@ def test_rhlf_converges_on_fig1():
     # Measured: 0.150 m after 20 s, 0.047 m after 60 s (R6, the last of its
     # chain, settles last).
     assert _rms_after(formation_env.parallel_env("fig1"), 60.0) < 0.06
+
+
+RANDOM_SEEDS = 2
+"""Held-out seeds (``HELD_OUT_SEED_START + k``) of ``random``'s convergence test."""
+
+RANDOM_CONVERGED = {"rhlf": 1.25, "rhlf-rh": 0.25}
+"""m: bounds on the RMS position error of all followers after 30 s of the 40 s
+``random`` episode, per RH-LF mode, n = 2..12. Measured on held-out seeds 0-2
+(``scripts/random_convergence.py``): at most 1.06 m (``rhlf``, n = 12) and
+0.18 m (``rhlf-rh``); feedback RH-LF is already at 0.30 m with 2 robots. The
+unbounded draw (``max_depth=None``) reached 3.9 m and 0.64 m."""
+
+
+def _random_tail_rms(mode: str, n: int, seed: int, **options) -> float:
+    from formation_env.evaluation.policies import resolve_policy
+
+    env = formation_env.parallel_env("random", n_robots=n, **options)
+    policy = resolve_policy(mode)
+    observations, _ = env.reset(seed=seed)
+    errors, k = [], 0
+    while env.agents:
+        observations, *_ = env.step(policy(observations))
+        k += 1
+        if observations and k * 0.1 > 30.0:
+            errors.append([o[0] ** 2 + o[1] ** 2 for o in observations.values()])
+    return float(np.sqrt(np.mean(errors)))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", sorted(RANDOM_CONVERGED))
+def test_rhlf_converges_on_random_at_every_size(mode):
+    from formation_env.evaluation.comparison import HELD_OUT_SEED_START
+
+    errors = {
+        (n, k): _random_tail_rms(mode, n, HELD_OUT_SEED_START + k)
+        for n in SIZES
+        for k in range(RANDOM_SEEDS)
+    }
+    assert max(errors.values()) < RANDOM_CONVERGED[mode], errors
+
+
+def test_random_graphs_stay_within_their_depth():
+    from formation_env.scenarios.builtin import random_leaders
+
+    def depth(leaders):
+        d = [0]
+        for lead in leaders[1:]:
+            d.append(1 + max(d[i] for i in lead))
+        return max(d)
+
+    rng = np.random.default_rng(0)
+    deepest = {2: 0, None: 0}
+    for _ in range(200):
+        for bound in deepest:
+            deepest[bound] = max(deepest[bound], depth(random_leaders(rng, 12, bound)))
+    assert deepest[2] == 2 and deepest[None] > 4
+    # up to three robots every earlier robot qualifies: the unbounded draw
+    for seed in range(50):
+        for n in (2, 3):
+            a = random_leaders(np.random.default_rng(seed), n, 2)
+            assert a == random_leaders(np.random.default_rng(seed), n, None)
+
+
+def test_random_refuses_a_bad_depth():
+    for bad in (1, 0, 2.5, True, "2"):
+        with pytest.raises(ValueError, match="max_depth must be an integer >= 2"):
+            formation_env.parallel_env("random", max_depth=bad)

@@ -80,6 +80,16 @@ def add_compare_parser(commands: Any) -> None:
         "first if missing (about 30 s; the mpc extra)",
     )
     cp.add_argument(
+        "--optimum-table",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="add the median and quartiles of J / J* over the held-out seeds: J* "
+        "per seed from FILE (written by formation optimum --scenario random "
+        "--table FILE --seed K --seeds N; docs/optimum/held_out_random.json "
+        "holds the default 100)",
+    )
+    cp.add_argument(
         "--readme",
         type=Path,
         default=None,
@@ -110,6 +120,19 @@ def paper_optimum(parser: argparse.ArgumentParser, directory: Path) -> dict[str,
         parser.error(f"--optimum {directory}: not an optimum.json of paper: {error}")
 
 
+def held_out_optimum(parser: argparse.ArgumentParser, path: Path) -> dict[int, float]:
+    """Seed to total ``J*`` on ``random``, from a ``formation optimum --table`` file."""
+    from ..evaluation.optimum import load_optimum_table
+
+    try:
+        table = load_optimum_table(path)
+        if table.get("scenario") != "random" or table.get("options"):
+            raise ValueError("it is not of random with the default options")
+        return {int(k): float(v["total"]) for k, v in table["seeds"].items()}
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        parser.error(f"--optimum-table {path}: not a J* table of random: {error}")
+
+
 def compare_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """``formation compare``."""
     if not 1 <= args.seeds <= MAX_SEEDS:
@@ -122,11 +145,28 @@ def compare_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -
     inputs = inputs_of(specs)
     if args.optimum is not None:
         inputs.append(("optimum", args.optimum))
+    if args.optimum_table is not None:
+        inputs.append(("optimum table", args.optimum_table))
     if args.readme is not None:
         inputs.append(("--readme", args.readme))
     check_out(parser, args.out, COMPARE_COMMAND, inputs)
     policies = {spec: resolve(parser, spec, args.trust_pickles) for spec in specs}
     optimum = None if args.optimum is None else paper_optimum(parser, args.optimum)
+    held_out = (
+        None
+        if args.optimum_table is None
+        else held_out_optimum(parser, args.optimum_table)
+    )
+    missing = sorted(
+        set(range(args.seed_start, args.seed_start + args.seeds)) - set(held_out or {})
+    )
+    if held_out is not None and missing:
+        parser.error(
+            f"--optimum-table {args.optimum_table} lacks {len(missing)} of the "
+            f"held-out seeds (first {missing[0]}); add them with formation optimum "
+            f"--scenario random --table {args.optimum_table} --seed "
+            f"{args.seed_start} --seeds {args.seeds}"
+        )
     # holds --out's lock for its length, and replaces it whole
     with staged_out(parser, args.out, COMPARE_COMMAND, inputs) as stage:
         result = compare(
@@ -136,6 +176,7 @@ def compare_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -
             seed_start=args.seed_start,
             progress=args.progress,
             optimum=optimum,
+            held_out_optimum=held_out,
         )
     result.files[:] = [args.out / Path(p).relative_to(stage) for p in result.files]
     print(result.markdown)

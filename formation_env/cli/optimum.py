@@ -7,6 +7,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..evaluation.optimum import DEFAULT_STARTS, episode_optimum, write_optimum
 from ..scenarios.builtin import list_scenarios
 from .arguments import add_option_argument, integer_type
@@ -64,6 +66,29 @@ def add_optimum_parser(commands: Any) -> None:
         help="starting inputs of the follower-by-follower solves: the rollouts "
         f"of these policies, or hold (zeros) (default: {' '.join(DEFAULT_STARTS)})",
     )
+    op.add_argument(
+        "--table",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="instead of --out: J* of --seeds seeds from --seed into the JSON file "
+        "FILE (what formation compare --optimum-table reads), kept after every "
+        "seed; the seeds already in FILE are not solved again",
+    )
+    op.add_argument(
+        "--seeds",
+        type=integer_type(1),
+        default=1,
+        metavar="N",
+        help="with --table: how many seeds, from --seed (default 1)",
+    )
+    op.add_argument(
+        "--jobs",
+        type=integer_type(1),
+        default=1,
+        metavar="J",
+        help="with --table: seeds solved at once, in J processes (default 1)",
+    )
     add_option_argument(
         op,
         "an env or scenario option, e.g. max_cycles=100; VALUE is a Python "
@@ -78,6 +103,8 @@ def _progress(line: str) -> None:
 
 def optimum_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """``formation optimum``."""
+    if args.table is not None:
+        return _table_command(args, parser)
     starts = list(dict.fromkeys(args.starts))
     inputs = inputs_of(starts)
     check_out(parser, args.out, OPTIMUM_COMMAND, inputs)
@@ -100,4 +127,37 @@ def optimum_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -
         f"{result.steps} steps, {result.seconds:.1f} s, from {result.chosen}"
     )
     print_files(files)
+    return 0
+
+
+def _table_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    """``formation optimum --table FILE``: ``J*`` of many seeds into one file."""
+    from ..evaluation.optimum import TABLE_STARTS, optimum_table
+
+    options = dict(args.options)
+    check_options(parser, [args.scenario], options)
+    starts = list(dict.fromkeys(args.starts))
+    if starts == list(DEFAULT_STARTS):
+        starts = list(TABLE_STARTS)
+    if args.table.exists() and not args.table.is_file():
+        parser.error(f"--table {args.table}: not a file")
+    seeds = range(args.seed, args.seed + args.seeds)
+    try:
+        table = optimum_table(
+            args.scenario,
+            seeds,
+            args.table,
+            options,
+            jobs=args.jobs,
+            starts=starts,
+            progress=_progress,
+        )
+    except (ValueError, ImportError) as error:
+        parser.error(str(error))
+    totals = [table["seeds"][str(s)]["total"] for s in seeds]
+    print(
+        f"J* on {args.scenario}, {len(totals)} seeds from {args.seed}: median "
+        f"{np.median(totals):.6f} (least {min(totals):.6f}, largest {max(totals):.6f})"
+    )
+    print_files([args.table])
     return 0

@@ -105,6 +105,7 @@ def compare(
     reference: str = "rhlf",
     progress: bool = False,
     optimum: Mapping[str, float] | None = None,
+    held_out_optimum: Mapping[int, float] | None = None,
 ) -> Comparison:
     """Run the comparison and write ``out/comparison.md`` with its plots.
 
@@ -118,11 +119,23 @@ def compare(
         optimum: ``J*`` on ``paper`` (seed 0), agent to value (the ``J`` of
             ``formation optimum``'s ``optimum.json``): adds ``J / J*`` per
             policy, in total and per follower.
+        held_out_optimum: Seed to total ``J*`` on the held-out seeds (a
+            ``optimum.optimum_table``): adds the median and quartiles of
+            ``J / J*`` over them per policy; it must hold every seed.
     """
     if reference not in policies:
         raise ValueError(f"the reference policy {reference!r} must be compared too")
     if n_seeds < 1:
         raise ValueError(f"n_seeds must be >= 1, got {n_seeds}")
+    if held_out_optimum is not None:
+        missing = sorted(
+            set(range(seed_start, seed_start + n_seeds)) - set(held_out_optimum)
+        )
+        if missing:
+            raise ValueError(
+                f"the J* table lacks {len(missing)} of the held-out seeds (first "
+                f"{missing[0]}); compute them with formation optimum --table"
+            )
     out = Path(out)
     names = list(policies)
     paper = evaluate(policies, ["paper"], [0], keep_logs=True, progress=progress)
@@ -170,6 +183,8 @@ def compare(
         )
     if optimum is not None:
         lines += ["", *optimum_lines(paper.rows, names, optimum)]
+    if held_out_optimum is not None:
+        lines += ["", *held_out_optimum_lines(held_out.rows, names, held_out_optimum)]
     markdown = "\n".join(lines) + "\n"
     path = out / "comparison.md"
     atomic_write_text(path, markdown)
@@ -209,6 +224,35 @@ def optimum_lines(
             for r in [*robots, "total"]
         ]
         lines.append("| " + " | ".join([policy, *cells]) + " |")
+    return lines
+
+
+def held_out_optimum_lines(
+    rows: Sequence[Mapping[str, Any]],
+    policies: Sequence[str],
+    optimum: Mapping[int, float],
+) -> list[str]:
+    """The table of ``J / J*`` over the held-out seeds: median and quartiles.
+
+    ``optimum`` is seed to total ``J*`` (``optimum.optimum_table``); each
+    policy's total ``J`` on a seed is divided by that seed's ``J*``.
+    """
+    seeds = sorted({int(r["seed"]) for r in rows})
+    lines = [
+        f"### Total J against the episode optimum J* on the {len(seeds)} held-out "
+        "seeds",
+        "",
+        "| policy | median J / J* | quartiles | least | largest |",
+        "|---|---|---|---|---|",
+    ]
+    for policy in policies:
+        mine = total_j(rows, policy)
+        ratios = np.array([mine[s] / optimum[s] for s in seeds if s in mine])
+        q1, median, q3 = np.quantile(ratios, [0.25, 0.5, 0.75])
+        lines.append(
+            f"| {policy} | {_cell(median)} | {_cell(q1)} - {_cell(q3)} "
+            f"| {_cell(ratios.min())} | {_cell(ratios.max())} |"
+        )
     return lines
 
 

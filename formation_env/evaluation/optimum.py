@@ -33,6 +33,7 @@ dual infeasibility of every solve are kept as convergence evidence.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -66,11 +67,11 @@ from ..sim.layout import (
 from ..storage.files import atomic_write_bytes, atomic_write_text
 from .policies import resolve_policy
 
-DEFAULT_STARTS = ("rhlf", "rhlf-rh", "kanayama", "hold")
+DEFAULT_STARTS = ("rhlf-rh", "kanayama", "hold")
 """Starting inputs of the graph-order solves: the rollouts of these policies
 (``hold``: zero inputs)."""
 
-DEFAULT_SMOOTHING = (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 3e-4, 1e-4)
+DEFAULT_SMOOTHING = (1e-2, 1e-3, 1e-4)
 """The homotopy of the joint refinement: the smoothing ``eps`` (m) per stage."""
 
 TOLERANCE = 1e-10
@@ -320,7 +321,14 @@ _IPOPT = {
     "ipopt.max_iter": 3000,
 }
 
+JOINT_MAX_ITER = 500
+"""IPOPT's iteration cap of a joint solve. A stage that has not converged by
+then ends the homotopy (its replayed inputs still count as a candidate):
+on some ``random`` episodes the last, least smoothed stage cycles to 3000
+iterations (100 s) and gains nothing over the stage before."""
 
+
+@functools.lru_cache(maxsize=8)
 def _tracking_solver(steps: int, dt: float, weights: tuple[float, float, float]) -> Any:
     """The NLP of one follower tracking a given desired trajectory.
 
@@ -415,17 +423,17 @@ def _smoothed_ssoc(
     above 0 by a smooth maximum; the rest is the env's rule (the soft half
     chord, the side of the prediction ``guess`` blended across the line, the
     blend into ``guess`` of near-coincident leaders), which is continuous
-    already. As ``eps -> 0`` it is the env's point.
+    already. As ``eps -> 0`` it is the env's point. The radii may be
+    numbers or CasADi symbols (``l_ij > 0``, as every SSOC separation).
     """
     ca = require_casadi()
-    r_i, r_k = float(r_i), float(r_k)
 
-    def clip(value: Any, bound: float) -> Any:
+    def clip(value: Any, bound: Any) -> Any:
         value = 0.5 * (value + bound - ca.sqrt((value - bound) ** 2 + eps**2))
         return 0.5 * (value - bound + ca.sqrt((value + bound) ** 2 + eps**2))
 
     def soft_chord(square: Any) -> Any:
-        if corner <= 0.0:
+        if TANGENT_BAND <= 0.0:
             return ca.sqrt(square)
         quadratic = square * (1.5 - 0.5 * square / corner**2) / corner
         return ca.if_else(square >= corner**2, ca.sqrt(square), quadratic)
@@ -440,69 +448,132 @@ def _smoothed_ssoc(
     chord = soft_chord(square)
     offside = ux * (guess[1] - lead_i[1]) - uy * (guess[0] - lead_i[0])
     width = SIDE_BAND * r_i
-    side = clip(offside / width, 1.0) if width > 0.0 else 1.0
+    side = clip(offside / width, 1.0) if SIDE_BAND > 0.0 else 1.0
     across = offside + side * (chord - soft_chord(offside * offside))
     x = lead_i[0] + along * ux - across * uy
     y = lead_i[1] + along * uy + across * ux
     band = COINCIDENT_BAND * r_i
-    if band > 0.0:
+    if COINCIDENT_BAND > 0.0:
         weight = dist / band
         x = ca.if_else(dist < band, guess[0] + weight * (x - guess[0]), x)
         y = ca.if_else(dist < band, guess[1] + weight * (y - guess[1]), y)
     return ca.vertcat(x, y)
 
 
-def _joint_solver(motion: EpisodeMotion) -> Any:
-    """The NLP of all followers at once, SSOC smoothed by the parameter ``eps``."""
+_ROW_COLUMNS = (REF_SEPARATION, REF_BEARING, REF_DEVIATION, REF_SEPARATION2)
+"""The reference-row columns a follower's desired pose is placed from."""
+
+
+@functools.lru_cache(maxsize=8)
+def _stage_cost(weights: tuple[float, float, float], dt: float, ssoc: bool) -> Any:
+    """``C(pose, lead, second, row (4), eps) -> L(e) dt``: one follower's step cost.
+
+    The desired pose of SBOC (4) from ``lead`` with the row's ``l_ij, psi_ij,
+    beta_ij``, and with ``ssoc`` its position moved to the smoothed SSOC
+    point of ``lead`` and ``second`` (``l_ij, l_kj``); cost (13) of the error (5).
+    """
     ca = require_casadi()
-    steps, dt = motion.steps, motion.dt
+    pose, lead, second = (ca.SX.sym(name, 3) for name in ("pose", "lead", "second"))
+    row, eps = ca.SX.sym("row", 4), ca.SX.sym("eps")
+    separation, bearing, deviation, separation2 = (row[i] for i in range(4))
+    direction = lead[2] + bearing
+    x_d = lead[0] + separation * ca.cos(direction)
+    y_d = lead[1] + separation * ca.sin(direction)
+    if ssoc:
+        point = _smoothed_ssoc(lead, second, separation, separation2, (x_d, y_d), eps)
+        x_d, y_d = point[0], point[1]
+    desired = ca.vertcat(x_d, y_d, lead[2] - deviation)
+    cost = cost_function(weights)(pose, desired) * dt
+    return ca.Function("follower_cost", [pose, lead, second, row, eps], [cost])
+
+
+JointStructure = tuple[
+    int, float, tuple[float, float, float], tuple[tuple[int, int, int, bool], ...]
+]
+"""What the joint problem's equations depend on: steps, ``dt``, the weights
+and per follower ``(robot, first leader, second leader, ssoc)``; the episode's
+numbers (start poses, the leader's motion, the reference rows) are parameters."""
+
+
+def _joint_structure(motion: EpisodeMotion) -> JointStructure:
+    followers = set(motion.robots)
     order = sorted(motion.robots)
+    for j in order:
+        leaders = [int(motion.first[j])] + (
+            [int(motion.second[j])] if motion.ssoc[j] else []
+        )
+        if any(i != 0 and i not in followers for i in leaders):
+            raise ValueError(f"robot {j + 1}'s leader is neither R1 nor an agent")
+    return (
+        motion.steps,
+        motion.dt,
+        motion.weights,
+        tuple(
+            (j, int(motion.first[j]), int(motion.second[j]), bool(motion.ssoc[j]))
+            for j in order
+        ),
+    )
+
+
+def _joint_parameters(motion: EpisodeMotion, eps: float) -> FloatArray:
+    """The joint problem's parameters, in ``_joint_solver``'s order.
+
+    ``eps``, the leader's poses, then per follower its start pose and its
+    rows (``_ROW_COLUMNS``).
+    """
+    parts = [np.array([eps]), motion.leader[1:].T.reshape(-1, order="F")]
+    for j in sorted(motion.robots):
+        rows = motion.rows[1:, list(_ROW_COLUMNS), j]
+        parts += [motion.start[j], rows.T.reshape(-1, order="F")]
+    return np.concatenate(parts)
+
+
+@functools.lru_cache(maxsize=8)
+def _joint_solver(structure: JointStructure) -> Any:
+    """The NLP of all followers at once, SSOC smoothed by the parameter ``eps``.
+
+    Decision: every follower's inputs ``(2, T)``, then every follower's poses
+    ``(3, T)`` (multiple shooting, ``X_t = F(X_{t-1}, U_t)``), followers in
+    robot order. Built once per ``structure`` (``_joint_structure``) and kept:
+    episodes of one graph, length and weights share it.
+    """
+    ca = require_casadi()
+    steps, dt, weights, followers = structure
+    order = [f[0] for f in followers]
     inputs = {j: ca.SX.sym(f"U{j}", 2, steps) for j in order}
     poses = {j: ca.SX.sym(f"X{j}", 3, steps) for j in order}
     eps = ca.SX.sym("eps")
+    leader = ca.SX.sym("leader", 3, steps)
+    starts = {j: ca.SX.sym(f"start{j}", 3) for j in order}
+    rows = {j: ca.SX.sym(f"rows{j}", len(_ROW_COLUMNS), steps) for j in order}
     step = step_function(dt).map(steps)
-    cost_of = cost_function(motion.weights)
-    leader = ca.DM(motion.leader[1:].T)
+    eps_row = ca.repmat(eps, 1, steps)
 
     def pose_of(i: int) -> Any:
-        return poses[i] if i in poses else leader if i == 0 else None
+        return leader if i == 0 else poses[i]
 
     constraints, cost = [], 0
-    for j in order:
-        start = ca.DM(motion.start[j])
-        previous = ca.horzcat(start, poses[j][:, :-1])
+    for j, first, second, ssoc in followers:
+        previous = ca.horzcat(starts[j], poses[j][:, :-1])
         constraints.append(ca.vec(step(previous, inputs[j]) - poses[j]))
-        rows = motion.rows[1:, :, j]
-        lead = pose_of(int(motion.first[j]))
-        if lead is None:
-            raise ValueError(f"robot {j + 1}'s leader is neither R1 nor an agent")
-        for t in range(steps):
-            heading = lead[2, t]
-            direction = heading + rows[t, REF_BEARING]
-            x_d = lead[0, t] + rows[t, REF_SEPARATION] * ca.cos(direction)
-            y_d = lead[1, t] + rows[t, REF_SEPARATION] * ca.sin(direction)
-            if motion.ssoc[j]:
-                second = pose_of(int(motion.second[j]))
-                point = _smoothed_ssoc(
-                    lead[:, t],
-                    second[:, t],
-                    rows[t, REF_SEPARATION],
-                    rows[t, REF_SEPARATION2],
-                    (x_d, y_d),
-                    eps,
-                )
-                x_d, y_d = point[0], point[1]
-            desired = ca.vertcat(x_d, y_d, heading - rows[t, REF_DEVIATION])
-            cost += cost_of(poses[j][:, t], desired) * dt
+        stage = _stage_cost(weights, dt, ssoc).map(steps)
+        lead = pose_of(first)
+        other = pose_of(second) if ssoc else lead
+        cost += ca.sum2(stage(poses[j], lead, other, rows[j], eps_row))
+    parameters = [eps, ca.vec(leader)]
+    for j in order:
+        parameters += [starts[j], ca.vec(rows[j])]
     nlp = {
         "x": ca.vertcat(
             *[ca.vec(inputs[j]) for j in order], *[ca.vec(poses[j]) for j in order]
         ),
-        "p": eps,
+        "p": ca.vertcat(*parameters),
         "f": cost,
         "g": ca.vertcat(*constraints),
     }
-    return ca.nlpsol("joint", "ipopt", nlp, _IPOPT), order
+    return ca.nlpsol(
+        "joint", "ipopt", nlp, {**_IPOPT, "ipopt.max_iter": JOINT_MAX_ITER}
+    )
 
 
 def joint_refinement(
@@ -519,7 +590,8 @@ def joint_refinement(
         ``(eps, (T, m, 2) inputs)`` after every homotopy stage, and the records.
     """
     steps, dt = motion.steps, motion.dt
-    solver, order = _joint_solver(motion)
+    solver = _joint_solver(_joint_structure(motion))
+    order = sorted(motion.robots)
     agent_of = {j: a for a, j in enumerate(motion.robots)}
     lbx, ubx = _bounds(motion, order)
     x0 = np.concatenate(
@@ -532,7 +604,9 @@ def joint_refinement(
     out, records = [], []
     for eps in smoothing:
         began = time.perf_counter()
-        result = solver(x0=x0, p=eps, lbx=lbx, ubx=ubx, lbg=0, ubg=0)
+        result = solver(
+            x0=x0, p=_joint_parameters(motion, eps), lbx=lbx, ubx=ubx, lbg=0, ubg=0
+        )
         record = _solve_record(
             solver,
             result,
@@ -550,6 +624,8 @@ def joint_refinement(
             block = x0[2 * steps * index : 2 * steps * (index + 1)].reshape(steps, 2)
             found[:, agent_of[j]] = np.clip(block, motion.low[j], motion.high[j])
         out.append((eps, found))
+        if not solver.stats()["success"]:
+            break  # a less smoothed stage from an unconverged point: no better
     return out, records
 
 
@@ -771,3 +847,119 @@ def load_optimum(directory: str | Path) -> dict[str, Any]:
     path = Path(directory) / "optimum.json"
     data: dict[str, Any] = json.loads(path.read_text())
     return data
+
+
+TABLE_STARTS = ("rhlf-rh",)
+"""Starting inputs of the graph-order solves in ``optimum_table``: the policy
+nearest ``J*`` (on ``paper`` every policy start reaches one minimum, to
+1e-9; ``hold`` only a worse one)."""
+
+TABLE_SMOOTHING = (1e-2, 1e-3)
+"""The joint stages of ``optimum_table``: ``eps = 1e-2`` then ``1e-3``. On
+``paper`` the last replays to within 2e-6 of the full homotopy's ``J*``
+(0.8275585 against 0.8275572); straight to ``1e-3`` from the graph order
+found a 3% worse point on a held-out ``random`` seed."""
+
+
+def _table_entry(
+    task: tuple[str, int, dict[str, Any], tuple[str, ...], tuple[float, ...]],
+) -> dict[str, Any]:
+    """``J*`` of one seed as a table entry (run in a worker process)."""
+    scenario, seed, options, starts, smoothing = task
+    optimum = episode_optimum(
+        scenario, seed, options, starts=starts, smoothing=smoothing
+    )
+    return {
+        "seed": seed,
+        "J": optimum.J,
+        "total": optimum.total,
+        "steps": optimum.steps,
+        "seconds": optimum.seconds,
+        "chosen": optimum.chosen,
+        "statuses": sorted({r.status for r in optimum.records}),
+    }
+
+
+def load_optimum_table(path: str | Path) -> dict[str, Any]:
+    """Read an ``optimum_table`` file.
+
+    It is ``{"scenario", "options", "starts", "smoothing", "seeds": {seed:
+    {"J", "total", "steps", "seconds", "chosen", "statuses"}}}``.
+    """
+    data: dict[str, Any] = json.loads(Path(path).read_text())
+    if not isinstance(data, dict) or not isinstance(data.get("seeds"), dict):
+        raise ValueError(f"{path}: not a J* table (no 'seeds' mapping)")
+    return data
+
+
+def optimum_table(
+    scenario: str,
+    seeds: Sequence[int],
+    path: str | Path,
+    options: Mapping[str, Any] | None = None,
+    *,
+    jobs: int = 1,
+    starts: Sequence[str] = TABLE_STARTS,
+    smoothing: Sequence[float] = TABLE_SMOOTHING,
+    progress: Report | None = None,
+) -> dict[str, Any]:
+    """``J*`` of many seeds, in ``jobs`` processes, kept in the JSON file ``path``.
+
+    The file is rewritten (atomically) after every seed, so a run stopped
+    part way resumes: the seeds already in it (for the same scenario,
+    options, starts and smoothing) are not solved again. ``progress`` gets a
+    line per seed with the time it took and an estimate of the time left
+    (the mean so far times the seeds left, over ``jobs``).
+
+    Returns:
+        The table (what ``load_optimum_table`` reads back).
+    """
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    if jobs < 1:
+        raise ValueError(f"jobs must be >= 1, got {jobs}")
+    report = progress or (lambda line: None)
+    path = Path(path)
+    head = {
+        "scenario": scenario,
+        "options": dict(options or {}),
+        "starts": list(starts),
+        "smoothing": list(smoothing),
+    }
+    table: dict[str, Any] = {**head, "seeds": {}}
+    if path.is_file():
+        old = load_optimum_table(path)
+        if all(old.get(k) == v for k, v in head.items()):
+            table["seeds"] = dict(old["seeds"])
+    todo = [int(s) for s in dict.fromkeys(seeds) if str(int(s)) not in table["seeds"]]
+    report(
+        f"J* of {scenario} on {len(todo)} seeds ({len(seeds) - len(todo)} already in "
+        f"{path}), {jobs} process(es)"
+    )
+    tasks = [
+        (scenario, seed, dict(options or {}), tuple(starts), tuple(smoothing))
+        for seed in todo
+    ]
+    began, done = time.perf_counter(), 0
+
+    def keep(entry: dict[str, Any]) -> None:
+        nonlocal done
+        done += 1
+        table["seeds"][str(entry["seed"])] = entry
+        atomic_write_text(path, json.dumps(table, indent=1) + "\n")
+        elapsed = time.perf_counter() - began
+        left = elapsed / done * (len(todo) - done)
+        report(
+            f"seed {entry['seed']} ({done}/{len(todo)}): J* {entry['total']:.6f}, "
+            f"{entry['seconds']:.1f} s; {elapsed:.0f} s so far, about {left:.0f} s left"
+        )
+
+    if jobs == 1 or len(tasks) <= 1:
+        for task in tasks:
+            keep(_table_entry(task))
+    else:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            futures = [pool.submit(_table_entry, task) for task in tasks]
+            for future in as_completed(futures):
+                keep(future.result())
+    return table
