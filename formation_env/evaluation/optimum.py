@@ -535,17 +535,21 @@ def _joint_solver(structure: JointStructure) -> Any:
     Decision: every follower's inputs ``(2, T)``, then every follower's poses
     ``(3, T)`` (multiple shooting, ``X_t = F(X_{t-1}, U_t)``), followers in
     robot order. Built once per ``structure`` (``_joint_structure``) and kept:
-    episodes of one graph, length and weights share it.
+    episodes of one graph, length and weights share it. The expressions are
+    MX over the step and the stage cost mapped along the episode, so the
+    derivatives IPOPT needs (sparse Jacobian of the shooting constraints,
+    sparse Hessian of the Lagrangian) are mapped functions of one step: the
+    build takes about a second where inlined SX took ten (``paper``, 2 cores).
     """
     ca = require_casadi()
     steps, dt, weights, followers = structure
     order = [f[0] for f in followers]
-    inputs = {j: ca.SX.sym(f"U{j}", 2, steps) for j in order}
-    poses = {j: ca.SX.sym(f"X{j}", 3, steps) for j in order}
-    eps = ca.SX.sym("eps")
-    leader = ca.SX.sym("leader", 3, steps)
-    starts = {j: ca.SX.sym(f"start{j}", 3) for j in order}
-    rows = {j: ca.SX.sym(f"rows{j}", len(_ROW_COLUMNS), steps) for j in order}
+    inputs = {j: ca.MX.sym(f"U{j}", 2, steps) for j in order}
+    poses = {j: ca.MX.sym(f"X{j}", 3, steps) for j in order}
+    eps = ca.MX.sym("eps")
+    leader = ca.MX.sym("leader", 3, steps)
+    starts = {j: ca.MX.sym(f"start{j}", 3) for j in order}
+    rows = {j: ca.MX.sym(f"rows{j}", len(_ROW_COLUMNS), steps) for j in order}
     step = step_function(dt).map(steps)
     eps_row = ca.repmat(eps, 1, steps)
 
