@@ -259,3 +259,38 @@ def test_the_held_out_ratio_table_gives_median_and_quartiles():
     ]
     lines = held_out_optimum_lines(rows, ["p"], optimum)
     assert lines[-1] == "| p | 1.100 | 1.100 - 1.500 | 1.000 | 2.000 |"
+
+
+def test_the_table_command_writes_and_compare_refuses_a_short_table(tmp_path, capsys):
+    table = tmp_path / "table.json"
+    argv = ["optimum", "--scenario", "random", "--table", str(table)]
+    seed = ["--seed", str(HELD_OUT_SEED_START), "--seeds", "2"]
+    assert main([*argv, *seed, "--option", "max_cycles=10"]) == 0
+    assert "J* on random, 2 seeds from" in capsys.readouterr().out
+    assert len(json.loads(table.read_text())["seeds"]) == 2
+    with pytest.raises(SystemExit):  # options other than the defaults
+        main(["compare", "--optimum-table", str(table), "--out", str(tmp_path / "c")])
+    assert "not of random with the default options" in capsys.readouterr().err
+    data = json.loads(table.read_text())
+    data["options"] = {}
+    table.write_text(json.dumps(data))
+    with pytest.raises(SystemExit):
+        main(["compare", "--optimum-table", str(table), "--out", str(tmp_path / "c")])
+    assert "lacks 98 of the held-out seeds" in capsys.readouterr().err
+
+
+def test_the_two_kinds_of_joint_problem_agree():
+    from formation_env.evaluation.optimum import graph_order, joint_refinement
+
+    motion = record_motion("paper", 0, SHORT)
+    start = {"hold": np.zeros((motion.steps, 2, 2))}
+    actions, _ = graph_order(motion, start)
+    found = {
+        kind: joint_refinement(motion, actions, (1e-2,), symbols=kind)
+        for kind in ("MX", "SX")
+    }
+    (_, mx), (_, sx) = found["MX"][0][0], found["SX"][0][0]
+    assert found["MX"][1][0].objective == pytest.approx(
+        found["SX"][1][0].objective, abs=1e-10
+    )
+    np.testing.assert_allclose(mx, sx, atol=1e-6)

@@ -529,27 +529,33 @@ def _joint_parameters(motion: EpisodeMotion, eps: float) -> FloatArray:
 
 
 @functools.lru_cache(maxsize=8)
-def _joint_solver(structure: JointStructure) -> Any:
+def _joint_solver(structure: JointStructure, symbols: str = "MX") -> Any:
     """The NLP of all followers at once, SSOC smoothed by the parameter ``eps``.
 
     Decision: every follower's inputs ``(2, T)``, then every follower's poses
     ``(3, T)`` (multiple shooting, ``X_t = F(X_{t-1}, U_t)``), followers in
     robot order. Built once per ``structure`` (``_joint_structure``) and kept:
     episodes of one graph, length and weights share it. The expressions are
-    MX over the step and the stage cost mapped along the episode, so the
-    derivatives IPOPT needs (sparse Jacobian of the shooting constraints,
-    sparse Hessian of the Lagrangian) are mapped functions of one step: the
-    build takes about a second where inlined SX took ten (``paper``, 2 cores).
+    the step and the stage cost mapped along the episode. With ``symbols``
+    ``"MX"`` the derivatives IPOPT needs (the sparse Jacobian of the
+    shooting constraints, the sparse Hessian of the Lagrangian) stay mapped
+    functions of one step: built in about 1 s on ``paper`` where ``"SX"``
+    (the expressions inlined) takes 17 s, but each iteration costs 1.6 times
+    as much. ``"SX"`` pays off when one solver serves many episodes
+    (``optimum_table``).
     """
     ca = require_casadi()
     steps, dt, weights, followers = structure
     order = [f[0] for f in followers]
-    inputs = {j: ca.MX.sym(f"U{j}", 2, steps) for j in order}
-    poses = {j: ca.MX.sym(f"X{j}", 3, steps) for j in order}
-    eps = ca.MX.sym("eps")
-    leader = ca.MX.sym("leader", 3, steps)
-    starts = {j: ca.MX.sym(f"start{j}", 3) for j in order}
-    rows = {j: ca.MX.sym(f"rows{j}", len(_ROW_COLUMNS), steps) for j in order}
+    if symbols not in ("MX", "SX"):
+        raise ValueError(f"symbols must be 'MX' or 'SX', got {symbols!r}")
+    sym = ca.MX.sym if symbols == "MX" else ca.SX.sym
+    inputs = {j: sym(f"U{j}", 2, steps) for j in order}
+    poses = {j: sym(f"X{j}", 3, steps) for j in order}
+    eps = sym("eps")
+    leader = sym("leader", 3, steps)
+    starts = {j: sym(f"start{j}", 3) for j in order}
+    rows = {j: sym(f"rows{j}", len(_ROW_COLUMNS), steps) for j in order}
     step = step_function(dt).map(steps)
     eps_row = ca.repmat(eps, 1, steps)
 
@@ -585,16 +591,18 @@ def joint_refinement(
     actions: FloatArray,
     smoothing: Sequence[float] = DEFAULT_SMOOTHING,
     on_solve: Callable[[SolveRecord], None] | None = None,
+    symbols: str = "MX",
 ) -> tuple[list[tuple[float, FloatArray]], list[SolveRecord]]:
     """Stage 2: all followers together, from ``actions``, the SSOC smoothed.
 
-    ``on_solve`` is called with every solve's record as it ends.
+    ``on_solve`` is called with every solve's record as it ends; ``symbols``
+    is the joint NLP's kind (``_joint_solver``).
 
     Returns:
         ``(eps, (T, m, 2) inputs)`` after every homotopy stage, and the records.
     """
     steps, dt = motion.steps, motion.dt
-    solver = _joint_solver(_joint_structure(motion))
+    solver = _joint_solver(_joint_structure(motion), symbols)
     order = sorted(motion.robots)
     agent_of = {j: a for a, j in enumerate(motion.robots)}
     lbx, ubx = _bounds(motion, order)
@@ -745,6 +753,7 @@ def episode_optimum(
     starts: Sequence[str] = DEFAULT_STARTS,
     smoothing: Sequence[float] = DEFAULT_SMOOTHING,
     progress: Report | None = None,
+    symbols: str = "MX",
 ) -> Optimum:
     """``J*`` of an episode: the followers' optimal inputs for the whole episode.
 
@@ -757,6 +766,8 @@ def episode_optimum(
         smoothing: The joint refinement's ``eps`` schedule (empty: skip it).
         progress: Gets a line for every stage and solve, with a guess of the
             time left, and a warning for a large episode (``LARGE_PROBLEM``).
+        symbols: The joint NLP's kind, ``"MX"`` (quick to build) or ``"SX"``
+            (quicker to solve once built, kept for episodes of one graph).
 
     Raises:
         ValueError: for a non-ideal env, bad arguments or an episode above
@@ -794,7 +805,7 @@ def episode_optimum(
     if joint:
         report(f"building the joint problem of {len(motion.agents)} followers")
         refined, joint_records = joint_refinement(
-            motion, actions, smoothing, tracker.solved
+            motion, actions, smoothing, tracker.solved, symbols
         )
         for (eps, found), record in zip(refined, joint_records, strict=True):
             record.replayed = episode_cost(scenario, seed, found, motion.options)
@@ -871,7 +882,7 @@ def _table_entry(
     """``J*`` of one seed as a table entry (run in a worker process)."""
     scenario, seed, options, starts, smoothing = task
     optimum = episode_optimum(
-        scenario, seed, options, starts=starts, smoothing=smoothing
+        scenario, seed, options, starts=starts, smoothing=smoothing, symbols="SX"
     )
     return {
         "seed": seed,

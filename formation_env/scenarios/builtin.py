@@ -412,8 +412,9 @@ def random(
     switches up to ``max_switches`` times, each blended over 8-14 s. Unless
     ``graph`` is given, R2 uses SBOC on R1 and every later robot, at random,
     SBOC on one earlier robot or SSOC on two, drawn among the robots fewer
-    than ``max_depth`` links from R1 (``random_leaders``), so that no
-    follower is more than ``max_depth`` links from R1. Start poses are the references
+    than ``max_depth`` links from R1, an SBOC leader other than R1 within
+    ``SBOC_REACH`` spacings (``random_leaders``): no follower is more than
+    ``max_depth`` links from R1. Start poses are the references
     plus Gaussian noise. Draws come from ``rng`` only; a draw whose
     references break (22) is drawn again, up to ``max_tries`` times.
 
