@@ -67,7 +67,7 @@ from ..sim.layout import (
 from ..storage.files import atomic_write_bytes, atomic_write_text
 from .policies import resolve_policy
 
-DEFAULT_STARTS = ("rhlf-rh", "kanayama", "hold")
+DEFAULT_STARTS = ("rhlf-rh", "kanayama")
 """Starting inputs of the graph-order solves: the rollouts of these policies
 (``hold``: zero inputs)."""
 
