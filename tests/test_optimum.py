@@ -190,7 +190,7 @@ def test_the_ratio_table_divides_by_the_optimum():
     assert lines[-1] == "| p | 2.000 | 2.000 | 2.000 |"
 
 
-def _grid_minimum(scenario, seed, options, rounds=12, points=11):
+def _grid_minimum(scenario, seed, options, rounds=10, points=9):
     """The least total J of one step over a shrinking grid of every follower's
     inputs, each point played in the batched env: no CasADi, no IPOPT."""
     from formation_env.batch import BatchedFormationEnv

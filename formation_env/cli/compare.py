@@ -150,8 +150,6 @@ def compare_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -
     if args.readme is not None:
         inputs.append(("--readme", args.readme))
     check_out(parser, args.out, COMPARE_COMMAND, inputs)
-    policies = {spec: resolve(parser, spec, args.trust_pickles) for spec in specs}
-    optimum = None if args.optimum is None else paper_optimum(parser, args.optimum)
     held_out = (
         None
         if args.optimum_table is None
@@ -167,6 +165,8 @@ def compare_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -
             f"--scenario random --table {args.optimum_table} --seed "
             f"{args.seed_start} --seeds {args.seeds}"
         )
+    policies = {spec: resolve(parser, spec, args.trust_pickles) for spec in specs}
+    optimum = None if args.optimum is None else paper_optimum(parser, args.optimum)
     # holds --out's lock for its length, and replaces it whole
     with staged_out(parser, args.out, COMPARE_COMMAND, inputs) as stage:
         result = compare(
