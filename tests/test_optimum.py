@@ -277,6 +277,12 @@ def test_the_table_command_writes_and_compare_refuses_a_short_table(tmp_path, ca
     with pytest.raises(SystemExit):
         main(["compare", "--optimum-table", str(table), "--out", str(tmp_path / "c")])
     assert "lacks 98 of the held-out seeds" in capsys.readouterr().err
+    # another set-up's table, or a file that is no table, is never overwritten
+    for text in (table.read_text(), "not json"):
+        table.write_text(text)
+        with pytest.raises(SystemExit):
+            main([*argv, *seed, "--option", "max_cycles=11"])
+        assert table.read_text() == text
 
 
 def test_the_two_kinds_of_joint_problem_agree():

@@ -132,7 +132,7 @@ def optimum_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -
 
 def _table_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """``formation optimum --table FILE``: ``J*`` of many seeds into one file."""
-    from ..evaluation.optimum import TABLE_STARTS, optimum_table
+    from ..evaluation.optimum import TABLE_STARTS, load_optimum_table, optimum_table
 
     options = dict(args.options)
     check_options(parser, [args.scenario], options)
@@ -141,6 +141,13 @@ def _table_command(args: argparse.Namespace, parser: argparse.ArgumentParser) ->
         starts = list(TABLE_STARTS)
     if args.table.exists() and not args.table.is_file():
         parser.error(f"--table {args.table}: not a file")
+    if args.table.is_file():
+        try:
+            load_optimum_table(args.table)
+        except (OSError, ValueError) as error:
+            parser.error(
+                f"--table {args.table}: not a J* table, not overwritten: {error}"
+            )
     seeds = range(args.seed, args.seed + args.seeds)
     try:
         table = optimum_table(

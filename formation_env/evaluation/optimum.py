@@ -921,8 +921,9 @@ def optimum_table(
     """``J*`` of many seeds, in ``jobs`` processes, kept in the JSON file ``path``.
 
     The file is rewritten (atomically) after every seed, so a run stopped
-    part way resumes: the seeds already in it (for the same scenario,
-    options, starts and smoothing) are not solved again. ``progress`` gets a
+    part way resumes: the seeds already in it are not solved again. A file
+    of another scenario, options, starts or smoothing is refused (never
+    overwritten), as is one that is not such a table. ``progress`` gets a
     line per seed with the time it took and an estimate of the time left
     (the mean so far times the seeds left, over ``jobs``).
 
@@ -942,10 +943,15 @@ def optimum_table(
         "smoothing": list(smoothing),
     }
     table: dict[str, Any] = {**head, "seeds": {}}
-    if path.is_file():
+    if path.exists():
         old = load_optimum_table(path)
-        if all(old.get(k) == v for k, v in head.items()):
-            table["seeds"] = dict(old["seeds"])
+        differ = sorted(k for k, v in head.items() if old.get(k) != v)
+        if differ:
+            raise ValueError(
+                f"{path} holds J* of another set-up ({', '.join(differ)} differ: "
+                f"{ {k: old.get(k) for k in differ} }); name another file"
+            )
+        table["seeds"] = dict(old["seeds"])
     todo = [int(s) for s in dict.fromkeys(seeds) if str(int(s)) not in table["seeds"]]
     report(
         f"J* of {scenario} on {len(todo)} seeds ({len(seeds) - len(todo)} already in "
