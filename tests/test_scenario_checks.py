@@ -92,9 +92,9 @@ def test_optimum_reports_every_solve_with_the_time_left(tmp_path, capsys):
     assert cli.main(argv) == 0
     lines = capsys.readouterr().err.splitlines()
     solves = [line for line in lines if "solve " in line]
-    # 2 followers from one start, then the 7 joint stages (R3 follows R2).
-    assert len(solves) == 9, lines
-    assert "solve 1/9 (graph order, robot_2 from hold)" in solves[0]
+    # 2 followers from one start, then the 3 joint stages (R3 follows R2).
+    assert len(solves) == 5, lines
+    assert "solve 1/5 (graph order, robot_2 from hold)" in solves[0]
     assert all(line.startswith("formation optimum: ") for line in lines)
     assert "s of solves left" in solves[0] and solves[-1].endswith("done")
 
