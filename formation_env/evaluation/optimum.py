@@ -14,15 +14,20 @@ multiple-shooting form, in two stages:
    leaders' motion fixed, a follower's desired trajectory is known and its
    problem is smooth, even for SSOC, whose desired point is only
    piecewise smooth in the leaders' positions. Each is solved from several
-   starts (the inputs of a few policies' rollouts and of holding still): a
+   starts (the inputs of a few policies' rollouts, ``DEFAULT_STARTS``): a
    follower led by ``R_1`` alone gets its own exact minimum, a bound on its
    ``J`` under any policy.
 2. **Joint refinement.** A follower led by another follower could pay more
    so that the one it leads pays less. All followers together, from the
    graph-order solution, with the SSOC intersection smoothed by ``eps``
    (the clip of the chord's foot and the floor of the half chord's square
-   made smooth), ``eps`` decreasing (a homotopy); after each stage the
-   inputs are replayed in the env.
+   made smooth), ``eps`` decreasing (a homotopy, ``DEFAULT_SMOOTHING``);
+   after each stage the inputs are replayed in the env. The problem is
+   built once per graph and episode length, the episode's numbers its
+   parameters (``_joint_solver``).
+
+``optimum_table`` solves many seeds in parallel processes into one JSON
+file, which ``formation compare --optimum-table`` reads.
 
 Every candidate is replayed through ``parallel_env(scenario)`` reset with
 the seed: the replayed ``J`` is the truth, and the least replayed total is
