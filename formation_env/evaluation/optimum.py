@@ -355,6 +355,15 @@ def _tracking_solver(steps: int, dt: float, weights: tuple[float, float, float])
     return ca.nlpsol("tracking", "ipopt", nlp, _IPOPT)
 
 
+def _tracking_cost(
+    motion: EpisodeMotion, poses: FloatArray, desired: FloatArray
+) -> float:
+    """``sum_t L(poses_t, desired_t) dt`` (13) of ``(T, 3)`` poses: the objective."""
+    ca = require_casadi()
+    cost = cost_function(motion.weights).map(motion.steps)(poses.T, desired.T)
+    return float(ca.sum2(cost)) * motion.dt
+
+
 def _bounds(motion: EpisodeMotion, robots: Sequence[int]) -> tuple[Any, Any]:
     """Decision bounds: inputs inside (22), poses free, for ``robots`` in order."""
     steps = motion.steps
@@ -412,6 +421,12 @@ def graph_order(
             solution = solution.reshape(steps, 2).clip(motion.low[j], motion.high[j])
             if best is None or record.objective < best[0]:
                 best = (record.objective, solution)
+            # IPOPT may end in a worse minimum than where it began (pushed
+            # off the input bounds into another basin): the start stays a
+            # candidate
+            began_at = _tracking_cost(motion, poses_j, desired)
+            if began_at < best[0]:
+                best = (began_at, np.asarray(inputs, dtype=np.float64))
         assert best is not None
         actions[:, a] = best[1]
         poses[:, j] = rollout(motion.start[j], best[1], dt)
@@ -805,6 +820,15 @@ def episode_optimum(
     actions, records = graph_order(motion, guesses, tracker.solved)
     replay = episode_cost(scenario, seed, actions, motion.options)
     candidates = [("graph order", actions, replay)]
+    # the starting inputs themselves (a policy's episode): J* is never above them
+    for name, guess in guesses.items():
+        candidates.append(
+            (
+                f"start {name}",
+                guess,
+                episode_cost(scenario, seed, guess, motion.options),
+            )
+        )
     for record in records:
         record.replayed = {}
     if joint:
