@@ -300,3 +300,9 @@ def test_the_two_kinds_of_joint_problem_agree():
         found["SX"][1][0].objective, abs=1e-10
     )
     np.testing.assert_allclose(mx, sx, atol=1e-6)
+
+
+def test_seeds_and_jobs_need_a_table(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(["optimum", "--seeds", "3", "--out", str(tmp_path / "o")])
+    assert "--seeds and --jobs go with --table" in capsys.readouterr().err

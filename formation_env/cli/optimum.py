@@ -73,7 +73,8 @@ def add_optimum_parser(commands: Any) -> None:
         metavar="FILE",
         help="instead of --out: J* of --seeds seeds from --seed into the JSON file "
         "FILE (what formation compare --optimum-table reads), kept after every "
-        "seed; the seeds already in FILE are not solved again",
+        "seed (the starts default to rhlf-rh alone, the homotopy to eps 1e-2, "
+        "1e-3); the seeds already in FILE are not solved again",
     )
     op.add_argument(
         "--seeds",
@@ -105,6 +106,8 @@ def optimum_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -
     """``formation optimum``."""
     if args.table is not None:
         return _table_command(args, parser)
+    if args.seeds != 1 or args.jobs != 1:
+        parser.error("--seeds and --jobs go with --table FILE (J* of many seeds)")
     starts = list(dict.fromkeys(args.starts))
     inputs = inputs_of(starts)
     check_out(parser, args.out, OPTIMUM_COMMAND, inputs)
