@@ -88,6 +88,8 @@ class TrainConfig(Recipe):
     max_grad_norm: float = 0.5
     net_arch: tuple[int, ...] = (64, 64)
     log_std_init: float = -1.0
+    log_std_final: float | None = None
+    error_root_weight: float = 0.0
     norm_reward: bool = True
     clip_obs: float = 10.0
     checkpoint_every: int = 100_000
@@ -117,6 +119,7 @@ class TrainConfig(Recipe):
             ("max_grad_norm", 0.0, math.inf, False),
             ("clip_obs", 0.0, math.inf, False),
             ("log_std_init", -math.inf, math.inf, False),
+            ("error_root_weight", 0.0, math.inf, True),
         ):
             value = getattr(self, name)
             number = isinstance(value, (int, float)) and not isinstance(value, bool)
@@ -135,6 +138,16 @@ class TrainConfig(Recipe):
                 raise ValueError(
                     f"config {name} must be {bounds}, got {shorten(value)}{hint}"
                 )
+        final = self.log_std_final
+        if final is not None and not (
+            isinstance(final, (int, float))
+            and not isinstance(final, bool)
+            and math.isfinite(final)
+        ):
+            raise ValueError(
+                "config log_std_final must be a finite number (the log std the "
+                f"action noise is annealed to) or null, got {shorten(final)}"
+            )
         for flag in ("norm_reward", "prefetch"):
             if not isinstance(getattr(self, flag), bool):
                 raise ValueError(
@@ -287,7 +300,23 @@ def make_vec_env(
         venv = ResidualActions(
             venv, PolicyHead(kind=config.kind, residual_scale=config.residual_scale)
         )
+    if config.error_root_weight > 0:
+        from .reward_shaping import RootErrorReward
+
+        venv = RootErrorReward(venv, venv.get_attr("dt")[0], config.error_root_weight)
     return venv
+
+
+def log_std_at(cfg: TrainConfig, steps: int, total: int) -> float | None:
+    """The action noise's log std after ``steps`` of ``total`` (None: learned).
+
+    With ``log_std_final`` the log std is not learned: it goes linearly from
+    ``log_std_init`` at step 0 to ``log_std_final`` at ``total``.
+    """
+    if cfg.log_std_final is None:
+        return None
+    done = min(max(steps / max(total, 1), 0.0), 1.0)
+    return cfg.log_std_init + (cfg.log_std_final - cfg.log_std_init) * done
 
 
 class TrainingInterrupted(KeyboardInterrupt):
@@ -525,6 +554,11 @@ def _run(
             self.last = done
 
         def _on_rollout_start(self) -> None:
+            log_std = log_std_at(cfg, int(self.model.num_timesteps), done + remaining)
+            if log_std is not None:
+                parameter = self.model.policy.log_std
+                parameter.requires_grad_(False)
+                parameter.data.fill_(log_std)
             if self.model.num_timesteps - self.last >= cfg.checkpoint_every:
                 with stops.hold():
                     save_checkpoint(self.model, venv, checkpoints)
