@@ -225,3 +225,51 @@ def test_the_budget_is_whole_rollouts_and_the_progress_bar_ends_at_it(tmp_path):
         result = train("paper", 1000, tmp_path / "run", seed=0, config=config)
     assert totals == [1024]
     assert result.timesteps == 1024
+
+
+def test_the_root_error_reward_adds_a_slope_at_zero_error():
+    from formation_env.agents.reward_shaping import ROOT_EPSILON, root_error_reward
+
+    dt, weight = 0.1, 0.2
+    cost = np.array([0.0, 1e-6, 0.01, 1.0])  # L of (13)
+    shaped = root_error_reward(-cost * dt, dt, weight)
+    expected = -(cost + weight * (np.sqrt(cost + ROOT_EPSILON**2) - ROOT_EPSILON)) * dt
+    np.testing.assert_allclose(shaped, expected, rtol=1e-12, atol=0)
+    assert shaped[0] == 0.0  # no cost on the reference, still
+    # near zero error the extra cost dwarfs L; at a large one it is small beside it
+    extra = -(shaped + cost * dt)
+    assert extra[1] > 100 * cost[1] * dt and extra[3] < 0.25 * cost[3] * dt
+
+
+def test_annealed_log_std_and_shaped_reward_in_a_tiny_run(tmp_path):
+    from formation_env.agents.training import log_std_at
+
+    cfg = tiny_config(tmp_path, log_std_final=-3.0, error_root_weight=0.1)
+    config = TrainConfig.from_yaml(cfg)
+    assert log_std_at(config, 0, 1000) == -1.0
+    assert log_std_at(config, 500, 1000) == pytest.approx(-2.0)
+    assert log_std_at(config, 2000, 1000) == -3.0
+    assert log_std_at(TrainConfig(), 500, 1000) is None  # learned, by default
+    out = tmp_path / "run"
+    result = train("random", 512, out, seed=1, config=cfg, progress=False)
+    from stable_baselines3 import PPO
+
+    model = PPO.load(out / "model.zip", device="cpu")
+    # the last rollout (4 formations x 2 followers x 32 steps) started at 256
+    # of 512 steps: the schedule's value there, not learned since
+    log_std = model.policy.log_std.detach().numpy()
+    assert result.timesteps == 512
+    np.testing.assert_allclose(log_std, log_std_at(config, 256, 512))
+    record = json.loads((out / "train.json").read_text())
+    assert record["config"]["error_root_weight"] == 0.1
+
+
+@pytest.mark.parametrize(
+    ("line", "key"),
+    [("log_std_final: .nan", "log_std_final"), ("error_root_weight: -1", "error_root")],
+)
+def test_the_new_levers_refuse_bad_values(tmp_path, line, key):
+    path = tmp_path / "bad.yaml"
+    path.write_text(line + "\n")
+    with pytest.raises(ValueError, match=key):
+        TrainConfig.from_yaml(path)
