@@ -81,6 +81,12 @@ class NMPCConfig:
             so it must be the env's ``dt`` (0.1 s by default).
         reference_motion: ``"measured"`` or ``"observed"`` (the module's
             docstring).
+        measured_jump: The measured twist is used only while it moved by at
+            most this (m/s, rad/s, in each component) since the last
+            measurement, else ``(v_r, 0, omega_r)``: a twist measured from
+            noisy or delayed poses jumps from step to step, and held over
+            the horizon it would send the follower after the noise
+            (``None``: always used).
         terminal_time: ``None`` for the paper's terminal cost (12)
             ``|e|^2 / 2``, else the terminal cost ``terminal_time * L(e)``
             (13) in s; 0 (the default): none, the horizon's own stage costs
@@ -99,6 +105,7 @@ class NMPCConfig:
     horizon: float = 1.5
     step: float = 0.1
     reference_motion: str = "measured"
+    measured_jump: float | None = 0.05
     terminal_time: float | None = 0.0
     rate_weight: float = 0.01
     tolerance: float = 1e-6
@@ -116,6 +123,12 @@ class NMPCConfig:
             raise ValueError(
                 f"reference_motion must be one of {REFERENCE_MOTIONS}, got "
                 f"{self.reference_motion!r}"
+            )
+        if self.measured_jump is not None and not (
+            np.isfinite(self.measured_jump) and self.measured_jump > 0
+        ):
+            raise ValueError(
+                f"measured_jump must be None or > 0, got {self.measured_jump}"
             )
         if self.terminal_time is not None and not (
             np.isfinite(self.terminal_time) and self.terminal_time >= 0
@@ -304,6 +317,7 @@ class NMPCPolicy(ArrayPolicy):
         self._solvers: dict[int, Any] = {}
         self._guess: dict[int, FloatArray] = {}
         self._last: dict[int, tuple[FloatArray, FloatArray]] = {}
+        self._measured: dict[int, FloatArray] = {}
         self.last_status: str = ""
         self.last_iterations: int = 0
         self.last_cost: float = float("nan")
@@ -315,6 +329,7 @@ class NMPCPolicy(ArrayPolicy):
         """Start of an episode: forget the warm start and the last observation."""
         self._guess.clear()
         self._last.clear()
+        self._measured.clear()
 
     def _solver(self, rows: int) -> Any:
         """The NLP of ``rows`` robots (built once per row count)."""
@@ -354,6 +369,14 @@ class NMPCPolicy(ArrayPolicy):
         previous, applied = last
         twist = measured_twist(previous, flat[:, :3], applied, self.config.step)
         plausible = np.all(np.abs(twist) <= MAX_MEASURED_SPEED, axis=-1)
+        jump = self.config.measured_jump
+        if jump is not None:
+            before = self._measured.get(len(flat))
+            self._measured[len(flat)] = twist
+            steady = before is not None and np.all(
+                np.abs(twist - before) <= jump, axis=-1
+            )
+            plausible = plausible & steady
         return np.where(plausible[:, None], twist, observed)
 
     def _previous_input(self, flat: FloatArray) -> FloatArray:

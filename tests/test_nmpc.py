@@ -122,7 +122,7 @@ def test_measuring_the_desired_poses_motion_predicts_the_ssoc_follower_better():
     # errors, not with robot_3's reference velocities: the measured twist
     # predicts its next error better than the reference velocities do.
     env = formation_env.parallel_env(scenario="paper", max_cycles=25)
-    policy = NMPCPolicy(NMPCConfig(horizon=0.5))
+    policy = NMPCPolicy(NMPCConfig(horizon=0.5, measured_jump=None))
     observations, _ = env.reset(seed=0)
     policy.reset()
     misses = {"measured": [], "observed": []}
@@ -207,6 +207,26 @@ def test_batch_shapes_and_bad_input():
         policy.act([np.nan, 0, 0, 0.3, 0])
 
 
+@pytest.mark.parametrize(("noise", "low", "high"), [(0.0, 0.8, 1.0), (0.02, 0.0, 0.1)])
+def test_a_measured_twist_that_jumps_is_not_used(noise, low, high):
+    # On paper the measured twist moves smoothly and is used on most steps;
+    # measured from poses with 2 cm of noise it jumps, and the reference
+    # velocities are used instead.
+    env = formation_env.parallel_env(scenario="paper", max_cycles=30, pose_noise=noise)
+    policy = NMPCPolicy(NMPCConfig(horizon=0.5))
+    observations, _ = env.reset(seed=0)
+    policy.reset()
+    used = []
+    while env.agents:
+        obs = np.stack([observations[a] for a in env.agents]).astype(float)
+        observed = np.column_stack((obs[:, 3], 0 * obs[:, 3], obs[:, 4]))
+        used.append(np.any(policy._twist(obs) != observed, axis=-1))
+        action = policy.act(obs)
+        observations, *_ = env.step(dict(zip(env.agents, action, strict=True)))
+    share = np.mean(used[2:])  # from the third step on (two measurements)
+    assert low <= share <= high
+
+
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
@@ -217,6 +237,7 @@ def test_batch_shapes_and_bad_input():
         ({"reference_motion": "held"}, "reference_motion"),
         ({"terminal_time": -1.0}, "terminal_time"),
         ({"rate_weight": -0.1}, "rate_weight"),
+        ({"measured_jump": 0.0}, "measured_jump"),
     ],
 )
 def test_bad_config_is_refused(kwargs, message):
