@@ -27,12 +27,13 @@ from formation_env.evaluation.comparison import HELD_OUT_SEED_START
 
 ROWS = (
     {"reference_motion": "observed", "terminal_time": None, "rate_weight": 0.0},
-    {"terminal_time": None, "rate_weight": 0.0},
-    {"reference_motion": "observed", "rate_weight": 0.0},
-    {"rate_weight": 0.0},
+    {"measured_jump": None, "terminal_time": None, "rate_weight": 0.0},
+    {"measured_jump": None, "rate_weight": 0.0},
+    {"reference_motion": "observed"},
+    {"measured_jump": None},
     {},
 )
-"""The paper's problem, then the changes one at a time, then the default."""
+"""The paper's problem, the changes one by one and together, the default."""
 
 
 def episode_j(policy: object, scenario: str, seed: int, options: dict) -> float:
