@@ -332,7 +332,7 @@ class TrainingInterrupted(KeyboardInterrupt):
         self.steps, self.checkpoint = steps, checkpoint
 
 
-class _StopSignals:
+class StopSignals:
     """SIGTERM and SIGINT raise ``KeyboardInterrupt``, but never inside ``hold()``.
 
     A signal that comes while a checkpoint is being written is kept and
@@ -351,7 +351,7 @@ class _StopSignals:
         raise KeyboardInterrupt
 
     @contextlib.contextmanager
-    def installed(self) -> Iterator[_StopSignals]:
+    def installed(self) -> Iterator[StopSignals]:
         """Install the handlers for the block (in the main thread only)."""
         if threading.current_thread() is not threading.main_thread():
             yield self
@@ -572,7 +572,7 @@ def _run(
     # them, as PPO would overshoot to, so the progress bar ends at its total.
     rollout = cfg.n_steps * int(venv.num_envs)
     remaining = -(-(timesteps - done) // rollout) * rollout
-    stops = _StopSignals()
+    stops = StopSignals()
     try:
         with stops.installed():
             if remaining > 0:

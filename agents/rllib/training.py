@@ -25,7 +25,7 @@ import numpy as np
 from formation_env.storage.files import atomic_write_text
 
 from ..checkpoints import recorded_command, training_folder
-from ..training import _StopSignals
+from ..training import StopSignals
 from .cluster import (
     PendingRunnersNotice,
     RunnerHealth,
@@ -436,7 +436,7 @@ def _train(
     import ray
     from ray.tune.registry import register_env
 
-    stops = _StopSignals()
+    stops = StopSignals()
     started = False
     algo = None
     progress = TrainingProgress(start=time.perf_counter())
