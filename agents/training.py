@@ -345,6 +345,7 @@ class StopSignals:
         self.pending = False
 
     def handle(self, signum: int, frame: Any) -> None:
+        """The signal handler: stop now, or once the ``hold()`` block ends."""
         if self.holding:
             self.pending = True
             return
