@@ -21,14 +21,14 @@ $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q "torch==2.13.0"
-	$(PY) -m pip install -q -e ".[render,plots,rl,torchrl,mpc,onnx,skrl,supersuit,test]"
+	$(PY) -m pip install -q -e ".[render,plots,rl,torchrl,mpc,onnx,skrl,supersuit,stats,test]"
 	touch $(STAMP)
 
 $(RLLIB_STAMP): pyproject.toml
 	python3 -m venv $(RLLIB_VENV)
 	$(RLLIB_PY) -m pip install -q --upgrade pip
 	$(RLLIB_PY) -m pip install -q "torch==2.13.0"
-	$(RLLIB_PY) -m pip install -q -e ".[render,plots,rl,torchrl,rllib,mpc,onnx,test]"
+	$(RLLIB_PY) -m pip install -q -e ".[render,plots,rl,torchrl,rllib,mpc,onnx,stats,test]"
 	touch $(RLLIB_STAMP)
 
 paper: $(STAMP)

@@ -18,6 +18,7 @@ EXTRAS = {
     "rllib": "ray[rllib] (the RLlib backend; pins gymnasium 1.2.x)",
     "torchrl": "torchrl, tensordict",
     "mpc": "casadi (NMPC and the episode optimum)",
+    "stats": "rliable (formation compare --runs: statistics over training runs)",
     "onnx": "onnx, onnxruntime (formation export --onnx; ONNX policies without torch)",
 }
 """Each extra of ``pyproject.toml`` and what it brings."""

@@ -29,6 +29,9 @@ DEFAULT_POLICIES = ("rhlf", "rhlf-rh", "kanayama", *KINDS)
 """What ``formation compare`` runs by default: the baselines but ``nmpc`` (slow),
 and the shipped agent of every kind (``agents.kinds.KINDS``)."""
 
+PROFILE_FILE = "performance_profile.png"
+"""The performance profile of ``--runs``, in the output directory."""
+
 README_START = "<!-- comparison:start -->"
 README_END = "<!-- comparison:end -->"
 
@@ -105,6 +108,7 @@ def compare(
     reference: str = "rhlf",
     progress: bool = False,
     optimum: Mapping[str, float] | None = None,
+    runs: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> Comparison:
     """Run the comparison and write ``out/comparison.md`` with its plots.
 
@@ -118,6 +122,11 @@ def compare(
         optimum: ``J*`` on ``paper`` (seed 0), agent to value (the ``J`` of
             ``formation optimum``'s ``optimum.json``): adds ``J / J*`` per
             policy, in total and per follower.
+        runs: Group (a kind) to its training runs, run name to policy: each
+            run also runs on ``paper`` and the held-out seeds, and the page
+            gets the statistics over runs of each group (``across_runs``:
+            IQM and median of ``J_reference / J`` with bootstrap intervals)
+            and ``performance_profile.png``. Needs the ``stats`` extra.
     """
     if reference not in policies:
         raise ValueError(f"the reference policy {reference!r} must be compared too")
@@ -125,6 +134,10 @@ def compare(
         raise ValueError(f"n_seeds must be >= 1, got {n_seeds}")
     out = Path(out)
     names = list(policies)
+    if runs:
+        from .across_runs import _require_rliable
+
+        _require_rliable()  # before any episode runs
     paper = evaluate(policies, ["paper"], [0], keep_logs=True, progress=progress)
     seeds = range(seed_start, seed_start + n_seeds)
     held_out = evaluate(policies, ["random"], seeds, progress=progress)
@@ -170,11 +183,64 @@ def compare(
         )
     if optimum is not None:
         lines += ["", *optimum_lines(paper.rows, names, optimum)]
+    if runs:
+        run_lines, run_files = _over_runs(
+            runs, out, seeds, total_j(held_out.rows, reference), reference, progress
+        )
+        lines += ["", *run_lines]
+        files.extend(run_files)
     markdown = "\n".join(lines) + "\n"
     path = out / "comparison.md"
     atomic_write_text(path, markdown)
     files.append(path)
     return Comparison(markdown, paper.rows, held_out.rows, ratios, files)
+
+
+def _over_runs(
+    runs: Mapping[str, Mapping[str, Any]],
+    out: Path,
+    seeds: range,
+    j_reference: Mapping[int, float],
+    reference: str,
+    progress: bool,
+) -> tuple[list[str], list[Path]]:
+    """Every run on ``paper`` and ``seeds``; the statistics over runs per group."""
+    from . import across_runs
+
+    flat = {name: policy for group in runs.values() for name, policy in group.items()}
+    held_out = evaluate(flat, ["random"], seeds, progress=progress)
+    paper = evaluate(flat, ["paper"], [0], progress=progress)
+    scores = {
+        group: across_runs.score_matrix(
+            [total_j(held_out.rows, name) for name in members], j_reference
+        )
+        for group, members in runs.items()
+    }
+    statistics = across_runs.aggregate(scores)
+    per_run = {
+        group: [
+            (name, float(np.median(row)), total_j(paper.rows, name)[0])
+            for name, row in zip(members, scores[group], strict=True)
+        ]
+        for group, members in runs.items()
+    }
+    taus = across_runs.profile_thresholds(scores)
+    profiles, bands = across_runs.performance_profiles(scores, taus)
+    figure = across_runs.plot_performance_profile(
+        profiles,
+        bands,
+        taus,
+        {group: len(members) for group, members in runs.items()},
+        reference,
+        out / PROFILE_FILE,
+    )
+    files = [figure]
+    files.extend(write_rows(held_out.rows, out / "runs_random_metrics"))
+    files.extend(write_rows(paper.rows, out / "runs_paper_metrics"))
+    lines = across_runs.markdown_lines(
+        statistics, per_run, reference, (seeds[0], seeds[-1]), figure.name
+    )
+    return lines, files
 
 
 def optimum_lines(
