@@ -18,17 +18,19 @@ of env 1 at its first episode end fails with ``IndexError: index 1 is out
 of bounds for dimension 0 with size 1``. Training is AgileRL's own
 ``train_multi_agent_off_policy`` loop on a population of one agent (no
 evolution); after it the actors run deterministically
-(``set_training_mode(False)``: no noise).
+(``set_training_mode(False)``: no noise). That loop resets the envs
+without a seed, so each env is seeded when it is made (``reset(seed=s +
+i)``); its later resets go on from that generator.
 """
 
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
 from importlib.metadata import version
 
 import common
 import numpy as np
-import torch
 from agilerl.algorithms import MADDPG, MATD3
 from agilerl.components.replay_buffer import ReplayBuffer
 from agilerl.training.train_multi_agent_off_policy import (
@@ -47,15 +49,20 @@ ALGORITHMS = {"matd3": MATD3, "maddpg": MADDPG}
 def main() -> None:
     """Train, then print J of each follower on paper."""
     args = common.parse_args(__doc__.splitlines()[0], 2000, tuple(ALGORITHMS))
-    torch.manual_seed(args.seed)
-    np.random.seed(args.seed)
-    torch.set_num_threads(1)
+    common.seed_everything(args.seed)
 
-    def make() -> formation_env.FormationEnv:
-        return formation_env.parallel_env(args.scenario, **common.TRAIN_OPTIONS)
+    def make(index: int) -> Callable[[], formation_env.FormationEnv]:
+        def seeded() -> formation_env.FormationEnv:
+            env = formation_env.parallel_env(args.scenario, **common.TRAIN_OPTIONS)
+            # AgileRL's loop resets without a seed: seed each env's generator
+            # here (env i gets seed + i), and its later resets go on from it
+            env.reset(seed=args.seed + index)
+            return env
 
-    env = AsyncPettingZooVecEnv([make for _ in range(NUM_ENVS)])
-    probe = make()
+        return seeded
+
+    env = AsyncPettingZooVecEnv([make(i) for i in range(NUM_ENVS)])
+    probe = formation_env.parallel_env(args.scenario, **common.TRAIN_OPTIONS)
     agents = list(probe.possible_agents)
     algorithm = ALGORITHMS[args.algorithm](
         observation_spaces=[probe.observation_space(a) for a in agents],

@@ -16,8 +16,10 @@ TorchRL's ``PettingZooWrapper`` over ``formation_env.parallel_env`` as it is
 centralised critics of MAPPO and MADDPG) and tells BenchMARL its specs and
 its episode length. Actions are continuous in ``Box(-1, 1)``
 (``normalize_actions=True``); the observation Box is finite
-(``observation_bound``). Loggers are off (BenchMARL's default includes
-wandb, which needs the network) and so are its evaluation runs; the J here
+(``observation_bound``). Loggers are off (BenchMARL's default,
+``[csv, wandb]``, fails with ``ImportError: wandb could not be imported``:
+wandb is not among its dependencies, and it logs to the network) and so
+are its evaluation runs; the J here
 is measured on ``paper`` through the env after training.
 """
 
@@ -96,7 +98,7 @@ class FormationTask(PettingZooClass):
 def main() -> None:
     """Train, then print J of each follower on paper."""
     args = common.parse_args(__doc__.splitlines()[0], 6000, tuple(ALGORITHMS))
-    torch.set_num_threads(1)
+    common.seed_everything(args.seed)  # Experiment(seed=) seeds them again
     task = FormationTask(
         "FORMATION", {"scenario": args.scenario, **common.TRAIN_OPTIONS}
     )

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import random
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -64,6 +65,22 @@ def parse_args(
     if args.timesteps <= 0:
         parser.error(f"--timesteps must be a positive integer, got {args.timesteps}")
     return args
+
+
+def seed_everything(seed: int) -> None:
+    """Seed Python's ``random``, numpy's global generator and torch.
+
+    The clients draw from all three (replay-buffer and minibatch sampling,
+    exploration noise, network initialisation); the envs are seeded apart,
+    by their first ``reset(seed=...)``. One thread for torch: its sums are
+    then split the same way on every run.
+    """
+    import torch
+
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+    torch.set_num_threads(1)
 
 
 def follower_costs(

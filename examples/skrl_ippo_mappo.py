@@ -17,7 +17,10 @@ needs that is not in its examples:
   raises ``ValueError`` (the defaults ``{}`` included);
 * IPPO needs ``state_spaces`` too (its memory stores the states), though its
   critic never reads them;
-* ``headless=True`` in the trainer, or it calls ``env.render()`` each step.
+* ``headless=True`` in the trainer, or it calls ``env.render()`` each step;
+* ``time_limit_bootstrap=True``: skrl's default (False) treats every
+  truncation as terminal, and every episode here ends by truncation (the
+  SuperSuit example meets the same defect with ``TimeLimitInfo``).
 """
 
 from __future__ import annotations
@@ -104,8 +107,7 @@ def main() -> None:
     """Train, then print J of each follower on paper."""
     args = common.parse_args(__doc__.splitlines()[0], 1024, ("mappo", "ippo"))
     algorithm = args.algorithm
-    torch.manual_seed(args.seed)
-    torch.set_num_threads(1)
+    common.seed_everything(args.seed)
     skrl.config.torch.key = args.seed  # the seed of skrl's first env reset
 
     env = PettingZooWrapper(
@@ -133,6 +135,9 @@ def main() -> None:
         "mini_batches": 4,
         "learning_rate": 3e-4,
         "value_loss_scale": 0.5,
+        # every episode here ends by truncation (the time limit): bootstrap
+        # there, or skrl takes the last step as terminal (its default is False)
+        "time_limit_bootstrap": True,
         "learning_rate_scheduler_kwargs": empty,
         "observation_preprocessor_kwargs": empty,
         "state_preprocessor_kwargs": empty,

@@ -36,7 +36,6 @@ import common
 import numpy as np
 import stable_baselines3
 import supersuit
-import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecMonitor
@@ -62,7 +61,7 @@ def make_venv(scenario: str, seed: int) -> VecMonitor:
 def main() -> None:
     """Train, then print J of each follower on paper."""
     args = common.parse_args(__doc__.splitlines()[0], timesteps=2048)
-    torch.set_num_threads(1)
+    common.seed_everything(args.seed)
     venv = make_venv(args.scenario, args.seed)
     set_random_seed(args.seed)  # not PPO(seed=...): it calls venv.seed, see above
     model = PPO("MlpPolicy", venv, n_steps=256, batch_size=256, verbose=0)

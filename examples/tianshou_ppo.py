@@ -64,8 +64,7 @@ def distribution(loc_scale: tuple[torch.Tensor, torch.Tensor]) -> Distribution:
 def main() -> None:
     """Train, then print J of each follower on paper."""
     args = common.parse_args(__doc__.splitlines()[0], timesteps=2048)
-    torch.manual_seed(args.seed)
-    torch.set_num_threads(1)
+    common.seed_everything(args.seed)  # Tianshou samples its batches with numpy
 
     def make(learner: str) -> Any:
         return lambda: FollowerEnv(

@@ -1,6 +1,7 @@
 """The client examples of examples/ that the main venv can run, on tiny budgets.
 
-skrl and SuperSuit + SB3 run here (the ``skrl`` and ``supersuit`` extras);
+skrl and SuperSuit + SB3 run here (the ``skrl`` and ``supersuit`` extras),
+at the budgets of docs/rl_clients.md, to the J recorded there;
 BenchMARL, AgileRL and Tianshou pin versions the main venv cannot hold and
 run by ``make example-<client>`` in venvs of their own (docs/rl_clients.md).
 Also: the examples' J is the evaluation harness's J, and the time-limit
@@ -10,6 +11,7 @@ SuperSuit (and is missing without it).
 
 from __future__ import annotations
 
+import importlib
 import json
 import subprocess
 import sys
@@ -24,6 +26,7 @@ from formation_env.time_limit_info import TIME_LIMIT_KEY, TimeLimitInfo
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 sys.path.insert(0, str(EXAMPLES))
+sys.path.insert(0, str(EXAMPLES.parent / "scripts"))
 
 import common  # noqa: E402
 
@@ -69,20 +72,64 @@ def test_follower_costs_is_the_harness_j():
         assert cost == pytest.approx(harness[agent], rel=1e-9)
 
 
+RESULTS = json.loads((EXAMPLES / "results.json").read_text())
+"""The seeded runs behind docs/rl_clients.md (scripts/rl_client_numbers.py)."""
+
+J_REL_TOLERANCE = 1e-3
+"""How close a rerun's J must be to the recorded one. On the machine that
+recorded them the runs give the same J to the last digit printed (every
+generator is seeded, torch runs on one thread); another CPU's float32
+kernels (torch's vectorized ones, MKL's code path) move the weights in
+their last bits, and the tiny budgets' few gradient steps carry that into
+J: measured under tests/golden/emulation.py's kernels, see
+docs/rl_clients.md."""
+
+
+def recorded(key: str) -> dict:
+    return RESULTS["runs"][key]["tiny"]
+
+
+def check_reproduces(result: dict, record: dict) -> None:
+    check_result(result, record["timesteps"])
+    assert result["J"].keys() == record["J"].keys()
+    for agent, cost in record["J"].items():
+        assert result["J"][agent] == pytest.approx(cost, rel=J_REL_TOLERANCE)
+
+
 @pytest.mark.parametrize("algorithm", ["mappo", "ippo"])
-def test_skrl_example_trains_and_reports_j(algorithm):
+def test_skrl_example_reproduces_the_docs(algorithm):
     pytest.importorskip("skrl")
+    record = recorded(f"skrl-{algorithm}")
     result = run_example(
-        "skrl_ippo_mappo.py", "--algorithm", algorithm, "--timesteps", "512"
+        "skrl_ippo_mappo.py",
+        "--algorithm",
+        algorithm,
+        "--timesteps",
+        str(record["timesteps"]),
     )
     assert result["client"] == "skrl" and result["algorithm"] == algorithm.upper()
-    check_result(result, 512)
+    check_reproduces(result, record)
 
 
-def test_supersuit_example_trains_and_reports_j():
+def test_supersuit_example_reproduces_the_docs():
     pytest.importorskip("supersuit")
-    result = run_example("supersuit_sb3.py", "--timesteps", "512")
-    check_result(result, 512)
+    record = recorded("supersuit")
+    result = run_example("supersuit_sb3.py", "--timesteps", str(record["timesteps"]))
+    check_reproduces(result, record)
+
+
+def test_the_docs_table_is_the_recorded_runs():
+    numbers = importlib.import_module("rl_client_numbers")
+    text = (EXAMPLES.parent / "docs" / "rl_clients.md").read_text()
+    block = text[
+        text.index(numbers.START) + len(numbers.START) : text.index(numbers.END)
+    ]
+    assert block.strip() == numbers.render(RESULTS).strip()
+    assert set(RESULTS["runs"]) == {run.key for run in numbers.RUNS}
+    for run in numbers.RUNS:
+        record = RESULTS["runs"][run.key]
+        assert record["tiny"]["timesteps"] == run.tiny  # the example's default
+        assert record["tiny"]["seed"] == numbers.SEED
 
 
 def test_examples_refuse_a_bad_budget():
