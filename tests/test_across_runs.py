@@ -111,9 +111,10 @@ def test_compare_runs_reports_the_statistics_of_its_rows(tmp_path, monkeypatch):
     out = tmp_path / "cmp"
     readme = tmp_path / "docs" / "page.md"
     readme.parent.mkdir()
-    readme.write_text("<!-- comparison:start -->\n<!-- comparison:end -->\n")
+    readme.write_text("intro\n<!-- runs:start -->\nold\n<!-- runs:end -->\n")
     argv = ["compare", "--policy", "rhlf", "--seeds", "4", "--out", str(out)]
-    argv += ["--runs", *map(str, runs), "--readme", str(readme), "--no-progress"]
+    argv += ["--runs", *map(str, runs), "--readme", str(readme)]
+    argv += ["--readme-block", "runs", "--no-progress"]
     assert main(argv) == 0
     assert (out / PROFILE_FILE).is_file()
     rows = json.loads((out / "runs_random_metrics.json").read_text())
@@ -136,7 +137,8 @@ def test_compare_runs_reports_the_statistics_of_its_rows(tmp_path, monkeypatch):
     line = next(x for x in table.splitlines() if x.startswith("| gain-schedule | 2 |"))
     assert line.split("|")[3].strip().startswith(f"{iqm:.3f} [")
     assert "](performance_profile.png)" in table
-    assert "](../cmp/performance_profile.png)" in readme.read_text()
+    page = readme.read_text()
+    assert "](../cmp/performance_profile.png)" in page and "old" not in page
 
 
 def test_compare_refuses_a_kind_with_one_run(tmp_path, capsys):

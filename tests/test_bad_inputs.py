@@ -6,6 +6,7 @@ And nothing already written is lost or half-written when a write fails.
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -121,6 +122,10 @@ def test_bad_scenario_definitions_are_refused(scenario, options, message):
 # ------------------------------------------------------------ CLI arguments
 
 
+PAGE = str(Path(__file__).resolve().parents[1] / "README.md")
+"""A page of the repository (without a ``no-such-block`` block)."""
+
+
 def cli_error(capsys, argv):
     with pytest.raises(SystemExit) as exit_info:
         cli.main(argv)
@@ -156,6 +161,14 @@ def cli_error(capsys, argv):
             "noise_range must be None or two numbers",
         ),
         (["compare", "--seeds", "0"], "--seeds must be >= 1"),
+        (
+            ["compare", "--readme", "README.md", "--readme-block", "a b"],
+            "--readme-block must be letters, digits",
+        ),
+        (
+            ["compare", "--readme", PAGE, "--readme-block", "no-such-block"],
+            "README.md has no '<!-- no-such-block:start -->'",
+        ),
         (["train", "--timesteps", "0", "--out", "x"], "--timesteps must be a positive"),
         (["bogus"], "invalid choice: 'bogus'"),
     ],

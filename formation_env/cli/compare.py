@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -13,7 +14,9 @@ from ..evaluation.comparison import (
     DEFAULT_POLICIES,
     HELD_OUT_SEED_START,
     PROFILE_FILE,
+    README_BLOCK,
     compare,
+    readme_markers,
     update_readme,
 )
 from ..storage.reading import shorten
@@ -99,7 +102,15 @@ def add_compare_parser(commands: Any) -> None:
         type=Path,
         default=None,
         metavar="FILE",
-        help="replace the block between the comparison markers of FILE",
+        help="replace the block between the comparison markers of FILE "
+        "(<!-- comparison:start --> ... <!-- comparison:end -->)",
+    )
+    cp.add_argument(
+        "--readme-block",
+        default=README_BLOCK,
+        metavar="NAME",
+        help="with --readme: the block <!-- NAME:start --> ... <!-- NAME:end --> "
+        f"instead (default {README_BLOCK}), so one page can hold several",
     )
     cp.add_argument(
         "--no-progress",
@@ -142,6 +153,24 @@ def runs_of(parser: argparse.ArgumentParser, specs: list[str]) -> dict[str, list
         parser.error(message if message.startswith("--runs") else f"--runs: {message}")
 
 
+def check_readme(parser: argparse.ArgumentParser, readme: Path, block: str) -> None:
+    """A usage error, before any episode runs, unless ``readme`` has the block."""
+    if not re.fullmatch(r"[A-Za-z0-9_-]+", block):
+        parser.error(
+            f"--readme-block must be letters, digits, '-' or '_', got {block!r}"
+        )
+    first, last = readme_markers(block)
+    try:
+        text = readme.read_text()
+    except (OSError, UnicodeDecodeError) as error:
+        parser.error(f"--readme {readme}: {error}")
+    start, end = text.find(first), text.find(last)
+    if start < 0 or end < start:
+        parser.error(
+            f"--readme {readme} has no '{first}' ... '{last}' block to replace"
+        )
+
+
 def compare_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """``formation compare``."""
     if not 1 <= args.seeds <= MAX_SEEDS:
@@ -152,10 +181,11 @@ def compare_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -
     if "rhlf" not in specs:
         specs.insert(0, "rhlf")
     groups = runs_of(parser, args.runs)
-    inputs = inputs_of([*specs, *args.runs])
+    inputs = inputs_of([*specs, *(run for g in groups.values() for run in g)])
     if args.optimum is not None:
         inputs.append(("optimum", args.optimum))
     if args.readme is not None:
+        check_readme(parser, args.readme, args.readme_block)
         inputs.append(("--readme", args.readme))
     check_out(parser, args.out, COMPARE_COMMAND, inputs)
     policies = {spec: resolve(parser, spec, args.trust_pickles) for spec in specs}
@@ -185,7 +215,7 @@ def compare_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -
             f"]({PROFILE_FILE})", f"]({profile.as_posix()})"
         )
         try:
-            update_readme(args.readme, markdown, note)
+            update_readme(args.readme, markdown, note, args.readme_block)
         except (OSError, ValueError) as error:
             parser.error(str(error))
         result.files.append(args.readme)

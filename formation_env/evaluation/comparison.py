@@ -32,6 +32,8 @@ and the shipped agent of every kind (``agents.kinds.KINDS``)."""
 PROFILE_FILE = "performance_profile.png"
 """The performance profile of ``--runs``, in the output directory."""
 
+README_BLOCK = "comparison"
+"""The block of a page that ``--readme`` replaces unless ``--readme-block``."""
 README_START = "<!-- comparison:start -->"
 README_END = "<!-- comparison:end -->"
 
@@ -278,14 +280,20 @@ def optimum_lines(
     return lines
 
 
-def update_readme(readme: str | Path, markdown: str, note: str = "") -> None:
-    """Replace the text between the comparison markers of ``readme``."""
+def readme_markers(block: str = README_BLOCK) -> tuple[str, str]:
+    """The start and end markers of the block called ``block``."""
+    return f"<!-- {block}:start -->", f"<!-- {block}:end -->"
+
+
+def update_readme(
+    readme: str | Path, markdown: str, note: str = "", block: str = README_BLOCK
+) -> None:
+    """Replace the text between the markers of ``block`` in ``readme``."""
     path = Path(readme)
     text = path.read_text()
-    start, end = text.find(README_START), text.find(README_END)
+    first, last = readme_markers(block)
+    start, end = text.find(first), text.find(last)
     if start < 0 or end < start:
-        raise ValueError(
-            f"{path} has no '{README_START}' ... '{README_END}' block to replace"
-        )
-    block = f"{README_START}\n{note}{markdown}{README_END}"
-    atomic_write_text(path, text[:start] + block + text[end + len(README_END) :])
+        raise ValueError(f"{path} has no '{first}' ... '{last}' block to replace")
+    replaced = f"{first}\n{note}{markdown}{last}"
+    atomic_write_text(path, text[:start] + replaced + text[end + len(last) :])
