@@ -46,6 +46,7 @@ validation:
 
 exclude_docs: |
   /comparison/*.md
+  /comparison-runs/*.md
   /optimum/*.md
 
 nav:
