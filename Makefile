@@ -15,7 +15,7 @@ RLLIB_PY := $(RLLIB_VENV)/bin/python
 RLLIB_STAMP := $(RLLIB_VENV)/.installed
 
 .PHONY: paper test test-main test-emulated test-rllib lint docs bench clean \
-	example-benchmarl example-agilerl example-tianshou
+	example-benchmarl example-agilerl example-tianshou rl-clients-numbers
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
@@ -87,7 +87,7 @@ bench: $(VENV)/.bench-installed
 #   make example-benchmarl | example-agilerl | example-tianshou
 EXAMPLE_CLIENTS := benchmarl agilerl tianshou
 CLIENT_PKGS_benchmarl := "benchmarl==1.5.2" "torchrl<0.12"
-CLIENT_PKGS_agilerl := "agilerl==2.58.0" "peft"
+CLIENT_PKGS_agilerl := "agilerl==2.58.0" "peft==0.22.0"
 CLIENT_PKGS_tianshou := "tianshou==2.1.0"
 EXAMPLE_SCRIPT_benchmarl := examples/benchmarl_mappo.py
 EXAMPLE_SCRIPT_agilerl := examples/agilerl_matd3.py
@@ -102,6 +102,13 @@ $(EXAMPLE_CLIENTS:%=.venv-%/.installed): .venv-%/.installed: pyproject.toml
 
 $(EXAMPLE_CLIENTS:%=example-%): example-%: .venv-%/.installed
 	.venv-$*/bin/python $(EXAMPLE_SCRIPT_$*) $(EXAMPLE_ARGS)
+
+# Every number of docs/rl_clients.md's client table, from seeded runs of every
+# example in its venv (the client venvs built first); RL_CLIENTS_ARGS="--budget
+# tiny" for the smoke budgets only (a few minutes), the default runs 100,000 steps too.
+RL_CLIENTS_ARGS ?=
+rl-clients-numbers: $(STAMP) $(EXAMPLE_CLIENTS:%=.venv-%/.installed)
+	$(PY) scripts/rl_client_numbers.py $(RL_CLIENTS_ARGS)
 
 clean:
 	rm -rf $(VENV) $(RLLIB_VENV) $(EXAMPLE_CLIENTS:%=.venv-%) runs site

@@ -5,8 +5,11 @@
     .venv-agilerl/bin/python examples/agilerl_matd3.py --timesteps 200000
 
 ``make example-agilerl`` builds ``.venv-agilerl`` with ``torch==2.13.0``,
-``agilerl==2.58.0`` and ``peft`` on one pip line: AgileRL 2.58 imports
-``peft`` at ``import agilerl.algorithms`` though it does not declare it.
+``agilerl==2.58.0`` and ``peft==0.22.0`` on one pip line: AgileRL 2.58
+imports ``peft`` at ``import agilerl.algorithms`` though only its ``llm``
+extras declare it (``ModuleNotFoundError: No module named 'peft'``). It
+pins ``pettingzoo<1.27`` and ``tensordict==0.13.0``, so this venv runs the
+env under PettingZoo 1.26.
 
 The env is ``formation_env.parallel_env`` as it is, vectorized by AgileRL's
 own ``AsyncPettingZooVecEnv`` (``NUM_ENVS`` worker processes, automatic
