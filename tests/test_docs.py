@@ -67,7 +67,8 @@ def test_the_scenario_option_table_is_the_codes():
 
 
 def test_every_page_is_in_the_nav():
-    excluded = {"comparison", "optimum"}  # generated tables, shown by comparison.md
+    # generated tables, shown by comparison.md
+    excluded = {"comparison", "comparison-runs", "optimum"}
     written = {
         str(page.relative_to(DOCS))
         for page in PAGES
