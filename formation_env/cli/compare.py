@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from ..evaluation import POLICY_SPEC_HELP
-from ..evaluation.across_runs import SCORE_HELP, group_runs
+from ..evaluation.across_runs import SCORE_HELP, group_runs, require_rliable
 from ..evaluation.comparison import (
     DEFAULT_POLICIES,
     HELD_OUT_SEED_START,
@@ -147,8 +147,9 @@ def runs_of(parser: argparse.ArgumentParser, specs: list[str]) -> dict[str, list
         return kind_of(resolve_model_dir(spec)).name
 
     try:
+        require_rliable()
         return group_runs(specs, kind_name)
-    except (OSError, ValueError) as error:
+    except (ImportError, OSError, ValueError) as error:
         message = str(error)
         parser.error(message if message.startswith("--runs") else f"--runs: {message}")
 

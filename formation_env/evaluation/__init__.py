@@ -12,7 +12,9 @@ A tool on top of the core (the env, the scenarios, the policy interface):
   (``format_table``);
 * ``progress``: progress bars and ``time_per_step``;
 * ``policies``: the ``--policy`` resolver, ``resolve_policy`` (names of
-  baselines and shipped agents, trained agents by path, ``module:attribute``).
+  baselines and shipped agents, trained agents by path, ``module:attribute``);
+* ``comparison`` (``formation compare``) and ``across_runs``, its statistics
+  over training runs (rliable, the ``stats`` extra), imported on their own.
 
 Every public name is importable from here: ``from formation_env.evaluation
 import run_episode``. The same seeds give the same numbers (the env and the

@@ -65,7 +65,8 @@ class RunStatistics:
     median_ci: tuple[float, float]
 
 
-def _require_rliable() -> None:
+def require_rliable() -> None:
+    """Raise an ``ImportError`` naming the ``stats`` extra unless rliable imports."""
     require("stats", "rliable", what="statistics over training runs (--runs)")
 
 
@@ -115,7 +116,7 @@ def aggregate(
         reps: Bootstrap resamples (default ``INTERVAL_REPS``).
         seed: The bootstrap's seed.
     """
-    _require_rliable()
+    require_rliable()
     from rliable import library, metrics
 
     def both(matrix: np.ndarray) -> np.ndarray:
@@ -167,7 +168,7 @@ def performance_profiles(
         Group name to the profile ``(len(taus),)``, and to its 95 % band
         ``(2, len(taus))`` (lower, upper).
     """
-    _require_rliable()
+    require_rliable()
     from rliable import library
 
     with _seeded_global_generator(seed):
@@ -190,7 +191,7 @@ def plot_performance_profile(
     dpi: int = 110,
 ) -> Path:
     """Draw the performance profiles (rliable's plot) into the PNG ``path``."""
-    _require_rliable()
+    require_rliable()
     from rliable import plot_utils
 
     from .plotting import _figure

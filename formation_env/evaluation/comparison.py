@@ -137,9 +137,9 @@ def compare(
     out = Path(out)
     names = list(policies)
     if runs:
-        from .across_runs import _require_rliable
+        from .across_runs import require_rliable
 
-        _require_rliable()  # before any episode runs
+        require_rliable()  # before any episode runs
     paper = evaluate(policies, ["paper"], [0], keep_logs=True, progress=progress)
     seeds = range(seed_start, seed_start + n_seeds)
     held_out = evaluate(policies, ["random"], seeds, progress=progress)
