@@ -50,7 +50,8 @@ PROFILE_REPS = 2_000
 BOOTSTRAP_SEED = 0
 """The seed of numpy's global generator while the bootstrap runs."""
 
-SCORE_HELP = "J_reference / J per held-out episode (higher is better; 1 = reference)"
+SCORE_HELP = "J(rhlf) / J per held-out episode (higher is better; 1 = rhlf)"
+"""The score of ``formation compare --runs``, whose reference is ``rhlf``."""
 
 
 @dataclass(frozen=True)
