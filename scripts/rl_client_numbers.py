@@ -178,7 +178,7 @@ def _j(record: dict[str, Any] | None) -> str:
         return "-"
     total = float(record["J_total"])
     text = f"{total:.1f}" if total >= 100 else f"{total:.3g}"
-    return f"{text} ({record['timesteps']:,} steps, {record['train_seconds']} s)"
+    return f"{text} ({record['timesteps']:,} steps)"
 
 
 def _versions_cell(found: dict[str, str]) -> str:
