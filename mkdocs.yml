@@ -49,6 +49,7 @@ validation:
 
 exclude_docs: |
   /comparison/*.md
+  /comparison-runs/*.md
   /optimum/*.md
 
 nav:

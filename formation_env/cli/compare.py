@@ -3,14 +3,20 @@
 from __future__ import annotations
 
 import argparse
+import os
+import re
 from pathlib import Path
 from typing import Any
 
 from ..evaluation import POLICY_SPEC_HELP
+from ..evaluation.across_runs import SCORE_HELP, group_runs, require_rliable
 from ..evaluation.comparison import (
     DEFAULT_POLICIES,
     HELD_OUT_SEED_START,
+    PROFILE_FILE,
+    README_BLOCK,
     compare,
+    readme_markers,
     update_readme,
 )
 from ..extras import require
@@ -91,11 +97,31 @@ def add_compare_parser(commands: Any) -> None:
         "holds the default 100)",
     )
     cp.add_argument(
+        "--runs",
+        nargs="+",
+        default=[],
+        metavar="DIR",
+        help="trained agents that are repeated training runs (other seeds) of one "
+        "kind, at least 2 per kind, grouped by the kind their policy.json names, "
+        "or LABEL=DIR to group by LABEL: each runs on paper and the held-out "
+        "seeds, and comparison.md gets, per group, the IQM and median over runs "
+        f"of the score {SCORE_HELP}, with 95%% bootstrap intervals (rliable), "
+        "and performance_profile.png (the stats extra)",
+    )
+    cp.add_argument(
         "--readme",
         type=Path,
         default=None,
         metavar="FILE",
-        help="replace the block between the comparison markers of FILE",
+        help="replace the block between the comparison markers of FILE "
+        "(<!-- comparison:start --> ... <!-- comparison:end -->)",
+    )
+    cp.add_argument(
+        "--readme-block",
+        default=README_BLOCK,
+        metavar="NAME",
+        help="with --readme: the block <!-- NAME:start --> ... <!-- NAME:end --> "
+        f"instead (default {README_BLOCK}), so one page can hold several",
     )
     cp.add_argument(
         "--no-progress",
@@ -134,6 +160,42 @@ def held_out_optimum(parser: argparse.ArgumentParser, path: Path) -> dict[int, f
         parser.error(f"--optimum-table {path}: not a J* table of random: {error}")
 
 
+def runs_of(parser: argparse.ArgumentParser, specs: list[str]) -> dict[str, list[str]]:
+    """``--runs`` grouped by label (the agents' kinds), or a usage error."""
+    if not specs:
+        return {}
+    from ..agents.kinds import kind_of
+    from ..agents.policy import resolve_model_dir
+
+    def kind_name(spec: str) -> str:
+        return kind_of(resolve_model_dir(spec)).name
+
+    try:
+        require_rliable()
+        return group_runs(specs, kind_name)
+    except (ImportError, OSError, ValueError) as error:
+        message = str(error)
+        parser.error(message if message.startswith("--runs") else f"--runs: {message}")
+
+
+def check_readme(parser: argparse.ArgumentParser, readme: Path, block: str) -> None:
+    """A usage error, before any episode runs, unless ``readme`` has the block."""
+    if not re.fullmatch(r"[A-Za-z0-9_-]+", block):
+        parser.error(
+            f"--readme-block must be letters, digits, '-' or '_', got {block!r}"
+        )
+    first, last = readme_markers(block)
+    try:
+        text = readme.read_text()
+    except (OSError, UnicodeDecodeError) as error:
+        parser.error(f"--readme {readme}: {error}")
+    start, end = text.find(first), text.find(last)
+    if start < 0 or end < start:
+        parser.error(
+            f"--readme {readme} has no '{first}' ... '{last}' block to replace"
+        )
+
+
 def compare_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """``formation compare``."""
     try:  # its figures, before any work
@@ -147,12 +209,14 @@ def compare_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -
     specs = list(dict.fromkeys(args.policies))
     if "rhlf" not in specs:
         specs.insert(0, "rhlf")
-    inputs = inputs_of(specs)
+    groups = runs_of(parser, args.runs)
+    inputs = inputs_of([*specs, *(run for g in groups.values() for run in g)])
     if args.optimum is not None:
         inputs.append(("optimum", args.optimum))
     if args.optimum_table is not None:
         inputs.append(("optimum table", args.optimum_table))
     if args.readme is not None:
+        check_readme(parser, args.readme, args.readme_block)
         inputs.append(("--readme", args.readme))
     check_out(parser, args.out, COMPARE_COMMAND, inputs)
     held_out = (
@@ -171,6 +235,10 @@ def compare_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -
             f"{args.seed_start} --seeds {args.seeds}"
         )
     policies = {spec: resolve(parser, spec, args.trust_pickles) for spec in specs}
+    runs = {
+        group: {run: resolve(parser, run) for run in members}
+        for group, members in groups.items()
+    }
     optimum = None if args.optimum is None else paper_optimum(parser, args.optimum)
     # holds --out's lock for its length, and replaces it whole
     with staged_out(parser, args.out, COMPARE_COMMAND, inputs) as stage:
@@ -182,14 +250,19 @@ def compare_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -
             progress=args.progress,
             optimum=optimum,
             held_out_optimum=held_out,
+            runs=runs,
         )
     result.files[:] = [args.out / Path(p).relative_to(stage) for p in result.files]
     print(result.markdown)
     if args.readme is not None:
         command = args.command_line
         note = f"Generated by `{command}`.\n\n"
+        profile = Path(os.path.relpath(args.out / PROFILE_FILE, args.readme.parent))
+        markdown = result.markdown.replace(
+            f"]({PROFILE_FILE})", f"]({profile.as_posix()})"
+        )
         try:
-            update_readme(args.readme, result.markdown, note)
+            update_readme(args.readme, markdown, note, args.readme_block)
         except (OSError, ValueError) as error:
             parser.error(str(error))
         result.files.append(args.readme)

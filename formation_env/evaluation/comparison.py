@@ -29,6 +29,11 @@ DEFAULT_POLICIES = ("rhlf", "rhlf-rh", "kanayama", *KINDS)
 """What ``formation compare`` runs by default: the baselines but ``nmpc`` (slow),
 and the shipped agent of every kind (``agents.kinds.KINDS``)."""
 
+PROFILE_FILE = "performance_profile.png"
+"""The performance profile of ``--runs``, in the output directory."""
+
+README_BLOCK = "comparison"
+"""The block of a page that ``--readme`` replaces unless ``--readme-block``."""
 README_START = "<!-- comparison:start -->"
 README_END = "<!-- comparison:end -->"
 
@@ -106,6 +111,7 @@ def compare(
     progress: bool = False,
     optimum: Mapping[str, float] | None = None,
     held_out_optimum: Mapping[int, float] | None = None,
+    runs: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> Comparison:
     """Run the comparison and write ``out/comparison.md`` with its plots.
 
@@ -122,6 +128,11 @@ def compare(
         held_out_optimum: Seed to total ``J*`` on the held-out seeds (a
             ``optimum.optimum_table``): adds the median and quartiles of
             ``J / J*`` over them per policy; it must hold every seed.
+        runs: Group (a kind) to its training runs, run name to policy: each
+            run also runs on ``paper`` and the held-out seeds, and the page
+            gets the statistics over runs of each group (``across_runs``:
+            IQM and median of ``J_reference / J`` with bootstrap intervals)
+            and ``performance_profile.png``. Needs the ``stats`` extra.
     """
     if reference not in policies:
         raise ValueError(f"the reference policy {reference!r} must be compared too")
@@ -138,6 +149,10 @@ def compare(
             )
     out = Path(out)
     names = list(policies)
+    if runs:
+        from .across_runs import require_rliable
+
+        require_rliable()  # before any episode runs
     paper = evaluate(policies, ["paper"], [0], keep_logs=True, progress=progress)
     seeds = range(seed_start, seed_start + n_seeds)
     held_out = evaluate(policies, ["random"], seeds, progress=progress)
@@ -185,11 +200,64 @@ def compare(
         lines += ["", *optimum_lines(paper.rows, names, optimum)]
     if held_out_optimum is not None:
         lines += ["", *held_out_optimum_lines(held_out.rows, names, held_out_optimum)]
+    if runs:
+        run_lines, run_files = _over_runs(
+            runs, out, seeds, total_j(held_out.rows, reference), reference, progress
+        )
+        lines += ["", *run_lines]
+        files.extend(run_files)
     markdown = "\n".join(lines) + "\n"
     path = out / "comparison.md"
     atomic_write_text(path, markdown)
     files.append(path)
     return Comparison(markdown, paper.rows, held_out.rows, ratios, files)
+
+
+def _over_runs(
+    runs: Mapping[str, Mapping[str, Any]],
+    out: Path,
+    seeds: range,
+    j_reference: Mapping[int, float],
+    reference: str,
+    progress: bool,
+) -> tuple[list[str], list[Path]]:
+    """Every run on ``paper`` and ``seeds``; the statistics over runs per group."""
+    from . import across_runs
+
+    flat = {name: policy for group in runs.values() for name, policy in group.items()}
+    held_out = evaluate(flat, ["random"], seeds, progress=progress)
+    paper = evaluate(flat, ["paper"], [0], progress=progress)
+    scores = {
+        group: across_runs.score_matrix(
+            [total_j(held_out.rows, name) for name in members], j_reference
+        )
+        for group, members in runs.items()
+    }
+    statistics = across_runs.aggregate(scores)
+    per_run = {
+        group: [
+            (name, float(np.median(row)), total_j(paper.rows, name)[0])
+            for name, row in zip(members, scores[group], strict=True)
+        ]
+        for group, members in runs.items()
+    }
+    taus = across_runs.profile_thresholds(scores)
+    profiles, bands = across_runs.performance_profiles(scores, taus)
+    figure = across_runs.plot_performance_profile(
+        profiles,
+        bands,
+        taus,
+        {group: len(members) for group, members in runs.items()},
+        reference,
+        out / PROFILE_FILE,
+    )
+    files = [figure]
+    files.extend(write_rows(held_out.rows, out / "runs_random_metrics"))
+    files.extend(write_rows(paper.rows, out / "runs_paper_metrics"))
+    lines = across_runs.markdown_lines(
+        statistics, per_run, reference, (seeds[0], seeds[-1]), figure.name
+    )
+    return lines, files
 
 
 def optimum_lines(
@@ -258,12 +326,22 @@ def held_out_optimum_lines(
 
 def update_readme(readme: str | Path, markdown: str, note: str = "") -> None:
     """Replace the text between the comparison markers of ``readme``."""
+
+
+def readme_markers(block: str = README_BLOCK) -> tuple[str, str]:
+    """The start and end markers of the block called ``block``."""
+    return f"<!-- {block}:start -->", f"<!-- {block}:end -->"
+
+
+def update_readme(
+    readme: str | Path, markdown: str, note: str = "", block: str = README_BLOCK
+) -> None:
+    """Replace the text between the markers of ``block`` in ``readme``."""
     path = Path(readme)
     text = path.read_text()
-    start, end = text.find(README_START), text.find(README_END)
+    first, last = readme_markers(block)
+    start, end = text.find(first), text.find(last)
     if start < 0 or end < start:
-        raise ValueError(
-            f"{path} has no '{README_START}' ... '{README_END}' block to replace"
-        )
-    block = f"{README_START}\n{note}{markdown}{README_END}"
-    atomic_write_text(path, text[:start] + block + text[end + len(README_END) :])
+        raise ValueError(f"{path} has no '{first}' ... '{last}' block to replace")
+    replaced = f"{first}\n{note}{markdown}{last}"
+    atomic_write_text(path, text[:start] + replaced + text[end + len(last) :])
