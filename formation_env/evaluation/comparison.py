@@ -324,10 +324,6 @@ def held_out_optimum_lines(
     return lines
 
 
-def update_readme(readme: str | Path, markdown: str, note: str = "") -> None:
-    """Replace the text between the comparison markers of ``readme``."""
-
-
 def readme_markers(block: str = README_BLOCK) -> tuple[str, str]:
     """The start and end markers of the block called ``block``."""
     return f"<!-- {block}:start -->", f"<!-- {block}:end -->"
