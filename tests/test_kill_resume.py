@@ -29,7 +29,13 @@ TINY = (
     "num_formations: 4\nn_steps: 32\nbatch_size: 64\nn_epochs: 1\ncheckpoint_every: 1\n"
 )
 ROLLOUT = 4 * 2 * 32  # steps per rollout (4 formations of 2 followers, 32 steps)
-STEPS = 32 * ROLLOUT  # 8192 steps: ~2.5 s of training after a ~4 s start
+# 96 rollouts (24,576 steps, ~3 s of training after a ~4 s start here): ten
+# lives of at most 3 rollouts each, plus what a fast machine trains in the
+# moment before a kill, stay well inside it, so no life ends before its kill
+# on a quick idle CPU (32 rollouts once ran out on one)
+STEPS = 96 * ROLLOUT
+# a life's kill waits for at most this many rollouts short of the budget
+MARGIN = 32 * ROLLOUT
 KILLS = 10
 
 
@@ -141,7 +147,7 @@ def test_killed_ten_times_and_resumed_ends_in_the_uninterrupted_model(tmp_path):
         if rng.random() < 0.3:  # during the start-up (imports, loading)
             time.sleep(rng.uniform(0.1, 3.0))
         else:  # a moment after 1 to 3 more rollouts: mid-rollout, mid-write
-            target = before + ROLLOUT * rng.randint(1, 3)
+            target = min(before + ROLLOUT * rng.randint(1, 3), STEPS - MARGIN)
             deadline = time.monotonic() + 60
             while checkpoint_steps(latest) < target and process.poll() is None:
                 assert time.monotonic() < deadline, "no progress in 60 s"
