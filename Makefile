@@ -92,8 +92,8 @@ docs: $(VENV)/.docs-installed
 # loads, every image shows, every internal link and anchor exists, no console
 # error, nothing fetched from outside; then the script's own tests. Chromium is
 # Debian's package, installed here when absent (as root; ~3 min), Playwright
-# (the docs-check extra) drives it. Not in `make test`: the install alone
-# would take CI past its time budget.
+# (the docs-check extra) drives it. A part of `make test`: about 30 s with
+# Chromium installed, plus about 3 min for its install on a fresh machine.
 $(VENV)/.docs-check-installed: $(VENV)/.docs-installed
 	$(PY) -m pip install -q -e ".[docs-check]"
 	touch $@
@@ -106,7 +106,7 @@ docs-check: docs $(VENV)/.docs-check-installed
 	$(PY) scripts/docs_check.py --site site
 	MPLBACKEND=Agg $(PY) -m pytest -q tests/test_docs_check.py
 
-TEST_PARTS := lint docs test-main test-emulated test-rllib test-core
+TEST_PARTS := lint docs docs-check test-main test-emulated test-rllib test-core
 test:
 	@failed=""; for part in $(TEST_PARTS); do \
 	  echo "== make $$part"; \
