@@ -240,12 +240,22 @@ class RunRecord:
 
 
 def _chain(venv: Any) -> tuple[Any, Any, Any, Any]:
-    """``(VecNormalize, VecMonitor, ResidualActions or None, FormationVecEnv)``."""
+    """``(VecNormalize, VecMonitor, ResidualActions or None, FormationVecEnv)``.
+
+    The wrappers between the monitor and the formations (``ResidualActions``,
+    ``RootErrorReward``, in any order) are walked one by one: a wrapper
+    forwards attribute reads to what it wraps, but not writes, so the state
+    is put back on the object that holds it.
+    """
+    from .residual import ResidualActions
+
     monitor = venv.venv
-    inner = monitor.venv
-    residual = inner if hasattr(inner, "head") else None
-    formation = inner.venv if residual is not None else inner
-    return venv, monitor, residual, formation
+    inner, residual = monitor.venv, None
+    while "venv" in vars(inner):  # a VecEnvWrapper
+        if isinstance(inner, ResidualActions):
+            residual = inner
+        inner = inner.venv
+    return venv, monitor, residual, inner
 
 
 def run_state(venv: Any) -> dict[str, Any]:

@@ -138,23 +138,32 @@ class ActorNetwork:
         """The hidden layer widths."""
         return [int(w.shape[0]) for w in self.weights[:-1]]
 
-    def __call__(self, obs: Any) -> np.ndarray:
+    def __call__(self, obs: Any, baseline: Any = None) -> np.ndarray:
         """Actions in ``[-1, 1]`` ``(N, 2)`` float32 for normalized ``(N, 5)`` float32.
 
         The operations of ``MlpPolicy.predict(deterministic=True)``, in its
         order: ``Linear``, ``Tanh`` per hidden layer, the linear action head,
-        then clipped to the action space.
+        then clipped to the action space. With ``baseline`` (``(N, 5)``
+        float32: ``obs`` with its error entries zeroed, a ``zero_error``
+        agent), those of ``formation_env.agents.feedback.ZeroErrorPolicy``: the
+        hidden layers' output on ``baseline`` is subtracted from theirs on
+        ``obs`` before the action head (whose bias such an agent holds at
+        0), so the output is exactly 0 where ``obs`` is ``baseline``.
         """
         import torch
         from torch.nn import functional
 
+        def hidden(value: Any) -> Any:
+            x = torch.as_tensor(value).float()
+            for w, b in zip(self.weights[:-1], self.biases[:-1], strict=True):
+                x = torch.tanh(functional.linear(x, w, b))
+            return x
+
         with torch.no_grad():
-            x = torch.as_tensor(obs).float()
-            last = len(self.weights) - 1
-            for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-                x = functional.linear(x, w, b)
-                if i < last:
-                    x = torch.tanh(x)
+            latent = hidden(obs)
+            if baseline is not None:
+                latent = latent - hidden(baseline)
+            x = functional.linear(latent, self.weights[-1], self.biases[-1])
             out = x.cpu().numpy().reshape(-1, ACTION_DIM)
         return np.clip(out, -1.0, 1.0)
 

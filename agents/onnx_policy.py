@@ -4,7 +4,11 @@
 trained ``ppo`` agent as one ONNX graph: the observation normalization of
 training (``(obs - mean) / sqrt(var + eps)``, clipped), the actor network
 (``tanh`` hidden layers, a linear output), the output bounded to ``[-1, 1]``
-and mapped affinely onto the input limits (22), then clipped to them. A
+and mapped affinely onto the input limits (22), then clipped to them. An agent
+with ``feedforward`` adds the output in half-ranges to the observation's
+reference velocities instead; one with ``zero_error`` runs the hidden layers
+twice, on the normalized observation and on it with the error entries zeroed,
+and feeds their difference to the output layer (as training did). A
 robot runs it with onnxruntime (``OnnxPolicy``, or
 ``formation_env.agents.load_policy("FILE.onnx")``): no torch, no stable-baselines3, and
 nothing in the file is executed but the graph's operators, which must be
@@ -32,6 +36,7 @@ from formation_env.storage.files import atomic_path
 from formation_env.storage.reading import read_bytes, shorten
 
 from .network import MAX_WEIGHTS_BYTES
+from .policy import ERROR_ENTRIES
 
 OPSET = 17
 """The ONNX operator set of the exported graph."""
@@ -83,6 +88,7 @@ def export_onnx(
         "one_low": -np.ones(2),
         "one_high": np.ones(2),
         "half": action_map.half_range[0],
+        "error_mask": np.array([0.0] * ERROR_ENTRIES + [1.0] * (5 - ERROR_ENTRIES)),
         "centre": action_map.centre[0],
         "low": limits.low,
         "high": limits.high,
@@ -98,23 +104,53 @@ def export_onnx(
         helper.make_node("Min", ["floored", "clip_high"], ["x0"]),
     ]
     layers = list(zip(actor.weights, actor.biases, strict=True))
-    x = "x0"
     for i, (weight, bias) in enumerate(layers):
-        w, b = f"w{i}", f"b{i}"
-        initializers.append(numpy_helper.from_array(_array(weight), name=w))
-        initializers.append(numpy_helper.from_array(_array(bias), name=b))
-        linear = f"linear{i}"
-        nodes.append(helper.make_node("Gemm", [x, w, b], [linear], transB=1))
-        if i < len(layers) - 1:
-            x = f"x{i + 1}"
-            nodes.append(helper.make_node("Tanh", [linear], [x]))
-        else:
-            x = linear
+        initializers.append(numpy_helper.from_array(_array(weight), name=f"w{i}"))
+        initializers.append(numpy_helper.from_array(_array(bias), name=f"b{i}"))
+
+    def hidden(x: str, prefix: str) -> str:
+        for i in range(len(layers) - 1):
+            linear, out = f"{prefix}linear{i}", f"{prefix}x{i + 1}"
+            nodes.append(
+                helper.make_node("Gemm", [x, f"w{i}", f"b{i}"], [linear], transB=1)
+            )
+            nodes.append(helper.make_node("Tanh", [linear], [out]))
+            x = out
+        return x
+
+    latent = hidden("x0", "")
+    if head.zero_error:
+        nodes.append(helper.make_node("Mul", ["x0", "error_mask"], ["baseline"]))
+        nodes.append(
+            helper.make_node("Sub", [latent, hidden("baseline", "base_")], ["latent"])
+        )
+        latent = "latent"
+    last = len(layers) - 1
+    nodes.append(
+        helper.make_node(
+            "Gemm", [latent, f"w{last}", f"b{last}"], [f"linear{last}"], transB=1
+        )
+    )
+    if head.feedforward:
+        for name, value in (
+            ("ref_start", [ERROR_ENTRIES]),
+            ("ref_end", [5]),
+            ("ref_axis", [1]),
+        ):
+            initializers.append(
+                numpy_helper.from_array(np.array(value, dtype=np.int64), name=name)
+            )
+        nodes.append(
+            helper.make_node(
+                "Slice", [INPUT, "ref_start", "ref_end", "ref_axis"], ["reference"]
+            )
+        )
+    base = "reference" if head.feedforward else "centre"
     nodes += [
-        helper.make_node("Max", [x, "one_low"], ["out_floored"]),
+        helper.make_node("Max", [f"linear{last}", "one_low"], ["out_floored"]),
         helper.make_node("Min", ["out_floored", "one_high"], ["bounded"]),
         helper.make_node("Mul", ["bounded", "half"], ["scaled_action"]),
-        helper.make_node("Add", ["scaled_action", "centre"], ["physical"]),
+        helper.make_node("Add", ["scaled_action", base], ["physical"]),
         helper.make_node("Max", ["physical", "low"], ["physical_floored"]),
         helper.make_node("Min", ["physical_floored", "high"], [OUTPUT]),
     ]

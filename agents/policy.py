@@ -59,6 +59,17 @@ class PolicyHead:
         obs_var: Observation normalization variance ``(5,)``.
         clip_obs: Normalized observations are clipped to ``+-clip_obs``.
         epsilon: Added to the variance before the square root.
+        feedforward: ``"ppo"`` only: the action is the reference's velocities
+            ``(v_r, omega_r)`` (the observation's last two entries) plus the
+            output bounded to ``[-1, 1]`` in half-ranges of (22), instead of
+            the limits' centre plus it: the network learns the feedback only.
+        zero_error: The network's output is ``f(x) - f(x0)``, ``x0`` the
+            normalized observation with its error entries ``(x_e, y_e,
+            theta_e)`` set to 0 (``ActorNetwork.__call__``'s ``baseline``):
+            exactly zero at zero error. It needs ``feedforward`` (or the
+            ``"ppo-residual"`` kind, whose RH-LF base is exact at zero error)
+            and ``obs_mean`` 0 in the error entries (training does not centre
+            them), so that zero error is ``x0``.
     """
 
     kind: str = "ppo"
@@ -67,6 +78,8 @@ class PolicyHead:
     obs_var: tuple[float, ...] = (1.0,) * 5
     clip_obs: float = 10.0
     epsilon: float = 1e-8
+    feedforward: bool = False
+    zero_error: bool = False
 
     def __post_init__(self) -> None:
         if self.kind not in ("ppo", "ppo-residual"):
@@ -83,6 +96,14 @@ class PolicyHead:
         )
         if self.clip_obs <= 0:
             raise ValueError(f"clip_obs must be > 0, got {self.clip_obs}")
+        check_feedback_options(self.kind, self.feedforward, self.zero_error)
+        centres = tuple(self.obs_mean[:ERROR_ENTRIES])
+        if self.zero_error and any(float(m) != 0.0 for m in centres):
+            raise ValueError(
+                "a zero_error head must not centre the error entries (obs_mean of "
+                f"x_e, y_e, theta_e must be 0, got {centres}): its network's "
+                "output vanishes where the normalized error is 0"
+            )
 
     def normalize(self, obs: FloatArray) -> FloatArray:
         """Normalize observations as VecNormalize did in training."""
@@ -98,12 +119,18 @@ class PolicyHead:
         """Map network outputs ``(..., 2)`` to physical actions clipped to (22).
 
         ``"ppo"``: the env's map of normalized actions (``ActionMap`` of
-        ``formation_env.actions``, one agent with ``limits``);
+        ``formation_env.actions``, one agent with ``limits``), or with
+        ``feedforward`` the reference's velocities ``obs[..., 3:]`` plus the
+        output bounded to ``[-1, 1]`` in half-ranges;
         ``"ppo-residual"``: the RH-LF action plus ``residual_scale`` half-ranges
         times the output bounded to ``[-1, 1]``.
         """
         action_map = ActionMap.for_limits([limits], normalized=True)
-        if self.kind == "ppo":
+        if self.feedforward:
+            bounded = np.clip(output, -1.0, 1.0)
+            reference = np.asarray(obs, dtype=np.float64)[..., ERROR_ENTRIES:]
+            action = reference + action_map.half_range[0] * bounded
+        elif self.kind == "ppo":
             # The map's agent axis is added, then dropped.
             command, _ = action_map.to_physical(np.asarray(output)[..., None, :])
             action = command[..., 0, :]
@@ -112,6 +139,37 @@ class PolicyHead:
             base = rhlf_feedback(obs, gains).action
             action = base + self.residual_scale * action_map.half_range[0] * bounded
         return np.clip(action, limits.low, limits.high)
+
+
+ERROR_ENTRIES = 3
+"""The observation's error entries ``(x_e, y_e, theta_e)``, eq. (5), first;
+the reference's velocities ``(v_r, omega_r)`` follow."""
+
+
+def check_feedback_options(kind: str, feedforward: Any, zero_error: Any) -> None:
+    """Refuse ``feedforward`` / ``zero_error`` where they mean nothing.
+
+    Raises:
+        ValueError: a flag is not a bool; ``feedforward`` with another kind
+            than ``"ppo"`` (the ``"ppo-residual"`` base, the RH-LF law (14),
+            feeds the reference forward already); ``zero_error`` for a
+            ``"ppo"`` network without ``feedforward`` (its zero output is
+            the limits' centre, not the reference's velocities).
+    """
+    for name, flag in (("feedforward", feedforward), ("zero_error", zero_error)):
+        if not isinstance(flag, bool):
+            raise ValueError(f"{name} must be true or false, got {shorten(flag)}")
+    if feedforward and kind != "ppo":
+        raise ValueError(
+            f"feedforward is for the ppo kind only; a {kind} agent's base, the RH-LF "
+            "law (14), feeds the reference's velocities forward already"
+        )
+    if zero_error and kind == "ppo" and not feedforward:
+        raise ValueError(
+            "zero_error needs feedforward with the ppo kind: without it a zero "
+            "output is the centre of the limits (22), (0.05, 0), not the "
+            "reference's velocities"
+        )
 
 
 def check_normalization(
@@ -182,7 +240,12 @@ class TrainedPolicy:
         if obs.shape[-1:] != (5,):
             raise ValueError(f"observations must have shape (..., 5), got {obs.shape}")
         flat = obs.reshape(-1, 5)
-        output = self.actor(self.head.normalize(flat).astype(np.float32))
+        normalized = self.head.normalize(flat).astype(np.float32)
+        baseline = None
+        if self.head.zero_error:
+            baseline = normalized.copy()
+            baseline[:, :ERROR_ENTRIES] = 0.0
+        output = self.actor(normalized, baseline)
         action = self.head.to_action(np.asarray(output, dtype=np.float64), flat)
         return action.reshape(obs.shape[:-1] + (2,))
 
@@ -304,4 +367,9 @@ def load_ppo(path: str | Path) -> TrainedPolicy:
         actor = ActorNetwork.load(actor_file)
     else:
         actor = actor_from_model_zip(model_file)
+    if head.zero_error and bool((actor.biases[-1] != 0).any()):
+        raise ValueError(
+            f"{directory}: its policy.json says zero_error, but the network's "
+            "output layer has a bias (a zero_error network's is 0): not a valid agent"
+        )
     return TrainedPolicy(actor, head, str(directory))

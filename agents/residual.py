@@ -1,4 +1,4 @@
-"""Residual actions: PPO learns a correction on top of the RH-LF law."""
+"""Residual actions: PPO learns a correction on a base (RH-LF, or the reference)."""
 
 from __future__ import annotations
 
@@ -14,10 +14,12 @@ from .policy import PolicyHead
 
 
 class ResidualActions(VecEnvWrapper):
-    """A VecEnv whose actions are residuals added to the RH-LF feedback law.
+    """A VecEnv whose actions are added to a base: the RH-LF law, or the reference.
 
     The wrapped env takes normalized actions in ``Box(-1, 1)``. An action
-    ``r`` here becomes ``rhlf(obs) + residual_scale * half_range * r`` on the
+    ``r`` here becomes ``rhlf(obs) + residual_scale * half_range * r``
+    (``ppo-residual``), or ``(v_r, omega_r) + half_range * r`` (a ``ppo``
+    head with ``feedforward``), on the
     raw observation the slot last returned (``PolicyHead.to_action``),
     clipped to (22) and normalized back for the wrapped env (the inverse of
     the env's map, ``ActionMap.to_normalized`` of ``formation_env.actions``).

@@ -25,6 +25,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from formation_env.config import split_options
 from formation_env.storage.files import (
     atomic_path,
@@ -45,7 +47,13 @@ from .checkpoints import (
     training_folder,
 )
 from .network import ACTOR_FILE, ActorNetwork
-from .policy import MODEL_FILE, POLICY_FILE, PolicyHead, save_head
+from .policy import (
+    MODEL_FILE,
+    POLICY_FILE,
+    PolicyHead,
+    check_feedback_options,
+    save_head,
+)
 from .recipe import CONFIG_DIR, MAX_FORMATIONS, Recipe, check_layer_widths
 
 RESUME_NEEDS_TRUST = (
@@ -62,6 +70,12 @@ MAX_ROLLOUT = 1 << 18
 """The most formation steps of a PPO rollout (``n_steps * num_formations``):
 the rollout buffer holds a row per follower of each (at most 11 followers,
 about 150 MB)."""
+
+
+FEEDBACK_DEFAULTS = {"ppo": True, "ppo-residual": False}
+"""``feedforward`` and ``zero_error_feedback`` of a recipe that leaves them
+null, by kind (``ppo-residual``: its RH-LF base feeds the reference forward
+already)."""
 
 
 @dataclass(frozen=True)
@@ -90,12 +104,31 @@ class TrainConfig(Recipe):
     log_std_init: float = -1.0
     log_std_final: float | None = None
     error_root_weight: float = 0.0
+    feedforward: bool | None = None
+    zero_error_feedback: bool | None = None
     norm_reward: bool = True
     clip_obs: float = 10.0
     checkpoint_every: int = 100_000
     prefetch: bool = True
 
     def __post_init__(self) -> None:
+        for flag in ("feedforward", "zero_error_feedback"):
+            value = getattr(self, flag)
+            if value is None:  # the kind's default
+                object.__setattr__(self, flag, FEEDBACK_DEFAULTS.get(self.kind, False))
+            elif not isinstance(value, bool):
+                raise ValueError(
+                    f"config {flag} must be true, false or null (the kind's "
+                    f"default), got {shorten(value)}"
+                )
+        try:
+            check_feedback_options(
+                self.kind, self.feedforward, self.zero_error_feedback
+            )
+        except ValueError as error:
+            raise ValueError(
+                "config " + str(error).replace("zero_error", "zero_error_feedback")
+            ) from None
         PolicyHead(kind=self.kind, residual_scale=self.residual_scale)
         for name in (
             "num_formations",
@@ -231,7 +264,13 @@ def new_model(
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
-    venv = VecNormalize(
+    policy: Any = "MlpPolicy"
+    normalize: Any = VecNormalize
+    if cfg.zero_error_feedback:
+        from .feedback import UncentredErrorNormalize, ZeroErrorPolicy
+
+        policy, normalize = ZeroErrorPolicy, UncentredErrorNormalize
+    venv = normalize(
         monitor,
         norm_obs=True,
         norm_reward=cfg.norm_reward,
@@ -239,7 +278,7 @@ def new_model(
         gamma=cfg.gamma,
     )
     model = PPO(
-        "MlpPolicy",
+        policy,
         venv,
         n_steps=cfg.n_steps,
         batch_size=cfg.batch_size,
@@ -271,6 +310,10 @@ def make_vec_env(
 ) -> Any:
     """The training VecEnv: formations of ``scenario``, residual actions if asked.
 
+    A ``ppo-residual`` recipe, or one with ``feedforward``, steps through
+    ``ResidualActions``: the network's output is turned into the action by
+    the agent's head (``PolicyHead.to_action``), as at inference.
+
     ``scenario_options`` may hold env options too (``pose_noise``, ``dt``,
     ...: ``formation_env.config.ENV_OPTIONS``), passed to the env as such.
     """
@@ -294,11 +337,16 @@ def make_vec_env(
         venv = FormationVecEnv(
             config.num_formations, scenario, options, seed=seed, **env_options
         )
-    if config.kind == "ppo-residual":
+    if config.kind == "ppo-residual" or config.feedforward:
         from .residual import ResidualActions
 
         venv = ResidualActions(
-            venv, PolicyHead(kind=config.kind, residual_scale=config.residual_scale)
+            venv,
+            PolicyHead(
+                kind=config.kind,
+                residual_scale=config.residual_scale,
+                feedforward=bool(config.feedforward),
+            ),
         )
     if config.error_root_weight > 0:
         from .reward_shaping import RootErrorReward
@@ -629,12 +677,19 @@ def _write_agent(
         model.save(tmp)
     ActorNetwork.from_sb3(model).save(out / ACTOR_FILE)
     stats = venv.obs_rms
+    mean = np.array(stats.mean, dtype=np.float64)
+    if cfg.zero_error_feedback:  # UncentredErrorNormalize: not subtracted
+        from .feedback import uncentred_mean
+
+        mean = uncentred_mean(mean)
     save_head(
         out,
         PolicyHead(
             kind=cfg.kind,
             residual_scale=cfg.residual_scale,
-            obs_mean=tuple(float(x) for x in stats.mean),
+            feedforward=bool(cfg.feedforward),
+            zero_error=bool(cfg.zero_error_feedback),
+            obs_mean=tuple(float(x) for x in mean),
             obs_var=tuple(float(x) for x in stats.var),
             clip_obs=float(venv.clip_obs),
             epsilon=float(venv.epsilon),

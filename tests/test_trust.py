@@ -103,7 +103,11 @@ def test_the_shipped_actor_file_holds_the_model_zip_network(tmp_path):
         model = PPO.load(MODELS_DIR / name / "model.zip", device="cpu")  # ours
         expected, _ = model.policy.predict(obs, deterministic=True)
         actor = ActorNetwork.load(MODELS_DIR / name / ACTOR_FILE)
-        np.testing.assert_array_equal(actor(obs), expected)
+        baseline = None
+        if load_policy(name).head.zero_error:  # the error entries zeroed
+            baseline = obs.copy()
+            baseline[:, :3] = 0.0
+        np.testing.assert_array_equal(actor(obs, baseline), expected)
 
 
 def test_a_corrupt_actor_file_is_named(tmp_path):

@@ -1,0 +1,101 @@
+"""A PPO actor whose feedback is exactly zero at zero error (``zero_error_feedback``).
+
+A follower holds its formation when, at zero error ``(x_e, y_e, theta_e) =
+0`` (eq. (5)), it drives at the reference's velocities ``(v_r, omega_r)``:
+then the error dynamics (6) keep the error at 0. A plain MLP's output there
+is whatever its biases make it, and its offset over its feedback gain is
+the error it settles at. With the reference fed forward (the head's
+``feedforward``: action = ``(v_r, omega_r)`` + feedback) this module makes
+the feedback vanish at zero error by construction:
+
+    feedback(x) = W (h(x) - h(x0)),
+
+``h`` the hidden layers, ``W`` the output layer without bias, ``x`` the
+normalized observation and ``x0`` it with the error entries set to 0. For
+``x0`` to be zero error the normalization must not centre the error entries
+(``UncentredErrorNormalize``: scaled by their running standard deviation,
+not shifted). The critic is the usual MLP. Inference
+(``formation_env.agents.network.ActorNetwork.__call__`` with a ``baseline``)
+runs the same operations.
+"""
+
+from __future__ import annotations
+
+from typing import Any, cast
+
+import numpy as np
+import torch
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.running_mean_std import RunningMeanStd
+from stable_baselines3.common.torch_layers import MlpExtractor
+from stable_baselines3.common.vec_env import VecNormalize
+
+from .policy import ERROR_ENTRIES
+
+
+def zero_error_baseline(features: torch.Tensor) -> torch.Tensor:
+    """``features`` ``(N, 5)`` with the error entries set to 0 (``x0``)."""
+    zeros = torch.zeros_like(features[:, :ERROR_ENTRIES])
+    return torch.cat([zeros, features[:, ERROR_ENTRIES:]], dim=1)
+
+
+class ZeroErrorExtractor(MlpExtractor):
+    """``MlpExtractor`` whose actor latent is ``h(x) - h(x0)`` (0 at zero error)."""
+
+    def forward_actor(self, features: torch.Tensor) -> torch.Tensor:
+        """The policy latent: the hidden layers on ``x`` less those on ``x0``."""
+        return self.policy_net(features) - self.policy_net(
+            zero_error_baseline(features)
+        )
+
+
+class ZeroErrorPolicy(ActorCriticPolicy):
+    """``MlpPolicy`` with ``ZeroErrorExtractor`` and an action head held at bias 0.
+
+    The mean action is ``W (h(x) - h(x0))``: exactly 0 where the normalized
+    error is 0. The Gaussian noise of training is around it; evaluation takes
+    the mean.
+    """
+
+    def _build_mlp_extractor(self) -> None:
+        self.mlp_extractor = ZeroErrorExtractor(
+            self.features_dim,
+            net_arch=self.net_arch,
+            activation_fn=self.activation_fn,
+            device=self.device,
+        )
+
+    def _build(self, lr_schedule: Any) -> None:
+        super()._build(lr_schedule)
+        bias = cast(torch.nn.Linear, self.action_net).bias
+        with torch.no_grad():
+            bias.zero_()
+        bias.requires_grad_(False)  # Adam skips a parameter without a gradient
+
+
+class UncentredErrorNormalize(VecNormalize):
+    """``VecNormalize`` that scales the error entries without centring them.
+
+    The error entries are divided by ``sqrt(var + epsilon)`` of their
+    running statistics but not shifted by their mean, so zero error stays
+    0; the reference's velocities are normalized as ``VecNormalize`` does.
+    The trained head stores ``obs_mean`` 0 for the error entries
+    (``uncentred_mean``).
+    """
+
+    def _normalize_obs(self, obs: np.ndarray, obs_rms: RunningMeanStd) -> np.ndarray:
+        mean = uncentred_mean(obs_rms.mean)
+        scaled = (obs - mean) / np.sqrt(obs_rms.var + self.epsilon)
+        return np.clip(scaled, -self.clip_obs, self.clip_obs)
+
+    def _unnormalize_obs(self, obs: np.ndarray, obs_rms: RunningMeanStd) -> np.ndarray:
+        return (obs * np.sqrt(obs_rms.var + self.epsilon)) + uncentred_mean(
+            obs_rms.mean
+        )
+
+
+def uncentred_mean(mean: Any) -> np.ndarray:
+    """The running mean with its error entries set to 0 (what is subtracted)."""
+    value = np.array(mean, dtype=np.float64)
+    value[..., :ERROR_ENTRIES] = 0.0
+    return value
