@@ -101,7 +101,8 @@ KINDS: Mapping[str, AgentKind] = {
     for kind in (
         AgentKind(
             "ppo",
-            "a PPO network whose output is the action",
+            "a PPO network whose output, added to the reference's velocities, is "
+            "the action (its feedback exactly 0 at zero error)",
             load="formation_env.agents.policy:load_ppo",
             train="formation_env.agents.training:train",
             export="formation_env.agents.onnx_policy:export_onnx",
