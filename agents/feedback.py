@@ -57,6 +57,13 @@ class ZeroErrorPolicy(ActorCriticPolicy):
     the mean.
     """
 
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        bias = cast(torch.nn.Linear, self.action_net).bias
+        with torch.no_grad():
+            bias.zero_()
+        bias.requires_grad_(False)  # Adam skips a parameter without a gradient
+
     def _build_mlp_extractor(self) -> None:
         self.mlp_extractor = ZeroErrorExtractor(
             self.features_dim,
@@ -64,13 +71,6 @@ class ZeroErrorPolicy(ActorCriticPolicy):
             activation_fn=self.activation_fn,
             device=self.device,
         )
-
-    def _build(self, lr_schedule: Any) -> None:
-        super()._build(lr_schedule)
-        bias = cast(torch.nn.Linear, self.action_net).bias
-        with torch.no_grad():
-            bias.zero_()
-        bias.requires_grad_(False)  # Adam skips a parameter without a gradient
 
 
 class UncentredErrorNormalize(VecNormalize):

@@ -244,3 +244,30 @@ def test_a_zero_error_agent_with_an_output_bias_is_refused(trained, tmp_path):
     ActorNetwork(actor.weights, biases).save(copy / "policy.safetensors")
     with pytest.raises(ValueError, match="output layer has a bias"):
         load_policy(copy)
+
+
+def test_a_checkpoint_finds_the_wrappers_under_a_shaped_reward():
+    """The run's state goes back on the wrapper that holds it, not on one above.
+
+    ``RootErrorReward`` over ``ResidualActions`` (a ``feedforward`` run with
+    ``error_root_weight``): attribute reads pass through a wrapper, writes do
+    not, so ``_chain`` walks the wrappers.
+    """
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    from formation_env.agents.checkpoints import _chain, restore_run_state, run_state
+    from formation_env.agents.residual import ResidualActions
+    from formation_env.agents.reward_shaping import RootErrorReward
+    from formation_env.agents.vec_env import FormationVecEnv
+
+    formation = FormationVecEnv(2, "paper", seed=0)
+    residual = ResidualActions(formation, PolicyHead(feedforward=True))
+    venv = VecNormalize(VecMonitor(RootErrorReward(residual, 0.1, 0.1)))
+    venv.reset()
+    assert _chain(venv)[2:] == (residual, formation)
+    state = run_state(venv)
+    venv.step(np.zeros((venv.num_envs, 2), dtype=np.float32))
+    restore_run_state(venv, state)
+    np.testing.assert_array_equal(residual._obs, state["residual_obs"])
+    assert "_obs" not in vars(venv.venv.venv)  # nothing left on RootErrorReward
+    venv.close()
