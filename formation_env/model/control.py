@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..compiled import compiled
 from .tracking import PAPER_WEIGHTS, CostWeights
-from .unicycle import PAPER_LIMITS, FloatArray, InputLimits, sin_ratio
+from .unicycle import PAPER_LIMITS, FloatArray, InputLimits
 
 BRANCH_RHLF = 0
 """The law (14) with the gains (23)."""
@@ -167,7 +167,10 @@ def margin_law_row(
     x_sq = x_e * x_e
     ratio = (y_e * y_e) / x_sq if x_sq != 0.0 else np.inf
     k1 = min(ratio * q2 + (m1 + q1), k1_max)
-    k2 = v_r * sin_ratio(theta_e)
+    # unicycle.sin_ratio's sin(|a|) / |a| and the cosine of the same |a|,
+    # which is cos(a) to the last bit: LLVM makes one sincos of the two
+    safe = max(abs(theta_e), 1e-20)
+    k2 = v_r * (math.sin(safe) / safe)
     k2 += m2
     k3 = m3 + q3
     omega_raw = k2 * y_e
@@ -176,7 +179,7 @@ def margin_law_row(
     omega = max(min(omega_raw, omega_max), omega_min)
     switch = abs(x_e) <= x_eps and abs(y_e) >= y_eps
     v_raw = y_e * omega if switch else k1 * x_e
-    v_raw += v_r * math.cos(theta_e)
+    v_raw += v_r * math.cos(safe)
     v = max(min(v_raw, v_max), v_min)
     return v, omega, v_raw, omega_raw, switch, k1, k2, k3
 

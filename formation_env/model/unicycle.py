@@ -150,8 +150,8 @@ def sin_ratio(angle: float) -> float:
 
     Evaluated as ``sin(|a|) / |a|`` with ``|a|`` at least 1e-20, where it is
     1 to the last bit: no branch, and smooth through 0. The chord of the
-    exact step (``step_row``) and the gain ``k2`` of (23)
-    (``formation_env.model.control.law_row``) use it.
+    exact step (``step_heading_row``) and the gain ``k2`` of (23)
+    (``formation_env.model.control.margin_law_row``) are this number.
     """
     safe = max(abs(angle), 1e-20)
     return math.sin(safe) / safe
@@ -171,7 +171,7 @@ def step_row(
 
     This is the one exact step: ``unicycle_step``, the simulator's kernels and
     the receding-horizon prediction (``formation_env.baselines.receding_horizon``) call
-    it.
+    it (``step_heading_row`` with ``cos(theta)``, ``sin(theta)``).
 
     Args:
         x: Position in m.
@@ -184,15 +184,51 @@ def step_row(
     Returns:
         ``(x, y, theta)`` after ``dt``.
     """
+    x, y, theta, _, _ = step_heading_row(
+        x, y, theta, math.cos(theta), math.sin(theta), v, omega, dt
+    )
+    return x, y, theta
+
+
+@compiled(inline="always")
+def step_heading_row(
+    x: float,
+    y: float,
+    theta: float,
+    cos_theta: float,
+    sin_theta: float,
+    v: float,
+    omega: float,
+    dt: float,
+) -> tuple[float, float, float, float, float]:
+    """``step_row`` from the heading's cosine and sine, and theirs after the step.
+
+    The arc of eq. (1) by the angle-addition formulas: with ``h = omega dt /
+    2``, ``(cos, sin)(theta + h)`` is ``(cos, sin)(theta)`` turned by ``h``
+    and ``(cos, sin)(theta + 2 h)`` that turned by ``h`` again, so a step
+    costs the cosine and sine of ``h`` (one ``sincos``) and those of
+    ``theta`` that the caller has (the simulator reuses the new ones for the
+    tracking errors (5)). The chord's ``sin(h) / h`` is ``sin_ratio(h)`` to
+    the last bit (1 at ``h = 0``).
+
+    Returns:
+        ``(x, y, theta, cos(theta), sin(theta))`` after ``dt``, ``theta``
+        wrapped to ``[-pi, pi)``.
+    """
     half_turn = omega * (0.5 * dt)
-    chord = sin_ratio(half_turn)
+    sin_h = math.sin(half_turn)
+    cos_h = math.cos(half_turn)
+    chord = sin_h / half_turn if half_turn != 0.0 else 1.0
     chord *= v
     chord *= dt
-    mid_heading = theta + half_turn
+    cos_mid = cos_theta * cos_h - sin_theta * sin_h
+    sin_mid = sin_theta * cos_h + cos_theta * sin_h
     return (
-        x + math.cos(mid_heading) * chord,
-        y + math.sin(mid_heading) * chord,
-        wrap_row(mid_heading + half_turn),
+        x + cos_mid * chord,
+        y + sin_mid * chord,
+        wrap_row(theta + half_turn + half_turn),
+        cos_mid * cos_h - sin_mid * sin_h,
+        sin_mid * cos_h + cos_mid * sin_h,
     )
 
 

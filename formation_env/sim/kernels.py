@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 from ..compiled import compiled
 from ..model.control import law_row
 from ..model.geometry import ssoc_point_row
-from ..model.unicycle import FloatArray, step_row, wrap_row
+from ..model.unicycle import FloatArray, step_heading_row, wrap_row
 from .layout import (
     CLOCK_LAST,
     CLOCK_STEP,
@@ -124,15 +124,29 @@ def _clip_range(
 
 @compiled
 def _advance_range(
-    start: int, stop: int, pose: FloatArray, act: FloatArray, dt: float, out: FloatArray
+    start: int,
+    stop: int,
+    pose: FloatArray,
+    act: FloatArray,
+    dt: float,
+    out: FloatArray,
+    heading: FloatArray,
 ) -> None:
-    """``advance`` for formations ``start:stop``: the one exact step ``step_row``."""
+    """``advance`` for formations ``start:stop``: the one exact step (1).
+
+    ``unicycle.step_heading_row`` on each robot's ``cos, sin`` of its
+    heading; the new heading's ``cos, sin`` go to ``heading[:, b - start,
+    j]`` (``(2, >= stop - start, n)``), for the tracking errors (5).
+    """
     for b in range(start, stop):
         for j in range(pose.shape[2]):
-            x, y, theta = step_row(
+            theta = pose[2, b, j]
+            x, y, theta, cos_t, sin_t = step_heading_row(
                 pose[0, b, j],
                 pose[1, b, j],
-                pose[2, b, j],
+                theta,
+                math.cos(theta),
+                math.sin(theta),
                 act[0, b, j],
                 act[1, b, j],
                 dt,
@@ -140,6 +154,8 @@ def _advance_range(
             out[0, b, j] = x
             out[1, b, j] = y
             out[2, b, j] = theta
+            heading[0, b - start, j] = cos_t
+            heading[1, b - start, j] = sin_t
 
 
 @compiled
@@ -150,7 +166,8 @@ def advance(pose: FloatArray, act: FloatArray, dt: float, out: FloatArray) -> No
     h``, then ``theta + 2 h`` wrapped (``unicycle.unicycle_step``). ``out``
     ``(3, B, n)`` may not be ``pose``.
     """
-    _advance_range(0, pose.shape[1], pose, act, dt, out)
+    headings = np.empty((2, pose.shape[1], pose.shape[2]))
+    _advance_range(0, pose.shape[1], pose, act, dt, out, headings)
 
 
 @compiled
@@ -202,6 +219,8 @@ def track(
         cost,
         False,
         desired,  # no formation: not written
+        False,
+        desired,  # no headings: cosines and sines taken here
     )
 
 
@@ -220,12 +239,15 @@ def _track_range(
     cost: FloatArray,
     with_formation: bool,
     actual: FloatArray,
+    with_headings: bool,
+    headings: FloatArray,
 ) -> None:
     """``track`` for formations ``start:stop`` (and ``formation``).
 
     With ``with_formation`` also ``formation`` into ``actual``, from the
     headings' cosines and sines that the errors took (the same numbers,
-    computed once).
+    computed once). With ``with_headings`` those are ``headings[:, b -
+    start, j]`` (``_advance_range``'s), else ``cos, sin`` of the poses'.
     """
     q1, q2, q3 = weights[0], weights[1], weights[2]
     heading = np.empty((2, pose.shape[2]))
@@ -263,8 +285,12 @@ def _track_range(
             theta = pose[2, b, j]
             dx = xd - pose[0, b, j]
             dy = yd - pose[1, b, j]
-            cos_t = math.cos(theta)
-            sin_t = math.sin(theta)
+            if with_headings:
+                cos_t = headings[0, b - start, j]
+                sin_t = headings[1, b - start, j]
+            else:
+                cos_t = math.cos(theta)
+                sin_t = math.sin(theta)
             x_e = cos_t * dx
             x_e += sin_t * dy
             y_e = cos_t * dy
@@ -473,12 +499,13 @@ def step(
     ssoc = graph[GRAPH_SSOC]
     n = store.shape[3]
     batch = pose.shape[1]
+    headings = np.empty((2, CHUNK, n))
     for start in range(0, batch, CHUNK):
         stop = min(start + CHUNK, batch)
         _clip_range(start, stop, wanted, low, high, tolerance, act, clipped)
         if leader_mode != LEADER_AGENT:
             _command_leaders(start, stop, leader_mode, previous, law, act, clipped)
-        _advance_range(start, stop, pose, act, dt, new_pose)
+        _advance_range(start, stop, pose, act, dt, new_pose, headings)
         for b in range(start, stop):
             k = min(clock[CLOCK_STEP, b] + 1, clock[CLOCK_LAST, b])
             clock[CLOCK_STEP, b] = k
@@ -489,7 +516,10 @@ def step(
             if leader_mode == LEADER_IDEAL:
                 new_pose[0, b, 0] = rows[REF_X, b, 0]
                 new_pose[1, b, 0] = rows[REF_Y, b, 0]
-                new_pose[2, b, 0] = rows[REF_THETA, b, 0]
+                theta = rows[REF_THETA, b, 0]
+                new_pose[2, b, 0] = theta
+                headings[0, b - start, 0] = math.cos(theta)
+                headings[1, b - start, 0] = math.sin(theta)
         _track_range(
             start,
             stop,
@@ -504,6 +534,8 @@ def step(
             cost,
             with_formation,
             actual,
+            True,
+            headings,
         )
 
 

@@ -46,11 +46,20 @@ PAPER_STEP = (
     Count(
         "clip to (22): 3 robots x 2 inputs (min, max, sub, abs, cmp)", 30, 0, 0, 0, 0, 0
     ),
-    Count("leader: the RH-LF law (14)/(23)", 26, 2, 1, 1, 0, 0),
-    Count("advance (1): 3 x step_row (chord, mid heading, wrap)", 51, 3, 3, 0, 3, 0),
+    Count("leader: the RH-LF law (14)/(23), sin and cos of theta_e", 26, 2, 0, 0, 1, 0),
+    Count(
+        "advance (1): 3 x step_heading_row (cos, sin of theta and h; chord; "
+        "two turns by h; wrap)",
+        81,
+        3,
+        0,
+        0,
+        6,
+        0,
+    ),
     Count("SBOC points (4) of R2, R3: heading, position, wrap", 22, 0, 0, 0, 2, 0),
     Count("SSOC point of R3: axis, chord foot, half chord, side", 39, 5, 0, 0, 0, 1),
-    Count("errors (5) and cost (13): 3 robots", 66, 0, 0, 0, 3, 0),
+    Count("errors (5) and cost (13): 3 robots, cos, sin from advance", 66, 0, 0, 0, 0, 0),
 )
 """One ``paper`` formation-step of ``kernels.step``, stage by stage."""
 
