@@ -18,6 +18,7 @@ from formation_env.model.geometry import (
     COINCIDENT_BAND,
     SIDE_BAND,
     reference_sine,
+    sboc_offset_row,
     soft_half_chord,
 )
 
@@ -483,3 +484,16 @@ def test_ssoc_with_a_subnormal_separation_does_not_overflow():
             np.array([1e-6, 0.0]),
         )
     assert np.all(np.isfinite(got))
+
+
+@given(coords, coords, angles, st.floats(0.0, 5.0), angles)
+def test_the_sboc_offset_turned_by_the_leader_is_eq_4(x, y, theta, separation, bearing):
+    # the step's form of (4): l (cos psi, sin psi) turned by theta_i, plus p_i
+    along, across = sboc_offset_row(separation, bearing)
+    assert math.hypot(along, across) == pytest.approx(separation, abs=1e-15)
+    turned = (
+        x + (math.cos(theta) * along - math.sin(theta) * across),
+        y + (math.sin(theta) * along + math.cos(theta) * across),
+    )
+    expected = sboc_desired_pose([x, y, theta], separation, bearing, 0.0)
+    np.testing.assert_allclose(turned, expected[:2], rtol=0, atol=1e-13)

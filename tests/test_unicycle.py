@@ -16,7 +16,13 @@ from formation_env import (
     unicycle_step,
     wrap_angle,
 )
-from formation_env.model.unicycle import FLOOR_WRAP_SIZE, sin_ratio, step_row, wrap_row
+from formation_env.model.unicycle import (
+    FLOOR_WRAP_SIZE,
+    sin_ratio,
+    step_heading_row,
+    step_row,
+    wrap_row,
+)
 
 
 def rk4_unicycle(
@@ -220,6 +226,33 @@ def test_step_row_is_unicycle_step_and_rk4(x, y, th, v, omega, dt):
     assert got[0] == pytest.approx(ex, abs=scale)
     assert got[1] == pytest.approx(ey, abs=scale)
     assert abs(angle_diff(got[2], eth)) < 1e-9
+
+
+@given(coords, coords, headings, speeds, turn_rates, periods)
+def test_the_step_by_turns_is_the_arc_of_cosines_of_sums(x, y, th, v, omega, dt):
+    # independent: the chord along theta + h with libm's cos and sin of the sum
+    x1, y1, th1, cos1, sin1 = step_heading_row(
+        x, y, th, math.cos(th), math.sin(th), v, omega, dt
+    )
+    h = 0.5 * omega * dt
+    chord = v * dt * (math.sin(h) / h if h else 1.0)
+    scale = 1e-15 * (1.0 + abs(x) + abs(y))
+    assert x1 == pytest.approx(x + chord * math.cos(th + h), abs=scale)
+    assert y1 == pytest.approx(y + chord * math.sin(th + h), abs=scale)
+    assert th1 == wrap_row(th + h + h)
+    # the new heading's cos and sin, by two turns, are libm's of it to a few
+    # ulp, plus the rounding of the sum theta + 2 h that the heading carries
+    tol = 1e-15 + 4.0 * math.ulp(abs(th) + 2.0 * abs(h))
+    assert cos1 == pytest.approx(math.cos(th1), abs=tol)
+    assert sin1 == pytest.approx(math.sin(th1), abs=tol)
+
+
+def test_the_step_by_turns_keeps_the_chord_ratio_of_sin_ratio():
+    for omega in (0.0, -0.0, 1e-300, -3e-21, 2e-20, 1e-8, -0.7, 1.9):
+        h = omega * 0.05
+        x1, _, _, _, _ = step_heading_row(0.0, 0.0, 0.0, 1.0, 0.0, 1.0, omega, 0.1)
+        # along theta + h = h: x = chord cos(h); the chord's ratio is sin_ratio(h)
+        assert x1 == pytest.approx(0.1 * sin_ratio(h) * math.cos(h), rel=1e-16)
 
 
 def test_step_row_hand_worked():

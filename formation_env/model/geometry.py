@@ -324,3 +324,24 @@ def ssoc_point_row(
         fx, fy = xi + r_i, yi
     weight = 0.0 if coincident else dist / band
     return fx + weight * (px - fx), fy + weight * (py - fy)
+
+
+@compiled(inline="always")
+def sboc_offset_row(separation: float, bearing: float) -> tuple[float, float]:
+    """The SBOC desired position (4) in the leader's frame: ``l (cos psi, sin psi)``.
+
+    Turned by the leader's heading ``theta_i`` and added to its position, it
+    is (4)'s ``p_i + l (cos(theta_i + psi), sin(theta_i + psi))`` (the
+    angle-addition formulas).
+    """
+    return separation * math.cos(bearing), separation * math.sin(bearing)
+
+
+@compiled
+def sboc_offsets(
+    separation: FloatArray, bearing: FloatArray, out_x: FloatArray, out_y: FloatArray
+) -> None:
+    """``sboc_offset_row`` of every ``(T, n)`` separation and bearing, into ``out_*``."""
+    for t in range(separation.shape[0]):
+        for j in range(separation.shape[1]):
+            out_x[t, j], out_y[t, j] = sboc_offset_row(separation[t, j], bearing[t, j])

@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 
 from ..compiled import compiled
 from ..model.control import law_row
-from ..model.geometry import ssoc_point_row
+from ..model.geometry import sboc_offset_row, ssoc_point_row
 from ..model.unicycle import FloatArray, step_heading_row, wrap_row
 from .layout import (
     CLOCK_LAST,
@@ -61,6 +61,8 @@ from .layout import (
     PARAM_WEIGHTS,
     REF_BEARING,
     REF_DEVIATION,
+    REF_OFFSET_X,
+    REF_OFFSET_Y,
     REF_OMEGA_R,
     REF_SEPARATION,
     REF_SEPARATION2,
@@ -167,6 +169,18 @@ def advance(pose: FloatArray, act: FloatArray, dt: float, out: FloatArray) -> No
     ``(3, B, n)`` may not be ``pose``.
     """
     headings = np.empty((2, pose.shape[1], pose.shape[2]))
+    advance_with_headings(pose, act, dt, out, headings)
+
+
+@compiled
+def advance_with_headings(
+    pose: FloatArray, act: FloatArray, dt: float, out: FloatArray, headings: FloatArray
+) -> None:
+    """``advance``, and the new headings' ``cos, sin`` into ``(2, B, n)`` ``headings``.
+
+    The numbers of the fused ``step`` (``unicycle.step_heading_row``), for
+    ``track_with_headings``.
+    """
     _advance_range(0, pose.shape[1], pose, act, dt, out, headings)
 
 
@@ -221,6 +235,53 @@ def track(
         desired,  # no formation: not written
         False,
         desired,  # no headings: cosines and sines taken here
+        False,
+        desired,  # no offsets: from the rows' separations and bearings
+    )
+
+
+@compiled
+def track_with_headings(
+    pose: FloatArray,
+    rows: FloatArray,
+    first: IndexArray,
+    second: IndexArray,
+    ssoc: BoolArray,
+    weights: FloatArray,
+    desired: FloatArray,
+    observation: FloatArray,
+    cost: FloatArray,
+    headings: FloatArray,
+    ideal_leader: bool,
+) -> None:
+    """``track`` with the headings' ``(2, B, n)`` ``cos, sin`` of ``advance_with_headings``.
+
+    The fused ``step``'s numbers, to the last bit: with ``ideal_leader`` the
+    group leader was put on its reference pose after the step, and its
+    ``cos, sin`` are taken again (as ``step`` does).
+    """
+    if ideal_leader:
+        for b in range(pose.shape[1]):
+            headings[0, b, 0] = math.cos(pose[2, b, 0])
+            headings[1, b, 0] = math.sin(pose[2, b, 0])
+    _track_range(
+        0,
+        pose.shape[1],
+        pose,
+        rows,
+        first,
+        second,
+        ssoc,
+        weights,
+        desired,
+        observation,
+        cost,
+        False,
+        desired,  # no formation: not written
+        True,
+        headings,
+        False,
+        desired,  # no offsets: from the rows' separations and bearings
     )
 
 
@@ -241,17 +302,31 @@ def _track_range(
     actual: FloatArray,
     with_headings: bool,
     headings: FloatArray,
+    with_offsets: bool,
+    offsets: FloatArray,
 ) -> None:
     """``track`` for formations ``start:stop`` (and ``formation``).
 
-    With ``with_formation`` also ``formation`` into ``actual``, from the
-    headings' cosines and sines that the errors took (the same numbers,
-    computed once). With ``with_headings`` those are ``headings[:, b -
-    start, j]`` (``_advance_range``'s), else ``cos, sin`` of the poses'.
+    Each robot's heading's cosine and sine are taken once, for its own
+    errors (5), for its followers' desired poses and for ``formation`` (with
+    ``with_formation``, into ``actual``); with ``with_headings`` they are
+    ``headings[:, b - start, j]`` (``_advance_range``'s). The SBOC desired
+    position (4) is the offset ``l (cos psi, sin psi)`` turned by the
+    leader's heading: ``offsets[:, b - start, j]`` with ``with_offsets``
+    (the store's, ``layout.REF_OFFSET_X``), else ``geometry.sboc_offset_row``
+    of the rows (the same numbers).
     """
     q1, q2, q3 = weights[0], weights[1], weights[2]
     heading = np.empty((2, pose.shape[2]))
     for b in range(start, stop):
+        for j in range(pose.shape[2]):
+            if with_headings:
+                heading[0, j] = headings[0, b - start, j]
+                heading[1, j] = headings[1, b - start, j]
+            else:
+                theta = pose[2, b, j]
+                heading[0, j] = math.cos(theta)
+                heading[1, j] = math.sin(theta)
         for j in range(pose.shape[2]):
             if j == 0:
                 xd = rows[REF_X, b, 0]
@@ -261,12 +336,23 @@ def _track_range(
                 i = first[b, j]
                 xi = pose[0, b, i]
                 yi = pose[1, b, i]
-                ti = pose[2, b, i]
                 separation = rows[REF_SEPARATION, b, j]
-                direction = ti + rows[REF_BEARING, b, j]
-                xd = xi + separation * math.cos(direction)
-                yd = yi + separation * math.sin(direction)
-                td = _wrap(ti - rows[REF_DEVIATION, b, j])
+                if with_offsets:
+                    along = offsets[0, b - start, j]
+                    across = offsets[1, b - start, j]
+                else:
+                    along, across = sboc_offset_row(
+                        separation, rows[REF_BEARING, b, j]
+                    )
+                cos_i = heading[0, i]
+                sin_i = heading[1, i]
+                turned_x = cos_i * along
+                turned_x -= sin_i * across
+                turned_y = sin_i * along
+                turned_y += cos_i * across
+                xd = xi + turned_x
+                yd = yi + turned_y
+                td = _wrap(pose[2, b, i] - rows[REF_DEVIATION, b, j])
                 if ssoc[b, j]:
                     k = second[b, j]
                     xd, yd = ssoc_point_row(
@@ -285,12 +371,8 @@ def _track_range(
             theta = pose[2, b, j]
             dx = xd - pose[0, b, j]
             dy = yd - pose[1, b, j]
-            if with_headings:
-                cos_t = headings[0, b - start, j]
-                sin_t = headings[1, b - start, j]
-            else:
-                cos_t = math.cos(theta)
-                sin_t = math.sin(theta)
+            cos_t = heading[0, j]
+            sin_t = heading[1, j]
             x_e = cos_t * dx
             x_e += sin_t * dy
             y_e = cos_t * dy
@@ -302,8 +384,6 @@ def _track_range(
             observation[OBS_V_R, b, j] = rows[REF_V_R, b, j]
             observation[OBS_OMEGA_R, b, j] = rows[REF_OMEGA_R, b, j]
             cost[b, j] = q1 * (x_e * x_e) + q2 * (y_e * y_e) + q3 * (theta_e * theta_e)
-            heading[0, j] = cos_t
-            heading[1, j] = sin_t
         if with_formation:
             for j in range(pose.shape[2]):
                 i = first[b, j]
@@ -500,6 +580,7 @@ def step(
     n = store.shape[3]
     batch = pose.shape[1]
     headings = np.empty((2, CHUNK, n))
+    offsets = np.empty((2, CHUNK, n))
     for start in range(0, batch, CHUNK):
         stop = min(start + CHUNK, batch)
         _clip_range(start, stop, wanted, low, high, tolerance, act, clipped)
@@ -513,6 +594,9 @@ def step(
             for f in range(ROW_SIZE):
                 for j in range(n):
                     rows[f, b, j] = store[table, k, f, j]
+            for j in range(n):
+                offsets[0, b - start, j] = store[table, k, REF_OFFSET_X, j]
+                offsets[1, b - start, j] = store[table, k, REF_OFFSET_Y, j]
             if leader_mode == LEADER_IDEAL:
                 new_pose[0, b, 0] = rows[REF_X, b, 0]
                 new_pose[1, b, 0] = rows[REF_Y, b, 0]
@@ -536,6 +620,8 @@ def step(
             actual,
             True,
             headings,
+            True,
+            offsets,
         )
 
 

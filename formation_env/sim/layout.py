@@ -74,6 +74,14 @@ ROW_FIELDS = TABLE_FIELDS[:REF_SIDE]
 SSOC side is in the tables only; no stage reads it)."""
 ROW_SIZE = len(ROW_FIELDS)
 
+STORE_FIELDS = TABLE_FIELDS + ("offset_x", "offset_y")
+"""The columns of ``ReferenceStore.data``: the table's, then the SBOC desired
+position (4) in the leader's frame, ``l (cos psi, sin psi)``
+(``geometry.sboc_offset_row``), computed once when a table is packed: the
+step turns it by the leader's heading instead of taking the cosine and sine
+of ``theta_i + psi``."""
+REF_OFFSET_X, REF_OFFSET_Y = len(TABLE_FIELDS), len(TABLE_FIELDS) + 1
+
 # ------------------------------------------------------------- observation
 
 OBSERVATION_FIELDS = ("x_e", "y_e", "theta_e", "v_r", "omega_r")

@@ -2,9 +2,11 @@
 
 ``S`` reference tables (``formation_env.scenarios.reference.ReferenceTable``) of ``n``
 robots, each with its interaction graph and obstacles, packed into one
-array ``(S, T, F, n)`` of the columns ``layout.TABLE_FIELDS``: a
-formation's reference row of a step is one contiguous block, and its first
-``layout.ROW_SIZE`` columns (``ROW_FIELDS``) are what a step reads. Tables
+array ``(S, T, F, n)`` of the columns ``layout.STORE_FIELDS`` (the table's
+``TABLE_FIELDS`` and the SBOC offsets computed from them): a formation's
+reference row of a step is one contiguous block, and its first
+``layout.ROW_SIZE`` columns (``ROW_FIELDS``) are what a step copies into
+the state (the fused step reads the offsets too). Tables
 shorter than the longest are padded with their last row. A table can be
 replaced (a randomized scenario draws a new one every episode).
 """
@@ -19,7 +21,18 @@ from numpy.typing import NDArray
 
 from ..model.unicycle import FloatArray
 from ..scenarios.reference import InteractionGraph, ReferenceTable
-from .layout import REF_POSE, REF_V_R, ROW_SIZE, TABLE_FIELDS
+from ..model.geometry import sboc_offsets
+from .layout import (
+    REF_BEARING,
+    REF_OFFSET_X,
+    REF_OFFSET_Y,
+    REF_POSE,
+    REF_SEPARATION,
+    REF_V_R,
+    ROW_SIZE,
+    STORE_FIELDS,
+    TABLE_FIELDS,
+)
 from .obstacles import FAR, pack_polygons
 
 
@@ -34,7 +47,7 @@ class ReferenceStore:
     """``S`` reference tables of ``n`` robots with their graphs and obstacles.
 
     Attributes:
-        data: ``(S, T, F, n)`` the packed tables (``TABLE_FIELDS``).
+        data: ``(S, T, F, n)`` the packed tables (``STORE_FIELDS``).
         time: ``(S, T)`` their time grids (padded with the last time).
         last_step: ``(S,)`` the last step of each table (``T_s - 1``).
         graph: ``(S, 3, n)`` int: each robot's first leader, second leader,
@@ -44,7 +57,7 @@ class ReferenceStore:
 
     def __init__(self, n_robots: int) -> None:
         self.n_robots = n_robots
-        self.data = np.zeros((0, 1, len(TABLE_FIELDS), n_robots))
+        self.data = np.zeros((0, 1, len(STORE_FIELDS), n_robots))
         self.time = np.zeros((0, 1))
         self.last_step = np.zeros(0, dtype=np.intp)
         self.graph = np.zeros((0, 3, n_robots), dtype=np.intp)
@@ -145,6 +158,12 @@ class ReferenceStore:
         store[:rows, REF_POSE] = table.pose.transpose(0, 2, 1)
         for column, name in enumerate(TABLE_FIELDS[REF_V_R:], start=REF_V_R):
             store[:rows, column] = getattr(table, name)
+        sboc_offsets(
+            store[:rows, REF_SEPARATION],
+            store[:rows, REF_BEARING],
+            store[:rows, REF_OFFSET_X],
+            store[:rows, REF_OFFSET_Y],
+        )
         store[rows:] = store[rows - 1 : rows]
         self.time[index, :rows] = table.time
         self.time[index, rows:] = table.time[-1]

@@ -107,11 +107,11 @@ class PipelineStages:
         clipped = self._limits(act, wanted)
         self._avoidance(act)
         self._actuator_noise(act)
-        self._advance(act, state)
+        headings = self._advance(act, state)
         self._reference_rows(state)
         self._state = state
         everyone = None
-        self._track(everyone)
+        self._track(everyone, headings)
         self._measure(everyone)
         return self._publish(), state[STATE_ACTION].transpose(1, 2, 0), clipped
 
@@ -169,12 +169,20 @@ class PipelineStages:
         np.minimum(act, self._high, out=act)
         np.maximum(act, self._low, out=act)
 
-    def _advance(self, act: FloatArray, state: FloatArray) -> None:
-        """Stage 5: the exact step (1) of ``act`` into ``state``'s poses."""
+    def _advance(self, act: FloatArray, state: FloatArray) -> FloatArray:
+        """Stage 5: the exact step (1) of ``act`` into ``state``'s poses.
+
+        Returns the new headings' ``(2, B, n)`` cosines and sines, for the
+        tracking stage (the fused step's numbers).
+        """
         if self.leader == "ideal":
             act[:, :, 0] = self._state[STATE_ROWS][REF_VELOCITY, :, 0]
         state[STATE_ACTION] = act
-        kernels.advance(self._state[STATE_POSE], act, self.dt, state[STATE_POSE])
+        headings = np.empty((2,) + act.shape[1:])
+        kernels.advance_with_headings(
+            self._state[STATE_POSE], act, self.dt, state[STATE_POSE], headings
+        )
+        return headings
 
     def _reference_rows(self, state: FloatArray) -> None:
         """Stage 6: every clock advances; the rows of the new step into ``state``."""
@@ -186,8 +194,14 @@ class PipelineStages:
         if self.leader == "ideal":
             state[STATE_POSE][:, :, 0] = rows[REF_POSE, :, 0]
 
-    def _track(self, slots: NDArray[np.intp] | None) -> None:
-        """Stage 7: desired poses, true observations, costs (of ``slots``)."""
+    def _track(
+        self, slots: NDArray[np.intp] | None, headings: FloatArray | None = None
+    ) -> None:
+        """Stage 7: desired poses, true observations, costs (of ``slots``).
+
+        ``headings``: every robot's ``cos, sin`` of its heading from the
+        advance stage (``slots`` None), else they are taken here.
+        """
         state = self._state
         if slots is None:  # straight into the state's rows
             graph, pose, rows = self._graph, state[STATE_POSE], state[STATE_ROWS]
@@ -201,7 +215,7 @@ class PipelineStages:
             desired, observation = np.empty((3,) + shape), np.empty((OBS_SIZE,) + shape)
             cost = np.empty(shape)
             actual = np.empty((4,) + shape) if self.with_formation else None
-        self._track_into(pose, rows, graph, (desired, observation, cost))
+        self._track_into(pose, rows, graph, (desired, observation, cost), headings)
         if actual is not None:
             kernels.formation(pose, graph[GRAPH_FIRST], graph[GRAPH_SECOND], actual)
         if slots is not None:
@@ -286,9 +300,13 @@ class PipelineStages:
         rows: FloatArray,
         graph: NDArray[np.intp],
         out: tuple[FloatArray, FloatArray, FloatArray],
+        headings: FloatArray | None = None,
     ) -> None:
-        """``kernels.track`` of ``pose`` on ``rows``: desired, observation, cost."""
-        kernels.track(
+        """``kernels.track`` of ``pose`` on ``rows``: desired, observation, cost.
+
+        With the advance stage's ``headings``: ``kernels.track_with_headings``.
+        """
+        args = (
             pose,
             rows,
             graph[GRAPH_FIRST],
@@ -297,6 +315,10 @@ class PipelineStages:
             self._params[PARAM_WEIGHTS],
             *out,
         )
+        if headings is None:
+            kernels.track(*args)
+        else:
+            kernels.track_with_headings(*args, headings, self.leader == "ideal")
 
     def _safety(self, radius: float) -> Safety:
         """Distances and contacts of the true poses."""
