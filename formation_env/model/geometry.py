@@ -341,7 +341,7 @@ def sboc_offset_row(separation: float, bearing: float) -> tuple[float, float]:
 def sboc_offsets(
     separation: FloatArray, bearing: FloatArray, out_x: FloatArray, out_y: FloatArray
 ) -> None:
-    """``sboc_offset_row`` of every ``(T, n)`` separation and bearing, into ``out_*``."""
+    """``sboc_offset_row`` of ``(T, n)`` separations and bearings, into ``out_*``."""
     for t in range(separation.shape[0]):
         for j in range(separation.shape[1]):
             out_x[t, j], out_y[t, j] = sboc_offset_row(separation[t, j], bearing[t, j])

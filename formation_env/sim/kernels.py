@@ -254,7 +254,7 @@ def track_with_headings(
     headings: FloatArray,
     ideal_leader: bool,
 ) -> None:
-    """``track`` with the headings' ``(2, B, n)`` ``cos, sin`` of ``advance_with_headings``.
+    """``track`` with the ``(2, B, n)`` headings of ``advance_with_headings``.
 
     The fused ``step``'s numbers, to the last bit: with ``ideal_leader`` the
     group leader was put on its reference pose after the step, and its

@@ -19,9 +19,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ..model.geometry import sboc_offsets
 from ..model.unicycle import FloatArray
 from ..scenarios.reference import InteractionGraph, ReferenceTable
-from ..model.geometry import sboc_offsets
 from .layout import (
     REF_BEARING,
     REF_OFFSET_X,
