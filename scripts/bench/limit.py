@@ -57,7 +57,7 @@ PAPER_STEP = (
         6,
         0,
     ),
-    Count("SBOC points (4) of R2, R3: offset turned by leader, wrap", 28, 0, 0, 0, 0, 0),
+    Count("SBOC points (4) of R2, R3: offset turned, wrap", 28, 0, 0, 0, 0, 0),
     Count("SSOC point of R3: axis, chord foot, half chord, side", 39, 5, 0, 0, 0, 1),
     Count("errors (5) and cost (13): 3 robots (cos, sin: advance)", 66, 0, 0, 0, 0, 0),
 )
