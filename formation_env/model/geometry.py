@@ -279,7 +279,7 @@ def ssoc_point_row(
     """``ssoc_desired_position`` of one follower (compiled; the kernels' form)."""
     ux = xk - xi
     uy = yk - yi
-    dist = math.hypot(ux, uy)
+    dist = math.sqrt(ux * ux + uy * uy)  # hypot to an ulp, a third of its cost
     coincident = dist < COINCIDENT_TOLERANCE
     safe = 1.0 if coincident else dist
     ux /= safe

@@ -58,7 +58,7 @@ PAPER_STEP = (
         0,
     ),
     Count("SBOC points (4) of R2, R3: offset turned, wrap", 28, 0, 0, 0, 0, 0),
-    Count("SSOC point of R3: axis, chord foot, half chord, side", 39, 5, 0, 0, 0, 1),
+    Count("SSOC point of R3: axis, chord foot, half chord, side", 42, 6, 0, 0, 0, 0),
     Count("errors (5) and cost (13): 3 robots (cos, sin: advance)", 66, 0, 0, 0, 0, 0),
 )
 """One ``paper`` formation-step of ``kernels.step``, stage by stage."""
