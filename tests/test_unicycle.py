@@ -21,6 +21,7 @@ from formation_env.model.unicycle import (
     sin_ratio,
     step_heading_row,
     step_row,
+    wrap_float,
     wrap_row,
 )
 
@@ -380,3 +381,22 @@ def test_clip_action_broadcasts_and_custom_limits():
 def test_invalid_limits_are_refused(values):
     with pytest.raises(ValueError, match="limits"):
         InputLimits(*values)
+
+
+def test_wrap_float_is_wrap_angle_to_the_bit():
+    rng = np.random.default_rng(5)
+    edges = [
+        -math.pi,
+        math.pi,
+        np.nextafter(-math.pi, -4.0),
+        np.nextafter(math.pi, 0.0),
+        0.0,
+        -0.0,
+        2.0 * math.pi,
+        -2.0 * math.pi,
+        1e-300,
+        -1e300,
+    ]
+    angles = np.concatenate([rng.normal(0.0, 30.0, 20_000), edges])
+    got = np.array([wrap_float(a) for a in angles.tolist()])
+    np.testing.assert_array_equal(got, wrap_angle(angles))

@@ -63,6 +63,17 @@ FLOOR_WRAP_SIZE = 256
 """From this many angles on, ``wrap_angle(..., out=)`` uses ``floor``, not ``mod``."""
 
 
+def wrap_float(angle: float) -> float:
+    """One Python float wrapped to ``[-pi, pi)``: ``wrap_angle``'s number, to the bit.
+
+    Python's float ``%`` is numpy's ``mod`` (``fmod``, then the divisor's
+    sign); for the few angles of one formation it costs a third of
+    ``wrap_angle``'s array calls (the auto-resets of a batched env draw
+    thousands of formations a step).
+    """
+    return min((angle + math.pi) % TWO_PI - math.pi, BELOW_PI)
+
+
 @dataclass(frozen=True)
 class InputLimits:
     """Velocity input limits, eq. (22) (the set U of eq. (17)).

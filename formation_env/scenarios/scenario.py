@@ -18,7 +18,12 @@ from typing import Any
 import numpy as np
 
 from ..config import MAX_EPISODE_STEPS, check_dt
-from ..model.unicycle import PAPER_LIMITS, FloatArray, InputLimits, wrap_angle
+from ..model.unicycle import (
+    PAPER_LIMITS,
+    FloatArray,
+    InputLimits,
+    wrap_float,
+)
 from ..sim.obstacles import as_polygons, robot_distances
 from ..sim.realism import MAX_NOISE_STD, RealismDraw
 from .path import LeaderPath
@@ -232,7 +237,7 @@ class Scenario:
         if pos_std > 0 or heading_std > 0:
             noise = rng.standard_normal(poses.shape) * (pos_std, pos_std, heading_std)
             poses = poses + noise
-        poses[:, 2] = wrap_angle(poses[:, 2])
+        poses[:, 2] = [wrap_float(a) for a in poses[:, 2].tolist()]
         return poses
 
 
