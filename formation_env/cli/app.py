@@ -21,6 +21,7 @@ from .export import add_export_parser, export_command
 from .optimum import add_optimum_parser, optimum_command
 from .run import add_run_parser, run_command
 from .scenario import add_scenario_parser, scenario_command
+from .standing import add_standing_parser, standing_command
 from .train import add_train_parser, train_command
 
 COMMANDS = {
@@ -28,6 +29,7 @@ COMMANDS = {
     "evaluate": evaluate_command,
     "train": train_command,
     "compare": compare_command,
+    "standing": standing_command,
     "optimum": optimum_command,
     "scenario": scenario_command,
     "export": export_command,
@@ -60,6 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_evaluate_parser(commands)
     add_train_parser(commands)
     add_compare_parser(commands)
+    add_standing_parser(commands)
     add_optimum_parser(commands)
     add_scenario_parser(commands)
     add_export_parser(commands)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 from pathlib import Path
@@ -20,6 +21,7 @@ from ..evaluation.comparison import (
     update_readme,
 )
 from ..extras import require
+from ..storage.files import atomic_write_text
 from ..storage.reading import shorten
 from .arguments import integer_type
 from .common import (
@@ -36,6 +38,10 @@ from .optimum import OPTIMUM_COMMAND
 
 COMPARE_COMMAND = "formation compare"
 """The command that marks ``formation compare``'s outputs."""
+
+COMMAND_FILE = "command.json"
+"""``{"command": ...}``: the command line that wrote a ``formation compare`` folder
+(``formation standing`` records it as the source of a standing)."""
 
 
 def add_compare_parser(commands: Any) -> None:
@@ -251,6 +257,12 @@ def compare_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -
             optimum=optimum,
             held_out_optimum=held_out,
             runs=runs,
+        )
+        result.files.append(
+            atomic_write_text(
+                stage / COMMAND_FILE,
+                json.dumps({"command": args.command_line}, indent=1) + "\n",
+            )
         )
     result.files[:] = [args.out / Path(p).relative_to(stage) for p in result.files]
     print(result.markdown)
