@@ -54,7 +54,8 @@ def add_compare_parser(commands: Any) -> None:
         "random seeds (disjoint from every training seed). Writes to --out: "
         "comparison.md (per follower and total: J, RMS and max position error, "
         "effort, saturated fraction; J ratios to rhlf), paper/POLICY/fig6-8, "
-        "j_distribution.png, paper_metrics and random_metrics (csv/json); with "
+        "j_distribution.png, paper_metrics and random_metrics (csv/json), "
+        "command.json (this command line, for formation standing); with "
         "--readme, replaces the comparison block of that README.",
     )
     add_trust_argument(cp)
