@@ -369,6 +369,7 @@ def test_bad_metrics_are_refused_and_nothing_is_written(tmp_path, damage, messag
         (["--metrics", "no/such/folder"], "is not a folder"),
         (["--agents", "nobody=x"], "--agents nobody=x: x is not a folder"),
         (["--agents", "=x"], "expected NAME=DIR"),
+        (["--agents", "rhlf=x"], "rhlf is a classical controller"),
         (["--agents", "ppo"], "no rows of 'ppo'"),
         (["--readme", "README.md"], "has no '<!-- standing:start -->'"),
     ],
@@ -401,3 +402,21 @@ def test_after_formation_compare_the_standing_names_its_command(tmp_path):
     j = {r["policy"]: r["J"] for r in paper if r["robot"] == "total"}
     assert record["against"]["rhlf"]["J_paper"]["agent"] == round(j["gain-schedule"], 6)
     assert "#### `gain-schedule`" in printed
+
+
+def test_an_agent_in_training_is_refused_by_the_command(tmp_path):
+    metrics = write_metrics(tmp_path / "m")
+    agent = tmp_path / "agent"
+    original = make_agent(agent)
+    with folder_lock(agent, "formation train"):
+        code, _, err = call(
+            ["standing", "--metrics", str(metrics), "--agents", f"L={agent}"]
+        )
+    assert code == 2
+    line = err.strip().splitlines()[-1]
+    assert line.startswith(f"formation standing: error: --agents L: {agent.resolve()}")
+    assert line.endswith(
+        "is in use by another command (formation train, pid "
+        f"{__import__('os').getpid()}); wait for it to end"
+    )
+    assert (agent / "train.json").read_text() == original

@@ -21,6 +21,7 @@ from typing import Any
 
 from ..evaluation.comparison import update_readme
 from ..evaluation.standing import (
+    CLASSICAL,
     PAPER_FILE,
     RANDOM_FILE,
     STANDING_KEY,
@@ -31,7 +32,7 @@ from ..evaluation.standing import (
     standing,
     write_standing,
 )
-from ..storage.output_folder import OutputRefused
+from ..storage.output_folder import DirectoryBusyError, OutputRefused
 from ..storage.reading import InputFileError, parse_json, read_bytes, read_text
 from .common import print_files
 from .compare import COMMAND_FILE, COMPARE_COMMAND, check_readme
@@ -105,6 +106,11 @@ def agent_folders(parser: argparse.ArgumentParser, specs: list[str]) -> dict[str
             parser.error(f"--agents: {error}")
         if name in folders:
             parser.error(f"--agents names {name!r} twice")
+        if name in CLASSICAL:
+            parser.error(
+                f"--agents {spec}: {name} is a classical controller, which the "
+                "learned agents are set against; name the agent otherwise"
+            )
         try:
             check_agent(folder)
         except MetricsError as error:
@@ -220,6 +226,9 @@ def standing_command(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     for name, folder in folders.items():
         try:
             written.append(write_standing(folder, {**records[name], "source": source}))
+        except DirectoryBusyError as error:  # a training run (or another) on it
+            busy = str(error).removeprefix("--out ").split("; wait")[0]
+            parser.error(f"--agents {name}: {busy}; wait for it to end")
         except (MetricsError, OutputRefused) as error:
             parser.error(f"--agents {name}: {error}")
         except OSError as error:
