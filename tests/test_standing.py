@@ -420,3 +420,35 @@ def test_an_agent_in_training_is_refused_by_the_command(tmp_path):
         f"{__import__('os').getpid()}); wait for it to end"
     )
     assert (agent / "train.json").read_text() == original
+
+
+# ------------------------------------------------- the shipped page and agents
+
+ROOT = Path(__file__).resolve().parent.parent
+RERUN = (
+    "formation standing --metrics docs/comparison --agents "
+    "ppo ppo-residual gain-schedule --readme docs/comparison.md"
+)
+
+
+def test_the_page_and_the_shipped_agents_hold_the_standing_of_the_metrics():
+    from formation_env.agents.kinds import KINDS
+    from formation_env.evaluation.standing import markdown_lines
+
+    metrics = ROOT / "docs" / "comparison"
+    paper, held_out = load_metrics(metrics)
+    records = standing(paper, held_out, list(KINDS))
+    page = (ROOT / "docs" / "comparison.md").read_text()
+    block = page.split("<!-- standing:start -->\n")[1].split("<!-- standing:end -->")[0]
+    body = block.split("\n\n", 1)[1]
+    assert body == "\n".join(markdown_lines(records)) + "\n", f"stale: run {RERUN}"
+    for kind in KINDS:
+        train = json.loads(
+            (ROOT / "agents" / "models" / kind / "train.json").read_text()
+        )
+        entry = dict(train.get("standing", {}))
+        source = entry.pop("source", {})
+        assert entry == records[kind], f"agents/models/{kind}: stale, run {RERUN}"
+        for name in ("paper_metrics.json", "random_metrics.json"):
+            digest = hashlib.sha256((metrics / name).read_bytes()).hexdigest()
+            assert source["sha256"][name] == digest, f"stale: run {RERUN}"
