@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 from pathlib import Path
@@ -20,6 +21,7 @@ from ..evaluation.comparison import (
     update_readme,
 )
 from ..extras import require
+from ..storage.files import atomic_write_text
 from ..storage.reading import shorten
 from .arguments import integer_type
 from .common import (
@@ -37,6 +39,10 @@ from .optimum import OPTIMUM_COMMAND
 COMPARE_COMMAND = "formation compare"
 """The command that marks ``formation compare``'s outputs."""
 
+COMMAND_FILE = "command.json"
+"""``{"command": ...}``: the command line that wrote a ``formation compare`` folder
+(``formation standing`` records it as the source of a standing)."""
+
 
 def add_compare_parser(commands: Any) -> None:
     """Add ``formation compare`` to the subcommands."""
@@ -48,7 +54,8 @@ def add_compare_parser(commands: Any) -> None:
         "random seeds (disjoint from every training seed). Writes to --out: "
         "comparison.md (per follower and total: J, RMS and max position error, "
         "effort, saturated fraction; J ratios to rhlf), paper/POLICY/fig6-8, "
-        "j_distribution.png, paper_metrics and random_metrics (csv/json); with "
+        "j_distribution.png, paper_metrics and random_metrics (csv/json), "
+        "command.json (this command line, for formation standing); with "
         "--readme, replaces the comparison block of that README.",
     )
     add_trust_argument(cp)
@@ -251,6 +258,12 @@ def compare_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -
             optimum=optimum,
             held_out_optimum=held_out,
             runs=runs,
+        )
+        result.files.append(
+            atomic_write_text(
+                stage / COMMAND_FILE,
+                json.dumps({"command": args.command_line}, indent=1) + "\n",
+            )
         )
     result.files[:] = [args.out / Path(p).relative_to(stage) for p in result.files]
     print(result.markdown)
