@@ -223,6 +223,13 @@ class BatchedFormationEnv(OptionsView):
         self._command = np.zeros((2, batch, n))  # (v, omega) components
         self._normalized_clipped = np.zeros((batch, self.n_agents), dtype=bool)
         self._no_info = np.zeros((0, 0, 0))
+        # step_single's outputs that it hands on as lists (so reused)
+        self._single_reward = np.zeros((batch, self.n_agents))
+        self._single_clipped = np.zeros((batch, self.n_agents), dtype=bool)
+        self._single_done = np.zeros(batch, dtype=bool)
+        self._single_robot_clipped = np.zeros((batch, n), dtype=bool)
+        self._single_reward_row = self._single_reward[0]
+        self._single_clipped_row = self._single_clipped[0]
         bound = config.observation_bound
         self._bound = np.inf if bound is None else bound
         limits = config.limits
@@ -236,6 +243,7 @@ class BatchedFormationEnv(OptionsView):
         )
         """The upper bounds of an agent's observation."""
         self._prefetch = self._prefetcher(prefetch)
+        self._single_fused = batch == 1 and self.sim.fused  # step_single's own path
 
     @property
     def max_cycles(self) -> int | None:
@@ -351,6 +359,86 @@ class BatchedFormationEnv(OptionsView):
                 f"formations {np.flatnonzero(waiting).tolist()} need reset() first"
             )
         return self._advance(actions, info, held)
+
+    def step_single(
+        self, actions: FloatArray, info: FloatArray
+    ) -> tuple[NDArray[np.float32], list[float], list[bool], bool, bool]:
+        """``step_finite`` of one formation, for ``FormationEnv``: ``(B, m, 2)`` in.
+
+        Returns formation 0's outputs: the ``(m, 5)`` float32 observations (a
+        new array), the rewards and the clipped flags (lists, one per agent),
+        and whether the episode was terminated and truncated. ``info``
+        ``(B, m, layout.INFO_SIZE)`` receives the info block, as with
+        ``step_finite``.
+
+        For ``B = 1`` with ``auto_reset`` off and no realism stage (the
+        simulator's step is fused, ``sim.fused``), the step is the one kernel
+        ``kernels.agent_step`` and nothing else: no ``BatchStep``, and only
+        the outputs that are handed on as arrays (the observations, the info
+        block and the state block) are new arrays. Otherwise it is
+        ``step_finite``.
+
+        Raises:
+            ValueError: a non-finite action (the state is then unchanged).
+            RuntimeError: the episode has ended (call ``reset``).
+        """
+        sim = self.sim
+        if not self._single_fused or self.auto_reset or self._prefetch is not None:
+            out = self.step_finite(actions, info)
+            return (
+                out.observation[0],
+                out.reward[0].tolist(),
+                out.clipped[0].tolist(),
+                bool(out.terminated[0]),
+                bool(out.truncated[0]),
+            )
+        if self._waiting:
+            raise RuntimeError("formations [0] need reset() first")
+        current, params, leader, with_formation, store, graph, clock = (
+            sim.step_arguments()
+        )
+        state = np.empty(current.shape)
+        obs = np.empty((1, self.n_agents, OBS_SIZE), dtype=np.float32)
+        action_map = self.action_map
+        bad, ended = kernels.agent_step(
+            actions,
+            self.agent_rows,
+            action_map.normalized,
+            action_map.centre,
+            action_map.half_range,
+            self._command,
+            self._normalized_clipped,  # written in place (nothing if bad)
+            current,
+            params,
+            leader,
+            with_formation,
+            store,
+            graph,
+            clock,
+            state,
+            self._single_robot_clipped,
+            self._bound,
+            self.step_count,
+            self.episode_steps,
+            obs,
+            self._single_reward,
+            self._single_clipped,
+            self._single_done,
+            info,
+        )
+        if bad >= 0:
+            self._not_finite(actions, bad)
+        sim.take_state(state)
+        if ended:
+            self._needs_reset[0] = True
+            self._waiting = True
+        return (
+            obs[0],
+            self._single_reward_row.tolist(),
+            self._single_clipped_row.tolist(),
+            False,
+            bool(ended),
+        )
 
     def _advance(
         self,

@@ -15,7 +15,7 @@ from .raster import formation_frame
 from .render import RENDER_MODES, check_render_mode, require_matplotlib
 from .scenarios.builtin import get_scenario
 from .scenarios.scenario import Scenario
-from .sim.layout import INFO_SIZE, OBS_OMEGA_R, OBS_V_R, info_block, info_dict
+from .sim.layout import INFO_SIZE, OBS_OMEGA_R, OBS_V_R, AgentInfos, info_block
 from .sim.simulator import FormationSimulator
 
 ENV_OPTIONS = ENV_OPTION_NAMES
@@ -201,10 +201,13 @@ class FormationEnv(OptionsView, ParallelEnv):
         self.state_space = gymnasium.spaces.Box(
             -np.inf, np.inf, shape=(8 * n,), dtype=np.float32
         )
-        self._clipped = np.zeros(len(self.possible_agents), dtype=bool)
+        m = len(self.possible_agents)
+        self._info_shape = (1, m, INFO_SIZE)
+        self._agent_infos = AgentInfos(m)
+        self._action_block = np.zeros((1, m, 2))  # the actions as the kernel takes them
+        self._action_rows = self._action_block[0]
         self._history: list[FloatArray] = []
         self._renderer: Any = None
-        self._step_count = 0
 
     @property
     def config(self) -> EnvConfig:
@@ -271,14 +274,12 @@ class FormationEnv(OptionsView, ParallelEnv):
         if self.render_mode == "human":
             require_matplotlib()  # before the episode starts
         first = self.batch.reset(seed=seed)[0]
-        self._step_count = 0
         self.agents = list(self.possible_agents)
-        self._clipped = np.zeros(len(self.agents), dtype=bool)
         sim = self.batch.sim
         self._history = [sim.poses[0].copy()] if self.render_mode else []
         info = info_block(sim.state[:, 0, self._sel])
         observations = dict(zip(self.agents, first, strict=True))
-        return observations, self._infos(sim, info, None)
+        return observations, self._infos(sim, info, [False] * len(self.agents), False)
 
     def step(
         self, actions: dict[str, Any]
@@ -290,28 +291,26 @@ class FormationEnv(OptionsView, ParallelEnv):
         dict[str, dict[str, Any]],
     ]:
         """Apply every live agent's action for one control period ``dt``."""
-        if not self.agents:
+        agents = self.agents
+        if not agents:
             raise RuntimeError("the episode is over (or not started): call reset()")
-        info = np.empty((1, len(self.agents), INFO_SIZE))
+        info = np.empty(self._info_shape)  # new: the infos' arrays are its views
         try:
-            out = self.batch.step_finite(self._actions(actions)[None], info)
+            observation, reward, clipped, ended, truncated = self.batch.step_single(
+                self._actions(actions), info
+            )
         except ValueError:  # a non-finite action: name the agent as the env does
             self._checked_actions(actions)
             raise
-        self._step_count += 1
-        self._clipped = out.clipped[0]
         sim = self.batch.sim
         if self.render_mode:
             self._history.append(sim.poses[0].copy())
-        agents = self.agents
-        rewards = dict(zip(agents, out.reward[0].tolist(), strict=True))
-        ended = bool(out.terminated[0])
-        done = ended or bool(out.truncated[0])
-        observations = dict(zip(agents, out.observation[0], strict=True))
-        infos = self._infos(sim, info[0], out)
+        observations = dict(zip(agents, observation, strict=True))
+        rewards = dict(zip(agents, reward, strict=True))
+        infos = self._infos(sim, info[0], clipped, True)
         terminations = dict.fromkeys(agents, ended)
-        truncations = dict.fromkeys(agents, done and not ended)
-        if done:
+        truncations = dict.fromkeys(agents, truncated)
+        if ended or truncated:
             self.agents = []
         if self.render_mode == "human":
             self.render()
@@ -396,25 +395,28 @@ class FormationEnv(OptionsView, ParallelEnv):
         return sim
 
     def _actions(self, actions: dict[str, Any]) -> FloatArray:
-        """The live agents' actions as ``(m, 2)`` float64 (finite: checked later).
+        """The live agents' actions as ``(1, m, 2)`` float64 (finite: checked later).
 
-        The common case (numpy arrays of numbers) in one numpy call;
-        anything else takes the checked path, which names the agent and the
-        value.
+        The common case (numpy arrays of two numbers) is copied into the
+        env's own block (the kernel only reads it, so it is the same block
+        every step); anything else takes the checked path, which names the
+        agent and the value.
         """
         agents = self.agents
         if type(actions) is dict and len(actions) == len(agents):
-            rows = []
-            for agent in agents:
+            rows = self._action_rows
+            for i, agent in enumerate(agents):
                 row = actions.get(agent)
                 # numpy arrays of numbers (not lists: [True, False] would pass as 1, 0)
-                if type(row) is not np.ndarray or row.dtype.kind not in "iuf":
-                    return self._checked_actions(actions)
-                rows.append(row)
-            value = np.array(rows, dtype=np.float64)
-            if value.shape == (len(agents), 2):
-                return value
-        return self._checked_actions(actions)
+                if (
+                    type(row) is not np.ndarray
+                    or row.dtype.kind not in "iuf"
+                    or row.shape != (2,)
+                ):
+                    return self._checked_actions(actions)[None]
+                rows[i] = row
+            return self._action_block
+        return self._checked_actions(actions)[None]
 
     def _checked_actions(self, actions: Any) -> FloatArray:
         """``(m, 2)`` actions of the live agents, or a ``ValueError`` naming one."""
@@ -465,27 +467,29 @@ class FormationEnv(OptionsView, ParallelEnv):
         return value
 
     def _infos(
-        self, sim: FormationSimulator, info: FloatArray, out: Any
+        self,
+        sim: FormationSimulator,
+        info: FloatArray,
+        clipped: list[bool],
+        stepped: bool,
     ) -> dict[str, dict[str, Any]]:
         """Every agent's info, from its row of the info block ``(m, INFO_SIZE)``.
 
         The entries ``layout.INFO_FIELDS`` (arrays: views of ``info``, a
-        fresh block per step), ``clipped`` and the ``extra_info_keys``.
+        fresh block per step), ``clipped`` and the ``extra_info_keys``
+        (``stepped``: of a step, not a reset).
         """
-        clipped = self._clipped.tolist()
-        extra = self._extra_infos(sim, out) if self._extra_keys else {}
-        infos = {}
-        for i, (agent, row, flag) in enumerate(
-            zip(self.agents, info, clipped, strict=True)
-        ):
-            entry = info_dict(row)
-            entry["clipped"] = flag
-            for key, values in extra.items():
-                entry[key] = values[i]
-            infos[agent] = entry
+        infos = self._agent_infos(info, self.agents, clipped)
+        if self._extra_keys:
+            extra = self._extra_infos(sim, stepped)
+            for i, entry in enumerate(infos.values()):
+                for key, column in extra.items():
+                    entry[key] = column[i]
         return infos
 
-    def _extra_infos(self, sim: FormationSimulator, out: Any) -> dict[str, list[Any]]:
+    def _extra_infos(
+        self, sim: FormationSimulator, stepped: bool
+    ) -> dict[str, list[Any]]:
         """The realism entries of the infos (distances, contacts, avoidance)."""
         sel = self._sel
         extra: dict[str, list[Any]] = {}
@@ -500,7 +504,7 @@ class FormationEnv(OptionsView, ParallelEnv):
             avoiding = sim.avoiding
             extra["avoiding"] = (
                 [False] * len(self.agents)
-                if avoiding is None or out is None
+                if avoiding is None or not stepped
                 else avoiding[0, sel].tolist()
             )
         return extra

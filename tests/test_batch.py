@@ -7,6 +7,7 @@ import pytest
 
 import formation_env
 from formation_env.batch import BatchedFormationEnv
+from formation_env.sim import layout
 
 CASES = [
     pytest.param("paper", {}, {}, id="paper"),
@@ -159,6 +160,67 @@ def test_without_auto_reset_ended_formations_wait():
         batch.step(np.zeros((2, 2, 2)))
     batch.reset(slots=[0, 1])
     batch.step(np.zeros((2, 2, 2)))
+
+
+@pytest.mark.parametrize(("scenario", "scenario_options", "env_options"), CASES)
+def test_the_single_step_is_step_finite(scenario, scenario_options, env_options):
+    # step_single (FormationEnv's step: one kernel, reused output buffers)
+    # gives step_finite's outputs, to the episode's end and into the next.
+    def make():
+        return BatchedFormationEnv(
+            1,
+            scenario,
+            scenario_options,
+            auto_reset=False,
+            with_formation=True,
+            **env_options,
+        )
+
+    fast, slow = make(), make()
+    normalized = bool(env_options.get("normalize_actions"))
+    rng = np.random.default_rng(3)
+    m = fast.n_agents
+    kept = []
+    for episode in range(2):
+        fast.reset(seed=episode)
+        slow.reset(seed=episode)
+        for _ in range(fast.episode_steps[0]):
+            actions = random_actions(rng, (1, m, 2), normalized)
+            info_fast = np.empty((1, m, layout.INFO_SIZE))
+            info_slow = np.empty((1, m, layout.INFO_SIZE))
+            observation, reward, clipped, terminated, truncated = fast.step_single(
+                actions.copy(), info_fast
+            )
+            out = slow.step_finite(actions.copy(), info_slow)
+            np.testing.assert_array_equal(observation, out.observation[0])
+            assert observation.dtype == np.float32
+            assert reward == out.reward[0].tolist()
+            assert clipped == out.clipped[0].tolist()
+            assert (terminated, truncated) == (
+                bool(out.terminated[0]),
+                bool(out.truncated[0]),
+            )
+            np.testing.assert_array_equal(info_fast, info_slow)
+            np.testing.assert_array_equal(fast.sim.state, slow.sim.state)
+            kept.append((observation, observation.copy()))
+        assert truncated
+        with pytest.raises(RuntimeError, match="reset"):
+            fast.step_single(actions, info_fast)
+    # Every step's observations are a new array: no later step wrote into them.
+    for observation, copied in kept:
+        np.testing.assert_array_equal(observation, copied)
+
+
+def test_the_single_step_names_a_non_finite_action_and_keeps_the_state():
+    env = BatchedFormationEnv(1, "paper", auto_reset=False, with_formation=True)
+    env.reset(seed=0)
+    before = env.sim.state.copy(), env.step_count.copy()
+    actions = np.zeros((1, 2, 2))
+    actions[0, 1, 0] = np.nan
+    with pytest.raises(ValueError, match="agent robot_3 must be finite"):
+        env.step_single(actions, np.empty((1, 2, layout.INFO_SIZE)))
+    np.testing.assert_array_equal(env.sim.state, before[0])
+    np.testing.assert_array_equal(env.step_count, before[1])
 
 
 def test_restart_starts_the_next_episode_instead_of_stepping():

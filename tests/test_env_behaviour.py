@@ -275,6 +275,31 @@ def test_infos_keep_their_keys_shapes_and_types():
         assert env.agents == []
 
 
+@pytest.mark.parametrize(
+    ("scenario", "options"),
+    [("paper", {}), ("random", {"safety_radius": 0.1, "avoidance": True})],
+)
+def test_what_a_step_returns_is_never_written_by_a_later_one(scenario, options):
+    # A user may keep the dicts and arrays of any step (a replay buffer): the
+    # env builds new ones every step and never writes into those it returned.
+    env = formation_env.parallel_env(scenario, max_cycles=30, **options)
+    rng = np.random.default_rng(2)
+    kept = [env.reset(seed=2)]
+    while env.agents:
+        actions = random_actions(env, rng)
+        given = copy.deepcopy(actions)
+        kept.append(env.step(actions))
+        assert_same(actions, given)  # the actions are only read
+    copies = copy.deepcopy(kept)
+    for _ in range(2):  # another episode and its steps
+        env.reset(seed=3)
+        while env.agents:
+            env.step(random_actions(env, rng))
+    for outputs, copied in zip(kept, copies, strict=True):
+        for x, y in zip(outputs, copied, strict=True):
+            assert_same(x, y)
+
+
 def test_episode_ends_by_truncation_at_the_scenario_end():
     env = formation_env.parallel_env("paper", leader="ideal")
     env.reset(seed=0)

@@ -133,6 +133,31 @@ def test_the_info_dict_built_from_the_layout_has_the_documented_keys_and_shapes(
                 assert type(value) is (bool if key == "clipped" else float), key
 
 
+def test_the_env_info_builder_is_info_dict_and_clipped():
+    # AgentInfos spells out the keys of INFO_FIELDS for speed: it must build
+    # what the generic info_dict builds, in its order, then `clipped`; on a
+    # contiguous block (a step's) and on a strided one (a reset's).
+    rng = np.random.default_rng(0)
+    state = rng.normal(size=(layout.STATE_SIZE, 1, 4))
+    step_block = rng.normal(size=(3, layout.INFO_SIZE))
+    for block in (step_block, layout.info_block(state[:, 0, 1:])):
+        agents = ["robot_2", "robot_3", "robot_4"]
+        flags = [True, False, True]
+        infos = layout.AgentInfos(3)(block, agents, flags)
+        assert list(infos) == agents
+        for row, agent, flag in zip(block, agents, flags, strict=True):
+            expected = {**layout.info_dict(row), "clipped": flag}
+            info = infos[agent]
+            assert list(info) == list(expected) == [*layout.INFO_KEYS, "clipped"]
+            for key, value in expected.items():
+                assert type(info[key]) is type(value), key
+                np.testing.assert_array_equal(info[key], value)
+                if isinstance(value, np.ndarray):
+                    assert np.shares_memory(info[key], block), key  # views
+    with pytest.raises(ValueError):
+        layout.AgentInfos(2)(rng.normal(size=(3, layout.INFO_SIZE)), agents, flags)
+
+
 def test_the_vector_infos_are_the_layout_as_arrays():
     env = FollowerVectorEnv(3, "paper")
     _, infos = env.reset(seed=0)

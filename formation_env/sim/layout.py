@@ -25,6 +25,7 @@ when they compile; their on-disk cache is keyed on this file too
 
 from __future__ import annotations
 
+from operator import itemgetter
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -230,6 +231,51 @@ def info_dict(row: FloatArray) -> dict[str, Any]:
         key: values[columns] if scalar else row[columns]
         for key, columns, scalar in _INFO_ENTRIES
     }
+
+
+_ARRAY_COLUMNS = tuple(c for _, c, scalar in _INFO_ENTRIES if not scalar)
+"""The columns of the array entries, in order."""
+_SCALAR_COLUMN = {key: c for key, c, scalar in _INFO_ENTRIES if scalar}
+_V_R, _OMEGA_R, _COST = (_SCALAR_COLUMN[key] for key in ("v_r", "omega_r", "cost"))
+
+
+class AgentInfos:
+    """The info dicts of ``m`` agents from their info block ``(m, INFO_SIZE)``.
+
+    What ``FormationEnv`` returns at every step: per agent, the entries
+    ``INFO_KEYS`` (as ``info_dict``: views of the block and Python floats),
+    then ``clipped``. Built for speed (the env builds ``m`` of them a step):
+    one call makes the views of an agent's row, one ``tolist`` the floats of
+    every row, and a dict display with the keys spelled out builds each
+    dict (``tests/test_layout.py`` holds it to ``info_dict``).
+    """
+
+    def __init__(self, m: int) -> None:
+        self._views = [
+            itemgetter(*((a, columns) for columns in _ARRAY_COLUMNS)) for a in range(m)
+        ]
+
+    def __call__(
+        self, block: FloatArray, agents: list[str], clipped: list[bool]
+    ) -> dict[str, dict[str, Any]]:
+        """``{agent: info}`` of the rows of ``block`` (``clipped``: each agent's flag)."""
+        infos = {}
+        for agent, views, values, flag in zip(
+            agents, self._views, block.tolist(), clipped, strict=True
+        ):
+            desired, reference, formation, formation_desired, applied = views(block)
+            infos[agent] = {
+                "desired_pose": desired,
+                "reference_pose": reference,
+                "v_r": values[_V_R],
+                "omega_r": values[_OMEGA_R],
+                "formation": formation,
+                "formation_desired": formation_desired,
+                "cost": values[_COST],
+                "action_applied": applied,
+                "clipped": flag,
+            }
+        return infos
 
 
 def info_arrays(rows: FloatArray) -> dict[str, NDArray[np.float64]]:
