@@ -258,7 +258,7 @@ class AgentInfos:
     def __call__(
         self, block: FloatArray, agents: list[str], clipped: list[bool]
     ) -> dict[str, dict[str, Any]]:
-        """``{agent: info}`` of the rows of ``block`` (``clipped``: each agent's flag)."""
+        """``{agent: info}`` of the rows of ``block``, ``clipped`` one flag each."""
         infos = {}
         for agent, views, values, flag in zip(
             agents, self._views, block.tolist(), clipped, strict=True
