@@ -228,8 +228,6 @@ class BatchedFormationEnv(OptionsView):
         self._single_clipped = np.zeros((batch, self.n_agents), dtype=bool)
         self._single_done = np.zeros(batch, dtype=bool)
         self._single_robot_clipped = np.zeros((batch, n), dtype=bool)
-        self._single_reward_row = self._single_reward[0]
-        self._single_clipped_row = self._single_clipped[0]
         bound = config.observation_bound
         self._bound = np.inf if bound is None else bound
         limits = config.limits
@@ -434,8 +432,8 @@ class BatchedFormationEnv(OptionsView):
             self._waiting = True
         return (
             obs[0],
-            self._single_reward_row.tolist(),
-            self._single_clipped_row.tolist(),
+            self._single_reward.tolist()[0],
+            self._single_clipped.tolist()[0],
             False,
             bool(ended),
         )

@@ -205,7 +205,6 @@ class FormationEnv(OptionsView, ParallelEnv):
         self._info_shape = (1, m, INFO_SIZE)
         self._agent_infos = AgentInfos(m)
         self._action_block = np.zeros((1, m, 2))  # the actions as the kernel takes them
-        self._action_rows = self._action_block[0]
         self._history: list[FloatArray] = []
         self._renderer: Any = None
 
@@ -279,7 +278,7 @@ class FormationEnv(OptionsView, ParallelEnv):
         self._history = [sim.poses[0].copy()] if self.render_mode else []
         info = info_block(sim.state[:, 0, self._sel])
         observations = dict(zip(self.agents, first, strict=True))
-        return observations, self._infos(sim, info, [False] * len(self.agents), False)
+        return observations, self._infos(info, [False] * len(self.agents), False)
 
     def step(
         self, actions: dict[str, Any]
@@ -302,12 +301,13 @@ class FormationEnv(OptionsView, ParallelEnv):
         except ValueError:  # a non-finite action: name the agent as the env does
             self._checked_actions(actions)
             raise
-        sim = self.batch.sim
         if self.render_mode:
-            self._history.append(sim.poses[0].copy())
-        observations = dict(zip(agents, observation, strict=True))
+            self._history.append(self.batch.sim.poses[0].copy())
+        # agents first: zip stops at their end without asking the array for
+        # another row (which strict=True would, at the cost of an IndexError)
+        observations = dict(zip(agents, observation, strict=False))
         rewards = dict(zip(agents, reward, strict=True))
-        infos = self._infos(sim, info[0], clipped, True)
+        infos = self._infos(info[0], clipped, True)
         terminations = dict.fromkeys(agents, ended)
         truncations = dict.fromkeys(agents, truncated)
         if ended or truncated:
@@ -404,7 +404,7 @@ class FormationEnv(OptionsView, ParallelEnv):
         """
         agents = self.agents
         if type(actions) is dict and len(actions) == len(agents):
-            rows = self._action_rows
+            block = self._action_block  # (no view of it kept: copies would split)
             for i, agent in enumerate(agents):
                 row = actions.get(agent)
                 # numpy arrays of numbers (not lists: [True, False] would pass as 1, 0)
@@ -414,8 +414,8 @@ class FormationEnv(OptionsView, ParallelEnv):
                     or row.shape != (2,)
                 ):
                     return self._checked_actions(actions)[None]
-                rows[i] = row
-            return self._action_block
+                block[0, i] = row
+            return block
         return self._checked_actions(actions)[None]
 
     def _checked_actions(self, actions: Any) -> FloatArray:
@@ -467,11 +467,7 @@ class FormationEnv(OptionsView, ParallelEnv):
         return value
 
     def _infos(
-        self,
-        sim: FormationSimulator,
-        info: FloatArray,
-        clipped: list[bool],
-        stepped: bool,
+        self, info: FloatArray, clipped: list[bool], stepped: bool
     ) -> dict[str, dict[str, Any]]:
         """Every agent's info, from its row of the info block ``(m, INFO_SIZE)``.
 
@@ -481,7 +477,7 @@ class FormationEnv(OptionsView, ParallelEnv):
         """
         infos = self._agent_infos(info, self.agents, clipped)
         if self._extra_keys:
-            extra = self._extra_infos(sim, stepped)
+            extra = self._extra_infos(self.batch.sim, stepped)
             for i, entry in enumerate(infos.values()):
                 for key, column in extra.items():
                     entry[key] = column[i]

@@ -50,3 +50,33 @@ def test_batched_formations_made_unseeded_differ():
     batch.reset()
     poses = batch.poses
     assert not np.array_equal(poses[0], poses[1])
+
+
+def test_a_copy_made_mid_episode_steps_as_the_original():
+    # The env keeps its own blocks (the actions it hands the kernel, the
+    # outputs it hands on as lists): a copy must step with its own, as the
+    # original does (a view kept of one would be a separate array in a copy).
+    env = formation_env.parallel_env("random", max_cycles=40)
+    env.reset(seed=1)
+    rng = np.random.default_rng(0)
+
+    def actions(agents):
+        return {a: rng.uniform(-0.6, 0.6, 2).astype(np.float32) for a in agents}
+
+    for _ in range(5):
+        env.step(actions(env.agents))
+    copies = [copy.deepcopy(env), pickle.loads(pickle.dumps(env))]
+    while env.agents:
+        given = actions(env.agents)
+        expected = env.step(given)
+        for twin in copies:
+            got = twin.step({a: v.copy() for a, v in given.items()})
+            for x, y in zip(expected, got, strict=True):
+                assert x.keys() == y.keys()
+                for agent in x:
+                    if isinstance(x[agent], dict):
+                        for key in x[agent]:
+                            np.testing.assert_array_equal(x[agent][key], y[agent][key])
+                    else:
+                        np.testing.assert_array_equal(x[agent], y[agent])
+    assert all(not twin.agents for twin in copies)
