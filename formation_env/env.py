@@ -278,7 +278,10 @@ class FormationEnv(OptionsView, ParallelEnv):
         self._history = [sim.poses[0].copy()] if self.render_mode else []
         info = info_block(sim.state[:, 0, self._sel])
         observations = dict(zip(self.agents, first, strict=True))
-        return observations, self._infos(info, [False] * len(self.agents), False)
+        infos = self._agent_infos(info, self.agents, [False] * len(self.agents))
+        if self._extra_keys:
+            self._put_extra_infos(infos, False)
+        return observations, infos
 
     def step(
         self, actions: dict[str, Any]
@@ -307,7 +310,10 @@ class FormationEnv(OptionsView, ParallelEnv):
         # another row (which strict=True would, at the cost of an IndexError)
         observations = dict(zip(agents, observation, strict=False))
         rewards = dict(zip(agents, reward, strict=True))
-        infos = self._infos(info[0], clipped, True)
+        # the entries layout.INFO_FIELDS (views of `info`), then `clipped`
+        infos = self._agent_infos(info[0], agents, clipped)
+        if self._extra_keys:
+            self._put_extra_infos(infos, True)
         terminations = dict.fromkeys(agents, ended)
         truncations = dict.fromkeys(agents, truncated)
         if ended or truncated:
@@ -466,22 +472,14 @@ class FormationEnv(OptionsView, ParallelEnv):
             raise ValueError(f"action of {agent} must be finite, got {value}")
         return value
 
-    def _infos(
-        self, info: FloatArray, clipped: list[bool], stepped: bool
-    ) -> dict[str, dict[str, Any]]:
-        """Every agent's info, from its row of the info block ``(m, INFO_SIZE)``.
-
-        The entries ``layout.INFO_FIELDS`` (arrays: views of ``info``, a
-        fresh block per step), ``clipped`` and the ``extra_info_keys``
-        (``stepped``: of a step, not a reset).
-        """
-        infos = self._agent_infos(info, self.agents, clipped)
-        if self._extra_keys:
-            extra = self._extra_infos(self.batch.sim, stepped)
-            for i, entry in enumerate(infos.values()):
-                for key, column in extra.items():
-                    entry[key] = column[i]
-        return infos
+    def _put_extra_infos(
+        self, infos: dict[str, dict[str, Any]], stepped: bool
+    ) -> None:
+        """Add the ``extra_info_keys`` to each agent's info (``stepped``: of a step)."""
+        extra = self._extra_infos(self.batch.sim, stepped)
+        for i, entry in enumerate(infos.values()):
+            for key, column in extra.items():
+                entry[key] = column[i]
 
     def _extra_infos(
         self, sim: FormationSimulator, stepped: bool
