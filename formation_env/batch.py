@@ -223,11 +223,11 @@ class BatchedFormationEnv(OptionsView):
         self._command = np.zeros((2, batch, n))  # (v, omega) components
         self._normalized_clipped = np.zeros((batch, self.n_agents), dtype=bool)
         self._no_info = np.zeros((0, 0, 0))
-        # step_single's outputs that it hands on as lists (so reused)
-        self._single_reward = np.zeros((batch, self.n_agents))
-        self._single_clipped = np.zeros((batch, self.n_agents), dtype=bool)
-        self._single_done = np.zeros(batch, dtype=bool)
-        self._single_robot_clipped = np.zeros((batch, n), dtype=bool)
+        # step_single's outputs that it hands on as lists (so reused), B = 1
+        self._single_reward = np.zeros((1, self.n_agents))
+        self._single_clipped = np.zeros((1, self.n_agents), dtype=bool)
+        self._single_done = np.zeros(1, dtype=bool)
+        self._single_robot_clipped = np.zeros((1, n), dtype=bool)
         bound = config.observation_bound
         self._bound = np.inf if bound is None else bound
         limits = config.limits
@@ -361,27 +361,32 @@ class BatchedFormationEnv(OptionsView):
     def step_single(
         self, actions: FloatArray, info: FloatArray
     ) -> tuple[NDArray[np.float32], list[float], list[bool], bool, bool]:
-        """``step_finite`` of one formation, for ``FormationEnv``: ``(B, m, 2)`` in.
+        """``step_finite`` of an env of one formation (``B = 1``), for ``FormationEnv``.
 
-        Returns formation 0's outputs: the ``(m, 5)`` float32 observations (a
-        new array), the rewards and the clipped flags (lists, one per agent),
-        and whether the episode was terminated and truncated. ``info``
-        ``(B, m, layout.INFO_SIZE)`` receives the info block, as with
-        ``step_finite``.
+        Takes float64 actions ``(1, m, 2)`` (the shape unchecked, as
+        ``step_finite``); ``info`` ``(1, m, layout.INFO_SIZE)`` receives the
+        info block. Returns the ``(m, 5)`` float32 observations (a new
+        array), the rewards and the clipped flags (lists, one per agent), and
+        whether the episode was terminated and whether it was truncated.
 
-        For ``B = 1`` with ``auto_reset`` off and no realism stage (the
-        simulator's step is fused, ``sim.fused``), the step is the one kernel
-        ``kernels.agent_step`` and nothing else: no ``BatchStep``, and only
-        the outputs that are handed on as arrays (the observations, the info
-        block and the state block) are new arrays. Otherwise it is
-        ``step_finite``.
+        With ``auto_reset`` off and no realism stage (the simulator's step is
+        fused, ``sim.fused``) the step is the one kernel ``kernels.agent_step``
+        and nothing else: no ``BatchStep``, and only the outputs that are
+        handed on as arrays (the observations, the info block and the state
+        block) are new arrays. Otherwise it is ``step_finite``.
 
         Raises:
-            ValueError: a non-finite action (the state is then unchanged).
+            ValueError: a non-finite action (the state is then unchanged), or
+                an env of more than one formation.
             RuntimeError: the episode has ended (call ``reset``).
         """
         sim = self.sim
         if not self._single_fused or self.auto_reset or self._prefetch is not None:
+            if self.num_formations != 1:
+                raise ValueError(
+                    "step_single steps an env of one formation; this one has "
+                    f"{self.num_formations}: use step or step_finite"
+                )
             out = self.step_finite(actions, info)
             return (
                 out.observation[0],

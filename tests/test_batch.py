@@ -221,6 +221,10 @@ def test_the_single_step_names_a_non_finite_action_and_keeps_the_state():
         env.step_single(actions, np.empty((1, 2, layout.INFO_SIZE)))
     np.testing.assert_array_equal(env.sim.state, before[0])
     np.testing.assert_array_equal(env.step_count, before[1])
+    two = BatchedFormationEnv(2, "paper", auto_reset=False)
+    two.reset(seed=0)
+    with pytest.raises(ValueError, match="one formation; this one has 2"):
+        two.step_single(np.zeros((2, 2, 2)), np.empty((2, 2, layout.INFO_SIZE)))
 
 
 def test_restart_starts_the_next_episode_instead_of_stepping():
