@@ -1,0 +1,254 @@
+"""``formation standing``: where each learned agent leads, from compare's metrics.
+
+Reads ``formation compare``'s ``paper_metrics.json`` and
+``random_metrics.json`` (``--metrics DIR``, its ``--out``), derives every
+learned policy's standing against the classical controllers
+(``formation_env.evaluation.standing``), prints it as markdown and, on
+request, writes it into the ``train.json`` of each agent (``--agents``) and
+between the ``standing`` markers of a page (``--readme``). It runs no
+episode: re-run it after every ``formation compare``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import re
+import shlex
+import subprocess
+from pathlib import Path
+from typing import Any
+
+from ..evaluation.comparison import update_readme
+from ..evaluation.standing import (
+    CLASSICAL,
+    PAPER_FILE,
+    RANDOM_FILE,
+    STANDING_KEY,
+    MetricsError,
+    check_agent,
+    load_metrics,
+    markdown_lines,
+    standing,
+    write_standing,
+)
+from ..storage.output_folder import DirectoryBusyError, OutputRefused
+from ..storage.reading import InputFileError, parse_json, read_bytes, read_text
+from .common import print_files
+from .compare import COMMAND_FILE, COMPARE_COMMAND, check_readme
+
+STANDING_BLOCK = "standing"
+"""The block of a page that ``--readme`` replaces unless ``--readme-block``."""
+
+
+def add_standing_parser(commands: Any) -> None:
+    """Add ``formation standing`` to the subcommands."""
+    sp = commands.add_parser(
+        "standing",
+        help="where each learned agent leads the classical controllers and where "
+        "it does not, from formation compare's metrics: into train.json and a page",
+        description="From formation compare's paper_metrics.json and "
+        "random_metrics.json (--metrics, its --out): for each learned policy "
+        "against each classical controller (rhlf, rhlf-rh, kanayama, nmpc, those "
+        "the metrics have), J on paper, the median per-seed J / J_c over the "
+        "held-out seeds with the seeds where it is below 1, the RMS position "
+        "error after 20 s and the control effort; it leads when its J on paper "
+        "is lower and that median below 1. Prints markdown; --agents writes the "
+        f"'{STANDING_KEY}' key of each agent's train.json (nothing else in it), "
+        "--readme the block between the standing markers of a page. Runs no "
+        "episode.",
+    )
+    sp.add_argument(
+        "--metrics",
+        type=Path,
+        default=Path("runs/compare"),
+        metavar="DIR",
+        help="the --out of formation compare (default runs/compare)",
+    )
+    sp.add_argument(
+        "--agents",
+        nargs="+",
+        default=[],
+        metavar="AGENT",
+        help="trained agents whose train.json gets the standing: a shipped name "
+        "(ppo), or NAME=DIR with NAME the policy as the metrics name it; each "
+        "folder must be one formation train wrote, not in use. Without it the "
+        "shipped kinds in the metrics are reported and no train.json is written",
+    )
+    sp.add_argument(
+        "--readme",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="replace the block between the standing markers of FILE "
+        "(<!-- standing:start --> ... <!-- standing:end -->)",
+    )
+    sp.add_argument(
+        "--readme-block",
+        default=STANDING_BLOCK,
+        metavar="NAME",
+        help=f"with --readme: the block NAME instead (default {STANDING_BLOCK})",
+    )
+
+
+def agent_folders(parser: argparse.ArgumentParser, specs: list[str]) -> dict[str, Path]:
+    """``--agents``: the metrics' name of each agent to its folder, checked."""
+    from ..agents.policy import resolve_model_dir
+
+    folders: dict[str, Path] = {}
+    for spec in specs:
+        name, sep, path = spec.partition("=")
+        if sep and not (name and path):
+            parser.error(f"--agents {spec!r}: expected NAME=DIR or a shipped name")
+        try:
+            folder = Path(path) if sep else resolve_model_dir(spec)
+        except FileNotFoundError as error:
+            parser.error(f"--agents: {error}")
+        if name in folders:
+            parser.error(f"--agents names {name!r} twice")
+        if name in CLASSICAL:
+            parser.error(
+                f"--agents {spec}: {name} is a classical controller, which the "
+                "learned agents are set against; name the agent otherwise"
+            )
+        try:
+            check_agent(folder)
+        except MetricsError as error:
+            parser.error(f"--agents {spec}: {error}")
+        folders[name] = folder
+    return folders
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(read_bytes(path, "metrics file", 1 << 28)).hexdigest()
+
+
+def compare_command_of(metrics: Path, readme: Path | None) -> str | None:
+    """The ``formation compare`` command that wrote ``metrics``, where it is said.
+
+    ``METRICS/command.json`` (which ``formation compare`` writes), else the
+    ``Generated by`` line of a block of ``readme`` whose command has
+    ``--out METRICS``; None if neither says.
+    """
+    try:
+        recorded = parse_json(read_text(metrics / COMMAND_FILE, COMMAND_FILE), "")
+        if isinstance(recorded, dict) and isinstance(recorded.get("command"), str):
+            return str(recorded["command"])
+    except (OSError, InputFileError):
+        pass
+    if readme is None:
+        return None
+    try:
+        text = readme.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        return None
+    target = metrics.resolve()
+    for command in re.findall(rf"Generated by `({COMPARE_COMMAND} [^`]*)`", text):
+        try:
+            words = shlex.split(command)
+        except ValueError:
+            continue
+        outs = [b for a, b in zip(words, words[1:], strict=False) if a == "--out"]
+        if outs and Path(outs[-1]).resolve() == target:
+            return str(command)
+    return None
+
+
+def git_commit(folder: Path, files: list[Path]) -> tuple[str | None, bool | None]:
+    """The commit checked out where ``folder`` is, and whether ``files`` are its."""
+    try:
+        head = subprocess.run(
+            ["git", "-C", str(folder), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=30,
+            check=True,
+        ).stdout.strip()
+        status = subprocess.run(
+            [
+                "git",
+                "-C",
+                str(folder),
+                "status",
+                "--porcelain",
+                "--",
+                *(f.name for f in files),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=30,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None, None
+    return head or None, not status
+
+
+def provenance(args: argparse.Namespace) -> dict[str, Any]:
+    """Where a standing comes from: the files, their hashes, commands and commit."""
+    files = [args.metrics / PAPER_FILE, args.metrics / RANDOM_FILE]
+    commit, unchanged = git_commit(args.metrics, files)
+    return {
+        "paper_metrics": files[0].as_posix(),
+        "random_metrics": files[1].as_posix(),
+        "sha256": {f.name: _sha256(f) for f in files},
+        "compare_command": compare_command_of(args.metrics, args.readme),
+        "commit": commit,
+        "metrics_as_committed": unchanged,
+        "command": args.command_line,
+    }
+
+
+def standing_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    """``formation standing``."""
+    if args.readme is not None:
+        check_readme(parser, args.readme, args.readme_block)
+    try:
+        paper, held_out = load_metrics(args.metrics)
+    except MetricsError as error:
+        parser.error(f"--metrics: {error}")
+    folders = agent_folders(parser, args.agents)
+    from ..agents.kinds import KINDS
+
+    names = {str(r["policy"]) for r in paper} & {str(r["policy"]) for r in held_out}
+    learned = list(folders) or [k for k in KINDS if k in names]
+    if not learned:
+        parser.error(
+            f"--metrics {args.metrics} has no shipped learned agent "
+            f"({', '.join(KINDS)}); name the agents with --agents NAME=DIR"
+        )
+    try:
+        records = standing(paper, held_out, learned)
+        source = provenance(args)
+    except (MetricsError, OSError, InputFileError) as error:
+        parser.error(f"--metrics: {error}")
+    written: list[Path] = []
+    for name, folder in folders.items():
+        try:
+            written.append(write_standing(folder, {**records[name], "source": source}))
+        except DirectoryBusyError as error:  # a training run (or another) on it
+            busy = str(error).removeprefix("--out ").split("; wait")[0]
+            parser.error(f"--agents {name}: {busy}; wait for it to end")
+        except (MetricsError, OutputRefused) as error:
+            parser.error(f"--agents {name}: {error}")
+        except OSError as error:
+            parser.error(f"cannot write {folder}: {error}")
+    markdown = "\n".join(markdown_lines(records)) + "\n"
+    print(markdown)
+    if args.readme is not None:
+        made_by = source["compare_command"]
+        note = (
+            f"Generated by `{args.command_line}` from "
+            f"`{(args.metrics / PAPER_FILE).as_posix()}` and "
+            f"`{(args.metrics / RANDOM_FILE).as_posix()}`"
+            + (f" (written by `{made_by}`)" if made_by else "")
+            + ".\n\n"
+        )
+        try:
+            update_readme(args.readme, markdown, note, args.readme_block)
+        except (OSError, ValueError) as error:
+            parser.error(str(error))
+        written.append(args.readme)
+    if written:
+        print_files(written)
+    return 0
