@@ -18,6 +18,8 @@ from formation_env import (
 )
 from formation_env.model.unicycle import (
     FLOOR_WRAP_SIZE,
+    SMALL_TURN,
+    half_turn_sincos,
     sin_ratio,
     step_heading_row,
     step_row,
@@ -249,11 +251,41 @@ def test_the_step_by_turns_is_the_arc_of_cosines_of_sums(x, y, th, v, omega, dt)
 
 
 def test_the_step_by_turns_keeps_the_chord_ratio_of_sin_ratio():
-    for omega in (0.0, -0.0, 1e-300, -3e-21, 2e-20, 1e-8, -0.7, 1.9):
+    for omega in (0.0, -0.0, 1e-300, -3e-21, 2e-20, 1e-8, -0.7, 1.9, 30.0):
         h = omega * 0.05
         x1, _, _, _, _ = step_heading_row(0.0, 0.0, 0.0, 1.0, 0.0, 1.0, omega, 0.1)
         # along theta + h = h: x = chord cos(h); the chord's ratio is sin_ratio(h)
-        assert x1 == pytest.approx(0.1 * sin_ratio(h) * math.cos(h), rel=1e-16)
+        assert x1 == pytest.approx(0.1 * sin_ratio(h) * math.cos(h), rel=4e-16)
+
+
+def test_the_half_turn_series_are_within_an_ulp_of_50_digit_sin_and_cos():
+    mpmath = pytest.importorskip("mpmath")
+    mpmath.mp.dps = 50
+    grid = np.concatenate(
+        [
+            np.linspace(-SMALL_TURN, SMALL_TURN, 4001),
+            np.geomspace(1e-12, SMALL_TURN, 400),
+            [np.nextafter(SMALL_TURN, 0.0), 0.0, -0.0, 5e-324],
+        ]
+    )
+    for h in grid.tolist():
+        sin_h, cos_h, ratio = half_turn_sincos(h)
+        exact_sin = mpmath.sin(mpmath.mpf(h))
+        exact_cos = mpmath.cos(mpmath.mpf(h))
+        assert abs(mpmath.mpf(sin_h) - exact_sin) <= math.ulp(float(exact_sin)), h
+        assert abs(mpmath.mpf(cos_h) - exact_cos) <= math.ulp(float(exact_cos)), h
+        if h != 0.0:
+            exact_ratio = exact_sin / mpmath.mpf(h)
+            assert abs(mpmath.mpf(ratio) - exact_ratio) <= math.ulp(1.0), h
+        # and libm's to an ulp
+        assert sin_h == pytest.approx(math.sin(h), rel=2.3e-16, abs=5e-324)
+        assert cos_h == pytest.approx(math.cos(h), rel=2.3e-16)
+    assert half_turn_sincos(0.0) == (0.0, 1.0, 1.0)
+
+
+def test_the_half_turn_above_the_series_is_libm():
+    for h in (np.nextafter(SMALL_TURN, 1.0), -0.07, 0.3, -1.5, 2.9):
+        assert half_turn_sincos(h) == (math.sin(h), math.cos(h), math.sin(h) / h)
 
 
 def test_step_row_hand_worked():

@@ -33,10 +33,12 @@ def require_casadi() -> Any:
 def chord_ratio(half_turn: Any) -> Any:
     """``sin(h) / h`` as its Taylor polynomial to ``h^8``, smooth through 0.
 
-    ``step_row`` evaluates ``sin(h) / h`` (``sin_ratio``); here the
-    polynomial avoids the removable singularity, which a symbolic derivative
-    cannot. With ``|h| = |omega| dt / 2 <= 0.25`` (``|omega| <= 0.5`` rad/s
-    and ``dt <= 1`` s) the omitted term ``h^10 / 11!`` is below 3e-14.
+    ``step_row`` evaluates ``sin(h) / h`` by the same series to ``h^8 / 9!``
+    up to ``|h| = SMALL_TURN`` and as libm's ``sin(h) / h`` above
+    (``unicycle.half_turn_sincos``); here the polynomial avoids the
+    removable singularity, which a symbolic derivative cannot. With ``|h| =
+    |omega| dt / 2 <= 0.25`` (``|omega| <= 0.5`` rad/s and ``dt <= 1`` s)
+    the omitted term ``h^10 / 11!`` is below 3e-14.
     """
     h2 = half_turn * half_turn
     return 1 - h2 / 6 * (1 - h2 / 20 * (1 - h2 / 42 * (1 - h2 / 72)))

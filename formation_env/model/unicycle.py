@@ -155,14 +155,59 @@ def wrap_row(angle: float) -> float:
     return min(shifted % TWO_PI - math.pi, BELOW_PI)
 
 
+SMALL_TURN = 0.0625
+"""Up to this half turn ``|h|`` (rad) ``half_turn_sincos`` sums Taylor series:
+``|omega| <= 1.25`` rad/s at the paper's ``dt`` = 0.1 s (its limits (22) say
+0.5)."""
+
+
+@compiled(inline="always")
+def half_turn_sincos(half_turn: float) -> tuple[float, float, float]:
+    """``sin(h)``, ``cos(h)`` and ``sin(h) / h`` of the half turn of a step.
+
+    For ``|h| <= SMALL_TURN`` the Taylor series of ``sin(h) / h`` (to
+    ``h^8 / 9!``) and ``cos(h)`` (to ``h^10 / 10!``) in ``z = h^2`` by
+    Horner's rule: the first term left out is below ``2.5e-20`` relative,
+    and the sum is within an ulp of libm's (``tests/test_unicycle.py``
+    holds both to a 50-digit sum), at the cost of a few multiply-adds,
+    where a step's two ``sincos`` calls were most of its time. Above it,
+    libm's ``sin`` and ``cos``, and ``sin(h) / h`` (``sin_ratio``'s number).
+    At ``h = 0``: ``0, 1, 1``.
+    """
+    if abs(half_turn) <= SMALL_TURN:
+        z = half_turn * half_turn
+        ratio = z * (1.0 / 362880.0)
+        ratio += -1.0 / 5040.0
+        ratio *= z
+        ratio += 1.0 / 120.0
+        ratio *= z
+        ratio += -1.0 / 6.0
+        ratio *= z
+        ratio += 1.0
+        cos_h = z * (-1.0 / 3628800.0)
+        cos_h += 1.0 / 40320.0
+        cos_h *= z
+        cos_h += -1.0 / 720.0
+        cos_h *= z
+        cos_h += 1.0 / 24.0
+        cos_h *= z
+        cos_h += -0.5
+        cos_h *= z
+        cos_h += 1.0
+        return half_turn * ratio, cos_h, ratio
+    sin_h = math.sin(half_turn)
+    return sin_h, math.cos(half_turn), sin_h / half_turn
+
+
 @compiled(inline="always")
 def sin_ratio(angle: float) -> float:
     """``sin(a) / a``, 1 at ``a = 0``, for one angle (compiled).
 
     Evaluated as ``sin(|a|) / |a|`` with ``|a|`` at least 1e-20, where it is
-    1 to the last bit: no branch, and smooth through 0. The chord of the
-    exact step (``step_heading_row``) and the gain ``k2`` of (23)
-    (``formation_env.model.control.margin_law_row``) are this number.
+    1 to the last bit: no branch, and smooth through 0. The gain ``k2`` of
+    (23) (``formation_env.model.control.margin_law_row``) is this number, and
+    so is the chord's ratio of the exact step above ``SMALL_TURN``
+    (``half_turn_sincos``).
     """
     safe = max(abs(angle), 1e-20)
     return math.sin(safe) / safe
@@ -217,19 +262,17 @@ def step_heading_row(
     The arc of eq. (1) by the angle-addition formulas: with ``h = omega dt /
     2``, ``(cos, sin)(theta + h)`` is ``(cos, sin)(theta)`` turned by ``h``
     and ``(cos, sin)(theta + 2 h)`` that turned by ``h`` again, so a step
-    costs the cosine and sine of ``h`` (one ``sincos``) and those of
-    ``theta`` that the caller has (the simulator reuses the new ones for the
-    tracking errors (5)). The chord's ``sin(h) / h`` is ``sin_ratio(h)`` to
-    the last bit (1 at ``h = 0``).
+    costs the cosine and sine of ``h`` (``half_turn_sincos``: a few
+    multiply-adds for the turns of the limits (22)) and those of ``theta``
+    that the caller has (the simulator reuses the new ones for the tracking
+    errors (5)). The chord's ratio ``sin(h) / h`` is 1 at ``h = 0``.
 
     Returns:
         ``(x, y, theta, cos(theta), sin(theta))`` after ``dt``, ``theta``
         wrapped to ``[-pi, pi)``.
     """
     half_turn = omega * (0.5 * dt)
-    sin_h = math.sin(half_turn)
-    cos_h = math.cos(half_turn)
-    chord = sin_h / half_turn if half_turn != 0.0 else 1.0
+    sin_h, cos_h, chord = half_turn_sincos(half_turn)
     chord *= v
     chord *= dt
     cos_mid = cos_theta * cos_h - sin_theta * sin_h

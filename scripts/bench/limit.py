@@ -48,13 +48,13 @@ PAPER_STEP = (
     ),
     Count("leader: the RH-LF law (14)/(23), sin and cos of theta_e", 26, 2, 0, 0, 1, 0),
     Count(
-        "advance (1): 3 x step_heading_row (cos, sin of theta and h; chord; "
-        "two turns by h; wrap)",
-        81,
+        "advance (1): 3 x step_heading_row (cos, sin of theta; the half turn's "
+        "series; chord; two turns by h; wrap)",
+        144,
+        0,
+        0,
+        0,
         3,
-        0,
-        0,
-        6,
         0,
     ),
     Count("SBOC points (4) of R2, R3: offset turned, wrap", 28, 0, 0, 0, 0, 0),
