@@ -50,6 +50,7 @@ validation:
 exclude_docs: |
   /comparison/*.md
   /comparison-runs/*.md
+  /comparison-runs-ppo/*.md
   /optimum/*.md
 
 nav:
