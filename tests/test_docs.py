@@ -68,8 +68,11 @@ def test_the_scenario_option_table_is_the_codes():
 
 
 def test_every_page_is_in_the_nav():
-    # generated tables, shown by comparison.md
-    excluded = {"comparison", "comparison-runs", "optimum"}
+    # generated tables, shown by comparison.md: the folders mkdocs.yml's
+    # exclude_docs names ("  /FOLDER/*.md")
+    config = (ROOT / "mkdocs.yml").read_text(encoding="utf-8")
+    excluded = set(re.findall(r"^  /([\w-]+)/\*\.md$", config, flags=re.M))
+    assert {"comparison", "optimum"} <= excluded
     written = {
         str(page.relative_to(DOCS))
         for page in PAGES
