@@ -308,9 +308,10 @@ def _track_range(
     """``track`` for formations ``start:stop`` (and ``formation``).
 
     Each robot's heading's cosine and sine are taken once, for its own
-    errors (5), for its followers' desired poses and for ``formation`` (with
-    ``with_formation``, into ``actual``); with ``with_headings`` they are
-    ``headings[:, b - start, j]`` (``_advance_range``'s). The SBOC desired
+    errors (5) and its followers' desired poses; with ``with_headings`` they
+    are ``headings[:, b - start, j]`` (``_advance_range``'s turned ones), and
+    ``formation`` (with ``with_formation``, into ``actual``) takes libm's
+    again, so that it is ``formation``'s number on demand to the bit. The SBOC desired
     position (4) is the offset ``l (cos psi, sin psi)`` turned by the
     leader's heading: ``offsets[:, b - start, j]`` with ``with_offsets``
     (the store's, ``layout.REF_OFFSET_X``), else ``geometry.sboc_offset_row``
@@ -388,15 +389,22 @@ def _track_range(
             for j in range(pose.shape[2]):
                 i = first[b, j]
                 k = second[b, j]
+                ti = pose[2, b, i]
+                if with_headings:  # libm's of the heading, as ``formation``
+                    cos_i = math.cos(ti)
+                    sin_i = math.sin(ti)
+                else:
+                    cos_i = heading[0, i]
+                    sin_i = heading[1, i]
                 separation, bearing, deviation, separation_kj = _formation_row(
                     pose[0, b, j],
                     pose[1, b, j],
                     pose[2, b, j],
                     pose[0, b, i],
                     pose[1, b, i],
-                    pose[2, b, i],
-                    heading[0, i],
-                    heading[1, i],
+                    ti,
+                    cos_i,
+                    sin_i,
                     pose[0, b, k],
                     pose[1, b, k],
                 )
