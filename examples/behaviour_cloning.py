@@ -36,6 +36,7 @@ import numpy as np
 import torch
 
 from formation_env.agents.onnx_policy import export_onnx
+from formation_env.agents.policy import PolicyHead
 from formation_env.cli import main as formation
 from formation_env.evaluation.dataset import dataset_path
 from formation_env.model.unicycle import InputLimits
@@ -125,8 +126,12 @@ def fit(
         final = float(torch.nn.functional.mse_loss(net(x_t), y_t))
     linears = [m for m in net if isinstance(m, torch.nn.Linear)]
     clone = SimpleNamespace(
-        head=SimpleNamespace(
-            kind="ppo", obs_mean=mean, obs_var=var, epsilon=1e-8, clip_obs=CLIP_OBS
+        head=PolicyHead(
+            kind="ppo",
+            obs_mean=tuple(mean.tolist()),
+            obs_var=tuple(var.tolist()),
+            epsilon=1e-8,
+            clip_obs=CLIP_OBS,
         ),
         actor=SimpleNamespace(
             weights=[m.weight.detach() for m in linears],
