@@ -87,9 +87,13 @@ def measure(
     """Mean total J and RMS position error per policy and case, and the verdicts.
 
     Returns:
-        ``{"J": {policy: {case: J}}, "rms": {...}, "seconds": {policy: s},
-        "best": {case: (policy, J)}, "ratio": {learned: {case: J / best}},
-        "meets": {learned: {case: bool}}}``.
+        ``{"J": {policy: {case: J}}, "J_per_seed": {policy: {case: [J]}},
+        "below": {learned: {case: seeds}}, "rms": {...}, "seconds": {policy:
+        s}, "best": {case: (policy, J)}, "ratio": {learned: {case: J / best}},
+        "meets": {learned: {case: bool}}}``: ``J`` and ``rms`` are means over
+        the case's seeds, ``best`` the classical controller of least mean
+        ``J``, ``below`` the number of seeds on which the learned agent pays
+        at most that controller.
     """
     overlap = set(classical) & set(learned)
     if overlap:
@@ -99,10 +103,11 @@ def measure(
     specs = {**classical, **learned}
     j: dict[str, dict[str, float]] = {}
     rms: dict[str, dict[str, float]] = {}
+    per_seed: dict[str, dict[str, list[float]]] = {}
     seconds: dict[str, float] = {}
     for label, spec in specs.items():
         start = time.perf_counter()
-        j[label], rms[label] = {}, {}
+        j[label], rms[label], per_seed[label] = {}, {}, {}
         for case in columns:
             result = evaluate(
                 {label: resolve_policy(spec)}, [case.scenario], case.seeds, case.options
@@ -110,7 +115,8 @@ def measure(
             total = [r for r in result.rows if r["robot"] == "total"]
             if len(total) != len(case.seeds):
                 raise RuntimeError(f"{label} on {case.label}: {len(total)} episodes")
-            j[label][case.label] = float(np.mean([r["J"] for r in total]))
+            per_seed[label][case.label] = [float(r["J"]) for r in total]
+            j[label][case.label] = float(np.mean(per_seed[label][case.label]))
             rms[label][case.label] = float(
                 np.mean([r["rms_position_error"] for r in total])
             )
@@ -127,8 +133,24 @@ def measure(
         p: {c.label: j[p][c.label] <= best[c.label][1] for c in columns}
         for p in learned
     }
+    below = {
+        p: {
+            c.label: sum(
+                mine <= theirs
+                for mine, theirs in zip(
+                    per_seed[p][c.label],
+                    per_seed[best[c.label][0]][c.label],
+                    strict=True,
+                )
+            )
+            for c in columns
+        }
+        for p in learned
+    }
     return {
         "J": j,
+        "J_per_seed": per_seed,
+        "below": below,
         "rms": rms,
         "seconds": seconds,
         "best": best,
@@ -143,8 +165,13 @@ def markdown(result: Mapping[str, Any], columns: Sequence[Case]) -> str:
     head = "| policy | " + " | ".join(f"`{c}`" for c in labels) + " |"
     rule = "|---|" + "---|" * len(labels)
     learned = list(result["meets"])
-    j, best = result["J"], result["best"]
-    lines = ["Mean total J (learned: J / best classical, and whether <= 1):", "", head]
+    j, best, j_seeds = result["J"], result["best"], result["J_per_seed"]
+    lines = [
+        "Mean total J (learned: J / best classical, whether <= 1; the seeds on "
+        "which it pays at most the best classical):",
+        "",
+        head,
+    ]
     lines.append(rule)
     for policy in j:
         cells = []
@@ -152,7 +179,8 @@ def markdown(result: Mapping[str, Any], columns: Sequence[Case]) -> str:
             cell = f"{j[policy][c]:.3f}"
             if policy in learned:
                 mark = "yes" if result["meets"][policy][c] else "no"
-                cell += f" ({result['ratio'][policy][c]:.3f}, {mark})"
+                wins = f"{result['below'][policy][c]}/{len(j_seeds[policy][c])}"
+                cell += f" ({result['ratio'][policy][c]:.3f}, {mark}; {wins})"
             elif best[c][0] == policy:
                 cell = f"**{cell}**"
             cells.append(cell)

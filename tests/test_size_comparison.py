@@ -38,6 +38,13 @@ def test_a_policy_against_itself_pays_exactly_the_best(tmp_path, capsys) -> None
         assert result["best"][column] == ["kanayama", result["J"]["kanayama"][column]]
         assert result["ratio"]["self"][column] == 1.0
         assert result["meets"]["self"][column] is True
+        seeds = 1 if column == "fig1" else 2
+        assert result["below"]["self"][column] == seeds
+        mine = result["J_per_seed"]["self"][column]
+        assert mine == result["J_per_seed"]["kanayama"][column]
+        assert len(mine) == seeds
+        if seeds == 2:  # the start noise: two seeds, two episodes
+            assert mine[0] != mine[1]
         assert result["J"]["rhlf"][column] > result["J"]["kanayama"][column]
     assert "seeds 1000000000 ... 1000000001" in text
     lines = text.splitlines()
@@ -45,7 +52,8 @@ def test_a_policy_against_itself_pays_exactly_the_best(tmp_path, capsys) -> None
     assert lines.count(head) == 2  # the J table and the RMS table
     rows = [line for line in lines if line.startswith("| self |")]
     assert len(rows) == 2
-    assert rows[0].count("(1.000, yes)") == 3
+    assert rows[0].count("(1.000, yes; 1/1)") == 1
+    assert rows[0].count("(1.000, yes; 2/2)") == 2
     best = next(line for line in lines if line.startswith("| best classical |"))
     assert best.count("(kanayama)") == 3
     assert "- self: yes" in lines
