@@ -50,7 +50,6 @@ validation:
 exclude_docs: |
   /comparison/*.md
   /comparison-runs/*.md
-  /comparison-runs-ppo/*.md
   /optimum/*.md
 
 nav:
