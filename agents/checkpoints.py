@@ -258,11 +258,22 @@ def _chain(venv: Any) -> tuple[Any, Any, Any, Any]:
     return venv, monitor, residual, inner
 
 
+def _history_wrapper(venv: Any) -> Any:
+    """The ``HistoryFeatures`` between the monitor and the formations, or None."""
+    inner = venv.venv.venv
+    while "venv" in vars(inner):
+        if type(inner).__name__ == "HistoryFeatures":
+            return inner
+        inner = inner.venv
+    return None
+
+
 def run_state(venv: Any) -> dict[str, Any]:
     """What the run's next steps depend on beyond the model and the statistics."""
     import torch
 
     normalize, monitor, residual, formation = _chain(venv)
+    history = _history_wrapper(venv)
     return {
         "rng": {
             "torch": torch.get_rng_state(),
@@ -280,6 +291,7 @@ def run_state(venv: Any) -> dict[str, Any]:
             "episode_count": monitor.episode_count,
         },
         "residual_obs": None if residual is None else residual._obs,
+        **({"history": history.state()} if history is not None else {}),
         "formation_seeds": formation._formation_seeds,
         "batch": formation.batch.snapshot(),
     }
@@ -294,6 +306,9 @@ def restore_run_state(venv: Any, state: dict[str, Any]) -> None:
     formation._formation_seeds = state["formation_seeds"]
     if residual is not None:
         residual._obs = state["residual_obs"]
+    history = _history_wrapper(venv)
+    if history is not None:
+        history.restore(state["history"])
     for name, value in state["monitor"].items():
         setattr(monitor, name, value)
     for name, value in state["normalize"].items():

@@ -30,11 +30,19 @@ from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.torch_layers import MlpExtractor
 from stable_baselines3.common.vec_env import VecNormalize
 
-from .policy import ERROR_ENTRIES
+from .history import ERROR_ENTRIES, check_history, uncentred_entries
 
 
-def zero_error_baseline(features: torch.Tensor) -> torch.Tensor:
-    """``features`` ``(N, 5)`` with the error entries set to 0 (``x0``)."""
+def zero_error_baseline(features: torch.Tensor, history: int = 0) -> torch.Tensor:
+    """``features`` ``(N, 5 + 7 K)`` with the error entries set to 0 (``x0``).
+
+    With a ``history`` ``K``, every entry of
+    ``formation_env.agents.history.uncentred_entries`` (the past errors and
+    feedbacks too) is set to 0: the features of the steady state.
+    """
+    if history:
+        keep = torch.as_tensor(~uncentred_entries(history), dtype=features.dtype)
+        return features * keep
     zeros = torch.zeros_like(features[:, :ERROR_ENTRIES])
     return torch.cat([zeros, features[:, ERROR_ENTRIES:]], dim=1)
 
@@ -42,10 +50,12 @@ def zero_error_baseline(features: torch.Tensor) -> torch.Tensor:
 class ZeroErrorExtractor(MlpExtractor):
     """``MlpExtractor`` whose actor latent is ``h(x) - h(x0)`` (0 at zero error)."""
 
+    history: int = 0
+
     def forward_actor(self, features: torch.Tensor) -> torch.Tensor:
         """The policy latent: the hidden layers on ``x`` less those on ``x0``."""
         return self.policy_net(features) - self.policy_net(
-            zero_error_baseline(features)
+            zero_error_baseline(features, self.history)
         )
 
 
@@ -57,7 +67,8 @@ class ZeroErrorPolicy(ActorCriticPolicy):
     the mean.
     """
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
+    def __init__(self, *args: Any, history: int = 0, **kwargs: Any) -> None:
+        self.zero_error_history = check_history(history)
         super().__init__(*args, **kwargs)
         bias = cast(torch.nn.Linear, self.action_net).bias
         with torch.no_grad():
@@ -71,6 +82,13 @@ class ZeroErrorPolicy(ActorCriticPolicy):
             activation_fn=self.activation_fn,
             device=self.device,
         )
+        self.mlp_extractor.history = self.zero_error_history
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        if self.zero_error_history:
+            data["history"] = self.zero_error_history
+        return data
 
 
 class UncentredErrorNormalize(VecNormalize):
@@ -80,22 +98,28 @@ class UncentredErrorNormalize(VecNormalize):
     running statistics but not shifted by their mean, so zero error stays
     0; the reference's velocities are normalized as ``VecNormalize`` does.
     The trained head stores ``obs_mean`` 0 for the error entries
-    (``uncentred_mean``).
+    (``uncentred_mean``). With a ``history`` the uncentred entries are
+    ``formation_env.agents.history.uncentred_entries``.
     """
 
+    history: int = 0
+
     def _normalize_obs(self, obs: np.ndarray, obs_rms: RunningMeanStd) -> np.ndarray:
-        mean = uncentred_mean(obs_rms.mean)
+        mean = uncentred_mean(obs_rms.mean, self.history)
         scaled = (obs - mean) / np.sqrt(obs_rms.var + self.epsilon)
         return np.clip(scaled, -self.clip_obs, self.clip_obs)
 
     def _unnormalize_obs(self, obs: np.ndarray, obs_rms: RunningMeanStd) -> np.ndarray:
         return (obs * np.sqrt(obs_rms.var + self.epsilon)) + uncentred_mean(
-            obs_rms.mean
+            obs_rms.mean, self.history
         )
 
 
-def uncentred_mean(mean: Any) -> np.ndarray:
+def uncentred_mean(mean: Any, history: int = 0) -> np.ndarray:
     """The running mean with its error entries set to 0 (what is subtracted)."""
     value = np.array(mean, dtype=np.float64)
-    value[..., :ERROR_ENTRIES] = 0.0
+    if history:
+        value[..., uncentred_entries(history)] = 0.0
+    else:
+        value[..., :ERROR_ENTRIES] = 0.0
     return value

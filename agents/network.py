@@ -41,6 +41,9 @@ METADATA_KEY = "formation_env"
 
 OBS_DIM, ACTION_DIM = 5, 2
 
+HISTORY_STEP = OBS_DIM + ACTION_DIM
+"""The inputs one remembered step adds (``formation_env.agents.history``)."""
+
 THREADS_VARIABLE = "FORMATION_TORCH_THREADS"
 """The environment variable of torch's threads for inference (default 1; 0:
 torch's own setting, left as it is)."""
@@ -114,7 +117,13 @@ class ActorNetwork:
 
         if len(self.weights) != len(self.biases) or len(self.weights) < 1:
             raise ValueError("an actor needs as many weight matrices as biases (>= 1)")
-        width = OBS_DIM
+        first = self.weights[0]
+        width = int(first.shape[1]) if getattr(first, "ndim", 0) == 2 else OBS_DIM
+        if not (width - OBS_DIM) % HISTORY_STEP == 0 or width < OBS_DIM:
+            raise ValueError(
+                f"layer 0: the network's input must have 5 + 7 K entries (the "
+                f"observation and K past steps), got {width}"
+            )
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             if not (isinstance(w, torch.Tensor) and isinstance(b, torch.Tensor)):
                 raise ValueError(f"layer {i}: weights and bias must be tensors")
@@ -134,17 +143,25 @@ class ActorNetwork:
             )
 
     @property
+    def input_dim(self) -> int:
+        """The input size: 5, or ``5 + 7 K`` for a history agent."""
+        return int(self.weights[0].shape[1])
+
+    @property
     def net_arch(self) -> list[int]:
         """The hidden layer widths."""
         return [int(w.shape[0]) for w in self.weights[:-1]]
 
     def __call__(self, obs: Any, baseline: Any = None) -> np.ndarray:
-        """Actions in ``[-1, 1]`` ``(N, 2)`` float32 for normalized ``(N, 5)`` float32.
+        """Actions in ``[-1, 1]`` ``(N, 2)`` float32 for normalized ``(N, D)`` float32.
+
+        ``D`` is ``input_dim``: 5, or ``5 + 7 K`` (``formation_env.agents.history``).
 
         The operations of ``MlpPolicy.predict(deterministic=True)``, in its
         order: ``Linear``, ``Tanh`` per hidden layer, the linear action head,
         then clipped to the action space. With ``baseline`` (``(N, 5)``
-        float32: ``obs`` with its error entries zeroed, a ``zero_error``
+        float32: ``obs`` with its error entries zeroed (with a history, every
+        entry of ``uncentred_entries``), a ``zero_error``
         agent), those of ``formation_env.agents.feedback.ZeroErrorPolicy``: the
         hidden layers' output on ``baseline`` is subtracted from theirs on
         ``obs`` before the action head (whose bias such an agent holds at

@@ -59,7 +59,8 @@ def export_onnx(
 
     Raises:
         ValueError: the agent is not a ``ppo`` agent (a residual one adds a
-            law the graph does not hold) or has no actor network.
+            law the graph does not hold), has a ``history`` (its memory is
+            not in the graph yet) or has no actor network.
         ImportError: onnx is not installed (the onnx extra).
     """
     require("onnx", "onnx", what="formation export --onnx")
@@ -76,6 +77,12 @@ def export_onnx(
         raise ValueError(
             f"only ppo agents can be exported to ONNX; this one is {head.kind!r}, "
             "which adds the RH-LF law to the network's output (not in the graph)"
+        )
+    if getattr(head, "history", 0):
+        raise ValueError(
+            f"a history agent (history {head.history}: it remembers its last "
+            "observations and commands) does not export to ONNX yet: the graph "
+            "is stateless; run it with formation_env.agents.load_policy (torch)"
         )
     mean = np.asarray(head.obs_mean, dtype=np.float64)
     std = np.sqrt(np.asarray(head.obs_var, dtype=np.float64) + head.epsilon)

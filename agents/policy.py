@@ -34,6 +34,13 @@ from formation_env.storage.reading import (
     shorten,
 )
 
+from .history import (
+    ERROR_ENTRIES,
+    History,
+    check_history,
+    feature_dim,
+    uncentred_entries,
+)
 from .network import ACTOR_FILE, ActorNetwork, actor_from_model_zip
 
 Head = TypeVar("Head")
@@ -70,6 +77,12 @@ class PolicyHead:
             ``"ppo-residual"`` kind, whose RH-LF base is exact at zero error)
             and ``obs_mean`` 0 in the error entries (training does not centre
             them), so that zero error is ``x0``.
+        history: ``"ppo"`` only: the network acts on the current observation
+            and the last ``history`` observations and commands
+            (``formation_env.agents.history``), ``5 + 7 history`` entries,
+            which ``obs_mean`` and ``obs_var`` then have; with ``zero_error``
+            the past error and feedback entries are uncentred too. 0: the
+            observation alone (memoryless).
     """
 
     kind: str = "ppo"
@@ -80,30 +93,52 @@ class PolicyHead:
     epsilon: float = 1e-8
     feedforward: bool = False
     zero_error: bool = False
+    history: int = 0
 
     def __post_init__(self) -> None:
         if self.kind not in ("ppo", "ppo-residual"):
             raise ValueError(
                 f"policy kind must be 'ppo' or 'ppo-residual', got {self.kind!r}"
             )
-        if len(self.obs_mean) != 5 or len(self.obs_var) != 5:
-            raise ValueError("obs_mean and obs_var must have 5 entries")
+        check_history(self.history)
+        if self.history and self.kind != "ppo":
+            raise ValueError(
+                f"history is for the ppo kind only, got history {self.history} "
+                f"with kind {self.kind!r}"
+            )
+        dim = self.input_dim
+        if len(self.obs_mean) != dim or len(self.obs_var) != dim:
+            raise ValueError(
+                f"obs_mean and obs_var must have {dim} entries (history "
+                f"{self.history}: 5 + 7 x {self.history}), got {len(self.obs_mean)} "
+                f"and {len(self.obs_var)}"
+            )
         check_normalization(
             self.obs_mean,
             self.obs_var,
             (self.residual_scale, self.clip_obs, self.epsilon),
             positive=False,
+            size=dim,
         )
         if self.clip_obs <= 0:
             raise ValueError(f"clip_obs must be > 0, got {self.clip_obs}")
         check_feedback_options(self.kind, self.feedforward, self.zero_error)
-        centres = tuple(self.obs_mean[:ERROR_ENTRIES])
+        mask = uncentred_entries(self.history)
+        centres = tuple(np.asarray(self.obs_mean, dtype=np.float64)[mask].tolist())
         if self.zero_error and any(float(m) != 0.0 for m in centres):
+            what = "x_e, y_e, theta_e" + (
+                " of every observation and the past feedbacks" * bool(self.history)
+            )
             raise ValueError(
                 "a zero_error head must not centre the error entries (obs_mean of "
-                f"x_e, y_e, theta_e must be 0, got {centres}): its network's "
+                f"{what} must be 0, got {shorten(centres)}): its network's "
                 "output vanishes where the normalized error is 0"
             )
+
+    @property
+    def input_dim(self) -> int:
+        """The network's input size: ``5 + 7 history``."""
+        return feature_dim(self.history)
 
     def normalize(self, obs: FloatArray) -> FloatArray:
         """Normalize observations as VecNormalize did in training."""
@@ -141,11 +176,6 @@ class PolicyHead:
         return np.clip(action, limits.low, limits.high)
 
 
-ERROR_ENTRIES = 3
-"""The observation's error entries ``(x_e, y_e, theta_e)``, eq. (5), first;
-the reference's velocities ``(v_r, omega_r)`` follow."""
-
-
 def check_feedback_options(kind: str, feedforward: Any, zero_error: Any) -> None:
     """Refuse ``feedforward`` / ``zero_error`` where they mean nothing.
 
@@ -173,15 +203,20 @@ def check_feedback_options(kind: str, feedforward: Any, zero_error: Any) -> None
 
 
 def check_normalization(
-    obs_mean: Any, obs_var: Any, scalars: tuple[Any, ...], positive: bool
+    obs_mean: Any,
+    obs_var: Any,
+    scalars: tuple[Any, ...],
+    positive: bool,
+    size: int = 5,
 ) -> None:
     """Check a head's normalization statistics and scalars.
 
     Args:
-        obs_mean: The observation mean, 5 numbers.
-        obs_var: The observation variance, 5 numbers >= 0.
+        obs_mean: The observation mean, ``size`` numbers.
+        obs_var: The observation variance, ``size`` numbers >= 0.
         scalars: ``(residual_scale, clip_obs, epsilon)``.
         positive: The scalars must be > 0 (else >= 0).
+        size: The network's input size (5, or ``5 + 7 K`` with a history).
 
     Raises:
         ValueError: naming what is wrong and what is allowed.
@@ -192,12 +227,12 @@ def check_normalization(
         values = np.array(scalars, dtype=np.float64)
     except (TypeError, ValueError):
         raise ValueError(
-            "obs_mean, obs_var (5 numbers each), residual_scale, clip_obs and "
+            f"obs_mean, obs_var ({size} numbers each), residual_scale, clip_obs and "
             "epsilon must be numbers"
         ) from None
-    if mean.shape != (5,) or var.shape != (5,):
+    if mean.shape != (size,) or var.shape != (size,):
         raise ValueError(
-            "obs_mean and obs_var must be 5 numbers each, got shapes "
+            f"obs_mean and obs_var must be {size} numbers each, got shapes "
             f"{mean.shape} and {var.shape}"
         )
     if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(var))):
@@ -223,6 +258,13 @@ def normalize_observations(obs: FloatArray, head: Any) -> FloatArray:
 class TrainedPolicy:
     """A trained PPO actor with the common policy interface.
 
+    An agent with a ``history`` (``formation_env.agents.history``) is
+    stateful: it remembers its last observations and commands, per row of
+    ``act``, from the first call after ``reset()`` (the harness calls it at
+    every episode's start). Within an episode every call must have the same
+    rows (the same robots in the same order; the dict form checks the agent
+    names): another number of rows, or other agents, is refused.
+
     Args:
         actor: The deterministic actor network (``agents.network.ActorNetwork``).
         head: How its output becomes an action.
@@ -230,9 +272,30 @@ class TrainedPolicy:
     """
 
     def __init__(self, actor: ActorNetwork, head: PolicyHead, path: str = "") -> None:
+        if actor.input_dim != head.input_dim:
+            raise ValueError(
+                f"{path or 'the agent'}: its network takes {actor.input_dim} inputs, "
+                f"its head (history {head.history}) gives {head.input_dim}"
+            )
         self.actor = actor
         self.head = head
         self.path = path
+        self.memory = History(head.history) if head.history else None
+        self._agents: list[str] | None = None
+        self._mask = uncentred_entries(head.history)
+
+    def features(self, flat: FloatArray) -> FloatArray:
+        """The network's input ``(N, 5 + 7 K)`` for observations ``(N, 5)``.
+
+        The observations themselves without a history; with one, the
+        history's features (its episode begun at the first call after
+        ``reset``). Nothing is recorded.
+        """
+        if self.memory is None:
+            return flat
+        if self.memory.rows is None:
+            self.memory.start(flat)
+        return self.memory.features(flat)
 
     def act(self, obs: Any) -> FloatArray:
         """Actions ``(..., 2)`` for observations ``(..., 5)``."""
@@ -240,13 +303,19 @@ class TrainedPolicy:
         if obs.shape[-1:] != (5,):
             raise ValueError(f"observations must have shape (..., 5), got {obs.shape}")
         flat = obs.reshape(-1, 5)
-        normalized = self.head.normalize(flat).astype(np.float32)
+        features = self.features(flat)
+        normalized = self.head.normalize(features).astype(np.float32)
         baseline = None
         if self.head.zero_error:
             baseline = normalized.copy()
-            baseline[:, :ERROR_ENTRIES] = 0.0
+            if self.memory is None:
+                baseline[:, :ERROR_ENTRIES] = 0.0
+            else:
+                baseline[:, self._mask] = 0.0
         output = self.actor(normalized, baseline)
         action = self.head.to_action(np.asarray(output, dtype=np.float64), flat)
+        if self.memory is not None:
+            self.memory.push(flat, action)
         return action.reshape(obs.shape[:-1] + (2,))
 
     def __call__(self, observations: dict[str, Any]) -> dict[str, FloatArray]:
@@ -254,14 +323,27 @@ class TrainedPolicy:
         agents = list(observations)
         if not agents:
             return {}
+        if self.memory is not None:
+            if self.memory.rows is None:
+                self._agents = agents
+            elif agents != self._agents:
+                raise ValueError(
+                    f"a follower with history {self.head.history} was called with "
+                    f"the agents {agents}, but its episode has {self._agents}: call "
+                    "reset() at an episode's start"
+                )
         actions = self.act(np.stack([observations[a] for a in agents]))
         return dict(zip(agents, actions, strict=True))
 
     def reset(self) -> None:
-        """No per-episode state."""
+        """Start of an episode: forget the history (none without one)."""
+        if self.memory is not None:
+            self.memory.clear()
+        self._agents = None
 
     def __repr__(self) -> str:
-        return f"TrainedPolicy({self.head.kind}, {self.path!r})"
+        memory = f", history {self.head.history}" * bool(self.head.history)
+        return f"TrainedPolicy({self.head.kind}{memory}, {self.path!r})"
 
 
 def read_head(path: str | Path, head_type: type[Head], label: str) -> Head:
@@ -309,8 +391,15 @@ def head_kind(directory: str | Path) -> str | None:
 
 
 def save_head(directory: Path, head: PolicyHead) -> None:
-    """Write ``policy.json`` (atomically: a temporary file, then a rename)."""
-    atomic_write_text(Path(directory) / POLICY_FILE, json.dumps(asdict(head), indent=2))
+    """Write ``policy.json`` (atomically: a temporary file, then a rename).
+
+    ``history`` is written only when it is not 0, so that a memoryless
+    agent's file is the one earlier versions wrote and read.
+    """
+    fields = asdict(head)
+    if not head.history:
+        del fields["history"]
+    atomic_write_text(Path(directory) / POLICY_FILE, json.dumps(fields, indent=2))
 
 
 def shipped_names() -> list[str]:

@@ -46,6 +46,7 @@ from .checkpoints import (
     save_checkpoint,
     training_folder,
 )
+from .history import check_history
 from .network import ACTOR_FILE, ActorNetwork
 from .policy import (
     MODEL_FILE,
@@ -110,8 +111,15 @@ class TrainConfig(Recipe):
     clip_obs: float = 10.0
     checkpoint_every: int = 100_000
     prefetch: bool = True
+    history: int = 0
 
     def __post_init__(self) -> None:
+        check_history(self.history, "config history")
+        if self.history and self.kind != "ppo":
+            raise ValueError(
+                f"config history is for the ppo kind only, got history "
+                f"{self.history} with kind {self.kind!r}"
+            )
         for flag in ("feedforward", "zero_error_feedback"):
             value = getattr(self, flag)
             if value is None:  # the kind's default
@@ -266,10 +274,13 @@ def new_model(
 
     policy: Any = "MlpPolicy"
     normalize: Any = VecNormalize
+    extra: dict[str, Any] = {}
     if cfg.zero_error_feedback:
         from .feedback import UncentredErrorNormalize, ZeroErrorPolicy
 
         policy, normalize = ZeroErrorPolicy, UncentredErrorNormalize
+        if cfg.history:
+            extra["history"] = cfg.history
     venv = normalize(
         monitor,
         norm_obs=True,
@@ -277,6 +288,8 @@ def new_model(
         clip_obs=cfg.clip_obs,
         gamma=cfg.gamma,
     )
+    if cfg.zero_error_feedback and cfg.history:
+        venv.history = cfg.history
     model = PPO(
         policy,
         venv,
@@ -293,6 +306,7 @@ def new_model(
         policy_kwargs={
             "net_arch": list(cfg.net_arch),
             "log_std_init": cfg.log_std_init,
+            **extra,
         },
         tensorboard_log=tensorboard_log,
         seed=seed,
@@ -352,7 +366,28 @@ def make_vec_env(
         from .reward_shaping import RootErrorReward
 
         venv = RootErrorReward(venv, venv.get_attr("dt")[0], config.error_root_weight)
+    if config.history:
+        from .history_env import HistoryFeatures
+
+        venv = HistoryFeatures(venv, head_of(config))
     return venv
+
+
+def head_of(config: TrainConfig, **statistics: Any) -> PolicyHead:
+    """The agent's head of a recipe (``statistics``: the normalization's)."""
+    from .history import feature_dim
+
+    dim = feature_dim(config.history)
+    statistics.setdefault("obs_mean", (0.0,) * dim)
+    statistics.setdefault("obs_var", (1.0,) * dim)
+    return PolicyHead(
+        kind=config.kind,
+        residual_scale=config.residual_scale,
+        feedforward=bool(config.feedforward),
+        zero_error=bool(config.zero_error_feedback),
+        history=config.history,
+        **statistics,
+    )
 
 
 def log_std_at(cfg: TrainConfig, steps: int, total: int) -> float | None:
@@ -558,6 +593,9 @@ def train(
 
 
 def _config_record(cfg: TrainConfig, ignore: tuple[str, ...] = ()) -> dict[str, Any]:
+    """The recipe as JSON; ``history`` only when it is not 0 (as runs before it)."""
+    if not cfg.history:
+        ignore = ignore + ("history",)
     return {
         k: list(v) if isinstance(v, tuple) else v
         for k, v in asdict(cfg).items()
@@ -681,14 +719,11 @@ def _write_agent(
     if cfg.zero_error_feedback:  # UncentredErrorNormalize: not subtracted
         from .feedback import uncentred_mean
 
-        mean = uncentred_mean(mean)
+        mean = uncentred_mean(mean, cfg.history)
     save_head(
         out,
-        PolicyHead(
-            kind=cfg.kind,
-            residual_scale=cfg.residual_scale,
-            feedforward=bool(cfg.feedforward),
-            zero_error=bool(cfg.zero_error_feedback),
+        head_of(
+            cfg,
             obs_mean=tuple(float(x) for x in mean),
             obs_var=tuple(float(x) for x in stats.var),
             clip_obs=float(venv.clip_obs),
