@@ -20,6 +20,7 @@ net_arch: [64, 64]
 log_std_init: -1.0
 feedforward: null         # the action is (v_r, omega_r) + the output in half-ranges (null: the kind's default, on for ppo; ppo only)
 zero_error_feedback: null # the output is exactly 0 at zero error (null: on for ppo, off for ppo-residual)
+history: 0                # ppo only: K past steps the network also sees, its last K observations and the K commands it sent (0: the observation alone; up to 16; docs/training.md)
 norm_reward: true
 clip_obs: 10.0
 checkpoint_every: 100000  # env steps between checkpoints
