@@ -129,6 +129,18 @@ KINDS: Mapping[str, AgentKind] = {
             train_needs=("torch",),
             recipe="gain-schedule.yaml",
         ),
+        AgentKind(
+            "nmpc-distill",
+            "a network on the observation, the measured twist and the last input, "
+            "distilled from nmpc and tuned on J by evolution strategies (no torch "
+            "at inference)",
+            load="formation_env.agents.nmpc_distill:load_nmpc_distill",
+            train="formation_env.agents.nmpc_distill_training:train",
+            export=None,
+            needs=("safetensors",),
+            train_needs=("torch", "casadi"),
+            recipe="nmpc-distill.yaml",
+        ),
     )
 }
 """Every kind of trained agent, by name; each ships as ``agents/models/NAME``."""

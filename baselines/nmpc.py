@@ -331,6 +331,29 @@ class NMPCPolicy(ArrayPolicy):
         self._last.clear()
         self._measured.clear()
 
+    def record_applied(self, obs: ArrayLike, applied: ArrayLike) -> None:
+        """After ``act(obs)``: the inputs that were applied were ``applied``.
+
+        The next call measures the twist and prices the rate penalty from
+        these instead of its own first inputs: ``nmpc`` run in the shadow of
+        another follower (the one that drives), as DAgger labels its states
+        (``formation_env.agents.nmpc_distill_training``). The warm start
+        stays its own plan.
+
+        Raises:
+            ValueError: no ``act`` on as many rows before, or shapes that
+                are not ``(..., 5)`` and ``(..., 2)`` of the same rows.
+        """
+        flat = check_observation(obs).reshape(-1, 5)
+        inputs = np.asarray(applied, dtype=np.float64).reshape(-1, 2)
+        if len(inputs) != len(flat) or len(flat) not in self._last:
+            raise ValueError(
+                f"record_applied needs the {len(flat)} rows of the last act and as "
+                f"many inputs, got {len(inputs)} inputs"
+                + ("" if len(flat) in self._last else " (and no act on them)")
+            )
+        self._last[len(flat)] = (flat[:, :3].copy(), inputs.copy())
+
     def _solver(self, rows: int) -> Any:
         """The NLP of ``rows`` robots (built once per row count)."""
         solver = self._solvers.get(rows)

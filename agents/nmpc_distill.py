@@ -1,0 +1,298 @@
+"""NMPC distilled into a network (``--policy nmpc-distill``).
+
+``nmpc`` (``formation_env.baselines.nmpc``) optimizes ``J`` over a 1.5 s
+horizon at every step, from what a follower observes: its observation
+``(x_e, y_e, theta_e, v_r, omega_r)`` (the error (5) and the reference
+velocities), its previous observation and its own last input, from which it
+measures the body twist the desired pose moves with (``measured_twist``).
+This follower sees the same and answers with a small ``tanh`` MLP, no
+solver. Its input is the observation, the twist less ``(v_r, 0, omega_r)``
+and the last input less ``(v_r, omega_r)`` (``TwistHistory.features``: the
+twist gated as ``nmpc`` gates it), scaled; its action
+
+    (v, omega) = clip((v_r, omega_r) + S W (h(x) - h(x0)))  to (22),
+
+``h`` the hidden layers, ``W`` the output layer (no bias), ``S`` the
+half-ranges of (22), ``x0`` the input with everything but ``v_r, omega_r``
+set to 0. At zero error, with the desired pose moving at the reference
+velocities and the last input the reference's, the action is exactly
+``(v_r, omega_r)``, so the error dynamics (6) keep the error at 0
+(``agents/feedback.py``'s construction).
+
+The policy keeps, per row count, the last error, the input it returned and
+the last measured twist (as ``nmpc`` does); ``reset`` forgets them. The
+weights are ``policy.safetensors`` (raw arrays, read with
+``safetensors.numpy``: nothing executed) and ``policy.json`` (``"kind":
+"nmpc-distill"``, the layer widths); inference is numpy (no torch).
+``formation_env.agents.nmpc_distill_training`` makes them: behaviour
+cloning and DAgger on ``nmpc``'s inputs, then evolution strategies on ``J``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from formation_env.baselines.nmpc import (
+    MAX_MEASURED_SPEED,
+    NMPCConfig,
+    measured_twist,
+)
+from formation_env.model.unicycle import PAPER_LIMITS, FloatArray
+from formation_env.policy import ArrayPolicy, check_observation
+from formation_env.storage.files import atomic_path, atomic_write_text
+from formation_env.storage.reading import check_regular_file
+
+from .network import MAX_WEIGHTS_BYTES
+
+KIND = "nmpc-distill"
+"""The ``kind`` of ``policy.json``."""
+
+WEIGHTS_FILE = "policy.safetensors"
+HEAD_FILE = "policy.json"
+
+FEATURES = 10
+"""The network's input: observation (5), twist less the reference's (3), last
+input less the reference velocities (2)."""
+
+FEATURE_SCALE = np.array([0.5, 0.5, math.pi, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5])
+"""Each feature is divided by this (m, m, rad, then m/s and rad/s) ..."""
+
+FEATURE_CLIP = 5.0
+"""... and clipped to ``+-FEATURE_CLIP``."""
+
+KEEP = np.zeros(FEATURES, dtype=bool)
+KEEP[3:5] = True
+"""The entries ``x0`` keeps (``v_r, omega_r``); the others are 0 there."""
+
+LOW = np.array([PAPER_LIMITS.v_min, PAPER_LIMITS.omega_min])
+HIGH = np.array([PAPER_LIMITS.v_max, PAPER_LIMITS.omega_max])
+HALF = (HIGH - LOW) / 2
+"""The limits (22) and their half-ranges ``S``."""
+
+NMPC = NMPCConfig()
+"""The teacher's settings: its step (the env's ``dt``) and ``measured_jump``."""
+
+WEIGHT_DTYPES = (np.float32, np.float64)
+"""The dtypes a network's tensors may have (read as float64)."""
+
+
+class TwistHistory:
+    """Per row: the last error, the input applied after it, the last twist."""
+
+    def __init__(self) -> None:
+        self.previous: FloatArray | None = None
+        self.applied: FloatArray | None = None
+        self.twist: FloatArray | None = None
+
+    def features(self, obs: FloatArray) -> FloatArray:
+        """``(N, FEATURES)`` network inputs at ``(N, 5)`` observations.
+
+        The twist is ``NMPCPolicy``'s: measured (``measured_twist``) unless
+        faster than ``MAX_MEASURED_SPEED``, or moved by more than
+        ``measured_jump`` since the last measurement, or the first; then
+        ``(v_r, 0, omega_r)``. Before the first input, the last input is
+        the reference's, clipped to (22).
+        """
+        observed = np.column_stack((obs[:, 3], np.zeros(len(obs)), obs[:, 4]))
+        if self.previous is None or self.applied is None:
+            twist, applied = observed, np.clip(obs[:, 3:5], LOW, HIGH)
+        else:
+            measured = measured_twist(
+                self.previous, obs[:, :3], self.applied, NMPC.step
+            )
+            ok = np.all(np.abs(measured) <= MAX_MEASURED_SPEED, axis=-1)
+            jump = NMPC.measured_jump
+            if self.twist is None:
+                ok &= False
+            elif jump is not None:
+                ok &= np.all(np.abs(measured - self.twist) <= jump, axis=-1)
+            self.twist = measured
+            twist = np.where(ok[:, None], measured, observed)
+            applied = self.applied
+        x = np.concatenate((obs, twist - observed, applied - obs[:, 3:5]), axis=1)
+        return np.clip(x / FEATURE_SCALE, -FEATURE_CLIP, FEATURE_CLIP)
+
+    def update(self, obs: FloatArray, applied: FloatArray) -> None:
+        """After acting: remember the error and the input applied."""
+        self.previous = np.array(obs[:, :3], dtype=np.float64)
+        self.applied = np.array(applied, dtype=np.float64)
+
+
+def shapes(hidden: list[int]) -> list[tuple[int, ...]]:
+    """``(w0, b0, w1, b1, ..., W)``: the hidden layers, then ``W`` (no bias)."""
+    widths = [FEATURES, *hidden]
+    out: list[tuple[int, ...]] = []
+    for a, b in zip(widths[:-1], widths[1:], strict=True):
+        out += [(b, a), (b,)]
+    return [*out, (2, widths[-1])]
+
+
+def unpack(vectors: FloatArray, hidden: list[int]) -> list[FloatArray]:
+    """``(P, n)`` parameter vectors to per-member arrays ``(P, *shape)``."""
+    needed = sum(int(np.prod(s)) for s in shapes(hidden))
+    if vectors.ndim != 2 or vectors.shape[1] != needed:
+        raise ValueError(
+            f"parameter vectors must be (P, {needed}) for the layers {hidden}, got "
+            f"{vectors.shape}"
+        )
+    arrays, at = [], 0
+    for shape in shapes(hidden):
+        size = int(np.prod(shape))
+        arrays.append(vectors[:, at : at + size].reshape((len(vectors), *shape)))
+        at += size
+    return arrays
+
+
+def population_forward(
+    arrays: list[FloatArray], x: FloatArray, obs: FloatArray
+) -> FloatArray:
+    """Actions ``(P * n, 2)`` inside (22): member ``p`` acts on rows ``p * n ..``.
+
+    ``arrays`` from ``unpack``, ``x`` the features ``(P * n, FEATURES)`` of
+    the observations ``obs`` ``(P * n, 5)``.
+    """
+    members = arrays[0].shape[0]
+    h = x.reshape(members, -1, FEATURES)
+    h0 = np.where(KEEP, h, 0.0)
+    layers = arrays[:-1]
+    for w, b in zip(layers[0::2], layers[1::2], strict=True):
+        h = np.tanh(np.einsum("pni,poi->pno", h, w) + b[:, None, :])
+        h0 = np.tanh(np.einsum("pni,poi->pno", h0, w) + b[:, None, :])
+    out = np.einsum("pni,poi->pno", h - h0, arrays[-1]).reshape(-1, 2)
+    return np.clip(obs[:, 3:5] + HALF * out, LOW, HIGH)
+
+
+@dataclass(frozen=True)
+class DistillHead:
+    """``policy.json``: what the agent is and its layer widths."""
+
+    hidden: tuple[int, ...] = (64, 64)
+    kind: str = KIND
+
+    def __post_init__(self) -> None:
+        if self.kind != KIND:
+            raise ValueError(f"kind must be {KIND!r}, got {self.kind!r}")
+        if not self.hidden or not all(
+            isinstance(h, int) and not isinstance(h, bool) and h > 0
+            for h in self.hidden
+        ):
+            raise ValueError(f"hidden must be positive layer widths, got {self.hidden}")
+
+
+class NMPCDistillPolicy(ArrayPolicy):
+    """The distilled follower: the policy interface, stateful like ``nmpc``.
+
+    Args:
+        vector: The network's parameters flattened in ``shapes`` order.
+        hidden: Its hidden layer widths.
+        path: Where it was loaded from, for messages.
+    """
+
+    name = KIND
+
+    def __init__(self, vector: FloatArray, hidden: list[int], path: str = "") -> None:
+        vector = np.asarray(vector, dtype=np.float64)
+        if not np.all(np.isfinite(vector)):
+            raise ValueError("the network's parameters must be finite")
+        self.hidden = list(hidden)
+        self.vector = vector
+        self.arrays = unpack(vector[None, :], self.hidden)
+        self.path = path
+        self._history: dict[int, TwistHistory] = {}
+
+    def __repr__(self) -> str:
+        return f"NMPCDistillPolicy({self.path!r})"
+
+    def reset(self) -> None:
+        """Start of an episode: forget the last observations and inputs."""
+        self._history.clear()
+
+    def act(self, obs: Any) -> FloatArray:
+        """Actions ``(..., 2)`` inside (22) for observations ``(..., 5)``."""
+        array = check_observation(obs)
+        flat = array.reshape(-1, 5)
+        history = self._history.setdefault(len(flat), TwistHistory())
+        action = population_forward(self.arrays, history.features(flat), flat)
+        history.update(flat, action)
+        return action.reshape(array.shape[:-1] + (2,))
+
+
+def save_nmpc_distill(
+    directory: str | Path, vector: FloatArray, hidden: list[int]
+) -> None:
+    """Write an agent: ``policy.safetensors`` (the arrays) and ``policy.json``."""
+    from safetensors.numpy import save_file
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    arrays = [a[0] for a in unpack(np.asarray(vector)[None, :], list(hidden))]
+    tensors = {
+        name: np.ascontiguousarray(a)
+        for name, a in zip(_names(len(hidden)), arrays, strict=True)
+    }
+    with atomic_path(directory / WEIGHTS_FILE) as tmp:
+        save_file(tensors, str(tmp), metadata={"format": f"formation-env-{KIND}/1"})
+    head = DistillHead(hidden=tuple(int(h) for h in hidden))
+    atomic_write_text(directory / HEAD_FILE, json.dumps(asdict(head), indent=2))
+
+
+def _names(layers: int) -> list[str]:
+    """The tensors' names in ``shapes`` order."""
+    names = []
+    for i in range(layers):
+        names += [f"layers.{i}.weight", f"layers.{i}.bias"]
+    return [*names, "out.weight"]
+
+
+def load_nmpc_distill(path: str | Path) -> NMPCDistillPolicy:
+    """Load an agent: a directory, or the shipped name ``"nmpc-distill"``.
+
+    Raises:
+        FileNotFoundError: no such agent, or a file of it is missing.
+        ValueError: its files are there but not a valid agent (naming why).
+    """
+    from safetensors import SafetensorError
+    from safetensors.numpy import load_file
+
+    from .policy import read_head, resolve_model_dir
+
+    directory = resolve_model_dir(path)
+    head_file, weights_file = directory / HEAD_FILE, directory / WEIGHTS_FILE
+    for file in (head_file, weights_file):
+        if not file.exists():  # a FIFO or device is refused when read
+            raise FileNotFoundError(
+                f"{directory} is not a {KIND} agent: no {file.name}"
+            )
+    head = read_head(head_file, DistillHead, f"{KIND} policy file")
+    check_regular_file(weights_file, f"{KIND} network", MAX_WEIGHTS_BYTES)
+    hidden = list(head.hidden)
+    try:
+        tensors = load_file(str(weights_file))
+        names = _names(len(hidden))
+        if set(tensors) != set(names):
+            raise ValueError(f"it must hold exactly the arrays {sorted(names)}")
+        parts = []
+        for name, shape in zip(names, shapes(hidden), strict=True):
+            tensor = tensors[name]
+            if tensor.dtype not in WEIGHT_DTYPES:
+                raise ValueError(
+                    f"the tensor {name} is {tensor.dtype}; allowed dtypes: "
+                    + ", ".join(str(np.dtype(d)) for d in WEIGHT_DTYPES)
+                )
+            if tensor.shape != shape:
+                raise ValueError(
+                    f"the tensor {name} is {tensor.shape}, policy.json's layers "
+                    f"{hidden} need {shape}"
+                )
+            parts.append(tensor.astype(np.float64).ravel())
+        return NMPCDistillPolicy(np.concatenate(parts), hidden, str(directory))
+    except (SafetensorError, OSError, ValueError) as error:
+        raise ValueError(
+            f"{weights_file} is not a valid {KIND} network: {error}"
+        ) from error

@@ -1,0 +1,554 @@
+"""Training the distilled NMPC follower (``formation train --kind nmpc-distill``).
+
+Two stages, both on ``random`` only (never ``paper``, never the held-out
+seeds of ``formation_env.evaluation.comparison``), the episodes and the
+validation as ``formation_env.agents.gain_schedule_training``'s:
+
+1. **Distillation** (behaviour cloning + DAgger): least squares of the
+   network's action (in half-ranges of (22)) on ``nmpc``'s inputs, on the
+   states of ``nmpc``'s own episodes and then, for ``dagger_rounds``
+   rounds, on the states the student visits. There ``nmpc`` runs in the
+   student's shadow: it sees the same observations and is told the
+   student's applied inputs (``NMPCPolicy.record_applied``), so its
+   measured twist and its rate penalty follow the student's trajectory, as
+   the student's own inputs do. One ``nmpc`` per formation (its NLP stays
+   small).
+2. **Evolution strategies on J** (9): antithetic Gaussian perturbations of
+   the parameters, each scored on the same training episodes
+   (``BatchedFormationEnv``), fitness ``-mean log J``, centred ranks, Adam.
+   Every ``eval_every`` generations the network is scored on the validation
+   seeds (``VALIDATION_SEED_START + k``, ``validation_seeds`` per group of
+   ``scenario_options``) by each group's median ``J / J_rhlf-rh``; the
+   snapshot with the least worst group's median (the earliest among equals;
+   the distilled network is the first scored) is the agent.
+
+``train.json`` records the command, seed, wall time, the recipe and the
+curve.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from formation_env.batch import BatchedFormationEnv
+from formation_env.sim.batch_rollout import batch_rollout
+from formation_env.storage.files import atomic_write_text
+from formation_env.storage.reading import shorten
+
+from .checkpoints import (
+    check_timesteps,
+    clear_earlier_run,
+    recorded_command,
+    training_folder,
+)
+from .gain_schedule_training import (
+    MAX_LABELLED_EPISODES,
+    MAX_RUN_SEED,
+    TRAIN_SEED_STRIDE,
+    VALIDATION_SEED_START,
+    _Adam,
+    _centered_ranks,
+    _seed_options,
+)
+from .nmpc_distill import (
+    FEATURES,
+    HALF,
+    HEAD_FILE,
+    KEEP,
+    KIND,
+    WEIGHTS_FILE,
+    TwistHistory,
+    population_forward,
+    save_nmpc_distill,
+    shapes,
+    unpack,
+)
+from .recipe import CONFIG_DIR, MAX_FORMATIONS, Recipe, check_layer_widths
+from .training import TrainResult
+
+CONFIG_FILE = CONFIG_DIR / "nmpc-distill.yaml"
+"""The recipe's hyperparameters."""
+
+
+@dataclass(frozen=True)
+class NMPCDistillConfig(Recipe):
+    """The recipe: ``NMPCDistillConfig.from_yaml(path)`` (``agents.recipe``).
+
+    Attributes:
+        hidden: The network's hidden layer widths.
+        scenario_options: ``random``'s options per group of training
+            episodes; each group gets an equal share of every batch.
+        bc_episodes: Episodes of ``nmpc`` whose states are labelled.
+        dagger_rounds: Rounds of student episodes labelled by ``nmpc``.
+        dagger_episodes: Episodes per DAgger round.
+        bc_epochs: Passes over the data set per fit (0: no fit).
+        bc_batch: Minibatch size of the fit.
+        bc_lr: Adam learning rate of the fit (cosine-annealed to 0).
+        es_population: Perturbations per generation (even: antithetic pairs).
+        es_episodes: Training episodes per generation.
+        es_sigma: Standard deviation of the perturbations.
+        es_lr: Adam learning rate of the ES step.
+        generations: ES generations (0: distillation only).
+        eval_every: Generations between validations.
+        validation_seeds: Validation seeds per group of ``scenario_options``.
+    """
+
+    hidden: tuple[int, ...] = (64, 64)
+    scenario_options: tuple[dict[str, Any], ...] = ({},)
+    bc_episodes: int = 64
+    dagger_rounds: int = 2
+    dagger_episodes: int = 64
+    bc_epochs: int = 40
+    bc_batch: int = 512
+    bc_lr: float = 3e-3
+    es_population: int = 20
+    es_episodes: int = 32
+    es_sigma: float = 0.01
+    es_lr: float = 0.005
+    generations: int = 120
+    eval_every: int = 10
+    validation_seeds: int = 16
+
+    def __post_init__(self) -> None:
+        counts = (
+            "bc_episodes",
+            "dagger_episodes",
+            "bc_batch",
+            "es_population",
+            "es_episodes",
+            "eval_every",
+            "validation_seeds",
+        )
+        zeros = ("bc_epochs", "dagger_rounds", "generations")
+        for name in (*counts, *zeros):
+            value = getattr(self, name)
+            low = 0 if name in zeros else 1
+            if not isinstance(value, int) or isinstance(value, bool) or value < low:
+                raise ValueError(
+                    f"config {name} must be an integer >= {low}, got {shorten(value)}"
+                )
+        if self.es_population % 2:
+            raise ValueError(
+                f"config es_population must be even (antithetic pairs), got "
+                f"{self.es_population}"
+            )
+        for name in ("bc_lr", "es_sigma", "es_lr"):
+            value = getattr(self, name)
+            if not (
+                isinstance(value, (int, float))
+                and not isinstance(value, bool)
+                and np.isfinite(value)
+                and value > 0
+            ):
+                raise ValueError(
+                    f"config {name} must be a number > 0, got {shorten(value)}"
+                )
+        check_layer_widths("hidden", self.hidden)
+        if not self.scenario_options or not all(
+            isinstance(o, dict) for o in self.scenario_options
+        ):
+            raise ValueError(
+                "config scenario_options must be a list of option mappings, got "
+                f"{shorten(self.scenario_options)}"
+            )
+        groups = len(self.scenario_options)
+        sizes = (
+            (
+                "bc_episodes + dagger_rounds * dagger_episodes",
+                self.bc_episodes + self.dagger_rounds * self.dagger_episodes,
+                MAX_LABELLED_EPISODES,
+                "episodes whose states are kept in memory",
+            ),
+            (
+                "es_population * es_episodes",
+                self.es_population * max(self.es_episodes, groups),
+                MAX_FORMATIONS,
+                "formations stepped at once",
+            ),
+            (
+                "validation_seeds * len(scenario_options)",
+                self.validation_seeds * groups,
+                MAX_FORMATIONS,
+                "formations stepped at once",
+            ),
+        )
+        for name, size, limit, what in sizes:
+            if size > limit:
+                raise ValueError(
+                    f"config {name} must be at most {limit:,} ({what}), got {size:,}"
+                )
+
+    def record(self) -> dict[str, Any]:
+        """The recipe as JSON-ready values."""
+        out = asdict(self)
+        out["hidden"] = list(self.hidden)
+        out["scenario_options"] = [dict(o) for o in self.scenario_options]
+        return out
+
+
+class ShadowTeacher:
+    """One ``nmpc`` per formation, told the inputs the driver applied."""
+
+    def __init__(self, formations: int, followers: int) -> None:
+        from formation_env.baselines import NMPCPolicy
+
+        self.policies = [NMPCPolicy() for _ in range(formations)]
+        self.followers = followers
+
+    def _rows(self, b: int) -> slice:
+        return slice(b * self.followers, (b + 1) * self.followers)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """``nmpc``'s inputs at the ``(B * m, 5)`` observations."""
+        return np.concatenate(
+            [p.act(obs[self._rows(b)]) for b, p in enumerate(self.policies)]
+        )
+
+    def applied(self, obs: np.ndarray, action: np.ndarray) -> None:
+        """Tell each ``nmpc`` the inputs applied (``NMPCPolicy.record_applied``)."""
+        for b, p in enumerate(self.policies):
+            p.record_applied(obs[self._rows(b)], action[self._rows(b)])
+
+
+class Rollout:
+    """What ``rollout`` measured: ``J`` per formation, the labelled states."""
+
+    def __init__(self, cost: np.ndarray, steps: int) -> None:
+        self.cost = cost
+        self.steps = steps
+        self.features: np.ndarray | None = None
+        self.observations: np.ndarray | None = None
+        self.labels: np.ndarray | None = None
+
+
+def rollout(
+    env: BatchedFormationEnv,
+    seeds: list[int],
+    vectors: np.ndarray | None,
+    hidden: list[int],
+    *,
+    label: bool = False,
+) -> Rollout:
+    """One episode per formation: ``P`` networks, or ``nmpc`` itself.
+
+    ``vectors`` ``(P, n)``: member ``p`` drives the formations ``p * B / P
+    ..``; ``None``: ``nmpc`` drives. With ``label`` (or ``None``), ``nmpc``
+    labels every state (run in the driver's shadow) and the features,
+    observations and labels are kept.
+
+    Raises:
+        ValueError: the episodes end at different steps.
+    """
+    obs = env.reset(seed=list(seeds))
+    history = TwistHistory()
+    teacher = (
+        ShadowTeacher(env.num_formations, env.n_agents)
+        if label or vectors is None
+        else None
+    )
+    arrays = unpack(vectors, hidden) if vectors is not None else None
+    total = np.zeros(env.num_formations)
+    xs, os, ys = [], [], []
+    count = 0
+    while True:
+        flat = np.asarray(obs, dtype=np.float64).reshape(-1, 5)
+        x = history.features(flat)
+        target = teacher.act(flat) if teacher is not None else None
+        if arrays is not None:
+            action = population_forward(arrays, x, flat)
+        else:
+            assert target is not None
+            action = target
+        if teacher is not None:
+            assert target is not None
+            teacher.applied(flat, action)
+            xs.append(x)
+            os.append(flat)
+            ys.append(target)
+        history.update(flat, action)
+        out = env.step(action.reshape(obs.shape[:-1] + (2,)))
+        count += 1
+        total -= out.reward.sum(axis=1)
+        ended = out.truncated | out.terminated
+        if ended.all():
+            break
+        if ended.any():
+            raise ValueError("the episodes of a rollout must end at the same step")
+        obs = out.observation
+    result = Rollout(total, count * flat.shape[0])
+    if xs:
+        result.features = np.concatenate(xs)
+        result.observations = np.concatenate(os)
+        result.labels = np.concatenate(ys)
+    return result
+
+
+def initial_vector(hidden: list[int], seed: int) -> np.ndarray:
+    """Glorot-uniform weights (the output layer's a tenth), zero biases."""
+    rng = np.random.default_rng(seed)
+    parts = []
+    for shape in shapes(hidden):
+        if len(shape) == 1:
+            parts.append(np.zeros(shape))
+        else:
+            bound = np.sqrt(6 / sum(shape)) * (0.1 if shape[0] == 2 else 1.0)
+            parts.append(rng.uniform(-bound, bound, shape).ravel())
+    return np.concatenate([p.ravel() for p in parts])
+
+
+def fit(
+    features: np.ndarray,
+    observations: np.ndarray,
+    labels: np.ndarray,
+    cfg: NMPCDistillConfig,
+    seed: int,
+    start: np.ndarray,
+) -> np.ndarray:
+    """Least squares of the action, in half-ranges of (22), on the labels (torch).
+
+    The unclipped action ``(v_r, omega_r) + S W (h(x) - h(x0))`` against
+    ``nmpc``'s input (inside (22)); Adam, the rate cosine-annealed to 0 over
+    ``bc_epochs``. Returns the parameters flattened.
+    """
+    import torch
+
+    torch.manual_seed(seed)
+    hidden = list(cfg.hidden)
+    params = [
+        torch.tensor(a[0].copy(), requires_grad=True)
+        for a in unpack(start[None, :], hidden)
+    ]
+    x = torch.as_tensor(features)
+    target = torch.as_tensor((labels - observations[:, 3:5]) / HALF)
+    keep = torch.as_tensor(KEEP)
+    optimizer = torch.optim.Adam(params, lr=cfg.bc_lr)
+    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(
+        optimizer, max(cfg.bc_epochs, 1)
+    )
+    generator = torch.Generator().manual_seed(seed)
+    n = x.shape[0]
+    for _ in range(cfg.bc_epochs):
+        order = torch.randperm(n, generator=generator)
+        for i in range(0, n, cfg.bc_batch):
+            idx = order[i : i + cfg.bc_batch]
+            h = x[idx]
+            h0 = torch.where(keep, h, torch.zeros_like(h))
+            for w, b in zip(params[:-1:2], params[1:-1:2], strict=True):
+                h = torch.tanh(h @ w.T + b)
+                h0 = torch.tanh(h0 @ w.T + b)
+            loss = torch.mean(((h - h0) @ params[-1].T - target[idx]) ** 2)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+        scheduler.step()
+    return np.concatenate([p.detach().numpy().ravel() for p in params])
+
+
+def train(
+    scenario: str = "random",
+    timesteps: int = 1,
+    out: str | Path = "runs/nmpc-distill",
+    *,
+    seed: int = 0,
+    config: str | Path | None = None,
+    resume: bool = False,
+    trust_pickles: bool = False,
+    overwrite: bool = False,
+    progress: bool = True,
+    kind: str | None = KIND,
+    scenario_options: dict[str, Any] | None = None,
+    command: str | None = None,
+    log: Any = None,
+) -> TrainResult:
+    """Distil ``nmpc`` into the network, tune it on ``J`` by ES, write the best.
+
+    The arguments are ``formation_env.agents.training.train``'s (``formation
+    train``); ``timesteps`` caps the ES generations' env steps (one per
+    follower and control step), the config's ``generations`` the
+    generations.
+
+    Raises:
+        FileExistsError: ``out`` holds a run and not ``overwrite``.
+        ValueError: a bad config, ``resume``, a scenario other than
+            ``random``, a seed above ``MAX_RUN_SEED``, or another ``kind``.
+        ImportError: without CasADi (the ``mpc`` extra), when ``nmpc`` first acts.
+    """
+    if kind not in (None, KIND):
+        raise ValueError(f"this trainer makes {KIND!r} agents, not {kind!r}")
+    if scenario != "random":
+        raise ValueError(
+            f"{KIND} trains on 'random' only (paper is held out), got {scenario!r}"
+        )
+    check_timesteps(timesteps)
+    if not 0 <= seed <= MAX_RUN_SEED:
+        raise ValueError(
+            f"{KIND}: seed must be in [0, {MAX_RUN_SEED}] (its training episodes stay "
+            f"below the validation seeds), got {seed}"
+        )
+    if resume:
+        raise ValueError(f"{KIND} runs do not resume: start over with --overwrite")
+    say = log or (lambda line: print(line, file=sys.stderr))
+    cfg = NMPCDistillConfig.from_yaml(config if config is not None else CONFIG_FILE)
+    out = Path(out)
+    record_command = recorded_command(command)
+    outputs = [out / n for n in (WEIGHTS_FILE, HEAD_FILE, "train.json", "checkpoints")]
+    with training_folder(out, scenario, config):
+        clear_earlier_run(out, outputs, overwrite)
+        return _train(
+            cfg, out, timesteps, seed, dict(scenario_options or {}), record_command, say
+        )
+
+
+def _train(
+    cfg: NMPCDistillConfig,
+    out: Path,
+    timesteps: int,
+    seed: int,
+    extra: dict[str, Any],
+    command: str,
+    say: Any,
+) -> TrainResult:
+    import torch
+
+    from formation_env.baselines import RHLFPolicy
+
+    torch.set_num_threads(1)
+    start = time.perf_counter()
+    groups = [{**o, **extra} for o in cfg.scenario_options]
+    next_seed = seed * TRAIN_SEED_STRIDE
+    hidden = list(cfg.hidden)
+    rng = np.random.default_rng(seed)
+
+    val_seeds, val_options = _seed_options(
+        groups, cfg.validation_seeds, VALIDATION_SEED_START
+    )
+    val_env = BatchedFormationEnv(
+        len(val_seeds), "random", val_options, auto_reset=False
+    )
+    base = batch_rollout(
+        RHLFPolicy(mode="receding-horizon").act, val_env, val_seeds
+    ).cost
+
+    def validate(vector: np.ndarray) -> list[float]:
+        """Per group the median J / J_rhlf-rh."""
+        mine = rollout(val_env, val_seeds, vector[None, :], hidden).cost
+        ratios = (mine / base).reshape(len(groups), -1)
+        return [float(r) for r in np.median(ratios, axis=1)]
+
+    curve: list[dict[str, Any]] = []
+    env_steps = 0
+
+    def score(stage: str, generation: int, vector: np.ndarray) -> None:
+        per_group = validate(vector)
+        entry = {
+            "stage": stage,
+            "generation": generation,
+            "env_steps": env_steps,
+            "seconds": round(time.perf_counter() - start, 1),
+            "validation_ratio": round(max(per_group), 6),
+            "validation_group_ratios": [round(r, 6) for r in per_group],
+        }
+        snapshot = out / "checkpoints" / f"{stage}_{generation:05d}"
+        save_nmpc_distill(snapshot, vector, hidden)
+        entry["snapshot"] = str(snapshot.relative_to(out))
+        curve.append(entry)
+        say(
+            f"{KIND}: {stage} {generation}: validation median J / J_rhlf-rh per "
+            f"group {' '.join(f'{r:.4f}' for r in per_group)} "
+            f"({entry['seconds']:.0f} s)"
+        )
+
+    # 1. Behaviour cloning on nmpc's episodes, then DAgger on the student's.
+    vector = initial_vector(hidden, seed)
+    data: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    for round_ in range(cfg.dagger_rounds + 1):
+        episodes = cfg.bc_episodes if round_ == 0 else cfg.dagger_episodes
+        seeds, options = _seed_options(groups, episodes // len(groups) or 1, next_seed)
+        next_seed += len(seeds)
+        env = BatchedFormationEnv(len(seeds), "random", options, auto_reset=False)
+        driver = None if round_ == 0 else vector[None, :]
+        got = rollout(env, seeds, driver, hidden, label=True)
+        assert got.features is not None
+        assert got.observations is not None and got.labels is not None
+        data.append((got.features, got.observations, got.labels))
+        x, o, y = (np.concatenate(parts) for parts in zip(*data, strict=True))
+        vector = fit(x, o, y, cfg, seed + round_, vector)
+        score("bc" if round_ == 0 else "dagger", round_, vector)
+
+    # 2. ES on J.
+    pop = cfg.es_population
+    per_group = max(1, cfg.es_episodes // len(groups))
+    seeds0, options0 = _seed_options(groups, per_group, 0)
+    env = BatchedFormationEnv(
+        pop * len(seeds0),
+        "random",
+        [o for _ in range(pop) for o in options0],
+        auto_reset=False,
+    )
+    env.reset(seed=[next_seed + k for _ in range(pop) for k in range(len(seeds0))])
+    steps_per_generation = (
+        int(env.episode_steps.max()) * env.num_formations * env.n_agents
+    )
+    if cfg.generations and steps_per_generation > timesteps:
+        say(
+            f"{KIND}: --timesteps {timesteps:,} is less than one ES generation "
+            f"({steps_per_generation:,} env steps): distillation only"
+        )
+    theta = vector
+    adam = _Adam(theta.size, cfg.es_lr)
+    for generation in range(1, cfg.generations + 1):
+        if env_steps + steps_per_generation > timesteps:
+            break
+        eps = rng.standard_normal((pop // 2, theta.size))
+        vectors = np.concatenate(
+            [theta + cfg.es_sigma * eps, theta - cfg.es_sigma * eps]
+        )
+        seeds = [next_seed + k for k in range(len(seeds0))]
+        next_seed += len(seeds0)
+        result = rollout(env, [s for _ in range(pop) for s in seeds], vectors, hidden)
+        fitness = -np.log(result.cost).reshape(pop, len(seeds0)).mean(axis=1)
+        ranks = _centered_ranks(fitness)
+        gradient = (ranks[: pop // 2] - ranks[pop // 2 :]) @ eps / (pop * cfg.es_sigma)
+        theta = theta + adam.step(gradient)
+        env_steps += result.steps
+        if generation % cfg.eval_every == 0 or generation == cfg.generations:
+            score("es", generation, theta)
+
+    best = min(curve, key=lambda e: e["validation_ratio"])
+    for name in (WEIGHTS_FILE, HEAD_FILE):
+        shutil.copyfile(out / best["snapshot"] / name, out / name)
+    seconds = time.perf_counter() - start
+    record = {
+        "command": command,
+        "scenario": "random",
+        "seed": seed,
+        "train_seconds": round(seconds, 1),
+        "env_steps": env_steps,
+        "options": extra,
+        "config": cfg.record(),
+        "features": FEATURES,
+        "validation": {
+            "seeds": f"random {VALIDATION_SEED_START} ... "
+            f"{VALIDATION_SEED_START + cfg.validation_seeds - 1} per group",
+            "rhlf_rh_mean_J": round(float(np.mean(base)), 6),
+            "chosen": best["snapshot"],
+            "chosen_ratio": best["validation_ratio"],
+            "curve": curve,
+        },
+    }
+    atomic_write_text(out / "train.json", json.dumps(record, indent=2))
+    say(
+        f"{KIND}: kept {best['snapshot']} (validation median J / J_rhlf-rh "
+        f"{best['validation_ratio']:.4f} in its worst group) after {seconds:.0f} s"
+    )
+    return TrainResult(
+        out=out, timesteps=env_steps, seconds=seconds, steps_this_run=env_steps
+    )
