@@ -20,9 +20,17 @@ TINY_GAIN_SCHEDULE = (
 )
 """Distillation on two episodes, one ES generation of one pair."""
 
+TINY_NMPC_DISTILL = (
+    "hidden: [8]\nscenario_options: [{}]\nbc_episodes: 1\ndagger_rounds: 1\n"
+    "dagger_episodes: 1\nbc_epochs: 1\nbc_batch: 256\nes_population: 2\n"
+    "es_episodes: 1\ngenerations: 2\neval_every: 1\nvalidation_seeds: 1\n"
+)
+"""Distillation on one nmpc episode and one DAgger episode, two ES generations."""
+
 TINY = {
     "ppo": (TINY_PPO, 256),
     "ppo-residual": (TINY_PPO, 256),
     "gain-schedule": (TINY_GAIN_SCHEDULE, 100_000),
+    "nmpc-distill": (TINY_NMPC_DISTILL, 100_000),
 }
 """``kind: (recipe, --timesteps)``."""
