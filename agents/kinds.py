@@ -138,7 +138,7 @@ KINDS: Mapping[str, AgentKind] = {
             train="formation_env.agents.nmpc_distill_training:train",
             export=None,
             needs=("safetensors",),
-            train_needs=("torch", "casadi"),
+            train_needs=("torch",),  # and casadi (the mpc extra): the trainer checks
             recipe="nmpc-distill.yaml",
         ),
     )

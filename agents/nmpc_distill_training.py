@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from formation_env.batch import BatchedFormationEnv
+from formation_env.extras import require
 from formation_env.sim.batch_rollout import batch_rollout
 from formation_env.storage.files import atomic_write_text
 from formation_env.storage.reading import shorten
@@ -379,7 +380,8 @@ def train(
         FileExistsError: ``out`` holds a run and not ``overwrite``.
         ValueError: a bad config, ``resume``, a scenario other than
             ``random``, a seed above ``MAX_RUN_SEED``, or another ``kind``.
-        ImportError: without CasADi (the ``mpc`` extra), when ``nmpc`` first acts.
+        ImportError: without CasADi (the ``mpc`` extra), before anything is
+            written.
     """
     if kind not in (None, KIND):
         raise ValueError(f"this trainer makes {KIND!r} agents, not {kind!r}")
@@ -395,6 +397,7 @@ def train(
         )
     if resume:
         raise ValueError(f"{KIND} runs do not resume: start over with --overwrite")
+    require("mpc", "casadi", what=f"training a {KIND} agent (its teacher is nmpc)")
     say = log or (lambda line: print(line, file=sys.stderr))
     cfg = NMPCDistillConfig.from_yaml(config if config is not None else CONFIG_FILE)
     out = Path(out)
