@@ -56,7 +56,8 @@ test-rllib: $(RLLIB_STAMP)
 # from the index, no extra, no pytest); tests/core_install.py checks there that
 # Gymnasium's check_env (with its render check) and PettingZoo's render_test
 # pass, that the install hints are the wheel's, that formation train is refused
-# at once, and that the shipped gain-schedule agent evaluates without torch.
+# at once, and that the shipped gain-schedule and nmpc-distill agents evaluate
+# without torch.
 CORE_VENV ?= .venv-core
 CORE_PY := $(CORE_VENV)/bin/python
 test-core: $(STAMP)

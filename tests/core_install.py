@@ -148,21 +148,32 @@ def a_shipped_ppo_agent_names_the_rl_extra() -> None:
     refused_before_any_work(["evaluate", "--policy", "ppo"], "torch", "rl")
 
 
-@check
-def the_shipped_gain_schedule_agent_evaluates_without_torch() -> None:
+def evaluates_without_torch(name: str) -> None:
+    """The shipped agent ``name`` acts and ``formation evaluate`` runs it, no torch."""
     from formation_env.agents import load_policy
 
-    policy = load_policy("gain-schedule")
+    policy = load_policy(name)
     observation = np.array([[0.5, -0.3, 0.2, 0.3, 0.05]], dtype=np.float32)
     action = np.asarray(policy.act(observation))
     assert action.shape == (1, 2) and np.isfinite(action).all(), action
     with tempfile.TemporaryDirectory() as tmp:
-        argv = ["evaluate", "--policy", "gain-schedule", "--seeds", "1"]
+        argv = ["evaluate", "--policy", name, "--seeds", "1"]
         argv += ["--option", "max_cycles=30", "--no-progress", "--out", tmp]
         done = formation(*argv)
         assert done.returncode == 0, done.stderr[-2000:]
-        assert "gain-schedule" in done.stdout, done.stdout[-2000:]
+        assert name in done.stdout, done.stdout[-2000:]
     assert "torch" not in sys.modules
+    assert "casadi" not in sys.modules
+
+
+@check
+def the_shipped_gain_schedule_agent_evaluates_without_torch() -> None:
+    evaluates_without_torch("gain-schedule")
+
+
+@check
+def the_shipped_nmpc_distill_agent_evaluates_without_torch_or_casadi() -> None:
+    evaluates_without_torch("nmpc-distill")
 
 
 def main() -> int:

@@ -427,7 +427,7 @@ def test_an_agent_in_training_is_refused_by_the_command(tmp_path):
 ROOT = Path(__file__).resolve().parent.parent
 RERUN = (
     "formation standing --metrics docs/comparison --agents "
-    "ppo ppo-residual gain-schedule --readme docs/comparison.md"
+    "ppo ppo-residual gain-schedule nmpc-distill --readme docs/comparison.md"
 )
 
 
