@@ -37,7 +37,6 @@ from formation_env.model.control import PAPER_GAINS, RHLFGains, margin_law_row
 from formation_env.model.unicycle import FloatArray
 from formation_env.policy import check_observation
 from formation_env.storage.files import atomic_path, atomic_write_text
-from formation_env.storage.reading import check_regular_file
 
 from .network import MAX_WEIGHTS_BYTES
 
@@ -271,34 +270,18 @@ def load_gain_schedule(path: str | Path) -> GainSchedulePolicy:
         FileNotFoundError: no such agent, or a file of it is missing.
         ValueError: its files are there but not a valid agent (naming why).
     """
-    from safetensors import SafetensorError
-    from safetensors.numpy import load_file
+    from .policy import read_numpy_agent
 
-    from .policy import read_head, resolve_model_dir
-
-    directory = resolve_model_dir(path)
-    head_file, weights_file = directory / HEAD_FILE, directory / WEIGHTS_FILE
-    for file in (head_file, weights_file):
-        if not file.exists():  # a FIFO or device is refused when read
-            raise FileNotFoundError(
-                f"{directory} is not a {KIND} agent: no {file.name}"
-            )
-    head = read_head(head_file, GainHead, f"{KIND} policy file")
-    check_regular_file(weights_file, f"{KIND} network", MAX_WEIGHTS_BYTES)
+    directory, head, weights_file, tensors = read_numpy_agent(
+        path, KIND, GainHead, HEAD_FILE, WEIGHTS_FILE, MAX_WEIGHTS_BYTES
+    )
     try:
-        tensors = load_file(str(weights_file))
         layers = len(head.hidden) + 1
         expected = {
             f"layers.{i}.{p}" for i in range(layers) for p in ("weight", "bias")
         }
         if set(tensors) != expected:
             raise ValueError(f"it must hold exactly the arrays {sorted(expected)}")
-        for key in sorted(expected):
-            if tensors[key].dtype not in WEIGHT_DTYPES:
-                raise ValueError(
-                    f"the tensor {key} is {tensors[key].dtype}; allowed dtypes: "
-                    + ", ".join(str(np.dtype(d)) for d in WEIGHT_DTYPES)
-                )
         network = GainNetwork(
             tuple(
                 tensors[f"layers.{i}.weight"].astype(np.float64) for i in range(layers)
@@ -311,7 +294,7 @@ def load_gain_schedule(path: str | Path) -> GainSchedulePolicy:
             raise ValueError(
                 f"its layers {network.hidden} are not policy.json's {list(head.hidden)}"
             )
-    except (SafetensorError, OSError, ValueError) as error:
+    except ValueError as error:
         raise ValueError(
             f"{weights_file} is not a valid {KIND} network: {error}"
         ) from error

@@ -82,6 +82,93 @@ MAX_LABELLED_EPISODES = 4096
 dagger_rounds * dagger_episodes``; a 3-robot episode is about 110 kB)."""
 
 
+def check_distill_es_recipe(
+    cfg: Any, rates: tuple[str, ...], nonnegative: tuple[str, ...] = ()
+) -> None:
+    """The checks of a distil-then-evolve recipe (gain-schedule, nmpc-distill).
+
+    The episode counts are integers >= 1 (``bc_epochs``, ``dagger_rounds`` and
+    ``generations`` >= 0), ``es_population`` is even (antithetic pairs), the
+    ``rates`` are numbers > 0 and the ``nonnegative`` ones >= 0, ``hidden``
+    holds layer widths, ``scenario_options`` is a non-empty list of option
+    mappings, and what is kept or stepped at once stays within
+    ``MAX_LABELLED_EPISODES`` and ``MAX_FORMATIONS``.
+
+    Raises:
+        ValueError: naming the first key that is wrong, what it is and what
+            is allowed.
+    """
+    counts = (
+        "bc_episodes",
+        "dagger_episodes",
+        "bc_batch",
+        "es_population",
+        "es_episodes",
+        "eval_every",
+        "validation_seeds",
+    )
+    zeros = ("bc_epochs", "dagger_rounds", "generations")
+    for name in (*counts, *zeros):
+        value = getattr(cfg, name)
+        low = 0 if name in zeros else 1
+        if not isinstance(value, int) or isinstance(value, bool) or value < low:
+            raise ValueError(
+                f"config {name} must be an integer >= {low}, got {shorten(value)}"
+            )
+    if cfg.es_population % 2:
+        raise ValueError(
+            f"config es_population must be even (antithetic pairs), got "
+            f"{cfg.es_population}"
+        )
+    for name in (*rates, *nonnegative):
+        value = getattr(cfg, name)
+        zero = name in nonnegative
+        if not (
+            isinstance(value, (int, float))
+            and not isinstance(value, bool)
+            and np.isfinite(value)
+            and (value >= 0 if zero else value > 0)
+        ):
+            bound = ">= 0" if zero else "> 0"
+            raise ValueError(
+                f"config {name} must be a number {bound}, got {shorten(value)}"
+            )
+    check_layer_widths("hidden", cfg.hidden)
+    if not cfg.scenario_options or not all(
+        isinstance(o, dict) for o in cfg.scenario_options
+    ):
+        raise ValueError(
+            "config scenario_options must be a list of option mappings, got "
+            f"{shorten(cfg.scenario_options)}"
+        )
+    groups = len(cfg.scenario_options)
+    sizes = (
+        (
+            "bc_episodes + dagger_rounds * dagger_episodes",
+            cfg.bc_episodes + cfg.dagger_rounds * cfg.dagger_episodes,
+            MAX_LABELLED_EPISODES,
+            "episodes whose states are kept in memory",
+        ),
+        (
+            "es_population * es_episodes",
+            cfg.es_population * max(cfg.es_episodes, groups),
+            MAX_FORMATIONS,
+            "formations stepped at once",
+        ),
+        (
+            "validation_seeds * len(scenario_options)",
+            cfg.validation_seeds * groups,
+            MAX_FORMATIONS,
+            "formations stepped at once",
+        ),
+    )
+    for name, size, limit, what in sizes:
+        if size > limit:
+            raise ValueError(
+                f"config {name} must be at most {limit:,} ({what}), got {size:,}"
+            )
+
+
 @dataclass(frozen=True)
 class GainScheduleConfig(Recipe):
     """The recipe: ``GainScheduleConfig.from_yaml(path)`` (``agents.recipe``).
@@ -133,74 +220,11 @@ class GainScheduleConfig(Recipe):
     validation_seeds: int = 48
 
     def __post_init__(self) -> None:
-        counts = (
-            "bc_episodes",
-            "dagger_episodes",
-            "bc_batch",
-            "es_population",
-            "es_episodes",
-            "eval_every",
-            "validation_seeds",
+        check_distill_es_recipe(
+            self,
+            rates=("bc_lr", "es_sigma", "es_lr"),
+            nonnegative=("late_weight", "late_after"),
         )
-        zeros = ("bc_epochs", "dagger_rounds", "generations")
-        for name in (*counts, *zeros):
-            value = getattr(self, name)
-            low = 0 if name in zeros else 1
-            if not isinstance(value, int) or isinstance(value, bool) or value < low:
-                raise ValueError(
-                    f"config {name} must be an integer >= {low}, got {shorten(value)}"
-                )
-        if self.es_population % 2:
-            raise ValueError(
-                f"config es_population must be even (antithetic pairs), got "
-                f"{self.es_population}"
-            )
-        for name in ("bc_lr", "es_sigma", "es_lr", "late_weight", "late_after"):
-            value = getattr(self, name)
-            zero = name.startswith("late")
-            if not (
-                isinstance(value, (int, float))
-                and np.isfinite(value)
-                and (value >= 0 if zero else value > 0)
-            ):
-                bound = ">= 0" if zero else "> 0"
-                raise ValueError(
-                    f"config {name} must be a number {bound}, got {shorten(value)}"
-                )
-        check_layer_widths("hidden", self.hidden)
-        if not self.scenario_options or not all(
-            isinstance(o, dict) for o in self.scenario_options
-        ):
-            raise ValueError(
-                "config scenario_options must be a list of option mappings, got "
-                f"{shorten(self.scenario_options)}"
-            )
-        groups = len(self.scenario_options)
-        sizes = (
-            (
-                "bc_episodes + dagger_rounds * dagger_episodes",
-                self.bc_episodes + self.dagger_rounds * self.dagger_episodes,
-                MAX_LABELLED_EPISODES,
-                "episodes whose states are kept in memory",
-            ),
-            (
-                "es_population * es_episodes",
-                self.es_population * max(self.es_episodes, groups),
-                MAX_FORMATIONS,
-                "formations stepped at once",
-            ),
-            (
-                "validation_seeds * len(scenario_options)",
-                self.validation_seeds * groups,
-                MAX_FORMATIONS,
-                "formations stepped at once",
-            ),
-        )
-        for name, size, limit, what in sizes:
-            if size > limit:
-                raise ValueError(
-                    f"config {name} must be at most {limit:,} ({what}), got {size:,}"
-                )
 
     def record(self) -> dict[str, Any]:
         """The recipe as JSON-ready values."""

@@ -46,7 +46,6 @@ from formation_env.baselines.nmpc import (
 from formation_env.model.unicycle import PAPER_LIMITS, FloatArray
 from formation_env.policy import ArrayPolicy, check_observation
 from formation_env.storage.files import atomic_path, atomic_write_text
-from formation_env.storage.reading import check_regular_file
 
 from .network import MAX_WEIGHTS_BYTES
 
@@ -257,34 +256,19 @@ def load_nmpc_distill(path: str | Path) -> NMPCDistillPolicy:
         FileNotFoundError: no such agent, or a file of it is missing.
         ValueError: its files are there but not a valid agent (naming why).
     """
-    from safetensors import SafetensorError
-    from safetensors.numpy import load_file
+    from .policy import read_numpy_agent
 
-    from .policy import read_head, resolve_model_dir
-
-    directory = resolve_model_dir(path)
-    head_file, weights_file = directory / HEAD_FILE, directory / WEIGHTS_FILE
-    for file in (head_file, weights_file):
-        if not file.exists():  # a FIFO or device is refused when read
-            raise FileNotFoundError(
-                f"{directory} is not a {KIND} agent: no {file.name}"
-            )
-    head = read_head(head_file, DistillHead, f"{KIND} policy file")
-    check_regular_file(weights_file, f"{KIND} network", MAX_WEIGHTS_BYTES)
+    directory, head, weights_file, tensors = read_numpy_agent(
+        path, KIND, DistillHead, HEAD_FILE, WEIGHTS_FILE, MAX_WEIGHTS_BYTES
+    )
     hidden = list(head.hidden)
     try:
-        tensors = load_file(str(weights_file))
         names = _names(len(hidden))
         if set(tensors) != set(names):
             raise ValueError(f"it must hold exactly the arrays {sorted(names)}")
         parts = []
         for name, shape in zip(names, shapes(hidden), strict=True):
             tensor = tensors[name]
-            if tensor.dtype not in WEIGHT_DTYPES:
-                raise ValueError(
-                    f"the tensor {name} is {tensor.dtype}; allowed dtypes: "
-                    + ", ".join(str(np.dtype(d)) for d in WEIGHT_DTYPES)
-                )
             if tensor.shape != shape:
                 raise ValueError(
                     f"the tensor {name} is {tensor.shape}, policy.json's layers "
@@ -292,7 +276,7 @@ def load_nmpc_distill(path: str | Path) -> NMPCDistillPolicy:
                 )
             parts.append(tensor.astype(np.float64).ravel())
         return NMPCDistillPolicy(np.concatenate(parts), hidden, str(directory))
-    except (SafetensorError, OSError, ValueError) as error:
+    except ValueError as error:
         raise ValueError(
             f"{weights_file} is not a valid {KIND} network: {error}"
         ) from error

@@ -42,7 +42,6 @@ from formation_env.batch import BatchedFormationEnv
 from formation_env.extras import require
 from formation_env.sim.batch_rollout import batch_rollout
 from formation_env.storage.files import atomic_write_text
-from formation_env.storage.reading import shorten
 
 from .checkpoints import (
     check_timesteps,
@@ -51,13 +50,13 @@ from .checkpoints import (
     training_folder,
 )
 from .gain_schedule_training import (
-    MAX_LABELLED_EPISODES,
     MAX_RUN_SEED,
     TRAIN_SEED_STRIDE,
     VALIDATION_SEED_START,
     _Adam,
     _centered_ranks,
     _seed_options,
+    check_distill_es_recipe,
 )
 from .nmpc_distill import (
     FEATURES,
@@ -72,7 +71,7 @@ from .nmpc_distill import (
     shapes,
     unpack,
 )
-from .recipe import CONFIG_DIR, MAX_FORMATIONS, Recipe, check_layer_widths
+from .recipe import CONFIG_DIR, Recipe
 from .training import TrainResult
 
 CONFIG_FILE = CONFIG_DIR / "nmpc-distill.yaml"
@@ -119,73 +118,7 @@ class NMPCDistillConfig(Recipe):
     validation_seeds: int = 16
 
     def __post_init__(self) -> None:
-        counts = (
-            "bc_episodes",
-            "dagger_episodes",
-            "bc_batch",
-            "es_population",
-            "es_episodes",
-            "eval_every",
-            "validation_seeds",
-        )
-        zeros = ("bc_epochs", "dagger_rounds", "generations")
-        for name in (*counts, *zeros):
-            value = getattr(self, name)
-            low = 0 if name in zeros else 1
-            if not isinstance(value, int) or isinstance(value, bool) or value < low:
-                raise ValueError(
-                    f"config {name} must be an integer >= {low}, got {shorten(value)}"
-                )
-        if self.es_population % 2:
-            raise ValueError(
-                f"config es_population must be even (antithetic pairs), got "
-                f"{self.es_population}"
-            )
-        for name in ("bc_lr", "es_sigma", "es_lr"):
-            value = getattr(self, name)
-            if not (
-                isinstance(value, (int, float))
-                and not isinstance(value, bool)
-                and np.isfinite(value)
-                and value > 0
-            ):
-                raise ValueError(
-                    f"config {name} must be a number > 0, got {shorten(value)}"
-                )
-        check_layer_widths("hidden", self.hidden)
-        if not self.scenario_options or not all(
-            isinstance(o, dict) for o in self.scenario_options
-        ):
-            raise ValueError(
-                "config scenario_options must be a list of option mappings, got "
-                f"{shorten(self.scenario_options)}"
-            )
-        groups = len(self.scenario_options)
-        sizes = (
-            (
-                "bc_episodes + dagger_rounds * dagger_episodes",
-                self.bc_episodes + self.dagger_rounds * self.dagger_episodes,
-                MAX_LABELLED_EPISODES,
-                "episodes whose states are kept in memory",
-            ),
-            (
-                "es_population * es_episodes",
-                self.es_population * max(self.es_episodes, groups),
-                MAX_FORMATIONS,
-                "formations stepped at once",
-            ),
-            (
-                "validation_seeds * len(scenario_options)",
-                self.validation_seeds * groups,
-                MAX_FORMATIONS,
-                "formations stepped at once",
-            ),
-        )
-        for name, size, limit, what in sizes:
-            if size > limit:
-                raise ValueError(
-                    f"config {name} must be at most {limit:,} ({what}), got {size:,}"
-                )
+        check_distill_es_recipe(self, rates=("bc_lr", "es_sigma", "es_lr"))
 
     def record(self) -> dict[str, Any]:
         """The recipe as JSON-ready values."""

@@ -28,6 +28,7 @@ from formation_env.model.unicycle import PAPER_LIMITS, FloatArray, InputLimits
 from formation_env.storage.files import atomic_write_text
 from formation_env.storage.reading import (
     InputFileError,
+    check_regular_file,
     load_json,
     parse_json,
     read_text,
@@ -374,6 +375,61 @@ def read_head(path: str | Path, head_type: type[Head], label: str) -> Head:
         return head_type(**fields)
     except (TypeError, ValueError) as error:
         raise ValueError(f"{path} is not a valid {label}: {error}") from error
+
+
+NUMPY_WEIGHT_DTYPES = (np.float32, np.float64)
+"""The dtypes the tensors of a numpy-inference agent may have (read as float64)."""
+
+
+def read_numpy_agent(
+    path: str | Path,
+    kind: str,
+    head_type: type[Head],
+    head_name: str,
+    weights_name: str,
+    max_bytes: int,
+) -> tuple[Path, Head, Path, dict[str, np.ndarray]]:
+    """The files of an agent whose network runs in numpy (gain-schedule, nmpc-distill).
+
+    ``path`` is a directory or a shipped name; ``head_name`` (its
+    ``policy.json``) is read by ``read_head``, ``weights_name`` (its
+    ``policy.safetensors``) by safetensors' numpy reader, nothing executed,
+    after ``check_regular_file`` (at most ``max_bytes``). Every tensor must be
+    float32 or float64.
+
+    Returns:
+        The directory, the head, the weights file and the tensors, by name.
+
+    Raises:
+        FileNotFoundError: no such agent, or a file of it is missing.
+        ValueError: the head or the weights are not valid, naming the file and why.
+    """
+    from safetensors import SafetensorError
+    from safetensors.numpy import load_file
+
+    directory = resolve_model_dir(path)
+    head_file, weights_file = directory / head_name, directory / weights_name
+    for file in (head_file, weights_file):
+        if not file.exists():  # a FIFO or device is refused when read
+            raise FileNotFoundError(
+                f"{directory} is not a {kind} agent: no {file.name}"
+            )
+    head = read_head(head_file, head_type, f"{kind} policy file")
+    check_regular_file(weights_file, f"{kind} network", max_bytes)
+    try:
+        tensors = load_file(str(weights_file))
+    except (SafetensorError, OSError, ValueError) as error:
+        raise ValueError(
+            f"{weights_file} is not a valid {kind} network: {error}"
+        ) from error
+    for name in sorted(tensors):
+        if tensors[name].dtype not in NUMPY_WEIGHT_DTYPES:
+            raise ValueError(
+                f"{weights_file} is not a valid {kind} network: the tensor {name} is "
+                f"{tensors[name].dtype}; allowed dtypes: "
+                + ", ".join(str(np.dtype(d)) for d in NUMPY_WEIGHT_DTYPES)
+            )
+    return directory, head, weights_file, tensors
 
 
 def head_kind(directory: str | Path) -> str | None:

@@ -449,23 +449,25 @@ def test_onnx_outputs_of_another_shape_are_refused(tmp_path, shape):
         load_policy(str(path))
 
 
+@pytest.mark.parametrize("kind", ["gain-schedule", "nmpc-distill"])
 @pytest.mark.parametrize("dtype", [np.bool_, np.complex64, np.float16])
-def test_gain_schedule_weights_of_another_dtype_are_refused(tmp_path, dtype):
+def test_numpy_agent_weights_of_another_dtype_are_refused(tmp_path, kind, dtype):
     from safetensors.numpy import load_file, save_file
 
-    from formation_env.agents.gain_schedule import WEIGHTS_FILE, load_gain_schedule
+    from formation_env.agents import load_policy
 
-    directory = tmp_path / "gain"
-    shutil.copytree(MODELS_DIR / "gain-schedule", directory)
-    tensors = load_file(str(directory / WEIGHTS_FILE))
+    directory = tmp_path / "agent"
+    shutil.copytree(MODELS_DIR / kind, directory)
+    weights = directory / "policy.safetensors"
+    tensors = load_file(str(weights))
     tensors["layers.0.weight"] = tensors["layers.0.weight"].astype(dtype)
-    save_file(tensors, str(directory / WEIGHTS_FILE))
+    save_file(tensors, str(weights))
     message = (
-        f"the tensor layers.0.weight is {np.dtype(dtype)}; allowed dtypes: "
-        "float32, float64"
+        f"not a valid {kind} network: the tensor layers.0.weight is "
+        f"{np.dtype(dtype)}; allowed dtypes: float32, float64"
     )
     with pytest.raises(ValueError, match=message):
-        load_gain_schedule(directory)
+        load_policy(directory)
 
 
 def test_a_key_given_twice_in_policy_json_is_refused(tmp_path):
