@@ -28,11 +28,14 @@ NOT_OURS = {
     "argparse._SubParsersAction",
     "table._replace",
     "dispatcher._cache",
+    "super()._get_constructor_parameters",
 }
-"""The standard library's (argparse) and NamedTuple's own underscored names, and
-the numba dispatcher's cache (``formation_env.compiled`` sets it as the
+"""The standard library's (argparse) and NamedTuple's own underscored names, the
+numba dispatcher's cache (``formation_env.compiled`` sets it as the
 dispatcher's own ``enable_caching`` does: numba has no public face for a
-cache class)."""
+cache class), and stable-baselines3's policy hook
+``_get_constructor_parameters``, which a policy subclass extends through
+``super()`` as SB3's own policies do."""
 SAME_MODULE = {
     ("formation_env/scenarios/path.py", "self.turn_rate._piece_of"),
     ("formation_env/scenarios/path.py", "self.turn_rate._integral_on"),
