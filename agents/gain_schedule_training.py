@@ -31,6 +31,7 @@ import json
 import shutil
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -167,6 +168,58 @@ def check_distill_es_recipe(
             raise ValueError(
                 f"config {name} must be at most {limit:,} ({what}), got {size:,}"
             )
+
+
+def check_distill_es_run(
+    trainer: str,
+    kind: str | None,
+    scenario: str,
+    timesteps: int,
+    seed: int,
+    resume: bool,
+) -> None:
+    """The arguments a distil-then-evolve trainer takes (``trainer``: its kind).
+
+    Raises:
+        ValueError: another ``kind``, a scenario other than ``random``, a bad
+            ``timesteps``, a seed outside ``[0, MAX_RUN_SEED]``, or ``resume``.
+    """
+    if kind not in (None, trainer):
+        raise ValueError(f"this trainer makes {trainer!r} agents, not {kind!r}")
+    if scenario != "random":
+        raise ValueError(
+            f"{trainer} trains on 'random' only (paper is held out), got {scenario!r}"
+        )
+    check_timesteps(timesteps)
+    if not 0 <= seed <= MAX_RUN_SEED:
+        raise ValueError(
+            f"{trainer}: seed must be in [0, {MAX_RUN_SEED}] (its training episodes "
+            f"stay below the validation seeds), got {seed}"
+        )
+    if resume:
+        raise ValueError(f"{trainer} runs do not resume: start over with --overwrite")
+
+
+def run_in_training_folder(
+    out: str | Path,
+    scenario: str,
+    config: str | Path | None,
+    overwrite: bool,
+    agent_files: tuple[str, ...],
+    command: str | None,
+    run: Callable[[Path, str], TrainResult],
+) -> TrainResult:
+    """``run(out, recorded command)`` in ``out`` held as a training folder.
+
+    ``out`` is held by ``checkpoints.training_folder`` (its marker and lock);
+    an earlier run's ``agent_files``, ``train.json`` and ``checkpoints`` are
+    cleared first (only with ``overwrite``; else ``FileExistsError``).
+    """
+    out = Path(out)
+    outputs = [out / n for n in (*agent_files, "train.json", "checkpoints")]
+    with training_folder(out, scenario, config):
+        clear_earlier_run(out, outputs, overwrite)
+        return run(out, recorded_command(command))
 
 
 @dataclass(frozen=True)
@@ -367,30 +420,21 @@ def train(
         ValueError: a bad config, ``resume``, a scenario other than
             ``random``, a seed above ``MAX_RUN_SEED``, or another ``kind``.
     """
-    if kind not in (None, KIND):
-        raise ValueError(f"this trainer makes {KIND!r} agents, not {kind!r}")
-    if scenario != "random":
-        raise ValueError(
-            f"{KIND} trains on 'random' only (paper is held out), got {scenario!r}"
-        )
-    check_timesteps(timesteps)
-    if not 0 <= seed <= MAX_RUN_SEED:
-        raise ValueError(
-            f"{KIND}: seed must be in [0, {MAX_RUN_SEED}] (its training episodes stay "
-            f"below the validation seeds), got {seed}"
-        )
-    if resume:
-        raise ValueError(f"{KIND} runs do not resume: start over with --overwrite")
+    check_distill_es_run(KIND, kind, scenario, timesteps, seed, resume)
     say = log or (lambda line: print(line, file=sys.stderr))
     cfg = GainScheduleConfig.from_yaml(config if config is not None else CONFIG_FILE)
-    out = Path(out)
-    record_command = recorded_command(command)
-    outputs = [out / n for n in (WEIGHTS_FILE, HEAD_FILE, "train.json", "checkpoints")]
-    with training_folder(out, scenario, config):
-        clear_earlier_run(out, outputs, overwrite)
-        return _train(
-            cfg, out, timesteps, seed, dict(scenario_options or {}), record_command, say
-        )
+    extra = dict(scenario_options or {})
+    return run_in_training_folder(
+        out,
+        scenario,
+        config,
+        overwrite,
+        (WEIGHTS_FILE, HEAD_FILE),
+        command,
+        lambda folder, recorded: _train(
+            cfg, folder, timesteps, seed, extra, recorded, say
+        ),
+    )
 
 
 def _train(

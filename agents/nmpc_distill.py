@@ -48,6 +48,7 @@ from formation_env.policy import ArrayPolicy, check_observation
 from formation_env.storage.files import atomic_path, atomic_write_text
 
 from .network import MAX_WEIGHTS_BYTES
+from .policy import check_layer_head
 
 KIND = "nmpc-distill"
 """The ``kind`` of ``policy.json``."""
@@ -175,13 +176,7 @@ class DistillHead:
     kind: str = KIND
 
     def __post_init__(self) -> None:
-        if self.kind != KIND:
-            raise ValueError(f"kind must be {KIND!r}, got {self.kind!r}")
-        if not self.hidden or not all(
-            isinstance(h, int) and not isinstance(h, bool) and h > 0
-            for h in self.hidden
-        ):
-            raise ValueError(f"hidden must be positive layer widths, got {self.hidden}")
+        check_layer_head(self.kind, KIND, self.hidden)
 
 
 class NMPCDistillPolicy(ArrayPolicy):

@@ -43,20 +43,15 @@ from formation_env.extras import require
 from formation_env.sim.batch_rollout import batch_rollout
 from formation_env.storage.files import atomic_write_text
 
-from .checkpoints import (
-    check_timesteps,
-    clear_earlier_run,
-    recorded_command,
-    training_folder,
-)
 from .gain_schedule_training import (
-    MAX_RUN_SEED,
     TRAIN_SEED_STRIDE,
     VALIDATION_SEED_START,
     _Adam,
     _centered_ranks,
     _seed_options,
     check_distill_es_recipe,
+    check_distill_es_run,
+    run_in_training_folder,
 )
 from .nmpc_distill import (
     FEATURES,
@@ -316,31 +311,22 @@ def train(
         ImportError: without CasADi (the ``mpc`` extra), before anything is
             written.
     """
-    if kind not in (None, KIND):
-        raise ValueError(f"this trainer makes {KIND!r} agents, not {kind!r}")
-    if scenario != "random":
-        raise ValueError(
-            f"{KIND} trains on 'random' only (paper is held out), got {scenario!r}"
-        )
-    check_timesteps(timesteps)
-    if not 0 <= seed <= MAX_RUN_SEED:
-        raise ValueError(
-            f"{KIND}: seed must be in [0, {MAX_RUN_SEED}] (its training episodes stay "
-            f"below the validation seeds), got {seed}"
-        )
-    if resume:
-        raise ValueError(f"{KIND} runs do not resume: start over with --overwrite")
+    check_distill_es_run(KIND, kind, scenario, timesteps, seed, resume)
     require("mpc", "casadi", what=f"training a {KIND} agent (its teacher is nmpc)")
     say = log or (lambda line: print(line, file=sys.stderr))
     cfg = NMPCDistillConfig.from_yaml(config if config is not None else CONFIG_FILE)
-    out = Path(out)
-    record_command = recorded_command(command)
-    outputs = [out / n for n in (WEIGHTS_FILE, HEAD_FILE, "train.json", "checkpoints")]
-    with training_folder(out, scenario, config):
-        clear_earlier_run(out, outputs, overwrite)
-        return _train(
-            cfg, out, timesteps, seed, dict(scenario_options or {}), record_command, say
-        )
+    extra = dict(scenario_options or {})
+    return run_in_training_folder(
+        out,
+        scenario,
+        config,
+        overwrite,
+        (WEIGHTS_FILE, HEAD_FILE),
+        command,
+        lambda folder, recorded: _train(
+            cfg, folder, timesteps, seed, extra, recorded, say
+        ),
+    )
 
 
 def _train(

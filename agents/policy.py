@@ -377,6 +377,21 @@ def read_head(path: str | Path, head_type: type[Head], label: str) -> Head:
         raise ValueError(f"{path} is not a valid {label}: {error}") from error
 
 
+def check_layer_head(kind: str, expected: str, hidden: tuple[int, ...]) -> None:
+    """The fields of a numpy agent's ``policy.json``: its kind and layer widths.
+
+    Raises:
+        ValueError: ``kind`` is not ``expected``, or ``hidden`` is empty or
+            holds anything but positive integers.
+    """
+    if kind != expected:
+        raise ValueError(f"kind must be {expected!r}, got {kind!r}")
+    if not hidden or not all(
+        isinstance(h, int) and not isinstance(h, bool) and h > 0 for h in hidden
+    ):
+        raise ValueError(f"hidden must be positive layer widths, got {hidden}")
+
+
 NUMPY_WEIGHT_DTYPES = (np.float32, np.float64)
 """The dtypes the tensors of a numpy-inference agent may have (read as float64)."""
 
