@@ -220,6 +220,84 @@ def rollout(
     return result
 
 
+class SizedEpisodes:
+    """Episodes of ``random`` of several robot counts, one batch per count.
+
+    A ``BatchedFormationEnv`` holds formations of one robot count; a recipe's
+    groups may differ in ``n_robots``. Each of ``members`` networks runs every
+    episode: batch ``c`` holds, member by member, the episodes of count
+    ``c`` (in ``options`` order), so ``rollout``'s member ``p`` drives the
+    ``p``-th block of every batch. Costs come back member by member, each in
+    ``options`` order.
+
+    Args:
+        options: ``random``'s options of each episode.
+        members: The networks (or 1: one driver) that run every episode.
+    """
+
+    def __init__(self, options: list[dict[str, Any]], members: int = 1) -> None:
+        by_count: dict[Any, list[int]] = {}
+        for i, opts in enumerate(options):
+            by_count.setdefault(opts.get("n_robots"), []).append(i)
+        self.episodes = len(options)
+        self.members = members
+        self.parts = [
+            (
+                np.array(rows),
+                BatchedFormationEnv(
+                    members * len(rows),
+                    "random",
+                    [options[i] for _ in range(members) for i in rows],
+                    auto_reset=False,
+                ),
+            )
+            for rows in by_count.values()
+        ]
+
+    def env_steps(self, seeds: list[int]) -> int:
+        """Env steps (one per follower and control step) of a run on ``seeds``."""
+        total = 0
+        for rows, env in self.parts:
+            env.reset(seed=[seeds[i] for _ in range(self.members) for i in rows])
+            total += int(env.episode_steps.max()) * env.num_formations * env.n_agents
+        return total
+
+    def run(self, seeds: list[int], drive: Any) -> Rollout:
+        """``drive(env, seeds)`` (a ``Rollout``) on every batch, merged.
+
+        ``seeds`` one per episode; the result's ``cost`` is ``(members *
+        episodes,)``, member by member, and the labelled states of every
+        batch are concatenated.
+        """
+        cost = np.zeros((self.members, self.episodes))
+        steps, kept = 0, []
+        for rows, env in self.parts:
+            got = drive(env, [seeds[i] for _ in range(self.members) for i in rows])
+            cost[:, rows] = got.cost.reshape(self.members, len(rows))
+            steps += got.steps
+            if got.features is not None:
+                kept.append((got.features, got.observations, got.labels))
+        result = Rollout(cost.ravel(), steps)
+        if kept:
+            result.features, result.observations, result.labels = (
+                np.concatenate(parts) for parts in zip(*kept, strict=True)
+            )
+        return result
+
+    def rollout(
+        self,
+        seeds: list[int],
+        vectors: np.ndarray | None,
+        hidden: list[int],
+        *,
+        label: bool = False,
+    ) -> Rollout:
+        """``rollout`` of the networks ``vectors`` (or ``nmpc``) on every batch."""
+        return self.run(
+            seeds, lambda env, ss: rollout(env, ss, vectors, hidden, label=label)
+        )
+
+
 def initial_vector(hidden: list[int], seed: int) -> np.ndarray:
     """Glorot-uniform weights (the output layer's a tenth), zero biases."""
     rng = np.random.default_rng(seed)
@@ -352,16 +430,16 @@ def _train(
     val_seeds, val_options = _seed_options(
         groups, cfg.validation_seeds, VALIDATION_SEED_START
     )
-    val_env = BatchedFormationEnv(
-        len(val_seeds), "random", val_options, auto_reset=False
-    )
-    base = batch_rollout(
-        RHLFPolicy(mode="receding-horizon").act, val_env, val_seeds
+    validation = SizedEpisodes(val_options)
+    teacher = RHLFPolicy(mode="receding-horizon")
+    base = validation.run(
+        val_seeds,
+        lambda env, seeds: Rollout(batch_rollout(teacher.act, env, seeds).cost, 0),
     ).cost
 
     def validate(vector: np.ndarray) -> list[float]:
         """Per group the median J / J_rhlf-rh."""
-        mine = rollout(val_env, val_seeds, vector[None, :], hidden).cost
+        mine = validation.rollout(val_seeds, vector[None, :], hidden).cost
         ratios = (mine / base).reshape(len(groups), -1)
         return [float(r) for r in np.median(ratios, axis=1)]
 
@@ -395,9 +473,8 @@ def _train(
         episodes = cfg.bc_episodes if round_ == 0 else cfg.dagger_episodes
         seeds, options = _seed_options(groups, episodes // len(groups) or 1, next_seed)
         next_seed += len(seeds)
-        env = BatchedFormationEnv(len(seeds), "random", options, auto_reset=False)
         driver = None if round_ == 0 else vector[None, :]
-        got = rollout(env, seeds, driver, hidden, label=True)
+        got = SizedEpisodes(options).rollout(seeds, driver, hidden, label=True)
         assert got.features is not None
         assert got.observations is not None and got.labels is not None
         data.append((got.features, got.observations, got.labels))
@@ -409,15 +486,9 @@ def _train(
     pop = cfg.es_population
     per_group = max(1, cfg.es_episodes // len(groups))
     seeds0, options0 = _seed_options(groups, per_group, 0)
-    env = BatchedFormationEnv(
-        pop * len(seeds0),
-        "random",
-        [o for _ in range(pop) for o in options0],
-        auto_reset=False,
-    )
-    env.reset(seed=[next_seed + k for _ in range(pop) for k in range(len(seeds0))])
-    steps_per_generation = (
-        int(env.episode_steps.max()) * env.num_formations * env.n_agents
+    population = SizedEpisodes(options0, members=pop)
+    steps_per_generation = population.env_steps(
+        [next_seed + k for k in range(len(seeds0))]
     )
     if cfg.generations and steps_per_generation > timesteps:
         say(
@@ -435,7 +506,7 @@ def _train(
         )
         seeds = [next_seed + k for k in range(len(seeds0))]
         next_seed += len(seeds0)
-        result = rollout(env, [s for _ in range(pop) for s in seeds], vectors, hidden)
+        result = population.rollout(seeds, vectors, hidden)
         fitness = -np.log(result.cost).reshape(pop, len(seeds0)).mean(axis=1)
         ranks = _centered_ranks(fitness)
         gradient = (ranks[: pop // 2] - ranks[pop // 2 :]) @ eps / (pop * cfg.es_sigma)

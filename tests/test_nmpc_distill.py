@@ -34,7 +34,9 @@ from formation_env.agents.nmpc_distill import (  # noqa: E402
 )
 from formation_env.agents.nmpc_distill_training import (  # noqa: E402
     NMPCDistillConfig,
+    SizedEpisodes,
     initial_vector,
+    rollout,
 )
 from formation_env.baselines import NMPCPolicy  # noqa: E402
 from formation_env.baselines.nmpc import measured_twist  # noqa: E402
@@ -57,10 +59,10 @@ validation_seeds: 1
 
 
 def _train(
-    tmp_path: Path, name: str, *extra: str, timesteps: int = 100000
+    tmp_path: Path, name: str, *extra: str, timesteps: int = 100000, recipe: str = TINY
 ) -> subprocess.CompletedProcess[str]:
     config = tmp_path / f"{name}.yaml"
-    config.write_text(TINY)
+    config.write_text(recipe)
     return subprocess.run(
         [sys.executable, "-m", "formation_env.cli", "train", "--kind", KIND]
         + ["--timesteps", str(timesteps), "--seed", "3", "--config", str(config)]
@@ -212,3 +214,42 @@ def test_bad_configs_and_scenarios_are_refused(tmp_path: Path) -> None:
         NMPCDistillConfig.from_yaml(config)
     done = _train(tmp_path, "c", "--scenario", "paper")
     assert done.returncode != 0 and "random" in done.stderr
+
+
+def test_episodes_of_several_sizes_run_one_batch_per_size() -> None:
+    # two networks on episodes of 3, 4 and 3 robots: every cost is that of
+    # the network alone on that episode alone, member by member, in order
+    options = [{}, {"n_robots": 4}, {"initial_noise": (1.0, 1.2)}]
+    seeds = [11, 12, 13]
+    vectors = np.stack([initial_vector([8], 0) + 0.05, initial_vector([8], 1)])
+    episodes = SizedEpisodes(options, members=2)
+    assert len(episodes.parts) == 2
+    got = episodes.rollout(seeds, vectors, [8])
+    for p in range(2):
+        for i, (opts, seed) in enumerate(zip(options, seeds, strict=True)):
+            env = BatchedFormationEnv(1, "random", [opts], auto_reset=False)
+            alone = rollout(env, [seed], vectors[p : p + 1], [8])
+            assert got.cost[p * 3 + i] == pytest.approx(alone.cost[0], rel=1e-12)
+    steps = 0
+    for opts, seed in zip(options, seeds, strict=True):
+        env = BatchedFormationEnv(1, "random", [opts], auto_reset=False)
+        env.reset(seed=[seed])
+        steps += int(env.episode_steps[0]) * env.n_agents
+    assert got.steps == 2 * steps == episodes.env_steps(seeds)
+
+
+def test_a_recipe_may_mix_formation_sizes(tmp_path: Path) -> None:
+    mixed = TINY.replace(
+        "scenario_options: [{}, {initial_noise: [1.0, 1.2]}]",
+        "scenario_options: [{}, {n_robots: 5}]",
+    )
+    done = _train(tmp_path, "mixed", recipe=mixed)
+    assert done.returncode == 0, done.stderr
+    record = json.loads((tmp_path / "mixed" / "train.json").read_text())
+    assert record["config"]["scenario_options"] == [{}, {"n_robots": 5}]
+    for entry in record["validation"]["curve"]:
+        assert len(entry["validation_group_ratios"]) == 2
+    policy = load_nmpc_distill(tmp_path / "mixed")
+    env = BatchedFormationEnv(1, "random", [{"n_robots": 5}], auto_reset=False)
+    obs = env.reset(seed=[3])
+    assert policy.act(obs).shape == (1, 4, 2)
