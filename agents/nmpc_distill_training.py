@@ -12,15 +12,22 @@ validation as ``formation_env.agents.gain_schedule_training``'s:
    student's applied inputs (``NMPCPolicy.record_applied``), so its
    measured twist and its rate penalty follow the student's trajectory, as
    the student's own inputs do. One ``nmpc`` per formation (its NLP stays
-   small).
+   small). With ``teacher: privileged`` the teacher is privileged: it sees
+   the true error (``env.sim.tracking.error``, what ``FormationEnv.state``
+   uses) with the observation's ``v_r, omega_r`` instead of the measured
+   (noisy, delayed) observation, so under realism its labels are what
+   ``nmpc`` would do knowing the current error; the student still sees only
+   its measured features (with ``past_inputs``, its own earlier inputs).
 2. **Evolution strategies on J** (9): antithetic Gaussian perturbations of
    the parameters, each scored on the same training episodes
    (``BatchedFormationEnv``), fitness ``-mean log J``, centred ranks, Adam.
    Every ``eval_every`` generations the network is scored on the validation
    seeds (``VALIDATION_SEED_START + k``, ``validation_seeds`` per group of
-   ``scenario_options``) by each group's median ``J / J_rhlf-rh``; the
-   snapshot with the least worst group's median (the earliest among equals;
-   the distilled network is the first scored) is the agent.
+   ``scenario_options``) by each group's median ``J / J_c`` for each
+   controller ``c`` of ``validation_baselines`` (``rhlf-rh`` by default),
+   the worst of them per group; the snapshot with the least worst group's
+   median (the earliest among equals; the distilled network is the first
+   scored) is the agent.
 
 ``train.json`` records the command, seed, wall time, the recipe and the
 curve.
@@ -57,10 +64,12 @@ from .nmpc_distill import (
     FEATURES,
     HALF,
     HEAD_FILE,
-    KEEP,
     KIND,
     WEIGHTS_FILE,
     TwistHistory,
+    check_layout,
+    feature_count,
+    keep_mask,
     population_forward,
     save_nmpc_distill,
     shapes,
@@ -71,6 +80,12 @@ from .training import TrainResult
 
 CONFIG_FILE = CONFIG_DIR / "nmpc-distill.yaml"
 """The recipe's hyperparameters."""
+
+TEACHERS = ("measured", "privileged")
+"""What the teacher sees: the student's observation, or the true error."""
+
+VALIDATION_BASELINES = ("rhlf", "rhlf-rh", "kanayama", "nmpc")
+"""The controllers a recipe may validate against."""
 
 
 @dataclass(frozen=True)
@@ -94,6 +109,13 @@ class NMPCDistillConfig(Recipe):
         generations: ES generations (0: distillation only).
         eval_every: Generations between validations.
         validation_seeds: Validation seeds per group of ``scenario_options``.
+        past_inputs: Earlier inputs among the student's features
+            (``TwistHistory``; 0: none).
+        twist_features: Whether the measured twist is among them.
+        teacher: ``"measured"`` (the student's observation) or
+            ``"privileged"`` (the true error, ``teacher_observation``).
+        validation_baselines: The controllers ``c`` of the validation's
+            ``J / J_c`` (the worst counts).
     """
 
     hidden: tuple[int, ...] = (64, 64)
@@ -111,15 +133,45 @@ class NMPCDistillConfig(Recipe):
     generations: int = 120
     eval_every: int = 10
     validation_seeds: int = 16
+    past_inputs: int = 0
+    twist_features: bool = True
+    teacher: str = "measured"
+    validation_baselines: tuple[str, ...] = ("rhlf-rh",)
 
     def __post_init__(self) -> None:
         check_distill_es_recipe(self, rates=("bc_lr", "es_sigma", "es_lr"))
+        try:
+            check_layout(self.past_inputs, self.twist_features)
+        except ValueError as error:
+            raise ValueError(f"config {error}") from None
+        if self.teacher not in TEACHERS:
+            raise ValueError(
+                f"config teacher must be one of {list(TEACHERS)}, got "
+                f"{self.teacher!r}"
+            )
+        names = self.validation_baselines
+        if (
+            not isinstance(names, tuple)
+            or not names
+            or not all(isinstance(n, str) and n in VALIDATION_BASELINES for n in names)
+            or len(set(names)) != len(names)
+        ):
+            raise ValueError(
+                f"config validation_baselines must be a non-empty list of distinct "
+                f"names of {list(VALIDATION_BASELINES)}, got {names!r}"
+            )
+
+    @property
+    def features(self) -> int:
+        """The student's input width."""
+        return feature_count(self.past_inputs, self.twist_features)
 
     def record(self) -> dict[str, Any]:
         """The recipe as JSON-ready values."""
         out = asdict(self)
         out["hidden"] = list(self.hidden)
         out["scenario_options"] = [dict(o) for o in self.scenario_options]
+        out["validation_baselines"] = list(self.validation_baselines)
         return out
 
 
@@ -158,6 +210,15 @@ class Rollout:
         self.labels: np.ndarray | None = None
 
 
+def teacher_observation(env: BatchedFormationEnv, flat: np.ndarray) -> np.ndarray:
+    """``(B * m, 5)``: the followers' true errors (5) and ``flat``'s ``v_r, omega_r``.
+
+    ``flat`` is ``env``'s observation (measured: noisy, delayed), flattened.
+    """
+    error = env.sim.tracking.error[:, env.agent_rows].reshape(-1, 3)
+    return np.concatenate((error, flat[:, 3:5]), axis=1)
+
+
 def rollout(
     env: BatchedFormationEnv,
     seeds: list[int],
@@ -165,32 +226,41 @@ def rollout(
     hidden: list[int],
     *,
     label: bool = False,
+    past_inputs: int = 0,
+    twist_features: bool = True,
+    teacher_kind: str = "measured",
 ) -> Rollout:
     """One episode per formation: ``P`` networks, or ``nmpc`` itself.
 
     ``vectors`` ``(P, n)``: member ``p`` drives the formations ``p * B / P
     ..``; ``None``: ``nmpc`` drives. With ``label`` (or ``None``), ``nmpc``
     labels every state (run in the driver's shadow) and the features,
-    observations and labels are kept.
+    observations and labels are kept. ``nmpc`` sees the observation, or with
+    ``teacher_kind`` ``"privileged"`` ``teacher_observation``. The networks'
+    features are ``TwistHistory(past_inputs, twist_features)``'s.
 
     Raises:
         ValueError: the episodes end at different steps.
     """
     obs = env.reset(seed=list(seeds))
-    history = TwistHistory()
+    history = TwistHistory(past_inputs, twist_features)
+    privileged = teacher_kind == "privileged"
     teacher = (
         ShadowTeacher(env.num_formations, env.n_agents)
         if label or vectors is None
         else None
     )
-    arrays = unpack(vectors, hidden) if vectors is not None else None
+    arrays = (
+        unpack(vectors, hidden, history.count) if vectors is not None else None
+    )
     total = np.zeros(env.num_formations)
     xs, os, ys = [], [], []
     count = 0
     while True:
         flat = np.asarray(obs, dtype=np.float64).reshape(-1, 5)
         x = history.features(flat)
-        target = teacher.act(flat) if teacher is not None else None
+        seen = teacher_observation(env, flat) if privileged else flat
+        target = teacher.act(seen) if teacher is not None else None
         if arrays is not None:
             action = population_forward(arrays, x, flat)
         else:
@@ -198,7 +268,7 @@ def rollout(
             action = target
         if teacher is not None:
             assert target is not None
-            teacher.applied(flat, action)
+            teacher.applied(seen, action)
             xs.append(x)
             os.append(flat)
             ys.append(target)
@@ -220,11 +290,13 @@ def rollout(
     return result
 
 
-def initial_vector(hidden: list[int], seed: int) -> np.ndarray:
+def initial_vector(
+    hidden: list[int], seed: int, features: int = FEATURES
+) -> np.ndarray:
     """Glorot-uniform weights (the output layer's a tenth), zero biases."""
     rng = np.random.default_rng(seed)
     parts = []
-    for shape in shapes(hidden):
+    for shape in shapes(hidden, features):
         if len(shape) == 1:
             parts.append(np.zeros(shape))
         else:
@@ -253,11 +325,11 @@ def fit(
     hidden = list(cfg.hidden)
     params = [
         torch.tensor(a[0].copy(), requires_grad=True)
-        for a in unpack(start[None, :], hidden)
+        for a in unpack(start[None, :], hidden, features.shape[1])
     ]
     x = torch.as_tensor(features)
     target = torch.as_tensor((labels - observations[:, 3:5]) / HALF)
-    keep = torch.as_tensor(KEEP)
+    keep = torch.as_tensor(keep_mask(features.shape[1]))
     optimizer = torch.optim.Adam(params, lr=cfg.bc_lr)
     scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(
         optimizer, max(cfg.bc_epochs, 1)
@@ -341,12 +413,17 @@ def _train(
     import torch
 
     from formation_env.baselines import RHLFPolicy
+    from formation_env.evaluation.policies import builtin_policy
 
     torch.set_num_threads(1)
     start = time.perf_counter()
     groups = [{**o, **extra} for o in cfg.scenario_options]
     next_seed = seed * TRAIN_SEED_STRIDE
     hidden = list(cfg.hidden)
+    layout: dict[str, Any] = {
+        "past_inputs": cfg.past_inputs,
+        "twist_features": cfg.twist_features,
+    }
     rng = np.random.default_rng(seed)
 
     val_seeds, val_options = _seed_options(
@@ -355,22 +432,45 @@ def _train(
     val_env = BatchedFormationEnv(
         len(val_seeds), "random", val_options, auto_reset=False
     )
-    base = batch_rollout(
-        RHLFPolicy(mode="receding-horizon").act, val_env, val_seeds
-    ).cost
+    bases = {
+        name: batch_rollout(
+            (
+                RHLFPolicy(mode="receding-horizon")
+                if name == "rhlf-rh"
+                else builtin_policy(name)
+            ).act,
+            val_env,
+            val_seeds,
+        ).cost
+        for name in cfg.validation_baselines
+    }
+    against = "J / J_" + "|".join(cfg.validation_baselines)
 
-    def validate(vector: np.ndarray) -> list[float]:
-        """Per group the median J / J_rhlf-rh."""
-        mine = rollout(val_env, val_seeds, vector[None, :], hidden).cost
-        ratios = (mine / base).reshape(len(groups), -1)
-        return [float(r) for r in np.median(ratios, axis=1)]
+    def validate(vector: np.ndarray) -> dict[str, list[float]]:
+        """Per baseline and group the median J / J_c."""
+        mine = rollout(
+            val_env,
+            val_seeds,
+            vector[None, :],
+            hidden,
+            teacher_kind=cfg.teacher,
+            **layout,
+        ).cost
+        return {
+            name: [
+                float(r)
+                for r in np.median((mine / base).reshape(len(groups), -1), axis=1)
+            ]
+            for name, base in bases.items()
+        }
 
     curve: list[dict[str, Any]] = []
     env_steps = 0
 
     def score(stage: str, generation: int, vector: np.ndarray) -> None:
-        per_group = validate(vector)
-        entry = {
+        per_baseline = validate(vector)
+        per_group = [max(r) for r in zip(*per_baseline.values(), strict=True)]
+        entry: dict[str, Any] = {
             "stage": stage,
             "generation": generation,
             "env_steps": env_steps,
@@ -378,18 +478,23 @@ def _train(
             "validation_ratio": round(max(per_group), 6),
             "validation_group_ratios": [round(r, 6) for r in per_group],
         }
+        if len(per_baseline) > 1:
+            entry["validation_baseline_ratios"] = {
+                name: [round(r, 6) for r in ratios]
+                for name, ratios in per_baseline.items()
+            }
         snapshot = out / "checkpoints" / f"{stage}_{generation:05d}"
-        save_nmpc_distill(snapshot, vector, hidden)
+        save_nmpc_distill(snapshot, vector, hidden, **layout)
         entry["snapshot"] = str(snapshot.relative_to(out))
         curve.append(entry)
         say(
-            f"{KIND}: {stage} {generation}: validation median J / J_rhlf-rh per "
+            f"{KIND}: {stage} {generation}: validation median {against} per "
             f"group {' '.join(f'{r:.4f}' for r in per_group)} "
             f"({entry['seconds']:.0f} s)"
         )
 
     # 1. Behaviour cloning on nmpc's episodes, then DAgger on the student's.
-    vector = initial_vector(hidden, seed)
+    vector = initial_vector(hidden, seed, cfg.features)
     data: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     for round_ in range(cfg.dagger_rounds + 1):
         episodes = cfg.bc_episodes if round_ == 0 else cfg.dagger_episodes
@@ -397,7 +502,15 @@ def _train(
         next_seed += len(seeds)
         env = BatchedFormationEnv(len(seeds), "random", options, auto_reset=False)
         driver = None if round_ == 0 else vector[None, :]
-        got = rollout(env, seeds, driver, hidden, label=True)
+        got = rollout(
+            env,
+            seeds,
+            driver,
+            hidden,
+            label=True,
+            teacher_kind=cfg.teacher,
+            **layout,
+        )
         assert got.features is not None
         assert got.observations is not None and got.labels is not None
         data.append((got.features, got.observations, got.labels))
@@ -435,7 +548,14 @@ def _train(
         )
         seeds = [next_seed + k for k in range(len(seeds0))]
         next_seed += len(seeds0)
-        result = rollout(env, [s for _ in range(pop) for s in seeds], vectors, hidden)
+        result = rollout(
+            env,
+            [s for _ in range(pop) for s in seeds],
+            vectors,
+            hidden,
+            teacher_kind=cfg.teacher,
+            **layout,
+        )
         fitness = -np.log(result.cost).reshape(pop, len(seeds0)).mean(axis=1)
         ranks = _centered_ranks(fitness)
         gradient = (ranks[: pop // 2] - ranks[pop // 2 :]) @ eps / (pop * cfg.es_sigma)
@@ -456,11 +576,14 @@ def _train(
         "env_steps": env_steps,
         "options": extra,
         "config": cfg.record(),
-        "features": FEATURES,
+        "features": cfg.features,
         "validation": {
             "seeds": f"random {VALIDATION_SEED_START} ... "
             f"{VALIDATION_SEED_START + cfg.validation_seeds - 1} per group",
-            "rhlf_rh_mean_J": round(float(np.mean(base)), 6),
+            **{
+                f"{name.replace('-', '_')}_mean_J": round(float(np.mean(base)), 6)
+                for name, base in bases.items()
+            },
             "chosen": best["snapshot"],
             "chosen_ratio": best["validation_ratio"],
             "curve": curve,
@@ -468,7 +591,7 @@ def _train(
     }
     atomic_write_text(out / "train.json", json.dumps(record, indent=2))
     say(
-        f"{KIND}: kept {best['snapshot']} (validation median J / J_rhlf-rh "
+        f"{KIND}: kept {best['snapshot']} (validation median {against} "
         f"{best['validation_ratio']:.4f} in its worst group) after {seconds:.0f} s"
     )
     return TrainResult(
