@@ -152,7 +152,7 @@ class TwistHistory:
         self.past: FloatArray | None = None  # (N, K, 2), the newest first
 
     def features(self, obs: FloatArray) -> FloatArray:
-        """``(N, FEATURES)`` network inputs at ``(N, 5)`` observations.
+        """``(N, count)`` network inputs at ``(N, 5)`` observations (5).
 
         The twist is ``NMPCPolicy``'s: measured (``measured_twist``) unless
         faster than ``MAX_MEASURED_SPEED``, or moved by more than
