@@ -176,6 +176,34 @@ def the_shipped_nmpc_distill_agent_evaluates_without_torch_or_casadi() -> None:
     evaluates_without_torch("nmpc-distill")
 
 
+@check
+def a_realism_nmpc_distill_agent_runs_under_noise_and_delay_without_torch() -> None:
+    # the layout of agents/config/nmpc-distill-realism.yaml (past inputs, no
+    # twist), written with numpy and safetensors only, evaluated under realism
+    from formation_env.agents import load_policy
+    from formation_env.agents.nmpc_distill import (
+        feature_count,
+        save_nmpc_distill,
+        shapes,
+    )
+
+    size = sum(int(np.prod(s)) for s in shapes([16], feature_count(5, False)))
+    vector = np.random.default_rng(0).normal(0.0, 0.1, size)
+    with tempfile.TemporaryDirectory() as tmp:
+        agent = Path(tmp) / "agent"
+        save_nmpc_distill(agent, vector, [16], past_inputs=5, twist_features=False)
+        policy = load_policy(str(agent))
+        action = np.asarray(policy.act(np.array([[0.5, -0.3, 0.2, 0.3, 0.05]])))
+        assert action.shape == (1, 2) and np.isfinite(action).all(), action
+        argv = ["evaluate", "--policy", str(agent), "--seeds", "1", "--no-progress"]
+        argv += ["--option", "pose_noise=0.02", "--option", "delay=3"]
+        argv += ["--option", "max_cycles=30", "--out", str(Path(tmp) / "out")]
+        done = formation(*argv)
+        assert done.returncode == 0, done.stderr[-2000:]
+    assert "torch" not in sys.modules
+    assert "casadi" not in sys.modules
+
+
 def main() -> int:
     failed = []
     for function in CHECKS:
