@@ -290,6 +290,23 @@ def rollout(
     return result
 
 
+def classical_policy(name: str) -> Any:
+    """A new classical controller by its name (one of ``VALIDATION_BASELINES``)."""
+    from formation_env.baselines import KanayamaPolicy, NMPCPolicy, RHLFPolicy
+
+    if name == "rhlf":
+        return RHLFPolicy()
+    if name == "rhlf-rh":
+        return RHLFPolicy(mode="receding-horizon")
+    if name == "kanayama":
+        return KanayamaPolicy()
+    if name == "nmpc":
+        return NMPCPolicy()
+    raise ValueError(
+        f"no classical controller {name!r}; known: {list(VALIDATION_BASELINES)}"
+    )
+
+
 class SizedEpisodes:
     """Episodes of ``random`` of several robot counts, one batch per count.
 
@@ -489,9 +506,6 @@ def _train(
 ) -> TrainResult:
     import torch
 
-    from formation_env.baselines import RHLFPolicy
-    from formation_env.evaluation.policies import builtin_policy
-
     torch.set_num_threads(1)
     start = time.perf_counter()
     groups = [{**o, **extra} for o in cfg.scenario_options]
@@ -512,11 +526,7 @@ def _train(
         """``J`` of the controller ``name`` (a new one per batch) per episode."""
 
         def drive(env: BatchedFormationEnv, seeds: list[int]) -> Rollout:
-            policy = (
-                RHLFPolicy(mode="receding-horizon")
-                if name == "rhlf-rh"
-                else builtin_policy(name)
-            )
+            policy = classical_policy(name)
             return Rollout(batch_rollout(policy.act, env, seeds).cost, 0)
 
         return validation.run(val_seeds, drive).cost
